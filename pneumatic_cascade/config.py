@@ -1,0 +1,454 @@
+"""The configuration schema: every parameter of one axis, its unit, default and validity rule.
+
+One axis is described by YAML files in ``config/`` in the standard ROS 2 params-file format::
+
+    /**:                      # or a node name, e.g. cascade_controller:
+      ros__parameters:
+        plant:
+          mass_kg: 1.0
+        controller:
+          kd_n_s_per_m: 1500.0
+
+The same files drive the ROS nodes (``--ros-args --params-file``; nested keys become the dotted
+parameter names ``plant.mass_kg``) and the offline simulation (:func:`load_config`). Every section
+below is a frozen dataclass; the field metadata holds the unit, a one-line description and the
+validity rule, and nothing else in the project re-states them.
+
+Defaults reproduce the seed paper's simulation (shared/design/physics.md §6.1) with the friction
+working set of §4.2 (σ1 lowered to the dissipativity bound, §8.4), and the *tuned* 1 kHz controller
+(config/controller.yaml documents the difference to the paper-faithful preset).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, Iterable, Mapping, Optional, Sequence, Tuple
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; the message names the key and the value."""
+
+
+def _param(default, unit: str, doc: str, check: Optional[str] = None, choices: Tuple = ()):
+    return field(default=default, metadata={"unit": unit, "doc": doc, "check": check, "choices": choices})
+
+
+# check rules: "gt0" (> 0), "ge0" (>= 0), "ratio" (0 < x < 1), "finite", None (any)
+@dataclass(frozen=True)
+class CylinderParams:
+    """Double-acting cylinder geometry (paper §2.1, §5)."""
+
+    area_m2: float = _param(4.19e-4, "m^2", "piston area A (both sides)", "gt0")
+    stroke_m: float = _param(1.0, "m", "stroke L", "gt0")
+    dead_volume_1_m3: float = _param(1.96e-6, "m^3", "dead volume V10 of chamber 1 (y = 0 end)", "gt0")
+    dead_volume_2_m3: float = _param(4.91e-6, "m^3", "dead volume V20 of chamber 2 (y = L end)", "gt0")
+
+
+@dataclass(frozen=True)
+class GasParams:
+    """Air properties (paper §5)."""
+
+    heat_ratio: float = _param(1.4, "-", "r = cp/cv", "gt0")
+    gas_constant_j_per_kg_k: float = _param(286.9, "J/(kg K)", "specific gas constant R of air", "gt0")
+    temperature_k: float = _param(293.15, "K", "supply (and chamber) temperature T", "gt0")
+    supply_pressure_pa: float = _param(7.0e5, "Pa abs", "supply pressure p_s", "gt0")
+    atmosphere_pressure_pa: float = _param(1.013e5, "Pa abs", "exhaust (atmosphere) pressure p_atm", "gt0")
+
+
+@dataclass(frozen=True)
+class ValveParams:
+    """5/3 proportional valve, ISO 6358 flow per metering edge (physics.md §3)."""
+
+    sonic_conductance_m3_per_s_pa: float = _param(
+        2.75e-8, "m^3/(s Pa)", "sonic conductance C of one metering edge at full opening", "gt0")
+    critical_ratio: float = _param(0.3, "-", "critical pressure ratio b", "ratio")
+    laminar_ratio: float = _param(0.999, "-", "pressure ratio where the laminar branch starts", "ratio")
+    reference_density_kg_m3: float = _param(1.185, "kg/m^3", "ISO 8778 reference density rho0", "gt0")
+    reference_temperature_k: float = _param(293.15, "K", "ISO 8778 reference temperature T0", "gt0")
+    null_voltage_v: float = _param(5.0, "V", "voltage of the closed mid position U0", "finite")
+    voltage_min_v: float = _param(0.0, "V", "lowest valve input voltage", "finite")
+    voltage_max_v: float = _param(10.0, "V", "highest valve input voltage", "finite")
+    full_opening_v: float = _param(5.0, "V", "|U - U0| at which the edge is fully open", "gt0")
+    dead_zone_v: float = _param(0.0, "V", "spool overlap: no flow for |U - U0| <= dead_zone_v", "ge0")
+    polarity: int = _param(1, "-", "+1: U > U0 fills chamber 1; -1 if the ports are wired the other way",
+                           None, (1, -1))
+    spool_dynamics: bool = _param(False, "-", "second-order lag from U to spool opening (plant only)")
+    spool_bandwidth_hz: float = _param(100.0, "Hz", "spool natural frequency", "gt0")
+    spool_damping: float = _param(0.7, "-", "spool damping ratio", "gt0")
+
+
+@dataclass(frozen=True)
+class FrictionParams:
+    """LuGre friction of the plant (Canudas de Wit 1995; physics.md §4). The controller ignores it."""
+
+    sigma0_n_per_m: float = _param(1.0e6, "N/m", "bristle stiffness σ0", "gt0")
+    sigma1_n_s_per_m: float = _param(150.0, "N s/m", "bristle damping σ1 (≤ σ2 F_C/(F_S-F_C) = 180)", "ge0")
+    sigma2_n_s_per_m: float = _param(60.0, "N s/m", "viscous coefficient σ2", "ge0")
+    coulomb_n: float = _param(30.0, "N", "Coulomb force F_C", "ge0")
+    static_n: float = _param(40.0, "N", "static (break-away) force F_S ≥ F_C", "ge0")
+    stribeck_velocity_m_s: float = _param(0.02, "m/s", "Stribeck velocity v_s", "gt0")
+    enabled: bool = _param(True, "-", "false: frictionless plant (ideal case of the paper)")
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Moving load, end stops, initial state and integrator of the simulated plant."""
+
+    mass_kg: float = _param(1.0, "kg", "piston + payload mass M of the plant", "gt0")
+    external_force_n: float = _param(0.0, "N", "external force on the piston, positive along +y", "finite")
+    end_stop_stiffness_n_per_m: float = _param(1.0e7, "N/m", "end-stop contact stiffness", "gt0")
+    end_stop_damping_n_s_per_m: float = _param(2.0e3, "N s/m", "end-stop contact damping", "ge0")
+    initial_position_m: float = _param(0.5, "m", "y(0)", "finite")
+    initial_velocity_m_s: float = _param(0.0, "m/s", "dy/dt(0)", "finite")
+    initial_pressure_1_pa: float = _param(4.0e5, "Pa abs", "p1(0)", "gt0")
+    initial_pressure_2_pa: float = _param(4.0e5, "Pa abs", "p2(0)", "gt0")
+    max_substep_s: float = _param(5.0e-4, "s", "largest integrator sub-step inside one hold interval", "gt0")
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Cascade controller, paper eqs. (12)-(21) and the valve-map inversion (physics.md §2.8, §3.4)."""
+
+    control_rate_hz: float = _param(1000.0, "Hz", "sample rate of the controller (ZOH)", "gt0")
+    mass_estimate_kg: float = _param(0.3, "kg", "M̂, the mass the law assumes (0.3 kg in the paper)", "gt0")
+    kd_n_s_per_m: float = _param(1500.0, "N s/m", "K_D of the Slotine-Li law (16)", "gt0")
+    lambda_per_s: float = _param(50.0, "1/s", "λ of the sliding variable (17)", "gt0")
+    k_pa_per_s: float = _param(5.0e6, "Pa/s", "switching gain k of the sliding-mode law (21)", "gt0")
+    boundary_layer_pa: float = _param(5.0e3, "Pa", "Φ: sat(p̃Δ/Φ) instead of sgn; 0 = sgn (paper)", "ge0")
+    kp_pressure_per_s: float = _param(0.0, "1/s", "optional proportional pressure term -kp·p̃Δ", "ge0")
+    coupling_term: bool = _param(True, "-", "include the -A·s term of (21) (numerically negligible in SI)")
+    acceleration_source: str = _param(
+        "measured", "-",
+        "ÿ for dṗΔd/dt: measured (plant/sensor value, paper), model (A·pΔ/M̂), reference (ÿ_d), "
+        "differentiator (filtered dẏ/dt)", None, ("measured", "model", "reference", "differentiator"))
+    acceleration_filter_hz: float = _param(
+        100.0, "Hz", "bandwidth of the differentiator (acceleration_source = differentiator)", "gt0")
+    pressure_demand_limit: bool = _param(
+        True, "-", "clamp pΔd to ±(p_s - p_atm) and hold its derivative while clamped")
+    g_min_pa_per_s: float = _param(1.0, "Pa/s", "singularity guard of the valve-map inversion (§3.4)", "gt0")
+    safe_voltage_v: float = _param(5.0, "V", "voltage commanded on stale or invalid data (valve null)", "finite")
+    sensor_timeout_s: float = _param(0.01, "s", "sensor sample older than this: safe voltage", "gt0")
+
+
+@dataclass(frozen=True)
+class PidParams:
+    """Baseline PID on position (+ optional pressure feedforward), same interface as the cascade."""
+
+    kp_v_per_m: float = _param(200.0, "V/m", "proportional gain", "ge0")
+    ki_v_per_m_s: float = _param(200.0, "V/(m s)", "integral gain", "ge0")
+    kd_v_s_per_m: float = _param(4.0, "V s/m", "derivative gain (on measured velocity error)", "ge0")
+    integral_limit_v: float = _param(2.0, "V", "anti-wind-up clamp of the integral term", "ge0")
+    pressure_feedforward: bool = _param(False, "-", "add M̂·ÿ_d/A pressure feedforward through a pressure loop")
+    kp_pressure_v_per_pa: float = _param(1.0e-5, "V/Pa", "pressure-loop gain when feedforward is on", "ge0")
+
+
+@dataclass(frozen=True)
+class TrajectoryParams:
+    """Reference trajectory (pneumatic_cascade.trajectory.make_trajectory)."""
+
+    type: str = _param("sinusoid", "-", "sinusoid | point_to_point | filtered_step", None,
+                       ("sinusoid", "point_to_point", "filtered_step"))
+    center_m: float = _param(0.5, "m", "sinusoid centre (mid-stroke)", "finite")
+    amplitude_m: float = _param(0.45, "m", "sinusoid amplitude (paper: 0.45 m)", "ge0")
+    omega_rad_s: float = _param(2.0, "rad/s", "sinusoid angular frequency (paper: 2 rad/s)", "gt0")
+    phase_rad: float = _param(0.0, "rad", "sinusoid phase", "finite")
+    soft_start_s: float = _param(2.0, "s", "C³ blend from the current position at rest into the sinusoid; 0 = none", "ge0")
+    start_m: float = _param(0.5, "m", "point-to-point / step start position", "finite")
+    goal_m: float = _param(0.8, "m", "point-to-point / step goal position", "finite")
+    move_time_s: float = _param(1.0, "s", "point-to-point move time", "gt0")
+    t_step_s: float = _param(0.5, "s", "filtered step time", "ge0")
+    time_constant_s: float = _param(0.05, "s", "filtered step time constant", "gt0")
+    margin_m: float = _param(0.01, "m", "minimum clearance to the end stops", "ge0")
+    v_max_m_s: float = _param(2.0, "m/s", "velocity limit of the axis for the feasibility check", "gt0")
+    a_max_m_s2: float = _param(50.0, "m/s^2", "acceleration limit for the feasibility check", "gt0")
+
+
+@dataclass(frozen=True)
+class SimulationParams:
+    """Offline closed-loop run (pneumatic-cascade simulate / sweep)."""
+
+    duration_s: float = _param(10.0, "s", "simulated time", "gt0")
+    controller: str = _param("cascade", "-", "cascade | pid", None, ("cascade", "pid"))
+    start_on_reference: bool = _param(
+        False, "-", "start the plant on the reference (y, dy/dt, z = z_ss) instead of at rest")
+    window_start_s: float = _param(2.0, "s", "start of the steady-state statistics window", "ge0")
+    window_periods: float = _param(2.0, "-", "window length in periods of the sinusoid (≥ 2)", "gt0")
+    log_decimation: int = _param(1, "-", "keep every n-th control tick in the time series", "gt0")
+
+
+SECTIONS: Dict[str, type] = {
+    "cylinder": CylinderParams,
+    "gas": GasParams,
+    "valve": ValveParams,
+    "friction": FrictionParams,
+    "plant": PlantParams,
+    "controller": ControllerParams,
+    "pid": PidParams,
+    "trajectory": TrajectoryParams,
+    "simulation": SimulationParams,
+}
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    """All parameters of one axis; ``AxisConfig()`` is the default (paper scenario, tuned gains)."""
+
+    cylinder: CylinderParams = field(default_factory=CylinderParams)
+    gas: GasParams = field(default_factory=GasParams)
+    valve: ValveParams = field(default_factory=ValveParams)
+    friction: FrictionParams = field(default_factory=FrictionParams)
+    plant: PlantParams = field(default_factory=PlantParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    pid: PidParams = field(default_factory=PidParams)
+    trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
+    simulation: SimulationParams = field(default_factory=SimulationParams)
+
+    def replace(self, **dotted: Any) -> "AxisConfig":
+        """A copy with ``{"plant.mass_kg": 3.0, ...}`` changed, validated."""
+        flat = self.to_flat()
+        for key, value in dotted.items():
+            if key not in flat:
+                raise ConfigError(f"unknown config key '{key}'")
+            flat[key] = value
+        return from_flat(flat)
+
+    def to_flat(self) -> Dict[str, Any]:
+        """``{"section.field": value}`` for every parameter (the ROS parameter names)."""
+        out = {}
+        for sec in SECTIONS:
+            obj = getattr(self, sec)
+            for f in dataclasses.fields(obj):
+                out[f"{sec}.{f.name}"] = getattr(obj, f.name)
+        return out
+
+    def to_params_yaml(self, node: str = "/**") -> str:
+        """This configuration as a ROS 2 params file (for ``--params-file``)."""
+        import yaml
+
+        nested: Dict[str, Dict[str, Any]] = {}
+        for key, value in self.to_flat().items():
+            sec, name = key.split(".", 1)
+            nested.setdefault(sec, {})[name] = value
+        return yaml.safe_dump({node: {"ros__parameters": nested}}, sort_keys=False)
+
+
+def schema() -> Dict[str, dataclasses.Field]:
+    """``{"section.field": dataclasses.Field}``: unit, doc and rule in ``field.metadata``."""
+    out = {}
+    for sec, cls in SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            out[f"{sec}.{f.name}"] = f
+    return out
+
+
+_SCHEMA = schema()
+
+
+def _fmt(value: Any) -> str:
+    return repr(value)
+
+
+def coerce(key: str, value: Any) -> Any:
+    """Check one ``section.field`` value against the schema; return it with its schema type.
+
+    Raises :class:`ConfigError` naming the key and the value for an unknown key, a wrong type,
+    a non-finite number or a value outside the rule.
+    """
+    f = _SCHEMA.get(key)
+    if f is None:
+        raise ConfigError(f"unknown config key '{key}'")
+    want = type(f.default)
+    meta = f.metadata
+    if want is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be true or false")
+    elif want is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be an integer")
+    elif want is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be a number ({meta['unit']})")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be finite")
+    elif want is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be a string")
+    rule = meta.get("check")
+    unit = meta.get("unit", "")
+    if rule == "gt0" and not value > 0:
+        raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be > 0 ({unit})")
+    if rule == "ge0" and not value >= 0:
+        raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be >= 0 ({unit})")
+    if rule == "ratio" and not 0.0 < value < 1.0:
+        raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be between 0 and 1")
+    choices = meta.get("choices") or ()
+    if choices and value not in choices:
+        raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be one of {', '.join(map(str, choices))}")
+    return value
+
+
+def _cross_checks(cfg: AxisConfig) -> None:
+    """Physical consistency between sections (each error names the keys and values)."""
+    g, v, fr, c, p, tr, sim = (cfg.gas, cfg.valve, cfg.friction, cfg.cylinder, cfg.plant,
+                               cfg.trajectory, cfg.simulation)
+    if g.supply_pressure_pa <= g.atmosphere_pressure_pa:
+        raise ConfigError(
+            f"config key 'gas.supply_pressure_pa' = {g.supply_pressure_pa!r}: supply must be above "
+            f"the atmosphere 'gas.atmosphere_pressure_pa' = {g.atmosphere_pressure_pa!r}")
+    if not v.voltage_min_v <= v.null_voltage_v <= v.voltage_max_v:
+        raise ConfigError(
+            f"config key 'valve.null_voltage_v' = {v.null_voltage_v!r}: must lie in "
+            f"[valve.voltage_min_v, valve.voltage_max_v] = [{v.voltage_min_v}, {v.voltage_max_v}]")
+    if v.dead_zone_v >= v.full_opening_v:
+        raise ConfigError(f"config key 'valve.dead_zone_v' = {v.dead_zone_v!r}: must be below "
+                          f"valve.full_opening_v = {v.full_opening_v!r}")
+    if v.laminar_ratio <= v.critical_ratio:
+        raise ConfigError(f"config key 'valve.laminar_ratio' = {v.laminar_ratio!r}: must be above "
+                          f"valve.critical_ratio = {v.critical_ratio!r}")
+    if fr.static_n < fr.coulomb_n:
+        raise ConfigError(f"config key 'friction.static_n' = {fr.static_n!r}: must be >= "
+                          f"friction.coulomb_n = {fr.coulomb_n!r}")
+    if not 0.0 <= p.initial_position_m <= c.stroke_m:
+        raise ConfigError(f"config key 'plant.initial_position_m' = {p.initial_position_m!r}: must lie "
+                          f"inside the stroke [0, {c.stroke_m}] m")
+    for key in ("initial_pressure_1_pa", "initial_pressure_2_pa"):
+        val = getattr(p, key)
+        if not g.atmosphere_pressure_pa * 0.5 <= val <= g.supply_pressure_pa * 1.5:
+            raise ConfigError(f"config key 'plant.{key}' = {val!r}: implausible chamber pressure "
+                              f"(supply {g.supply_pressure_pa} Pa, atmosphere {g.atmosphere_pressure_pa} Pa)")
+    if not v.voltage_min_v <= cfg.controller.safe_voltage_v <= v.voltage_max_v:
+        raise ConfigError(f"config key 'controller.safe_voltage_v' = {cfg.controller.safe_voltage_v!r}: "
+                          f"must lie in [{v.voltage_min_v}, {v.voltage_max_v}] V")
+    if sim.window_periods < 2.0:
+        raise ConfigError(f"config key 'simulation.window_periods' = {sim.window_periods!r}: the "
+                          "steady-state window must span at least two periods")
+    if tr.margin_m * 2 >= c.stroke_m:
+        raise ConfigError(f"config key 'trajectory.margin_m' = {tr.margin_m!r}: leaves no stroke")
+
+
+def from_flat(flat: Mapping[str, Any]) -> AxisConfig:
+    """Build and validate an :class:`AxisConfig` from ``{"section.field": value}`` (missing = default)."""
+    per_section: Dict[str, Dict[str, Any]] = {s: {} for s in SECTIONS}
+    for key, value in flat.items():
+        value = coerce(key, value)
+        sec, name = key.split(".", 1)
+        per_section[sec][name] = value
+    cfg = AxisConfig(**{s: SECTIONS[s](**kw) for s, kw in per_section.items()})
+    _cross_checks(cfg)
+    return cfg
+
+
+def _flatten(prefix: str, tree: Any, out: Dict[str, Any], where: str) -> None:
+    if isinstance(tree, Mapping):
+        for k, v in tree.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out, where)
+    else:
+        if tree is None:
+            raise ConfigError(f"config key '{prefix}' has no value ({where})")
+        out[prefix] = tree
+
+
+def read_params_file(path: str | Path) -> Dict[str, Any]:
+    """Read a ROS 2 params YAML file into ``{"section.field": value}``.
+
+    Every top-level node entry (``/**``, ``cascade_controller``, ``/axis/plant_simulator`` ...) is
+    merged in file order; each must hold ``ros__parameters``. Keys are validated by the caller.
+    """
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file '{path}': {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config file '{path}': expected a mapping of node names to ros__parameters")
+    flat: Dict[str, Any] = {}
+    for node, body in data.items():
+        if not isinstance(body, Mapping) or "ros__parameters" not in body:
+            raise ConfigError(f"config file '{path}': entry '{node}' has no 'ros__parameters' mapping")
+        extra = set(body) - {"ros__parameters"}
+        if extra:
+            raise ConfigError(f"config file '{path}': entry '{node}' has unknown key(s) {sorted(extra)}")
+        params = body["ros__parameters"]
+        if not isinstance(params, Mapping):
+            raise ConfigError(f"config file '{path}': '{node}.ros__parameters' must be a mapping")
+        _flatten("", params, flat, str(path))
+    for key in flat:
+        if key not in _SCHEMA and not key.startswith(NODE_ONLY_PREFIXES):
+            raise ConfigError(f"unknown config key '{key}' in '{path}'")
+    return flat
+
+
+#: Parameters that belong to one node only (ROS-side: rates, timeouts, topics of the recorder, ...).
+#: They are validated by that node, not by the axis schema, and ignored offline.
+NODE_ONLY_PREFIXES: Tuple[str, ...] = ("node.", "use_sim_time", "qos_overrides")
+
+
+def parse_override(text: str) -> Tuple[str, Any]:
+    """``"plant.mass_kg=3"`` -> ``("plant.mass_kg", 3)`` (YAML scalar syntax for the value)."""
+    import yaml
+
+    if "=" not in text:
+        raise ConfigError(f"override '{text}' must look like section.key=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        value = raw
+    return key, value
+
+
+def load_config(paths: Sequence[str | Path] = (), overrides: Mapping[str, Any] | Iterable[str] = ()) -> AxisConfig:
+    """Defaults, then each params file in order, then ``overrides``; validated.
+
+    ``overrides`` is a mapping ``{"plant.mass_kg": 3.0}`` or strings ``"plant.mass_kg=3"``.
+    """
+    flat: Dict[str, Any] = {}
+    for p in paths:
+        flat.update({k: v for k, v in read_params_file(p).items() if k in _SCHEMA})
+    if isinstance(overrides, Mapping):
+        items = list(overrides.items())
+    else:
+        items = [parse_override(o) for o in overrides]
+    for key, value in items:
+        if key not in _SCHEMA:
+            raise ConfigError(f"unknown config key '{key}'")
+        flat[key] = value
+    return from_flat(flat)
+
+
+def config_dir() -> Path:
+    """The package's ``config/`` folder: the installed share dir on a ROS install, else the source tree."""
+    here = Path(__file__).resolve().parent
+    src = here.parent / "config"
+    if src.is_dir():
+        return src
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory("pneumatic_cascade")) / "config"
+    except Exception:  # noqa: BLE001 - any lookup failure means: not installed
+        return src
+
+
+#: The files that describe the default axis, in load order.
+DEFAULT_FILES = ("axis.yaml", "controller.yaml", "trajectory.yaml")
+
+
+def default_paths() -> Tuple[Path, ...]:
+    d = config_dir()
+    return tuple(d / n for n in DEFAULT_FILES)

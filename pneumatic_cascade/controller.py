@@ -1,0 +1,238 @@
+"""The variable-structure cascade controller (paper eqs. 12-21) and the valve-map inversion.
+
+Per sample (shared/design/physics.md §2.8), with ỹ = y - y_d (measured minus desired):
+
+1. ``s = dỹ + λ·ỹ``, ``ÿ_r = ÿ_d - λ·dỹ``                                    (17)
+2. ``g_d = M̂·ÿ_r - K_D·s``, ``pΔd = g_d/A``                                (16), (12)
+3. ``dpΔd/dt = [M̂·(y⃛_d - λ·ddỹ) - K_D·(ddỹ + λ·dỹ)]/A`` (needs ÿ: see ``acceleration_source``)
+4. ``p̃Δ = (p1 - p2) - pΔd``                                                 (12)
+5. ``ĥ = -r·A·ẏ·(p1/V1 + p2/V2)``                                           (10)
+6. ``û = dpΔd/dt - ĥ - k·sat(p̃Δ/Φ) - kp·p̃Δ - A·s``                         (21)
+7. ``U = U0 + inverse valve map(û)`` with dead-zone inverse and saturation    (9), §3.4
+
+The mass estimate ``M̂`` (0.3 kg in the paper) does not follow the plant, and the law knows nothing
+of friction. ``Φ = 0`` gives the paper's ``sgn``. The ``-A·s`` term has the units m³/s in SI while
+the rest of (21) is Pa/s; it is kept as the paper writes it (``coupling_term``) and is numerically
+negligible (< 1e-3 Pa/s against k = 5e6 Pa/s), see physics.md §8.3.
+
+Sampling: the law is evaluated once per sample and the voltage held (ZOH) until the next one.
+Everything per tick is plain floats; :meth:`CascadeController.update` allocates nothing but floats.
+"""
+from __future__ import annotations
+
+import math
+
+from .config import AxisConfig
+from .valve import ValveModel
+
+#: Names of the internal signals, in the order of :meth:`CascadeController.signals`.
+SIGNAL_NAMES = (
+    "y_err_m",          # ỹ = y - y_d
+    "v_err_m_s",        # dỹ
+    "s_m_s",            # sliding variable s
+    "g_d_n",            # desired force
+    "p_delta_d_pa",     # desired pressure difference
+    "p_delta_dot_d_pa_s",
+    "p_delta_err_pa",   # p̃Δ
+    "h_hat_pa_s",       # ĥ
+    "u_hat_pa_s",       # û
+    "accel_used_m_s2",  # acceleration used in dpΔd/dt
+    "opening",          # requested spool opening (unsaturated)
+    "voltage_v",        # commanded U
+    "saturated",        # 1.0 if the valve saturated this tick
+)
+
+
+def sat(x: float) -> float:
+    """Saturation function: x clipped to [-1, 1]."""
+    return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+
+
+class CascadeController:
+    """Cascade law with a fixed sample time ``1/control_rate_hz``.
+
+    Call :meth:`update` once per sample with the measurement and the reference; it returns the
+    valve voltage [V] to hold until the next sample. Internal signals of the last sample are
+    attributes (and :meth:`signals`).
+    """
+
+    def __init__(self, cfg: AxisConfig):
+        self.cfg = cfg
+        self.valve = ValveModel(cfg)
+        self.configure(cfg)
+        self.reset()
+
+    def configure(self, cfg: AxisConfig) -> None:
+        """Take gains and model parameters from ``cfg`` (keeps the filter state)."""
+        self.cfg = cfg
+        c, g, k = cfg.cylinder, cfg.gas, cfg.controller
+        self.valve = ValveModel(cfg)
+        self.A = c.area_m2
+        self.L = c.stroke_m
+        self.V10 = c.dead_volume_1_m3
+        self.V20 = c.dead_volume_2_m3
+        self.r = g.heat_ratio
+        self.dt = 1.0 / k.control_rate_hz
+        self.m_hat = k.mass_estimate_kg
+        self.kd = k.kd_n_s_per_m
+        self.lam = k.lambda_per_s
+        self.k = k.k_pa_per_s
+        self.phi = k.boundary_layer_pa
+        self.kp = k.kp_pressure_per_s
+        self.coupling = k.coupling_term
+        self.accel_source = k.acceleration_source
+        wf = 2.0 * math.pi * k.acceleration_filter_hz * self.dt
+        self.acc_alpha = wf / (1.0 + wf)
+        self.limit = k.pressure_demand_limit
+        self.p_lim = g.supply_pressure_pa - g.atmosphere_pressure_pa
+        self.g_min = k.g_min_pa_per_s
+        self.safe_voltage = k.safe_voltage_v
+
+    def reset(self) -> None:
+        self.y_err = self.v_err = self.s = self.g_d = 0.0
+        self.p_delta_d = self.p_delta_dot_d = self.p_delta_err = 0.0
+        self.h_hat = self.u_hat = self.accel_used = self.opening = 0.0
+        self.voltage = self.safe_voltage
+        self.saturated = False
+        self._v_prev = None
+        self._acc_f = 0.0
+
+    def _acceleration(self, v, p_delta, a_meas, ad):
+        src = self.accel_source
+        if src == "measured":
+            return a_meas
+        if src == "model":
+            return self.A * p_delta / self.m_hat
+        if src == "reference":
+            return ad
+        # differentiator: first-order filtered backward difference of the velocity
+        if self._v_prev is None:
+            self._v_prev = v
+            self._acc_f = ad
+        raw = (v - self._v_prev) / self.dt
+        self._v_prev = v
+        self._acc_f += self.acc_alpha * (raw - self._acc_f)
+        return self._acc_f
+
+    def update(self, y, v, p1, p2, a_meas, yd, vd, ad, jd) -> float:
+        """One controller sample. Inputs: y [m], ẏ [m/s], p1, p2 [Pa abs], measured ÿ [m/s²]
+        (used only with ``acceleration_source = measured``), reference y_d, ẏ_d, ÿ_d, y⃛_d.
+        Returns the valve voltage U [V]."""
+        lam, kd, m_hat, A = self.lam, self.kd, self.m_hat, self.A
+        e = y - yd
+        de = v - vd
+        p_delta = p1 - p2
+        acc = self._acceleration(v, p_delta, a_meas, ad)
+        dde = acc - ad
+        s = de + lam * e                                   # (17)
+        yr_dd = ad - lam * de
+        g_d = m_hat * yr_dd - kd * s                       # (16)
+        p_d = g_d / A                                      # (12)
+        p_d_dot = (m_hat * (jd - lam * dde) - kd * (dde + lam * de)) / A
+        if self.limit:
+            if p_d > self.p_lim:
+                p_d, p_d_dot = self.p_lim, 0.0
+            elif p_d < -self.p_lim:
+                p_d, p_d_dot = -self.p_lim, 0.0
+        p_err = p_delta - p_d
+        v1 = self.V10 + A * y
+        v2 = self.V20 + A * (self.L - y)
+        if v1 < 0.01 * self.V10:
+            v1 = 0.01 * self.V10
+        if v2 < 0.01 * self.V20:
+            v2 = 0.01 * self.V20
+        h_hat = -self.r * A * v * (p1 / v1 + p2 / v2)      # (10)
+        if self.phi > 0.0:
+            sw = sat(p_err / self.phi)
+        else:
+            sw = 1.0 if p_err > 0.0 else (-1.0 if p_err < 0.0 else 0.0)
+        u_hat = p_d_dot - h_hat - self.k * sw - self.kp * p_err   # (21)
+        if self.coupling:
+            u_hat -= A * s
+        voltage, opening, saturated = self.valve.invert(u_hat, p1, p2, v1, v2, self.g_min)
+        self.y_err, self.v_err, self.s, self.g_d = e, de, s, g_d
+        self.p_delta_d, self.p_delta_dot_d, self.p_delta_err = p_d, p_d_dot, p_err
+        self.h_hat, self.u_hat, self.accel_used = h_hat, u_hat, acc
+        self.opening, self.voltage, self.saturated = opening, voltage, saturated
+        return voltage
+
+    def signals(self):
+        """Internal signals of the last sample, in :data:`SIGNAL_NAMES` order."""
+        return (self.y_err, self.v_err, self.s, self.g_d, self.p_delta_d, self.p_delta_dot_d,
+                self.p_delta_err, self.h_hat, self.u_hat, self.accel_used, self.opening,
+                self.voltage, 1.0 if self.saturated else 0.0)
+
+    def lyapunov(self, mass_kg: float) -> float:
+        """V = ½·M·s² + ½·P·ỹ² + ½·p̃Δ² with P = 2λK_D (paper eqs. 19, 24, 27), mixed SI units.
+
+        ``mass_kg`` is the plant mass M (the ideal case has M̂ = M)."""
+        P = 2.0 * self.lam * self.kd
+        return 0.5 * mass_kg * self.s ** 2 + 0.5 * P * self.y_err ** 2 + 0.5 * self.p_delta_err ** 2
+
+
+class PidController:
+    """Baseline: PID on the position error straight to the valve voltage, optional pressure feedforward.
+
+    ``u = -(kp·ỹ + ki·∫ỹ + kd·dỹ)`` [V about the null voltage]; with ``pressure_feedforward`` a
+    pressure loop adds ``kp_p·(M̂·ÿ_d/A - pΔ)``. Same :meth:`update` / :meth:`signals` interface as
+    :class:`CascadeController`; signals that do not exist for a PID are reported as 0.
+    """
+
+    def __init__(self, cfg: AxisConfig):
+        self.valve = ValveModel(cfg)
+        self.configure(cfg)
+        self.reset()
+
+    def configure(self, cfg: AxisConfig) -> None:
+        self.cfg = cfg
+        p = cfg.pid
+        self.dt = 1.0 / cfg.controller.control_rate_hz
+        self.kp, self.ki, self.kd = p.kp_v_per_m, p.ki_v_per_m_s, p.kd_v_s_per_m
+        self.i_lim = p.integral_limit_v
+        self.ff = p.pressure_feedforward
+        self.kpp = p.kp_pressure_v_per_pa
+        self.A = cfg.cylinder.area_m2
+        self.m_hat = cfg.controller.mass_estimate_kg
+        self.safe_voltage = cfg.controller.safe_voltage_v
+
+    def reset(self) -> None:
+        self.integral = 0.0
+        self.y_err = self.v_err = self.p_delta_d = self.p_delta_err = 0.0
+        self.opening = 0.0
+        self.voltage = self.safe_voltage
+        self.saturated = False
+
+    def update(self, y, v, p1, p2, a_meas, yd, vd, ad, jd) -> float:
+        e = y - yd
+        de = v - vd
+        self.integral += self.ki * e * self.dt
+        if self.integral > self.i_lim:
+            self.integral = self.i_lim
+        elif self.integral < -self.i_lim:
+            self.integral = -self.i_lim
+        u = -(self.kp * e + self.integral + self.kd * de)
+        p_d = 0.0
+        if self.ff:
+            p_d = self.m_hat * ad / self.A
+            u += self.kpp * (p_d - (p1 - p2))
+        full = self.valve.u_full
+        opening = u / full
+        voltage, sat_ = self.valve.voltage(opening)
+        self.y_err, self.v_err, self.p_delta_d = e, de, p_d
+        self.p_delta_err = (p1 - p2) - p_d
+        self.opening, self.voltage, self.saturated = opening, voltage, sat_
+        return voltage
+
+    def signals(self):
+        return (self.y_err, self.v_err, 0.0, 0.0, self.p_delta_d, 0.0, self.p_delta_err, 0.0, 0.0,
+                0.0, self.opening, self.voltage, 1.0 if self.saturated else 0.0)
+
+
+def make_controller(cfg: AxisConfig, kind: str | None = None):
+    """The controller named by ``kind`` (default ``cfg.simulation.controller``): cascade | pid."""
+    kind = kind or cfg.simulation.controller
+    if kind == "cascade":
+        return CascadeController(cfg)
+    if kind == "pid":
+        return PidController(cfg)
+    raise ValueError(f"simulation.controller = {kind!r}: must be cascade or pid")

@@ -1,0 +1,60 @@
+"""Tracking and valve metrics of one run (shared by the offline simulation and the bag analysis).
+
+All inputs are numpy arrays in SI units sampled at the control ticks.
+"""
+from __future__ import annotations
+
+import math
+from typing import Tuple
+
+import numpy as np
+
+
+def window_mask(t: np.ndarray, window: Tuple[float, float]) -> np.ndarray:
+    return (t >= window[0]) & (t <= window[1])
+
+
+def peak_rms(x: np.ndarray) -> Tuple[float, float]:
+    if x.size == 0:
+        return float("nan"), float("nan")
+    return float(np.max(np.abs(x))), float(np.sqrt(np.mean(x * x)))
+
+
+def total_variation_per_s(u: np.ndarray, t: np.ndarray) -> float:
+    """Σ|ΔU| / duration [V/s]: a chattering measure of the valve voltage."""
+    if u.size < 2 or t[-1] <= t[0]:
+        return float("nan")
+    return float(np.sum(np.abs(np.diff(u))) / (t[-1] - t[0]))
+
+
+def sign_flip_fraction(u: np.ndarray, null_v: float = 5.0, threshold_v: float = 1.0) -> float:
+    """Fraction of ticks where the command jumps from beyond +threshold to beyond -threshold about
+    the null (or back): the "bang-bang" chatter that position error alone hides (physics.md §8.2)."""
+    if u.size < 2:
+        return float("nan")
+    c = u - null_v
+    flips = ((c[1:] > threshold_v) & (c[:-1] < -threshold_v)) | ((c[1:] < -threshold_v) & (c[:-1] > threshold_v))
+    return float(np.mean(flips))
+
+
+def run_metrics(t, y, yd, voltage, saturated, p_err, window) -> dict:
+    """Peak/RMS tracking error in the steady-state ``window`` (t0, t1) [s] and over the whole run,
+    valve saturation fraction, chattering (total variation [V/s], sign-flip fraction) and peak |p̃Δ|."""
+    e = y - yd
+    m = window_mask(t, window)
+    peak, rms = peak_rms(e[m])
+    peak_all, rms_all = peak_rms(e)
+    return {
+        "window_s": [float(window[0]), float(window[1])],
+        "window_covered": bool(m.any() and t[m][-1] >= window[1] - 2 * (t[1] - t[0] if t.size > 1 else 0)),
+        "peak_error_m": peak,
+        "rms_error_m": rms,
+        "peak_error_whole_run_m": peak_all,
+        "rms_error_whole_run_m": rms_all,
+        "valve_saturated_fraction": float(np.mean(saturated[m])) if m.any() else float("nan"),
+        "valve_saturated_fraction_whole_run": float(np.mean(saturated)) if saturated.size else float("nan"),
+        "voltage_total_variation_v_per_s": total_variation_per_s(voltage[m], t[m]) if m.any() else math.nan,
+        "voltage_sign_flip_fraction": sign_flip_fraction(voltage[m]) if m.any() else math.nan,
+        "peak_pressure_error_pa": float(np.max(np.abs(p_err[m]))) if m.any() else math.nan,
+        "rms_pressure_error_pa": float(np.sqrt(np.mean(p_err[m] ** 2))) if m.any() else math.nan,
+    }
