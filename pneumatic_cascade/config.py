@@ -114,13 +114,13 @@ class ControllerParams:
     control_rate_hz: float = _param(1000.0, "Hz", "sample rate of the controller (ZOH)", "gt0")
     mass_estimate_kg: float = _param(0.3, "kg", "M̂, the mass the law assumes (0.3 kg in the paper)", "gt0")
     kd_n_s_per_m: float = _param(1500.0, "N s/m", "K_D of the Slotine-Li law (16)", "gt0")
-    lambda_per_s: float = _param(50.0, "1/s", "λ of the sliding variable (17)", "gt0")
+    lambda_per_s: float = _param(60.0, "1/s", "λ of the sliding variable (17)", "gt0")
     k_pa_per_s: float = _param(5.0e6, "Pa/s", "switching gain k of the sliding-mode law (21)", "gt0")
     boundary_layer_pa: float = _param(5.0e3, "Pa", "Φ: sat(p̃Δ/Φ) instead of sgn; 0 = sgn (paper)", "ge0")
     kp_pressure_per_s: float = _param(0.0, "1/s", "optional proportional pressure term -kp·p̃Δ", "ge0")
     coupling_term: bool = _param(True, "-", "include the -A·s term of (21) (numerically negligible in SI)")
     acceleration_source: str = _param(
-        "measured", "-",
+        "reference", "-",
         "ÿ for dṗΔd/dt: measured (plant/sensor value, paper), model (A·pΔ/M̂), reference (ÿ_d), "
         "differentiator (filtered dẏ/dt)", None, ("measured", "model", "reference", "differentiator"))
     acceleration_filter_hz: float = _param(
@@ -166,6 +166,30 @@ class TrajectoryParams:
 
 
 @dataclass(frozen=True)
+class SimulatorParams:
+    """ROS plant-simulator node: publishing, command watchdog, sensor imperfections."""
+
+    publish_rate_hz: float = _param(1000.0, "Hz", "sensor publish (and integration hold) rate", "gt0")
+    command_timeout_s: float = _param(0.05, "s", "no valve command for this long: valve to null", "gt0")
+    position_noise_m: float = _param(0.0, "m", "white noise std of the position sensor", "ge0")
+    velocity_noise_m_s: float = _param(0.0, "m/s", "white noise std of the velocity signal", "ge0")
+    pressure_noise_pa: float = _param(0.0, "Pa", "white noise std of each pressure sensor", "ge0")
+    position_quantum_m: float = _param(0.0, "m", "position quantisation step (encoder), 0 = none", "ge0")
+    pressure_quantum_pa: float = _param(0.0, "Pa", "pressure quantisation step (ADC), 0 = none", "ge0")
+    sensor_delay_s: float = _param(0.0, "s", "transport delay of every sensor stream", "ge0")
+    noise_seed: int = _param(1, "-", "seed of the sensor noise generator", None)
+
+
+@dataclass(frozen=True)
+class RecorderParams:
+    """MCAP bag recorder node."""
+
+    output_path: str = _param("runs/latest", "-", "bag directory (rosbag2 layout, metadata.yaml + .mcap)")
+    chunk_size_bytes: int = _param(32768, "B", "MCAP chunk size: what a crash can lose at most", "gt0")
+    compression: str = _param("none", "-", "chunk compression", None, ("none", "zstd", "lz4"))
+
+
+@dataclass(frozen=True)
 class SimulationParams:
     """Offline closed-loop run (pneumatic-cascade simulate / sweep)."""
 
@@ -188,6 +212,8 @@ SECTIONS: Dict[str, type] = {
     "pid": PidParams,
     "trajectory": TrajectoryParams,
     "simulation": SimulationParams,
+    "simulator": SimulatorParams,
+    "recorder": RecorderParams,
 }
 
 
@@ -204,6 +230,8 @@ class AxisConfig:
     pid: PidParams = field(default_factory=PidParams)
     trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
     simulation: SimulationParams = field(default_factory=SimulationParams)
+    simulator: SimulatorParams = field(default_factory=SimulatorParams)
+    recorder: RecorderParams = field(default_factory=RecorderParams)
 
     def replace(self, **dotted: Any) -> "AxisConfig":
         """A copy with ``{"plant.mass_kg": 3.0, ...}`` changed, validated."""
@@ -354,6 +382,34 @@ def _flatten(prefix: str, tree: Any, out: Dict[str, Any], where: str) -> None:
         out[prefix] = tree
 
 
+def _yaml_loader():
+    """A safe YAML loader that reads ``7.0e5`` and ``1e6`` as floats (YAML 1.2, and what ROS 2's
+    rcl_yaml_param_parser does); PyYAML's YAML 1.1 rules would read them as strings."""
+    import re
+
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                    |[-+]?\.(?:inf|Inf|INF)
+                    |\.(?:nan|NaN|NAN))$""", re.X),
+        list("-+0123456789."))
+    return Loader
+
+
+def yaml_load(text: str):
+    """Parse YAML text with ROS 2 number rules (see :func:`_yaml_loader`)."""
+    import yaml
+
+    return yaml.load(text, Loader=_yaml_loader())  # noqa: S506 - SafeLoader subclass
+
+
 def read_params_file(path: str | Path) -> Dict[str, Any]:
     """Read a ROS 2 params YAML file into ``{"section.field": value}``.
 
@@ -368,7 +424,7 @@ def read_params_file(path: str | Path) -> Dict[str, Any]:
     except OSError as exc:
         raise ConfigError(f"cannot read config file '{path}': {exc.strerror}") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
     if data is None:
@@ -392,9 +448,8 @@ def read_params_file(path: str | Path) -> Dict[str, Any]:
     return flat
 
 
-#: Parameters that belong to one node only (ROS-side: rates, timeouts, topics of the recorder, ...).
-#: They are validated by that node, not by the axis schema, and ignored offline.
-NODE_ONLY_PREFIXES: Tuple[str, ...] = ("node.", "use_sim_time", "qos_overrides")
+#: ROS-side parameters every node may carry that are not part of the axis schema (ignored offline).
+NODE_ONLY_PREFIXES: Tuple[str, ...] = ("use_sim_time", "qos_overrides", "start_type_description_service")
 
 
 def parse_override(text: str) -> Tuple[str, Any]:
@@ -406,7 +461,7 @@ def parse_override(text: str) -> Tuple[str, Any]:
     key, raw = text.split("=", 1)
     key = key.strip()
     try:
-        value = yaml.safe_load(raw)
+        value = yaml_load(raw)
     except yaml.YAMLError:
         value = raw
     return key, value

@@ -81,6 +81,7 @@ class CascadeController:
         self.kp = k.kp_pressure_per_s
         self.coupling = k.coupling_term
         self.accel_source = k.acceleration_source
+        self._uses_meas = k.acceleration_source == "measured"
         wf = 2.0 * math.pi * k.acceleration_filter_hz * self.dt
         self.acc_alpha = wf / (1.0 + wf)
         self.limit = k.pressure_demand_limit
@@ -94,6 +95,7 @@ class CascadeController:
         self.h_hat = self.u_hat = self.accel_used = self.opening = 0.0
         self.voltage = self.safe_voltage
         self.saturated = False
+        self.fault = False
         self._v_prev = None
         self._acc_f = 0.0
 
@@ -117,7 +119,16 @@ class CascadeController:
     def update(self, y, v, p1, p2, a_meas, yd, vd, ad, jd) -> float:
         """One controller sample. Inputs: y [m], ẏ [m/s], p1, p2 [Pa abs], measured ÿ [m/s²]
         (used only with ``acceleration_source = measured``), reference y_d, ẏ_d, ÿ_d, y⃛_d.
-        Returns the valve voltage U [V]."""
+        Returns the valve voltage U [V].
+
+        Any NaN/inf input gives the safe (null) voltage and sets :attr:`fault` (the ROS node reports
+        it); the internal state is left as it was so that valid data resumes cleanly."""
+        if not math.isfinite(y + v + p1 + p2 + yd + vd + ad + jd + (a_meas if self._uses_meas else 0.0)):
+            self.fault = True
+            self.saturated = False
+            self.voltage = self.safe_voltage
+            return self.safe_voltage
+        self.fault = False
         lam, kd, m_hat, A = self.lam, self.kd, self.m_hat, self.A
         e = y - yd
         de = v - vd
@@ -201,8 +212,13 @@ class PidController:
         self.opening = 0.0
         self.voltage = self.safe_voltage
         self.saturated = False
+        self.fault = False
 
     def update(self, y, v, p1, p2, a_meas, yd, vd, ad, jd) -> float:
+        if not math.isfinite(y + v + p1 + p2 + yd + vd + ad):
+            self.fault, self.saturated, self.voltage = True, False, self.safe_voltage
+            return self.safe_voltage
+        self.fault = False
         e = y - yd
         de = v - vd
         self.integral += self.ki * e * self.dt

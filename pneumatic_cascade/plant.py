@@ -203,9 +203,10 @@ class PneumaticAxis:
             lam = self._lam_rate * o / (v1 if v1 < v2 else v2)
             n = max(n, int(math.ceil(dt * lam / 2.0)))
         w, c = self._w_fric, self._c_fric
-        if self.y < self._stop_zone or self.y > self.L - self._stop_zone:
+        zone = self._stop_zone + 2.0 * abs(self.v) * dt   # contact possible within this step
+        if self.y < zone or self.y > self.L - zone:
             w, c = self._w_stop, self._c_stop_rate
-        n = max(n, int(math.ceil(dt * w / 1.5)), int(math.ceil(dt * c / 2.0)))
+        n = max(n, int(math.ceil(dt * w / 1.0)), int(math.ceil(dt * c / 2.0)))
         if self.spool:
             n = max(n, int(math.ceil(dt * self.wn / 1.0)))
         return n if n > 0 else 1
@@ -252,10 +253,21 @@ class PneumaticAxis:
                 elif o < -1.0:
                     o, od = -1.0, 0.0
             else:
-                k1 = deriv(p1, p2, y, v, z, o)
-                k2 = deriv(p1 + hh * k1[0], p2 + hh * k1[1], y + hh * k1[2], v + hh * k1[3], z, o)
-                k3 = deriv(p1 + hh * k2[0], p2 + hh * k2[1], y + hh * k2[2], v + hh * k2[3], z, o)
-                k4 = deriv(p1 + h * k3[0], p2 + h * k3[1], y + h * k3[2], v + h * k3[3], z, o)
+                # classical RK4 on (p1, p2, y, v); the y-derivative of a stage is its velocity
+                a1, b1, _, c1 = deriv(p1, p2, y, v, z, o)
+                v2 = v + hh * c1
+                a2, b2, _, c2 = deriv(p1 + hh * a1, p2 + hh * b1, y + hh * v, v2, z, o)
+                v3 = v + hh * c2
+                a3, b3, _, c3 = deriv(p1 + hh * a2, p2 + hh * b2, y + hh * v2, v3, z, o)
+                v4 = v + h * c3
+                a4, b4, _, c4 = deriv(p1 + h * a3, p2 + h * b3, y + h * v3, v4, z, o)
+                h6 = h / 6.0
+                p1 += h6 * (a1 + 2.0 * (a2 + a3) + a4)
+                p2 += h6 * (b1 + 2.0 * (b2 + b3) + b4)
+                y += h6 * (v + 2.0 * (v2 + v3) + v4)
+                v += h6 * (c1 + 2.0 * (c2 + c3) + c4)
+                z = advance_z(z, v, hh)
+                continue
             h6 = h / 6.0
             p1 += h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
             p2 += h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])

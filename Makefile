@@ -1,0 +1,37 @@
+# pneumatic_cascade: two commands for a fresh machine.
+#   make demo   set everything up, run the main job
+#   make test   set everything up, run the whole test suite
+# (make bench: benchmarks; make venv: only the set-up)
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+STAMP := $(VENV)/.installed-$(shell cat requirements.txt setup.py | md5sum | cut -c1-12)
+# DDS discovery stays on this machine; every test run picks its own ROS_DOMAIN_ID (test/conftest.py).
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export MPLBACKEND := Agg
+
+.PHONY: venv demo test bench clean
+
+$(STAMP): requirements.txt setup.py
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else "ROS 2 Jazzy wheels need CPython 3.11, found " + sys.version)'
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	rm -f $(VENV)/.installed-*
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: venv
+	$(VENV)/bin/pneumatic-cascade demo
+
+test: venv
+	$(PY) -m pytest -q test
+
+bench: venv
+	$(PY) scripts/bench.py
+
+clean:
+	rm -rf build install log out runs .pytest_cache

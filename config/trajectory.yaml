@@ -1,0 +1,20 @@
+# Reference trajectory. Paper: y_d = L/2 + 0.45 sin(2 t) (about mid-stroke, physics.md §1.2), entered
+# from the axis' current position at rest by a C3 blend over soft_start_s (the bare sinusoid starts
+# at 0.9 m/s, which would demand about 32 bar from rest).
+/**:
+  ros__parameters:
+    trajectory:
+      type: sinusoid              # sinusoid | point_to_point | filtered_step
+      center_m: 0.5
+      amplitude_m: 0.45
+      omega_rad_s: 2.0
+      phase_rad: 0.0
+      soft_start_s: 2.0
+      start_m: 0.5
+      goal_m: 0.8
+      move_time_s: 1.0
+      t_step_s: 0.5
+      time_constant_s: 0.05
+      margin_m: 0.01
+      v_max_m_s: 2.0
+      a_max_m_s2: 50.0

@@ -1,0 +1,219 @@
+"""Bag benchmarks: synthesize a contract bag, time our reader/decoder against ``mcap_ros2``.
+
+``python -m pneumatic_cascade.bag.bench [--duration 60] [--keep PATH]`` synthesizes a 1 kHz bag
+and prints the figures of :func:`bench_write` and :func:`bench_read` as JSON (for ``make bench``).
+
+Rates are given per wall-clock second and per CPU second of this process
+(``time.process_time``): on a shared VM with CPU steal the CPU figure is the steadier one.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Dict, Optional, Union
+
+from .. import topics
+from . import cdr
+from .reader import open_bag
+from .writer import BagWriter
+
+__all__ = ["synthesize_contract_bag", "bench_read", "bench_decode", "main"]
+
+#: Streams of the synthesized bag: the five 1 kHz contract topics.
+SYNTH_TOPICS = (topics.JOINT_STATES, topics.CHAMBER1_PRESSURE, topics.CHAMBER2_PRESSURE,
+                topics.REFERENCE, topics.VALVE_COMMAND)
+
+_T0 = 1_760_000_000 * 1_000_000_000  # fixed epoch so that synthesized bags are reproducible
+
+
+def _tick_messages(k: int, dt_ns: int):
+    """The five contract messages of tick ``k`` (plausible signals, SI units) and their stamp."""
+    stamp = _T0 + k * dt_ns
+    t = k * dt_ns * 1e-9
+    w = 2 * math.pi * 0.5
+    yd = 0.10 + 0.05 * math.sin(w * t)
+    vd = 0.05 * w * math.cos(w * t)
+    ad = -0.05 * w * w * math.sin(w * t)
+    jd = -0.05 * w ** 3 * math.cos(w * t)
+    y = yd - 1e-4 * math.sin(3 * w * t)
+    p1 = 3.0e5 + 5e4 * math.sin(w * t)
+    p2 = 3.0e5 - 5e4 * math.sin(w * t)
+    force = 4.9e-4 * (p1 - p2)
+    u = 5.0 + 0.8 * math.cos(w * t)
+    return stamp, (
+        (topics.JOINT_STATES.name, cdr.encode_joint_state(
+            cdr.JointState(stamp, (topics.AXIS_JOINT,), (y,), (vd,), (force,)))),
+        (topics.CHAMBER1_PRESSURE.name, cdr.encode_fluid_pressure(cdr.FluidPressure(stamp, p1, 0.0))),
+        (topics.CHAMBER2_PRESSURE.name, cdr.encode_fluid_pressure(cdr.FluidPressure(stamp, p2, 0.0))),
+        (topics.REFERENCE.name, cdr.encode_joint_trajectory(cdr.JointTrajectory(
+            stamp, (topics.AXIS_JOINT,),
+            (cdr.JointTrajectoryPoint((yd,), (vd,), (ad,), (jd,), k * dt_ns),)))),
+        (topics.VALVE_COMMAND.name, cdr.encode_joint_state(
+            cdr.JointState(stamp, ("valve",), (u,), (), ()))),
+    )
+
+
+def synthesize_contract_bag(path: Union[str, os.PathLike], duration_s: float = 60.0,
+                            rate_hz: float = 1000.0, *, compression: str = "none",
+                            chunk_size: int = 32 * 1024, bag_dir: bool = False,
+                            overwrite: bool = True) -> Dict[str, Any]:
+    """Write a contract bag: joint_states, chamber1/2 pressure, reference and valve_command, each
+    at ``rate_hz`` for ``duration_s`` (60 s at 1 kHz = 300 000 messages).
+
+    Returns the path, message count, file size and the measured writer cost
+    (``write_us_per_msg``: :meth:`BagWriter.write` alone, messages pre-encoded per batch) and the
+    encoder cost (``encode_us_per_msg``)."""
+    dt_ns = int(round(1e9 / rate_hz))
+    ticks = int(round(duration_s * rate_hz))
+    write_s = encode_s = 0.0
+    n = 0
+    with BagWriter(path, chunk_size=chunk_size, compression=compression, bag_dir=bag_dir,
+                   overwrite=overwrite) as w:
+        for t in SYNTH_TOPICS:
+            w.add_topic(t.name, t.msg_type)
+        w.write_metadata({"generator": "pneumatic_cascade.bag.bench.synthesize_contract_bag",
+                          "duration_s": duration_s, "rate_hz": rate_hz})
+        write = w.write
+        batch = 1000
+        for k0 in range(0, ticks, batch):
+            c0 = time.perf_counter()
+            msgs = []
+            for k in range(k0, min(ticks, k0 + batch)):
+                stamp, tick = _tick_messages(k, dt_ns)
+                recv = stamp + 80_000  # receive 80 us after the sample
+                for j, (name, data) in enumerate(tick):
+                    msgs.append((name, data, recv + 1000 * j, stamp + 20_000))
+            c1 = time.perf_counter()
+            for name, data, log_time, pub_time in msgs:
+                write(name, data, log_time, pub_time)
+            c2 = time.perf_counter()
+            encode_s += c1 - c0
+            write_s += c2 - c1
+            n += len(msgs)
+        file_path = w.file_path
+    return {
+        "path": str(path),
+        "file": str(file_path),
+        "messages": n,
+        "bytes": file_path.stat().st_size,
+        "write_us_per_msg": 1e6 * write_s / max(n, 1),
+        "encode_us_per_msg": 1e6 * encode_s / max(n, 1),
+    }
+
+
+def _timed(fn):
+    w0, c0 = time.perf_counter(), time.process_time()
+    n = fn()
+    w1, c1 = time.perf_counter(), time.process_time()
+    return n, w1 - w0, c1 - c0
+
+
+def _rates(prefix: str, n: int, wall: float, cpu: float, out: Dict[str, Any]) -> None:
+    out[prefix + "_msgs_per_s"] = n / wall if wall > 0 else float("inf")
+    out[prefix + "_msgs_per_cpu_s"] = n / cpu if cpu > 0 else float("inf")
+    out[prefix + "_seconds"] = wall
+
+
+def bench_decode(path: Optional[Union[str, os.PathLike]] = None, n: int = 100_000) -> Dict[str, Any]:
+    """Decoder-only rates (msgs/s) for JointState, FluidPressure and JointTrajectory payloads
+    (taken from the bag at ``path`` if given, else synthesized)."""
+    samples = {}
+    if path is not None:
+        for topic, _lt, _pt, data in open_bag(path).iter_messages():
+            samples.setdefault(topic, data)
+            if len(samples) >= len(SYNTH_TOPICS):
+                break
+    if len(samples) < 4:
+        samples = dict(_tick_messages(12345, 1_000_000)[1])
+    out: Dict[str, Any] = {}
+    cases = (("joint_state", cdr.decode_joint_state, samples[topics.JOINT_STATES.name]),
+             ("fluid_pressure", cdr.decode_fluid_pressure, samples[topics.CHAMBER1_PRESSURE.name]),
+             ("joint_trajectory", cdr.decode_joint_trajectory, samples[topics.REFERENCE.name]))
+    for name, fn, data in cases:
+        def loop(fn=fn, data=memoryview(data)):
+            for _ in range(n):
+                fn(data)
+            return n
+        _rates("decode_" + name, *_timed(loop), out)
+    return out
+
+
+def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True) -> Dict[str, Any]:
+    """Time, on the same bag in the same run: our reader raw, our reader + decoder (per message
+    and per chunk batch), and the plain ``mcap_ros2.reader.read_ros2_messages`` loop."""
+    bag = open_bag(path)
+    out: Dict[str, Any] = {"path": str(path), "messages": bag.message_count,
+                           "bytes": sum(p.stat().st_size for p in bag.files)}
+
+    def ours_raw():
+        return sum(1 for _ in bag.iter_messages())
+
+    def ours_decoded():
+        k = 0
+        for _m in bag.iter_messages(decode=True):
+            k += 1
+        return k
+
+    def ours_batched():
+        return sum(len(b) for b in bag.iter_chunks(decode=True))
+
+    for name, fn in (("ours_raw", ours_raw), ("ours_decoded", ours_decoded),
+                     ("ours_batched_decoded", ours_batched)):
+        _rates(name, *_timed(fn), out)
+    out["report"] = str(bag.report)
+    if mcap_ros2:
+        try:
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                from mcap_ros2.reader import read_ros2_messages
+        except ImportError:
+            out["mcap_ros2_msgs_per_s"] = None
+        else:
+            def theirs():
+                k = 0
+                for f in bag.files:
+                    for _m in read_ros2_messages(str(f)):
+                        k += 1
+                return k
+
+            k, wall, cpu = _timed(theirs)
+            _rates("mcap_ros2", k, wall, cpu, out)
+            out["mcap_ros2_messages"] = k
+            out["speedup_decoded_vs_mcap_ros2"] = out["ours_decoded_msgs_per_s"] / out["mcap_ros2_msgs_per_s"]
+            out["speedup_decoded_vs_mcap_ros2_cpu"] = (
+                out["ours_decoded_msgs_per_cpu_s"] / out["mcap_ros2_msgs_per_cpu_s"])
+    out.update(bench_decode(path))
+    return out
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description="bag write/read benchmark")
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds of 1 kHz data")
+    parser.add_argument("--compression", default="none", choices=("none", "zstd", "lz4"))
+    parser.add_argument("--bag", help="benchmark this existing bag instead of a synthesized one")
+    parser.add_argument("--keep", help="write the synthesized bag here (default: a temp dir)")
+    parser.add_argument("--no-mcap-ros2", action="store_true", help="skip the mcap_ros2 loop")
+    args = parser.parse_args(argv)
+    result: Dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = args.bag
+        if path is None:
+            path = args.keep or str(Path(tmp, "synth.mcap"))
+            result["write"] = synthesize_contract_bag(path, args.duration, compression=args.compression)
+        result["read"] = bench_read(path, mcap_ros2=not args.no_mcap_ros2)
+    json.dump(result, sys.stdout, indent=2, default=str)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

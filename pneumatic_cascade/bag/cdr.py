@@ -1,0 +1,753 @@
+"""Pure-Python CDR encoders and decoders for the message types of the topic contract.
+
+The wire format is what ``rmw_fastrtps`` (Fast CDR 2, XCDR1) puts into a ROS 2 Jazzy message and
+what a ``raw=True`` subscription or a rosbag2 MCAP file holds:
+
+* a 4-byte encapsulation header ``00 01 00 00`` (CDR, little endian, no options);
+* then the fields in declaration order, each primitive aligned to its own size (max 8)
+  *relative to the first byte after the header*; padding bytes are written as zeros;
+* ``string``: ``uint32`` length including the terminating NUL, the UTF-8 bytes, the NUL;
+* ``T[]``: ``uint32`` element count, then the elements (the alignment of an element type is applied
+  only when the sequence is not empty);
+* a nested message is its fields inline (no extra alignment of its own).
+
+Covered types (exactly those of :mod:`pneumatic_cascade.topics`), with ``std_msgs/Header``,
+``builtin_interfaces/Time`` and ``Duration`` inside:
+
+==============================================  ==============================================
+``sensor_msgs/msg/JointState``                  :class:`JointState`
+``sensor_msgs/msg/FluidPressure``               :class:`FluidPressure`
+``trajectory_msgs/msg/JointTrajectory``         :class:`JointTrajectory` (of :class:`JointTrajectoryPoint`)
+``diagnostic_msgs/msg/DiagnosticArray``         :class:`DiagnosticArray` (of :class:`DiagnosticStatus`,
+                                                :class:`KeyValue`)
+==============================================  ==============================================
+
+Decoded messages are light namedtuples: ``header.stamp`` becomes one ``stamp`` field in integer
+nanoseconds (``sec * 10**9 + nanosec``), ``header.frame_id`` is the last field ``frame_id``,
+float arrays are tuples of floats, a ``Duration`` is integer nanoseconds.
+
+Speed: for the three high-rate types the decoder compiles (once per *shape*: string lengths and
+array sizes) one :class:`struct.Struct` for the whole message plus a generated function that checks
+the shape fields and builds the tuple, and tries the last shape first. A 1 kHz stream keeps one
+shape, so a message costs one ``unpack_from`` call and one tuple construction. Encoders do the
+same with ``pack``. ``DiagnosticArray`` (about 1 Hz, variable strings) uses a plain walker.
+
+This module imports no ROS package.
+"""
+from __future__ import annotations
+
+import struct
+from collections import namedtuple
+from typing import Any, Callable, Dict, Tuple
+
+__all__ = [
+    "CdrError",
+    "ENCAPSULATION_CDR_LE",
+    "JointState",
+    "FluidPressure",
+    "JointTrajectory",
+    "JointTrajectoryPoint",
+    "DiagnosticArray",
+    "DiagnosticStatus",
+    "KeyValue",
+    "encode_joint_state",
+    "decode_joint_state",
+    "encode_fluid_pressure",
+    "decode_fluid_pressure",
+    "encode_joint_trajectory",
+    "decode_joint_trajectory",
+    "encode_diagnostic_array",
+    "decode_diagnostic_array",
+    "ENCODERS",
+    "DECODERS",
+    "MESSAGE_CLASSES",
+    "encode",
+    "decode",
+    "stamp_to_ns",
+    "ns_to_stamp",
+]
+
+#: The encapsulation header rmw_fastrtps writes: representation CDR_LE, options 0.
+ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
+
+_NS = 1_000_000_000
+
+
+class CdrError(ValueError):
+    """A buffer is not a valid CDR encoding of the requested type (or a value does not fit)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Decoded message records
+# --------------------------------------------------------------------------------------------
+
+JointState = namedtuple(
+    "JointState", ["stamp", "name", "position", "velocity", "effort", "frame_id"],
+    defaults=((), (), (), (), ""),
+)
+JointState.__doc__ = """sensor_msgs/msg/JointState: ``stamp`` [ns], ``name`` (tuple of str),
+``position``/``velocity``/``effort`` (tuples of float), ``frame_id`` (str)."""
+
+FluidPressure = namedtuple(
+    "FluidPressure", ["stamp", "fluid_pressure", "variance", "frame_id"], defaults=(0.0, 0.0, ""),
+)
+FluidPressure.__doc__ = """sensor_msgs/msg/FluidPressure: ``stamp`` [ns], ``fluid_pressure`` [Pa],
+``variance`` [Pa^2], ``frame_id``."""
+
+JointTrajectoryPoint = namedtuple(
+    "JointTrajectoryPoint",
+    ["positions", "velocities", "accelerations", "effort", "time_from_start"],
+    defaults=((), (), (), (), 0),
+)
+JointTrajectoryPoint.__doc__ = """trajectory_msgs/msg/JointTrajectoryPoint: four float tuples and
+``time_from_start`` [ns] (builtin_interfaces/Duration)."""
+
+JointTrajectory = namedtuple(
+    "JointTrajectory", ["stamp", "joint_names", "points", "frame_id"], defaults=((), (), ""),
+)
+JointTrajectory.__doc__ = """trajectory_msgs/msg/JointTrajectory: ``stamp`` [ns], ``joint_names``
+(tuple of str), ``points`` (tuple of :class:`JointTrajectoryPoint`), ``frame_id``."""
+
+KeyValue = namedtuple("KeyValue", ["key", "value"])
+KeyValue.__doc__ = "diagnostic_msgs/msg/KeyValue."
+
+DiagnosticStatus = namedtuple(
+    "DiagnosticStatus", ["level", "name", "message", "hardware_id", "values"],
+    defaults=(0, "", "", "", ()),
+)
+DiagnosticStatus.__doc__ = """diagnostic_msgs/msg/DiagnosticStatus: ``level`` as int (0 OK, 1 WARN,
+2 ERROR, 3 STALE), strings, ``values`` (tuple of :class:`KeyValue`)."""
+
+DiagnosticArray = namedtuple("DiagnosticArray", ["stamp", "status", "frame_id"], defaults=((), ""))
+DiagnosticArray.__doc__ = """diagnostic_msgs/msg/DiagnosticArray: ``stamp`` [ns], ``status`` (tuple
+of :class:`DiagnosticStatus`), ``frame_id``."""
+
+
+def stamp_to_ns(sec: int, nanosec: int) -> int:
+    """builtin_interfaces Time/Duration -> integer nanoseconds."""
+    return sec * _NS + nanosec
+
+
+def ns_to_stamp(ns: int) -> Tuple[int, int]:
+    """Integer nanoseconds -> (sec, nanosec) with 0 <= nanosec < 10**9 (as rclpy does)."""
+    return divmod(int(ns), _NS)
+
+
+# --------------------------------------------------------------------------------------------
+# Layout compiler: one struct format per message shape
+# --------------------------------------------------------------------------------------------
+
+class _Layout:
+    """Builds a little-endian struct format with explicit CDR padding.
+
+    ``pos`` counts bytes after the encapsulation header (CDR alignment origin); ``n`` counts the
+    items the struct produces (decode) or consumes (encode)."""
+
+    __slots__ = ("parts", "pos", "n")
+
+    def __init__(self, encode: bool):
+        # Encode: 'xBxx' writes the header 00 01 00 00 from one constant argument (1).
+        self.parts = ["<xBxx"] if encode else ["<4x"]
+        self.pos = 0
+        self.n = 1 if encode else 0
+
+    def _align(self, size: int) -> None:
+        pad = -self.pos % size
+        if pad:
+            self.parts.append("%dx" % pad)
+            self.pos += pad
+
+    def prim(self, code: str, size: int) -> int:
+        self._align(size)
+        self.parts.append(code)
+        self.pos += size
+        self.n += 1
+        return self.n - 1
+
+    def string(self, length_field: int):
+        """A string whose CDR length field is ``length_field`` (bytes incl. NUL; 0 = no bytes)."""
+        il = self.prim("I", 4)
+        if length_field == 0:
+            return il, None
+        self.parts.append("%dsx" % (length_field - 1))
+        self.pos += length_field
+        self.n += 1
+        return il, self.n - 1
+
+    def f64s(self, count: int):
+        ic = self.prim("I", 4)
+        if not count:
+            return ic, None
+        self._align(8)
+        self.parts.append("%dd" % count)
+        self.pos += 8 * count
+        self.n += count
+        return ic, self.n - count
+
+    def compile(self) -> struct.Struct:
+        return struct.Struct("".join(self.parts))
+
+
+_LOCALS_MAX = 48  # up to this many struct items, unpack into local names (faster than t[i])
+
+
+class _Gen:
+    """Expression helper for generated decoders: item ``i`` is local ``v<i>`` or ``t[i]``."""
+
+    def __init__(self, n_items: int):
+        self.local = n_items <= _LOCALS_MAX
+        self.n = n_items
+
+    def head(self) -> str:
+        if self.local:
+            return "    %s, = unpack(buf)\n" % ", ".join("v%d" % i for i in range(self.n))
+        return "    t = unpack(buf)\n"
+
+    def item(self, i: int) -> str:
+        return "v%d" % i if self.local else "t[%d]" % i
+
+    def cond(self, checks) -> str:
+        return " or ".join("%s != %d" % (self.item(i), v) for i, v in checks) or "False"
+
+    def string(self, ib, length_field) -> str:
+        return "%s.decode()" % self.item(ib) if ib is not None and length_field > 1 else "''"
+
+    def strings(self, items, lengths) -> str:
+        if not items:
+            return "()"
+        return "(" + "".join(self.string(ib, L) + ", " for (_il, ib), L in zip(items, lengths)) + ")"
+
+    def array(self, i0, count) -> str:
+        if not count:
+            return "()"
+        if self.local:
+            return "(" + "".join("v%d, " % i for i in range(i0, i0 + count)) + ")"
+        return "t[%d:%d]" % (i0, i0 + count)
+
+    def stamp(self, i_sec, i_nsec) -> str:
+        return "%s * 1000000000 + %s" % (self.item(i_sec), self.item(i_nsec))
+
+
+def _exec(src: str, env: Dict[str, Any], name: str) -> Callable:
+    exec(compile(src, "<cdr:%s>" % name, "exec"), env)  # noqa: S102 - generated from ints only
+    return env[name]
+
+
+_MAX_SHAPES = 64  # per type and direction; beyond that, shapes are compiled without caching
+
+
+class _ShapeCache:
+    __slots__ = ("compile", "table")
+
+    def __init__(self, compile_fn):
+        self.compile = compile_fn
+        self.table: Dict[tuple, Callable] = {}
+
+    def get(self, shape):
+        fn = self.table.get(shape)
+        if fn is None:
+            fn = self.compile(shape)
+            if len(self.table) < _MAX_SHAPES:
+                self.table[shape] = fn
+        return fn
+
+
+# --------------------------------------------------------------------------------------------
+# Slow-path walkers: read only the shape fields (lengths, counts), with bounds checks
+# --------------------------------------------------------------------------------------------
+
+_U32 = struct.Struct("<I").unpack_from
+_I32U32 = struct.Struct("<iI").unpack_from
+
+
+def _check_header(buf) -> int:
+    n = len(buf)
+    if n < 4:
+        raise CdrError("CDR buffer too short (%d bytes)" % n)
+    if buf[0] != 0 or buf[1] != 1:
+        raise CdrError(
+            "unsupported CDR encapsulation %s (only 00 01 = CDR little endian)" % bytes(buf[:2]).hex()
+        )
+    return n
+
+
+def _walk_str(buf, off: int, n: int):
+    off = (off + 3) & ~3
+    if off + 4 > n:
+        raise CdrError("CDR buffer ends inside a string length at byte %d" % off)
+    (length,) = _U32(buf, off)
+    off += 4 + length
+    if off > n:
+        raise CdrError("CDR string of %d bytes exceeds the buffer" % length)
+    if length and buf[off - 1] != 0:
+        raise CdrError("CDR string is not NUL-terminated")
+    return length, off
+
+
+def _walk_count(buf, off: int, n: int, min_elem: int):
+    off = (off + 3) & ~3
+    if off + 4 > n:
+        raise CdrError("CDR buffer ends inside a sequence length at byte %d" % off)
+    (count,) = _U32(buf, off)
+    off += 4
+    if count * min_elem > n - off:
+        raise CdrError("CDR sequence of %d elements exceeds the buffer" % count)
+    return count, off
+
+
+def _walk_f64s(buf, off: int, n: int):
+    count, off = _walk_count(buf, off, n, 8)
+    if count:
+        off += -(off - 4) % 8
+        off += 8 * count
+        if off > n:
+            raise CdrError("CDR float64 sequence exceeds the buffer")
+    return count, off
+
+
+def _walk_header(buf, n: int):
+    if n < 16:
+        raise CdrError("CDR buffer too short for a std_msgs/Header (%d bytes)" % n)
+    return _walk_str(buf, 12, n)
+
+
+def _walk_strs(buf, off: int, n: int):
+    count, off = _walk_count(buf, off, n, 4)
+    lengths = []
+    for _ in range(count):
+        length, off = _walk_str(buf, off, n)
+        lengths.append(length)
+    return tuple(lengths), off
+
+
+def _decode_str(buf, off: int, n: int):
+    length, end = _walk_str(buf, off, n)
+    start = end - length
+    return (bytes(buf[start:end - 1]).decode() if length > 1 else ""), end
+
+
+# --------------------------------------------------------------------------------------------
+# sensor_msgs/msg/JointState
+# --------------------------------------------------------------------------------------------
+
+def _compile_js_decoder(shape):
+    fl, name_lens, n_pos, n_vel, n_eff = shape
+    lay = _Layout(encode=False)
+    i_sec, i_nsec = lay.prim("i", 4), lay.prim("I", 4)
+    i_fl, i_fb = lay.string(fl)
+    i_nc = lay.prim("I", 4)
+    names = [lay.string(L) for L in name_lens]
+    i_pc, i_p = lay.f64s(n_pos)
+    i_vc, i_v = lay.f64s(n_vel)
+    i_ec, i_e = lay.f64s(n_eff)
+    checks = [(i_fl, fl), (i_nc, len(name_lens))]
+    checks += [(il, L) for (il, _ib), L in zip(names, name_lens)]
+    checks += [(i_pc, n_pos), (i_vc, n_vel), (i_ec, n_eff)]
+    g = _Gen(lay.n)
+    src = (
+        "def dec(buf):\n" + g.head() +
+        "    if %s:\n"
+        "        return None\n"
+        "    return new(JS, (%s, %s, %s, %s, %s, %s))\n"
+    ) % (
+        g.cond(checks), g.stamp(i_sec, i_nsec), g.strings(names, name_lens),
+        g.array(i_p, n_pos), g.array(i_v, n_vel), g.array(i_e, n_eff), g.string(i_fb, fl),
+    )
+    env = {"unpack": lay.compile().unpack_from, "JS": JointState, "new": tuple.__new__}
+    return _exec(src, env, "dec")
+
+
+def _compile_js_encoder(shape):
+    fl, name_lens, n_pos, n_vel, n_eff = shape
+    lay = _Layout(encode=True)
+    args = ["1", "sec", "nsec"]
+    lay.prim("i", 4), lay.prim("I", 4)
+    lay.string(fl)
+    args += [str(fl), "fb"]
+    lay.prim("I", 4)
+    args.append(str(len(name_lens)))
+    for k, L in enumerate(name_lens):
+        lay.string(L)
+        args += [str(L), "nbs[%d]" % k]
+    for count, var in ((n_pos, "pos"), (n_vel, "vel"), (n_eff, "eff")):
+        lay.f64s(count)
+        args.append(str(count))
+        if count:
+            args.append("*" + var)
+    src = "def enc(sec, nsec, fb, nbs, pos, vel, eff):\n    return pack(%s)\n" % ", ".join(args)
+    return _exec(src, {"pack": lay.compile().pack}, "enc")
+
+
+def _js_shape(buf):
+    n = _check_header(buf)
+    fl, off = _walk_header(buf, n)
+    name_lens, off = _walk_strs(buf, off, n)
+    n_pos, off = _walk_f64s(buf, off, n)
+    n_vel, off = _walk_f64s(buf, off, n)
+    n_eff, off = _walk_f64s(buf, off, n)
+    return (fl, name_lens, n_pos, n_vel, n_eff)
+
+
+_JS_DEC = _ShapeCache(_compile_js_decoder)
+_JS_ENC = _ShapeCache(_compile_js_encoder)
+_js_last = _JS_DEC.get((1, (), 0, 0, 0))
+
+
+def decode_joint_state(buf) -> JointState:
+    """CDR bytes (bytes, bytearray or memoryview, trailing bytes ignored) -> :class:`JointState`."""
+    global _js_last
+    try:
+        msg = _js_last(buf)
+        if msg is not None:
+            return msg
+    except (struct.error, UnicodeDecodeError):
+        pass
+    fn = _JS_DEC.get(_js_shape(buf))
+    try:
+        msg = fn(buf)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise CdrError("invalid sensor_msgs/msg/JointState: %s" % exc) from None
+    _js_last = fn
+    return msg
+
+
+def encode_joint_state(msg) -> bytes:
+    """:class:`JointState` (or any 6-sequence in its field order) -> CDR bytes."""
+    stamp, name, position, velocity, effort, frame_id = msg
+    fb = frame_id.encode()
+    nbs = [s.encode() for s in name]
+    shape = (len(fb) + 1, tuple([len(b) + 1 for b in nbs]), len(position), len(velocity), len(effort))
+    sec, nsec = divmod(stamp, _NS)
+    try:
+        return _JS_ENC.get(shape)(sec, nsec, fb, nbs, position, velocity, effort)
+    except struct.error as exc:
+        raise CdrError("cannot encode sensor_msgs/msg/JointState: %s" % exc) from None
+
+
+# --------------------------------------------------------------------------------------------
+# sensor_msgs/msg/FluidPressure
+# --------------------------------------------------------------------------------------------
+
+def _fp_layout(fl: int, encode: bool):
+    lay = _Layout(encode)
+    i_sec, i_nsec = lay.prim("i", 4), lay.prim("I", 4)
+    i_fl, i_fb = lay.string(fl)
+    i_p, i_var = lay.prim("d", 8), lay.prim("d", 8)
+    return lay, i_sec, i_nsec, i_fl, i_fb, i_p, i_var
+
+
+def _compile_fp_decoder(fl):
+    lay, i_sec, i_nsec, i_fl, i_fb, i_p, i_var = _fp_layout(fl, False)
+    g = _Gen(lay.n)
+    src = (
+        "def dec(buf):\n" + g.head() +
+        "    if %s != %d:\n"
+        "        return None\n"
+        "    return new(FP, (%s, %s, %s, %s))\n"
+    ) % (g.item(i_fl), fl, g.stamp(i_sec, i_nsec), g.item(i_p), g.item(i_var), g.string(i_fb, fl))
+    env = {"unpack": lay.compile().unpack_from, "FP": FluidPressure, "new": tuple.__new__}
+    return _exec(src, env, "dec")
+
+
+def _compile_fp_encoder(fl):
+    lay = _fp_layout(fl, True)[0]
+    src = "def enc(sec, nsec, fb, p, var):\n    return pack(1, sec, nsec, %d, fb, p, var)\n" % fl
+    return _exec(src, {"pack": lay.compile().pack}, "enc")
+
+
+_FP_DEC = _ShapeCache(_compile_fp_decoder)
+_FP_ENC = _ShapeCache(_compile_fp_encoder)
+_fp_last = _FP_DEC.get(1)
+
+
+def decode_fluid_pressure(buf) -> FluidPressure:
+    """CDR bytes -> :class:`FluidPressure`."""
+    global _fp_last
+    try:
+        msg = _fp_last(buf)
+        if msg is not None:
+            return msg
+    except (struct.error, UnicodeDecodeError):
+        pass
+    n = _check_header(buf)
+    fl, off = _walk_header(buf, n)
+    off += -(off - 4) % 8
+    if off + 16 > n:
+        raise CdrError("invalid sensor_msgs/msg/FluidPressure: buffer too short (%d bytes)" % n)
+    fn = _FP_DEC.get(fl)
+    try:
+        msg = fn(buf)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise CdrError("invalid sensor_msgs/msg/FluidPressure: %s" % exc) from None
+    _fp_last = fn
+    return msg
+
+
+def encode_fluid_pressure(msg) -> bytes:
+    """:class:`FluidPressure` (stamp, fluid_pressure, variance, frame_id) -> CDR bytes."""
+    stamp, pressure, variance, frame_id = msg
+    fb = frame_id.encode()
+    sec, nsec = divmod(stamp, _NS)
+    try:
+        return _FP_ENC.get(len(fb) + 1)(sec, nsec, fb, pressure, variance)
+    except struct.error as exc:
+        raise CdrError("cannot encode sensor_msgs/msg/FluidPressure: %s" % exc) from None
+
+
+# --------------------------------------------------------------------------------------------
+# trajectory_msgs/msg/JointTrajectory
+# --------------------------------------------------------------------------------------------
+
+def _compile_jt_decoder(shape):
+    fl, name_lens, points = shape
+    lay = _Layout(encode=False)
+    i_sec, i_nsec = lay.prim("i", 4), lay.prim("I", 4)
+    i_fl, i_fb = lay.string(fl)
+    i_nc = lay.prim("I", 4)
+    names = [lay.string(L) for L in name_lens]
+    i_ptc = lay.prim("I", 4)
+    checks = [(i_fl, fl), (i_nc, len(name_lens))]
+    checks += [(il, L) for (il, _ib), L in zip(names, name_lens)]
+    checks.append((i_ptc, len(points)))
+    point_items = []
+    for counts in points:
+        arrs = []
+        for count in counts:
+            ic, i0 = lay.f64s(count)
+            checks.append((ic, count))
+            arrs.append((i0, count))
+        point_items.append((arrs, lay.prim("i", 4), lay.prim("I", 4)))
+    g = _Gen(lay.n)
+    point_exprs = [
+        "new(P, (%s, %s, %s, %s, %s))" % (*(g.array(i0, c) for i0, c in arrs), g.stamp(i_ds, i_dn))
+        for arrs, i_ds, i_dn in point_items
+    ]
+    pts = "(" + "".join(e + ", " for e in point_exprs) + ")" if point_exprs else "()"
+    src = (
+        "def dec(buf):\n" + g.head() +
+        "    if %s:\n"
+        "        return None\n"
+        "    return new(JT, (%s, %s, %s, %s))\n"
+    ) % (g.cond(checks), g.stamp(i_sec, i_nsec), g.strings(names, name_lens), pts, g.string(i_fb, fl))
+    env = {
+        "unpack": lay.compile().unpack_from, "JT": JointTrajectory, "P": JointTrajectoryPoint,
+        "new": tuple.__new__,
+    }
+    return _exec(src, env, "dec")
+
+
+def _compile_jt_encoder(shape):
+    fl, name_lens, points = shape
+    lay = _Layout(encode=True)
+    args = ["1", "sec", "nsec"]
+    lay.prim("i", 4), lay.prim("I", 4)
+    lay.string(fl)
+    args += [str(fl), "fb"]
+    lay.prim("I", 4)
+    args.append(str(len(name_lens)))
+    for k, L in enumerate(name_lens):
+        lay.string(L)
+        args += [str(L), "nbs[%d]" % k]
+    lay.prim("I", 4)
+    args.append(str(len(points)))
+    for j, counts in enumerate(points):
+        for f, count in enumerate(counts):
+            lay.f64s(count)
+            args.append(str(count))
+            if count:
+                args.append("*pts[%d][%d]" % (j, f))
+        lay.prim("i", 4), lay.prim("I", 4)
+        args += ["ds[%d][0]" % j, "ds[%d][1]" % j]
+    src = "def enc(sec, nsec, fb, nbs, pts, ds):\n    return pack(%s)\n" % ", ".join(args)
+    return _exec(src, {"pack": lay.compile().pack}, "enc")
+
+
+def _jt_shape(buf):
+    n = _check_header(buf)
+    fl, off = _walk_header(buf, n)
+    name_lens, off = _walk_strs(buf, off, n)
+    n_points, off = _walk_count(buf, off, n, 24)
+    points = []
+    for _ in range(n_points):
+        counts = []
+        for _f in range(4):
+            count, off = _walk_f64s(buf, off, n)
+            counts.append(count)
+        off = ((off + 3) & ~3) + 8
+        if off > n:
+            raise CdrError("CDR buffer ends inside a JointTrajectoryPoint")
+        points.append(tuple(counts))
+    return (fl, name_lens, tuple(points))
+
+
+_JT_DEC = _ShapeCache(_compile_jt_decoder)
+_JT_ENC = _ShapeCache(_compile_jt_encoder)
+_jt_last = _JT_DEC.get((1, (), ()))
+
+
+def decode_joint_trajectory(buf) -> JointTrajectory:
+    """CDR bytes -> :class:`JointTrajectory`."""
+    global _jt_last
+    try:
+        msg = _jt_last(buf)
+        if msg is not None:
+            return msg
+    except (struct.error, UnicodeDecodeError):
+        pass
+    fn = _JT_DEC.get(_jt_shape(buf))
+    try:
+        msg = fn(buf)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise CdrError("invalid trajectory_msgs/msg/JointTrajectory: %s" % exc) from None
+    _jt_last = fn
+    return msg
+
+
+def encode_joint_trajectory(msg) -> bytes:
+    """:class:`JointTrajectory` (points as :class:`JointTrajectoryPoint` or 5-sequences) -> CDR."""
+    stamp, joint_names, points, frame_id = msg
+    fb = frame_id.encode()
+    nbs = [s.encode() for s in joint_names]
+    pts = []
+    ds = []
+    counts = []
+    for p in points:
+        positions, velocities, accelerations, effort, tfs = p
+        arrs = (positions, velocities, accelerations, effort)
+        pts.append(arrs)
+        counts.append((len(positions), len(velocities), len(accelerations), len(effort)))
+        ds.append(divmod(tfs, _NS))
+    shape = (len(fb) + 1, tuple([len(b) + 1 for b in nbs]), tuple(counts))
+    sec, nsec = divmod(stamp, _NS)
+    try:
+        return _JT_ENC.get(shape)(sec, nsec, fb, nbs, pts, ds)
+    except struct.error as exc:
+        raise CdrError("cannot encode trajectory_msgs/msg/JointTrajectory: %s" % exc) from None
+
+
+# --------------------------------------------------------------------------------------------
+# diagnostic_msgs/msg/DiagnosticArray (about 1 Hz, variable strings: plain walker)
+# --------------------------------------------------------------------------------------------
+
+def decode_diagnostic_array(buf) -> DiagnosticArray:
+    """CDR bytes -> :class:`DiagnosticArray`."""
+    try:
+        n = _check_header(buf)
+        if n < 16:
+            raise CdrError("buffer too short (%d bytes)" % n)
+        sec, nsec = _I32U32(buf, 4)
+        frame_id, off = _decode_str(buf, 12, n)
+        count, off = _walk_count(buf, off, n, 21)
+        status = []
+        for _ in range(count):
+            if off >= n:
+                raise CdrError("buffer ends inside a DiagnosticStatus")
+            level = buf[off]
+            off += 1
+            name, off = _decode_str(buf, off, n)
+            message, off = _decode_str(buf, off, n)
+            hardware_id, off = _decode_str(buf, off, n)
+            n_values, off = _walk_count(buf, off, n, 16)
+            values = []
+            for _v in range(n_values):
+                key, off = _decode_str(buf, off, n)
+                value, off = _decode_str(buf, off, n)
+                values.append(KeyValue(key, value))
+            status.append(DiagnosticStatus(level, name, message, hardware_id, tuple(values)))
+    except (struct.error, UnicodeDecodeError, CdrError) as exc:
+        raise CdrError("invalid diagnostic_msgs/msg/DiagnosticArray: %s" % exc) from None
+    return DiagnosticArray(sec * _NS + nsec, tuple(status), frame_id)
+
+
+_PACK_U32 = struct.Struct("<I").pack
+
+
+def _put_str(out: bytearray, s: str) -> None:
+    b = s.encode()
+    out += b"\x00" * (-(len(out) - 4) % 4)
+    out += _PACK_U32(len(b) + 1)
+    out += b
+    out += b"\x00"
+
+
+def _put_count(out: bytearray, count: int) -> None:
+    out += b"\x00" * (-(len(out) - 4) % 4)
+    out += _PACK_U32(count)
+
+
+def encode_diagnostic_array(msg) -> bytes:
+    """:class:`DiagnosticArray` (status entries as :class:`DiagnosticStatus` or 5-sequences,
+    values as :class:`KeyValue` or (key, value) pairs; level int or 1-byte bytes) -> CDR."""
+    stamp, status, frame_id = msg
+    sec, nsec = divmod(stamp, _NS)
+    out = bytearray(ENCAPSULATION_CDR_LE)
+    try:
+        out += struct.pack("<iI", sec, nsec)
+        _put_str(out, frame_id)
+        _put_count(out, len(status))
+        for level, name, message, hardware_id, values in status:
+            if isinstance(level, (bytes, bytearray)):
+                level = level[0]
+            out.append(level)
+            _put_str(out, name)
+            _put_str(out, message)
+            _put_str(out, hardware_id)
+            _put_count(out, len(values))
+            for key, value in values:
+                _put_str(out, key)
+                _put_str(out, value)
+    except (struct.error, ValueError, TypeError) as exc:
+        raise CdrError("cannot encode diagnostic_msgs/msg/DiagnosticArray: %s" % exc) from None
+    return bytes(out)
+
+
+# --------------------------------------------------------------------------------------------
+# Dispatch by type name
+# --------------------------------------------------------------------------------------------
+
+#: ROS type name (``pkg/msg/Type``) -> decoder ``f(buffer) -> namedtuple``.
+DECODERS: Dict[str, Callable[[Any], Any]] = {
+    "sensor_msgs/msg/JointState": decode_joint_state,
+    "sensor_msgs/msg/FluidPressure": decode_fluid_pressure,
+    "trajectory_msgs/msg/JointTrajectory": decode_joint_trajectory,
+    "diagnostic_msgs/msg/DiagnosticArray": decode_diagnostic_array,
+}
+
+#: ROS type name -> encoder ``f(namedtuple) -> bytes``.
+ENCODERS: Dict[str, Callable[[Any], bytes]] = {
+    "sensor_msgs/msg/JointState": encode_joint_state,
+    "sensor_msgs/msg/FluidPressure": encode_fluid_pressure,
+    "trajectory_msgs/msg/JointTrajectory": encode_joint_trajectory,
+    "diagnostic_msgs/msg/DiagnosticArray": encode_diagnostic_array,
+}
+
+#: ROS type name -> namedtuple class of the decoded message.
+MESSAGE_CLASSES = {
+    "sensor_msgs/msg/JointState": JointState,
+    "sensor_msgs/msg/FluidPressure": FluidPressure,
+    "trajectory_msgs/msg/JointTrajectory": JointTrajectory,
+    "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray,
+}
+
+_BY_CLASS = {cls: ENCODERS[name] for name, cls in MESSAGE_CLASSES.items()}
+
+
+def _normalize(msg_type: str) -> str:
+    parts = msg_type.split("/")
+    return "%s/msg/%s" % (parts[0], parts[-1]) if len(parts) == 2 else msg_type
+
+
+def decode(msg_type: str, buf):
+    """Decode ``buf`` as ``msg_type`` (``pkg/msg/Type`` or ``pkg/Type``)."""
+    try:
+        return DECODERS[_normalize(msg_type)](buf)
+    except KeyError:
+        raise CdrError("no CDR decoder for %r (have: %s)" % (msg_type, ", ".join(DECODERS))) from None
+
+
+def encode(msg, msg_type: str = None) -> bytes:
+    """Encode a decoded-message namedtuple; ``msg_type`` is needed only for plain tuples."""
+    fn = _BY_CLASS.get(type(msg)) if msg_type is None else ENCODERS.get(_normalize(msg_type))
+    if fn is None:
+        raise CdrError("no CDR encoder for %r" % (msg_type or type(msg).__name__))
+    return fn(msg)
