@@ -31,10 +31,11 @@
       g_min_pa_per_s: 1.0
       safe_voltage_v: 5.0
       sensor_timeout_s: 0.01
-    pid:                          # baseline, used with simulation.controller: pid
-      kp_v_per_m: 200.0
+    pid:                          # baseline (simulation.controller: pid); gains from a grid search
+                                  # over kp, kd, ki for the worst peak error of 0.3, 1 and 30 kg
+      kp_v_per_m: 600.0
       ki_v_per_m_s: 200.0
-      kd_v_s_per_m: 4.0
+      kd_v_s_per_m: 40.0
       integral_limit_v: 2.0
       pressure_feedforward: false
       kp_pressure_v_per_pa: 1.0e-5

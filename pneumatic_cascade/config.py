@@ -136,9 +136,9 @@ class ControllerParams:
 class PidParams:
     """Baseline PID on position (+ optional pressure feedforward), same interface as the cascade."""
 
-    kp_v_per_m: float = _param(200.0, "V/m", "proportional gain", "ge0")
+    kp_v_per_m: float = _param(600.0, "V/m", "proportional gain", "ge0")
     ki_v_per_m_s: float = _param(200.0, "V/(m s)", "integral gain", "ge0")
-    kd_v_s_per_m: float = _param(4.0, "V s/m", "derivative gain (on measured velocity error)", "ge0")
+    kd_v_s_per_m: float = _param(40.0, "V s/m", "derivative gain (on measured velocity error)", "ge0")
     integral_limit_v: float = _param(2.0, "V", "anti-wind-up clamp of the integral term", "ge0")
     pressure_feedforward: bool = _param(False, "-", "add M̂·ÿ_d/A pressure feedforward through a pressure loop")
     kp_pressure_v_per_pa: float = _param(1.0e-5, "V/Pa", "pressure-loop gain when feedforward is on", "ge0")

@@ -111,6 +111,7 @@ class CascadeController:
         if self._v_prev is None:
             self._v_prev = v
             self._acc_f = ad
+            return ad
         raw = (v - self._v_prev) / self.dt
         self._v_prev = v
         self._acc_f += self.acc_alpha * (raw - self._acc_f)
@@ -215,7 +216,7 @@ class PidController:
         self.fault = False
 
     def update(self, y, v, p1, p2, a_meas, yd, vd, ad, jd) -> float:
-        if not math.isfinite(y + v + p1 + p2 + yd + vd + ad):
+        if not math.isfinite(y + v + p1 + p2 + yd + vd + ad + jd):
             self.fault, self.saturated, self.voltage = True, False, self.safe_voltage
             return self.safe_voltage
         self.fault = False

@@ -63,6 +63,7 @@ __all__ = [
     "MESSAGE_CLASSES",
     "encode",
     "decode",
+    "make_decoder",
     "stamp_to_ns",
     "ns_to_stamp",
 ]
@@ -146,10 +147,11 @@ class _Layout:
     __slots__ = ("parts", "pos", "n")
 
     def __init__(self, encode: bool):
-        # Encode: 'xBxx' writes the header 00 01 00 00 from one constant argument (1).
-        self.parts = ["<xBxx"] if encode else ["<4x"]
+        # Item 0 is the representation byte of the header 00 01 00 00 (1 = CDR little endian):
+        # encode passes the constant 1, decoders check it.
+        self.parts = ["<xBxx"]
         self.pos = 0
-        self.n = 1 if encode else 0
+        self.n = 1
 
     def _align(self, size: int) -> None:
         pad = -self.pos % size
@@ -326,6 +328,36 @@ def _decode_str(buf, off: int, n: int):
     return (bytes(buf[start:end - 1]).decode() if length > 1 else ""), end
 
 
+def _shape_decoder(cache: _ShapeCache, shape_of: Callable, initial, type_name: str) -> Callable:
+    """A decoder that tries the shape of the previous message first, then walks and compiles.
+
+    Each decoder keeps its own "last shape": give every stream its own (:func:`make_decoder`)
+    when streams of one type with different shapes interleave (joint_states / valve_command)."""
+    fn = cache.get(initial)
+
+    def decode(buf):
+        nonlocal fn
+        try:
+            msg = fn(buf)
+            if msg is not None:
+                return msg
+        except (struct.error, UnicodeDecodeError):
+            pass
+        new = cache.get(shape_of(buf))
+        try:
+            msg = new(buf)
+        except (struct.error, UnicodeDecodeError) as exc:
+            raise CdrError("invalid %s: %s" % (type_name, exc)) from None
+        if msg is None:  # pragma: no cover - the walker and the layout disagree
+            raise CdrError("invalid %s: inconsistent shape" % type_name)
+        fn = new
+        return msg
+
+    decode.__name__ = "decode_" + type_name.split("/")[-1]
+    decode.__doc__ = "CDR bytes (bytes/bytearray/memoryview, trailing bytes ignored) -> decoded %s." % type_name
+    return decode
+
+
 # --------------------------------------------------------------------------------------------
 # sensor_msgs/msg/JointState
 # --------------------------------------------------------------------------------------------
@@ -340,7 +372,7 @@ def _compile_js_decoder(shape):
     i_pc, i_p = lay.f64s(n_pos)
     i_vc, i_v = lay.f64s(n_vel)
     i_ec, i_e = lay.f64s(n_eff)
-    checks = [(i_fl, fl), (i_nc, len(name_lens))]
+    checks = [(0, 1), (i_fl, fl), (i_nc, len(name_lens))]
     checks += [(il, L) for (il, _ib), L in zip(names, name_lens)]
     checks += [(i_pc, n_pos), (i_vc, n_vel), (i_ec, n_eff)]
     g = _Gen(lay.n)
@@ -390,25 +422,9 @@ def _js_shape(buf):
 
 _JS_DEC = _ShapeCache(_compile_js_decoder)
 _JS_ENC = _ShapeCache(_compile_js_encoder)
-_js_last = _JS_DEC.get((1, (), 0, 0, 0))
 
-
-def decode_joint_state(buf) -> JointState:
-    """CDR bytes (bytes, bytearray or memoryview, trailing bytes ignored) -> :class:`JointState`."""
-    global _js_last
-    try:
-        msg = _js_last(buf)
-        if msg is not None:
-            return msg
-    except (struct.error, UnicodeDecodeError):
-        pass
-    fn = _JS_DEC.get(_js_shape(buf))
-    try:
-        msg = fn(buf)
-    except (struct.error, UnicodeDecodeError) as exc:
-        raise CdrError("invalid sensor_msgs/msg/JointState: %s" % exc) from None
-    _js_last = fn
-    return msg
+#: CDR bytes -> :class:`JointState`.
+decode_joint_state = _shape_decoder(_JS_DEC, _js_shape, (1, (), 0, 0, 0), "sensor_msgs/msg/JointState")
 
 
 def encode_joint_state(msg) -> bytes:
@@ -441,10 +457,11 @@ def _compile_fp_decoder(fl):
     g = _Gen(lay.n)
     src = (
         "def dec(buf):\n" + g.head() +
-        "    if %s != %d:\n"
+        "    if %s:\n"
         "        return None\n"
         "    return new(FP, (%s, %s, %s, %s))\n"
-    ) % (g.item(i_fl), fl, g.stamp(i_sec, i_nsec), g.item(i_p), g.item(i_var), g.string(i_fb, fl))
+    ) % (g.cond([(0, 1), (i_fl, fl)]), g.stamp(i_sec, i_nsec), g.item(i_p), g.item(i_var),
+         g.string(i_fb, fl))
     env = {"unpack": lay.compile().unpack_from, "FP": FluidPressure, "new": tuple.__new__}
     return _exec(src, env, "dec")
 
@@ -455,32 +472,20 @@ def _compile_fp_encoder(fl):
     return _exec(src, {"pack": lay.compile().pack}, "enc")
 
 
-_FP_DEC = _ShapeCache(_compile_fp_decoder)
-_FP_ENC = _ShapeCache(_compile_fp_encoder)
-_fp_last = _FP_DEC.get(1)
-
-
-def decode_fluid_pressure(buf) -> FluidPressure:
-    """CDR bytes -> :class:`FluidPressure`."""
-    global _fp_last
-    try:
-        msg = _fp_last(buf)
-        if msg is not None:
-            return msg
-    except (struct.error, UnicodeDecodeError):
-        pass
+def _fp_shape(buf):
     n = _check_header(buf)
     fl, off = _walk_header(buf, n)
     off += -(off - 4) % 8
     if off + 16 > n:
         raise CdrError("invalid sensor_msgs/msg/FluidPressure: buffer too short (%d bytes)" % n)
-    fn = _FP_DEC.get(fl)
-    try:
-        msg = fn(buf)
-    except (struct.error, UnicodeDecodeError) as exc:
-        raise CdrError("invalid sensor_msgs/msg/FluidPressure: %s" % exc) from None
-    _fp_last = fn
-    return msg
+    return fl
+
+
+_FP_DEC = _ShapeCache(_compile_fp_decoder)
+_FP_ENC = _ShapeCache(_compile_fp_encoder)
+
+#: CDR bytes -> :class:`FluidPressure`.
+decode_fluid_pressure = _shape_decoder(_FP_DEC, _fp_shape, 1, "sensor_msgs/msg/FluidPressure")
 
 
 def encode_fluid_pressure(msg) -> bytes:
@@ -506,7 +511,7 @@ def _compile_jt_decoder(shape):
     i_nc = lay.prim("I", 4)
     names = [lay.string(L) for L in name_lens]
     i_ptc = lay.prim("I", 4)
-    checks = [(i_fl, fl), (i_nc, len(name_lens))]
+    checks = [(0, 1), (i_fl, fl), (i_nc, len(name_lens))]
     checks += [(il, L) for (il, _ib), L in zip(names, name_lens)]
     checks.append((i_ptc, len(points)))
     point_items = []
@@ -582,25 +587,9 @@ def _jt_shape(buf):
 
 _JT_DEC = _ShapeCache(_compile_jt_decoder)
 _JT_ENC = _ShapeCache(_compile_jt_encoder)
-_jt_last = _JT_DEC.get((1, (), ()))
 
-
-def decode_joint_trajectory(buf) -> JointTrajectory:
-    """CDR bytes -> :class:`JointTrajectory`."""
-    global _jt_last
-    try:
-        msg = _jt_last(buf)
-        if msg is not None:
-            return msg
-    except (struct.error, UnicodeDecodeError):
-        pass
-    fn = _JT_DEC.get(_jt_shape(buf))
-    try:
-        msg = fn(buf)
-    except (struct.error, UnicodeDecodeError) as exc:
-        raise CdrError("invalid trajectory_msgs/msg/JointTrajectory: %s" % exc) from None
-    _jt_last = fn
-    return msg
+#: CDR bytes -> :class:`JointTrajectory`.
+decode_joint_trajectory = _shape_decoder(_JT_DEC, _jt_shape, (1, (), ()), "trajectory_msgs/msg/JointTrajectory")
 
 
 def encode_joint_trajectory(msg) -> bytes:
@@ -637,7 +626,7 @@ def decode_diagnostic_array(buf) -> DiagnosticArray:
             raise CdrError("buffer too short (%d bytes)" % n)
         sec, nsec = _I32U32(buf, 4)
         frame_id, off = _decode_str(buf, 12, n)
-        count, off = _walk_count(buf, off, n, 21)
+        count, off = _walk_count(buf, off, n, 20)
         status = []
         for _ in range(count):
             if off >= n:
@@ -647,7 +636,7 @@ def decode_diagnostic_array(buf) -> DiagnosticArray:
             name, off = _decode_str(buf, off, n)
             message, off = _decode_str(buf, off, n)
             hardware_id, off = _decode_str(buf, off, n)
-            n_values, off = _walk_count(buf, off, n, 16)
+            n_values, off = _walk_count(buf, off, n, 10)
             values = []
             for _v in range(n_values):
                 key, off = _decode_str(buf, off, n)
@@ -730,6 +719,24 @@ MESSAGE_CLASSES = {
 }
 
 _BY_CLASS = {cls: ENCODERS[name] for name, cls in MESSAGE_CLASSES.items()}
+
+_FACTORIES = {
+    "sensor_msgs/msg/JointState": lambda: _shape_decoder(
+        _JS_DEC, _js_shape, (1, (), 0, 0, 0), "sensor_msgs/msg/JointState"),
+    "sensor_msgs/msg/FluidPressure": lambda: _shape_decoder(
+        _FP_DEC, _fp_shape, 1, "sensor_msgs/msg/FluidPressure"),
+    "trajectory_msgs/msg/JointTrajectory": lambda: _shape_decoder(
+        _JT_DEC, _jt_shape, (1, (), ()), "trajectory_msgs/msg/JointTrajectory"),
+    "diagnostic_msgs/msg/DiagnosticArray": lambda: decode_diagnostic_array,
+}
+
+
+def make_decoder(msg_type: str) -> Callable[[Any], Any]:
+    """A new decoder for ``msg_type`` with its own shape memory: use one per stream (topic)."""
+    try:
+        return _FACTORIES[_normalize(msg_type)]()
+    except KeyError:
+        raise CdrError("no CDR decoder for %r (have: %s)" % (msg_type, ", ".join(DECODERS))) from None
 
 
 def _normalize(msg_type: str) -> str:

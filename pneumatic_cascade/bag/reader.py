@@ -27,7 +27,7 @@ from typing import Any, Dict, Iterable, Iterator, List, Optional, Tuple, Union
 import yaml
 
 from . import _mcap as M
-from .cdr import CdrError, DECODERS
+from .cdr import DECODERS, CdrError, make_decoder
 from .errors import BagError
 from .qos import parse_profiles
 
@@ -537,6 +537,9 @@ class _Pass:
         self.wanted = wanted
         self.decode = decode
         self.count_only = count_only
+        #: per-channel counts are needed only where the file has no (usable) summary
+        self.count_channels = count_only or not st.summary_ok
+        self.seen = 0
         for cid, rest in st.channels.items():
             self.add_channel(cid, rest)
 
@@ -548,7 +551,9 @@ class _Pass:
             return
         dec = None
         if self.decode and enc == "cdr":
-            dec = DECODERS.get(self.schemas.get(sid, ("",))[0])
+            msg_type = self.schemas.get(sid, ("",))[0]
+            if msg_type in DECODERS:
+                dec = make_decoder(msg_type)  # one per channel: its own shape memory
         self.sel[cid] = (topic, dec)
 
     def note_time(self, lo, hi) -> None:
@@ -617,6 +622,7 @@ def _iter_file(st: _FileState, frep: FileReport, report: ReadReport, wanted, dec
                     frep.error = frep.error or "short Message record at byte %d" % pos
                 else:
                     cid, _seq, lt, pt = M.MSG_BODY.unpack_from(body, 0)
+                    ps.seen += 1
                     ps.counts[cid] = ps.counts.get(cid, 0) + 1
                     ps.note_time(lt, lt)
                     target = ps.sel.get(cid)
@@ -667,7 +673,7 @@ def _iter_file(st: _FileState, frep: FileReport, report: ReadReport, wanted, dec
 
 
 def _finish(st: _FileState, frep: FileReport, ps: _Pass) -> None:
-    frep.messages = sum(ps.counts.values())
+    frep.messages = ps.seen
     if st.summary_ok:
         return
     # no summary: keep what the complete pass found
@@ -705,14 +711,15 @@ def _read_chunk(body, ps: _Pass, out: list) -> Optional[str]:
     n = len(raw)
     p = 0
     counts = ps.counts
+    count_channels = ps.count_channels
     sel_get = ps.sel.get
     append = out.append
     seen = 0
     try:
         while p < n:
-            if n - p >= 31:
+            try:
                 op, length, cid, _seq, lt, pt = _MSG_HDR(raw, p)
-            else:
+            except struct.error:  # fewer than 31 bytes left: not a message record
                 op, length = _REC_HDR(raw, p)
             e = p + 9 + length
             if e > n:
@@ -721,20 +728,18 @@ def _read_chunk(body, ps: _Pass, out: list) -> Optional[str]:
                 if length < 22:
                     return "short Message record in chunk"
                 seen += 1
-                if cid in counts:
-                    counts[cid] += 1
-                else:
-                    counts[cid] = 1
+                if count_channels:
+                    counts[cid] = counts.get(cid, 0) + 1
                 target = sel_get(cid)
                 if target is not None:
-                    dec = target[1]
+                    topic, dec = target
                     if dec is None:
-                        append((target[0], lt, pt, raw[p + 31:e]))
+                        append((topic, lt, pt, raw[p + 31:e]))
                     else:
                         try:
-                            append((target[0], lt, pt, dec(buf[p + 31:e])))
+                            append((topic, lt, pt, dec(buf[p + 31:e])))
                         except CdrError as exc:
-                            ps.decode_failed(target[0], lt, exc)
+                            ps.decode_failed(topic, lt, exc)
             elif op == M.OP_SCHEMA:
                 sid, name, enc, text = _parse_schema(raw[p + 9:e])
                 ps.schemas[sid] = (name, enc, text)
@@ -747,4 +752,5 @@ def _read_chunk(body, ps: _Pass, out: list) -> Optional[str]:
     finally:
         if seen:
             ps.note_time(start, end)
+            ps.seen += seen
     return None
