@@ -17,6 +17,7 @@ from typing import List, Optional
 COMMAND_MODULES = (
     "pneumatic_cascade.commands_sim",   # simulate, sweep
     "pneumatic_cascade.runner",         # up
+    "pneumatic_cascade.commands_demo",  # demo
 )
 
 

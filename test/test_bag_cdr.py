@@ -9,7 +9,6 @@ serialization needs no node.
 import math
 import os
 import random
-import struct
 import time
 
 import pytest

@@ -1,0 +1,33 @@
+"""``pneumatic-cascade demo``: what ``make demo`` runs.
+
+With the ROS nodes available it runs the paper scenario as four ROS 2 processes for about 10 s
+(``pneumatic-cascade up``) and prints the tracking error and loop timing measured from the bag;
+it always runs the offline payload-mass sweep (paper Fig. 4/5) first.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+
+
+def cmd_demo(args) -> int:
+    from .cli import main as cli_main
+
+    print("== offline: paper scenario over payload masses (pneumatic-cascade sweep) ==", flush=True)
+    rc = cli_main(["sweep", "--masses", "0.3,1,3,10,30", "--out", "out/demo",
+                   "--json", "out/demo/sweep.json"])
+    if rc:
+        return rc
+    if importlib.util.find_spec("pneumatic_cascade.runner") is None:
+        print("(the ROS 2 run is not available in this build)")
+        return 0
+    print("\n== ROS 2: four nodes as separate processes, 10 s (pneumatic-cascade up) ==", flush=True)
+    return cli_main(["up", "--duration", str(args.duration), "--bag", args.bag, "--summary"])
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="what `make demo` runs: offline sweep, then the ROS 2 run",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--duration", type=float, default=10.0, help="ROS run length [s]")
+    p.add_argument("--bag", default="runs/demo", help="bag directory of the ROS run")
+    p.set_defaults(func=cmd_demo)

@@ -1,0 +1,120 @@
+#!/usr/bin/env python3
+"""``make bench``: benchmarks, one ``name: value`` line per figure. Not a test: rerun it, compare ratios.
+
+Offline part (issue 2):
+
+* ``offline_closed_loop_real_time_factor``: simulated seconds per CPU second (process time, one
+  core) of the default closed loop (plant + cascade controller + trajectory, 1 kHz, default
+  integrator, time series logged), best of several repetitions.
+* Accuracy of the plant integrator against a tight scipy Radau reference (rtol 1e-9, restarted every
+  1 ms hold interval) over a 2 s open-loop valve-voltage profile, and the same for a per-tick
+  ``scipy.integrate.solve_ivp(method="LSODA")`` integration of the same right-hand side at the
+  loosest tolerance that is at least as accurate as ours; ``lsoda_over_ours_speed_ratio`` is the
+  ratio of their CPU times in this run (goal ≥ 5).
+
+Then the ROS benchmark (``scripts/bench_ros.py``) and the bag-reading benchmark, when present.
+"""
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pneumatic_cascade.config import default_paths, load_config  # noqa: E402
+from pneumatic_cascade.plant import PneumaticAxis  # noqa: E402
+from pneumatic_cascade.simulation import simulate  # noqa: E402
+
+DT = 1e-3
+
+
+def profile(t: float) -> float:
+    """Open-loop valve voltage [V]: a 1 Hz sine plus a 2 Hz square wave about the null."""
+    return 5.0 + 0.6 * math.sin(2 * math.pi * t) + (0.3 if (t % 0.5) < 0.25 else -0.3)
+
+
+def line(name: str, value) -> None:
+    print(f"{name}: {value}", flush=True)
+
+
+def run_ours(cfg, duration):
+    plant = PneumaticAxis(cfg)
+    ys = []
+    t0 = time.process_time()
+    for k in range(int(round(duration / DT))):
+        plant.step(profile(k * DT), DT)
+        ys.append(plant.y)
+    return ys, time.process_time() - t0
+
+
+def run_scipy(cfg, duration, method, rtol, atol):
+    from scipy.integrate import solve_ivp
+
+    plant = PneumaticAxis(cfg)
+    x = list(plant.state())
+    ys = []
+    t0 = time.process_time()
+    for k in range(int(round(duration / DT))):
+        u = profile(k * DT)
+        sol = solve_ivp(lambda t, s: plant.rhs(t, s, u), (0.0, DT), x, method=method, rtol=rtol, atol=atol)
+        x = sol.y[:, -1]
+        ys.append(x[2])
+    return ys, time.process_time() - t0
+
+
+def offline() -> None:
+    cfg = load_config(default_paths())
+    # closed loop speed, best of 3 x 5 s
+    best = math.inf
+    for _ in range(3):
+        t0 = time.process_time()
+        simulate(cfg.replace(**{"simulation.duration_s": 5.0}))
+        best = min(best, time.process_time() - t0)
+    line("offline_closed_loop_real_time_factor", f"{5.0 / best:.1f}  (goal >= 20; 1 kHz, default integrator, one core)")
+    line("offline_closed_loop_us_per_tick", f"{best / 5000 * 1e6:.1f}")
+
+    duration = 2.0
+    ref, t_ref = run_scipy(cfg, duration, "Radau", 1e-9, [1e-3, 1e-3, 1e-12, 1e-10, 1e-14])
+    ours, t_ours = run_ours(cfg, duration)
+    err_ours = max(abs(a - b) for a, b in zip(ours, ref))
+    line("plant_error_vs_radau_mm", f"{err_ours * 1e3:.5f}  (2 s open-loop profile; goal <= 0.01)")
+    line("plant_cpu_s_per_simulated_s", f"{t_ours / duration:.4f}")
+    chosen = None
+    for rtol in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8):  # loosest first: the fairest comparison
+        atol = [rtol * 1e5, rtol * 1e5, rtol * 1e-3, rtol * 1e-2, rtol * 1e-8]
+        ys, t_ls = run_scipy(cfg, duration, "LSODA", rtol, atol)
+        err = max(abs(a - b) for a, b in zip(ys, ref))
+        line(f"lsoda_rtol_{rtol:.0e}_error_mm", f"{err * 1e3:.5f}  cpu {t_ls:.2f} s")
+        if err <= err_ours:
+            chosen = (rtol, err, t_ls)
+            break
+    if chosen is None:
+        line("lsoda_over_ours_speed_ratio", "n/a (no LSODA tolerance reached our accuracy)")
+    else:
+        rtol, err, t_ls = chosen
+        line("lsoda_over_ours_speed_ratio",
+             f"{t_ls / t_ours:.1f}  (LSODA rtol {rtol:.0e}, error {err * 1e3:.5f} mm <= ours "
+             f"{err_ours * 1e3:.5f} mm; goal >= 5)")
+    line("radau_reference_cpu_s", f"{t_ref:.1f}")
+
+
+def main() -> int:
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    offline()
+    for script in ("scripts/bench_bag.py", "scripts/bench_ros.py"):
+        path = ROOT / script
+        if path.exists():
+            rc = subprocess.call([sys.executable, str(path)], env=env, cwd=ROOT)
+            if rc != 0:
+                print(f"{script}: exited with {rc}", file=sys.stderr)
+                return rc
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,32 @@
+"""The benchmark helpers run (tiny sizes) and report consistent figures."""
+from pneumatic_cascade import topics
+from pneumatic_cascade.bag import open_bag
+from pneumatic_cascade.bag.bench import SYNTH_TOPICS, bench_read, main, synthesize_contract_bag
+
+
+def test_synthesize_contract_bag(tmp_path):
+    info = synthesize_contract_bag(tmp_path / "s", duration_s=0.2, bag_dir=True, compression="zstd")
+    assert info["messages"] == 5 * 200
+    bag = open_bag(tmp_path / "s")
+    assert bag.message_counts == {t.name: 200 for t in SYNTH_TOPICS}
+    js = [m for _t, _lt, _pt, m in bag.iter_messages(topics.JOINT_STATES.name, decode=True)]
+    assert js[1].stamp - js[0].stamp == 1_000_000 and js[0].name == (topics.AXIS_JOINT,)
+    ref = [m for _t, _lt, _pt, m in bag.iter_messages(topics.REFERENCE.name, decode=True)]
+    assert len(ref[5].points[0].effort) == 1  # jerk convention
+    assert info["write_us_per_msg"] > 0
+
+
+def test_bench_read(tmp_path):
+    path = tmp_path / "s.mcap"
+    synthesize_contract_bag(path, duration_s=0.1)
+    r = bench_read(path)
+    assert r["messages"] == r["mcap_ros2_messages"] == 500
+    for key in ("ours_raw_msgs_per_s", "ours_decoded_msgs_per_s", "ours_batched_decoded_msgs_per_s",
+                "mcap_ros2_msgs_per_s", "decode_joint_state_msgs_per_s", "decode_fluid_pressure_msgs_per_s"):
+        assert r[key] > 0
+    assert r["report"].startswith("500 messages")
+
+
+def test_main(tmp_path, capsys):
+    assert main(["--duration", "0.05", "--no-mcap-ros2"]) == 0
+    assert '"ours_decoded_msgs_per_s"' in capsys.readouterr().out
