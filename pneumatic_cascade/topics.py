@@ -178,23 +178,21 @@ def qos_profile(topic: Topic):
 
 
 def offered_qos_yaml(topic: Topic) -> str:
-    """The rosbag2 ``offered_qos_profiles`` YAML string for ``topic`` (as ros2 bag writes it).
-
-    rosbag2 (Jazzy) stores reliability/durability/history as integers: reliability 1 = reliable,
-    2 = best effort; durability 2 = volatile; history 1 = keep last. Durations are "infinite"
-    (sec 9223372036, nsec 854775807) as rmw reports for unset deadlines/lifespans.
-    """
-    rel = 1 if topic.reliable else 2
-    inf = "      sec: 9223372036\n      nsec: 854775807\n"
+    """The rosbag2 ``offered_qos_profiles`` YAML string for ``topic``, in the form rosbag2 Jazzy
+    (metadata version 9) writes it: policies by name (``keep_last``, ``reliable``/``best_effort``,
+    ``volatile``, ``automatic``) and "infinite" durations as sec 9223372036, nsec 854775807.
+    The same text goes into the MCAP channel metadata and metadata.yaml (rosbags returns no messages
+    when the two differ)."""
+    inf = "    sec: 9223372036\n    nsec: 854775807\n"
     return (
-        "- history: 1\n"
+        "- history: keep_last\n"
         f"  depth: {topic.depth}\n"
-        f"  reliability: {rel}\n"
-        "  durability: 2\n"
-        "  deadline:\n" + inf.replace("      ", "    ") +
-        "  lifespan:\n" + inf.replace("      ", "    ") +
-        "  liveliness: 1\n"
-        "  liveliness_lease_duration:\n" + inf.replace("      ", "    ") +
+        f"  reliability: {'reliable' if topic.reliable else 'best_effort'}\n"
+        "  durability: volatile\n"
+        "  deadline:\n" + inf +
+        "  lifespan:\n" + inf +
+        "  liveliness: automatic\n"
+        "  liveliness_lease_duration:\n" + inf +
         "  avoid_ros_namespace_conventions: false\n"
     )
 

@@ -66,11 +66,11 @@ def synthesize_contract_bag(path: Union[str, os.PathLike], duration_s: float = 6
     at ``rate_hz`` for ``duration_s`` (60 s at 1 kHz = 300 000 messages).
 
     Returns the path, message count, file size and the measured writer cost
-    (``write_us_per_msg``: :meth:`BagWriter.write` alone, messages pre-encoded per batch) and the
-    encoder cost (``encode_us_per_msg``)."""
+    (``write_us_per_msg`` wall, ``write_cpu_us_per_msg``: :meth:`BagWriter.write` alone, messages
+    pre-encoded per batch) and the encoding cost (``encode_us_per_msg``, signals included)."""
     dt_ns = int(round(1e9 / rate_hz))
     ticks = int(round(duration_s * rate_hz))
-    write_s = encode_s = 0.0
+    write_s = encode_s = write_cpu = 0.0
     n = 0
     with BagWriter(path, chunk_size=chunk_size, compression=compression, bag_dir=bag_dir,
                    overwrite=overwrite) as w:
@@ -88,12 +88,13 @@ def synthesize_contract_bag(path: Union[str, os.PathLike], duration_s: float = 6
                 recv = stamp + 80_000  # receive 80 us after the sample
                 for j, (name, data) in enumerate(tick):
                     msgs.append((name, data, recv + 1000 * j, stamp + 20_000))
-            c1 = time.perf_counter()
+            c1, p1 = time.perf_counter(), time.process_time()
             for name, data, log_time, pub_time in msgs:
                 write(name, data, log_time, pub_time)
-            c2 = time.perf_counter()
+            c2, p2 = time.perf_counter(), time.process_time()
             encode_s += c1 - c0
             write_s += c2 - c1
+            write_cpu += p2 - p1
             n += len(msgs)
         file_path = w.file_path
     return {
@@ -102,6 +103,7 @@ def synthesize_contract_bag(path: Union[str, os.PathLike], duration_s: float = 6
         "messages": n,
         "bytes": file_path.stat().st_size,
         "write_us_per_msg": 1e6 * write_s / max(n, 1),
+        "write_cpu_us_per_msg": 1e6 * write_cpu / max(n, 1),
         "encode_us_per_msg": 1e6 * encode_s / max(n, 1),
     }
 
@@ -139,16 +141,23 @@ def bench_decode(path: Optional[Union[str, os.PathLike]] = None, n: int = 100_00
             for _ in range(n):
                 fn(data)
             return n
-        _rates("decode_" + name, *_timed(loop), out)
+        _rates("decode_" + name, *_best(loop, 3), out)
     return out
 
 
-def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True) -> Dict[str, Any]:
+def _best(fn, repeat: int):
+    """Best (fastest by CPU time) of ``repeat`` timed runs: (n, wall, cpu)."""
+    runs = [_timed(fn) for _ in range(max(1, repeat))]
+    return min(runs, key=lambda r: (r[2], r[1]))
+
+
+def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True, repeat: int = 3) -> Dict[str, Any]:
     """Time, on the same bag in the same run: our reader raw, our reader + decoder (per message
-    and per chunk batch), and the plain ``mcap_ros2.reader.read_ros2_messages`` loop."""
+    and per chunk batch), each the best of ``repeat`` passes, and one pass of the plain
+    ``mcap_ros2.reader.read_ros2_messages`` loop (decodes every message)."""
     bag = open_bag(path)
     out: Dict[str, Any] = {"path": str(path), "messages": bag.message_count,
-                           "bytes": sum(p.stat().st_size for p in bag.files)}
+                           "bytes": sum(p.stat().st_size for p in bag.files), "repeat": repeat}
 
     def ours_raw():
         return sum(1 for _ in bag.iter_messages())
@@ -164,7 +173,7 @@ def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True) -> Dict
 
     for name, fn in (("ours_raw", ours_raw), ("ours_decoded", ours_decoded),
                      ("ours_batched_decoded", ours_batched)):
-        _rates(name, *_timed(fn), out)
+        _rates(name, *_best(fn, repeat), out)
     out["report"] = str(bag.report)
     if mcap_ros2:
         try:
@@ -202,6 +211,7 @@ def main(argv=None) -> int:
     parser.add_argument("--bag", help="benchmark this existing bag instead of a synthesized one")
     parser.add_argument("--keep", help="write the synthesized bag here (default: a temp dir)")
     parser.add_argument("--no-mcap-ros2", action="store_true", help="skip the mcap_ros2 loop")
+    parser.add_argument("--repeat", type=int, default=3, help="passes of our reader (best is kept)")
     args = parser.parse_args(argv)
     result: Dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -209,7 +219,7 @@ def main(argv=None) -> int:
         if path is None:
             path = args.keep or str(Path(tmp, "synth.mcap"))
             result["write"] = synthesize_contract_bag(path, args.duration, compression=args.compression)
-        result["read"] = bench_read(path, mcap_ros2=not args.no_mcap_ros2)
+        result["read"] = bench_read(path, mcap_ros2=not args.no_mcap_ros2, repeat=args.repeat)
     json.dump(result, sys.stdout, indent=2, default=str)
     print()
     return 0

@@ -70,6 +70,10 @@ class BagWriter:
     :param overwrite: replace an existing file (or the .mcap/metadata.yaml of a bag directory).
     :param fsync: ``os.fsync`` after every chunk (survives power loss, not only a killed process).
     :param ros_distro: stored in the rosbag2 metadata (default ``$ROS_DISTRO`` or ``jazzy``).
+
+    Topic names are stored as given: pass fully qualified names (``/joint_states``,
+    ``/axis2/joint_states``) for a ROS recording, as ``ros2 bag record`` does. Not thread-safe:
+    call from one thread (or hold a lock), e.g. from the callbacks of a single-threaded executor.
     """
 
     def __init__(
