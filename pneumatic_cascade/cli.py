@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "pneumatic_cascade.commands_sim",   # simulate, sweep
     "pneumatic_cascade.runner",         # up
     "pneumatic_cascade.commands_demo",  # demo
+    "pneumatic_cascade.commands_bag",   # analyze, replay, play
 )
 
 
@@ -71,4 +72,8 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the imported module's main, not this __main__ copy: subcommand modules raise
+    # pneumatic_cascade.cli.UserError, which is a different class from __main__.UserError.
+    from pneumatic_cascade.cli import main as _main
+
+    sys.exit(_main())

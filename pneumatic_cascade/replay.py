@@ -1,0 +1,359 @@
+"""Offline replay of a recorded run's controller (ROS-free): recompute every valve command from the
+recorded sensor and reference streams, sample by sample, and compare with the recorded commands.
+
+Per recorded ``valve_command`` (in the order it was published, i.e. by log time):
+
+* the sensor sample it was computed from is the one whose ``header.stamp`` equals the command's
+  stamp (``joint_states`` y, ẏ; ``chamber1/2/pressure`` p1, p2);
+* the reference the controller used:
+  - ``stamp`` (``simulate --bag``): the reference message with that same stamp;
+  - ``extrapolate`` (a ROS run, as ``nodes/cascade_controller.py`` does): the newest reference the
+    controller had, Taylor-extrapolated to the sensor stamp (:func:`extrapolate`). Which message
+    that was is not in the bag; it is identified exactly with ``controller/state`` (the candidate
+    near the command's log time whose extrapolation reproduces the recorded ỹ and dỹ bit for bit),
+    else the newest reference recorded before the command is taken (counted as a guess);
+* a command with no ``controller/state`` of its stamp was a safe-voltage command (the node's fault
+  path): the law did not run; the next computed sample starts from a reset controller, as the node
+  does on recovering from a fault.
+
+The controller (:func:`pneumatic_cascade.controller.make_controller`) keeps its internal state
+(differentiator filter) across the ticks in that order. With the recorded gains, a bag of this
+package's controller replays with zero deviation (a regression check); with other gains it shows
+what that controller would have commanded *on the recorded data* (open loop: the plant does not
+react to the new commands).
+
+``acceleration_source = measured``: offline bags take ÿ from ``controller/state accel_used_m_s2``
+(the plant's true acceleration the simulation used); a ROS run used ``differentiator`` instead
+(the node's rule: JointState carries no acceleration), and so does the replay.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+from . import topics as T
+from .analysis.figures import _match, time_origin_ns
+from .analysis.reading import AnalysisError, RunData
+from .config import AxisConfig, from_flat, parse_override, read_params_file, schema
+from .controller import make_controller
+
+__all__ = ["ReplayResult", "replay", "replay_config", "extrapolate", "reference_mode_of"]
+
+_NS = 1e-9
+#: Offsets (in recorder receive order) around the newest reference recorded before a command that
+#: are tried when identifying the reference the controller used (a loaded machine delivers the
+#: reference to the controller and the recorder with different delays: offsets down to -17 seen).
+_SEARCH = tuple(x for d in range(0, 65) for x in ((-d, d) if d else (0,)))
+
+
+def extrapolate(yd: float, vd: float, ad: float, jd: float, dt: float):
+    """Reference ``dt`` [s] after its stamp, Taylor expansion with constant jerk: the same formula,
+    operation for operation, as ``pneumatic_cascade.nodes.cascade_controller.extrapolate``
+    (duplicated so that replay needs no rclpy; a test checks they agree bit for bit)."""
+    return (yd + dt * (vd + dt * (0.5 * ad + dt * (jd / 6.0))),
+            vd + dt * (ad + dt * 0.5 * jd),
+            ad + dt * jd,
+            jd)
+
+
+@dataclass
+class ReplayResult:
+    """Recorded against recomputed valve commands, in publication order.
+
+    ``t_s``: command stamp relative to the trajectory start [s]; ``u_recorded``, ``u_replayed`` [V]
+    (NaN where the tick could not be replayed); ``computed``: the law ran on that tick (else it
+    was a safe-voltage command)."""
+
+    t_s: np.ndarray
+    u_recorded: np.ndarray
+    u_replayed: np.ndarray
+    computed: np.ndarray
+    reference_mode: str
+    tolerance_v: float
+    config_changes: Dict[str, Any] = field(default_factory=dict)
+    skipped_no_sample: int = 0
+    skipped_no_reference: int = 0
+    reference_identified: int = 0
+    reference_guessed: int = 0
+    #: per tick: False where a stateful controller (differentiator, PID integral) had missed a
+    #: tick of the bag since its last reset, so that its state cannot match the recorded one
+    checkable: Optional[np.ndarray] = None
+    notes: List[str] = field(default_factory=list)
+
+    @property
+    def du(self) -> np.ndarray:
+        return self.u_replayed - self.u_recorded
+
+    def stats(self) -> Dict[str, Any]:
+        """max |ΔU| [V], RMS ΔU [V], ticks and fraction differing by more than the tolerance."""
+        du = self.du
+        ok = np.isfinite(du)
+        d = du[ok]
+        n = int(ok.sum())
+        diff = np.abs(d) > self.tolerance_v
+        first = float(self.t_s[ok][diff][0]) if diff.any() else None
+        chk = self.checkable[ok] if self.checkable is not None else np.ones(n, bool)
+        return {
+            "commands": int(self.u_recorded.size),
+            "replayed": n,
+            "law_ticks": int(self.computed.sum()),
+            "safe_voltage_ticks": int((~self.computed).sum()),
+            "skipped_no_sensor_sample": self.skipped_no_sample,
+            "skipped_no_reference": self.skipped_no_reference,
+            "reference_mode": self.reference_mode,
+            "reference_identified": self.reference_identified,
+            "reference_guessed": self.reference_guessed,
+            "max_abs_du_v": float(np.max(np.abs(d))) if n else float("nan"),
+            "rms_du_v": float(np.sqrt(np.mean(d * d))) if n else float("nan"),
+            "mean_du_v": float(np.mean(d)) if n else float("nan"),
+            "ticks_differing": int(diff.sum()),
+            "fraction_differing": float(diff.mean()) if n else float("nan"),
+            "ticks_checkable": int(chk.sum()),
+            "ticks_after_a_gap": int(n - chk.sum()),
+            "ticks_differing_checkable": int((diff & chk).sum()),
+            "tolerance_v": self.tolerance_v,
+            "first_difference_s": first,
+            "config_changes": {k: list(v) for k, v in self.config_changes.items()},
+        }
+
+
+def replay_config(run: RunData, params_files: Sequence[str] = (), overrides: Sequence[str] = (),
+                  ) -> tuple:
+    """The controller config: the bag's recorded config (or the defaults, noted), then each params
+    file, then ``key=value`` overrides. Returns ``(AxisConfig, {key: (recorded, new)}, notes)``."""
+    keys = schema()
+    notes = []
+    if run.config is not None:
+        base = run.config.to_flat()
+    else:
+        base = from_flat({k: v for k, v in (run.config_flat or {}).items() if k in keys}).to_flat() \
+            if run.config_flat else AxisConfig().to_flat()
+        notes.append("the bag holds %s: the replay uses %s" % (
+            "an invalid config" if run.config_flat else "no config",
+            "its valid keys over the defaults" if run.config_flat else "the package defaults"))
+    flat = dict(base)
+    for f in params_files:
+        flat.update({k: v for k, v in read_params_file(f).items() if k in keys})
+    for text in overrides:
+        k, v = parse_override(text)
+        if k not in keys:
+            raise AnalysisError("--set %s: unknown config key '%s'" % (text, k))
+        flat[k] = v
+    cfg = from_flat(flat)
+    new = cfg.to_flat()
+    changes = {k: (base[k], new[k]) for k in new if new[k] != base[k]}
+    return cfg, changes, notes
+
+
+def reference_mode_of(run: RunData) -> str:
+    """``stamp`` for a ``simulate --bag`` run, ``extrapolate`` for anything else (a ROS run)."""
+    src = str(run.recording.get("source", ""))
+    return "stamp" if src.startswith("pneumatic-cascade simulate") else "extrapolate"
+
+
+def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_v: float = 1e-9,
+           config_changes: Optional[Dict[str, Any]] = None) -> ReplayResult:
+    """Re-run the controller of ``cfg`` over the recorded commands of ``run`` (see module doc).
+
+    ``reference``: ``auto`` (:func:`reference_mode_of`), ``stamp`` or ``extrapolate``;
+    ``tolerance_v``: a tick differs if |ΔU| exceeds it [V]."""
+    cmd = run.stream(T.VALVE_COMMAND.name)
+    js = run.stream(T.JOINT_STATES.name)
+    s1, s2 = run.stream(T.CHAMBER1_PRESSURE.name), run.stream(T.CHAMBER2_PRESSURE.name)
+    ref = run.stream(T.REFERENCE.name)
+    missing = [k for k, s in ((T.VALVE_COMMAND.name, cmd), (T.JOINT_STATES.name, js),
+                              (T.CHAMBER1_PRESSURE.name, s1), (T.CHAMBER2_PRESSURE.name, s2),
+                              (T.REFERENCE.name, ref)) if s is None]
+    if missing:
+        raise AnalysisError("%s: cannot replay, the bag has no %s" % (run.path, ", ".join(missing)))
+    mode = reference_mode_of(run) if reference == "auto" else reference
+    if mode not in ("stamp", "extrapolate"):
+        raise AnalysisError("reference mode %r: use auto, stamp or extrapolate" % reference)
+    notes: List[str] = []
+    offline = reference_mode_of(run) == "stamp"
+    st = run.stream(T.CONTROLLER_STATE.name)
+    eff = cfg
+    if cfg.controller.acceleration_source == "measured" and not offline:
+        eff = cfg.replace(**{"controller.acceleration_source": "differentiator"})
+        notes.append("acceleration_source measured -> differentiator, as the ROS node does")
+    use_meas = eff.controller.acceleration_source == "measured"
+    if use_meas and (st is None or "accel_used_m_s2" not in st.cols):
+        notes.append("acceleration_source measured but no controller/state accel_used_m_s2: ÿ = NaN "
+                     "(the law then outputs the safe voltage)")
+    ctrl = make_controller(eff)
+    safe_u = eff.controller.safe_voltage_v
+
+    order = np.argsort(cmd.log_ns, kind="stable")
+    c_stamp = cmd.stamp_ns[order]
+    c_log = cmd.log_ns[order]
+    u_rec = cmd.cols["u"][order]
+    n = c_stamp.size
+    # sensor samples by stamp
+    ia, ij = _match(c_stamp, js.stamp_ns)
+    j_js = np.full(n, -1)
+    j_js[ia] = ij
+    ia, i1 = _match(c_stamp, s1.stamp_ns)
+    j_p1 = np.full(n, -1)
+    j_p1[ia] = i1
+    ia, i2 = _match(c_stamp, s2.stamp_ns)
+    j_p2 = np.full(n, -1)
+    j_p2[ia] = i2
+    # state per command (same stamp): computed ticks and, if present, the recorded ỹ, dỹ, ÿ
+    j_st = np.full(n, -1)
+    if st is not None:
+        ia, ist = _match(c_stamp, st.stamp_ns)
+        j_st[ia] = ist
+        computed = j_st >= 0
+    else:
+        computed = np.ones(n, bool)
+        if not offline:
+            notes.append("no controller/state in the bag: every command is taken as computed by the law")
+    y, v = js.cols["y"].tolist(), js.cols["v"].tolist()
+    p1, p2 = s1.cols["p"].tolist(), s2.cols["p"].tolist()
+    r_stamp = ref.stamp_ns.tolist()
+    r_vals = list(zip(ref.cols["yd"].tolist(), ref.cols["vd"].tolist(), ref.cols["ad"].tolist(),
+                      ref.cols["jd"].tolist()))
+    st_e = st.cols["y_err_m"].tolist() if st is not None and "y_err_m" in st.cols else None
+    st_de = st.cols["v_err_m_s"].tolist() if st is not None and "v_err_m_s" in st.cols else None
+    st_a = st.cols["accel_used_m_s2"].tolist() if st is not None and "accel_used_m_s2" in st.cols else None
+    if mode == "stamp":
+        ia, ir = _match(c_stamp, ref.stamp_ns)
+        j_ref = np.full(n, -1)
+        j_ref[ia] = ir
+    else:
+        # reference messages in the order the recorder got them; the newest before each command
+        r_order = np.argsort(ref.log_ns, kind="stable")
+        r_log = ref.log_ns[r_order]
+        k_last = np.searchsorted(r_log, c_log, side="right") - 1
+        r_order = r_order.tolist()
+    u_new = np.full(n, np.nan)
+    res = ReplayResult(t_s=np.zeros(0), u_recorded=u_rec, u_replayed=u_new, computed=computed,
+                       reference_mode=mode, tolerance_v=tolerance_v,
+                       config_changes=dict(config_changes or {}), notes=notes)
+    update = ctrl.update
+    kind = eff.simulation.controller
+    stateful = ((kind == "cascade" and eff.controller.acceleration_source == "differentiator")
+                or (kind == "pid" and eff.pid.ki_v_per_m_s > 0.0))
+    checkable = np.ones(n, bool)
+    res.checkable = checkable
+    tainted = False
+    faulted = not offline
+    nan = float("nan")
+    c_stamp_l = c_stamp.tolist()
+    j_js_l, j_p1_l, j_p2_l, j_st_l = j_js.tolist(), j_p1.tolist(), j_p2.tolist(), j_st.tolist()
+    nref = len(r_stamp)
+    for i in range(n):
+        if not computed[i]:
+            u_new[i] = safe_u
+            faulted = not offline
+            continue
+        if faulted:  # the node resets the law on the first computed sample after a fault
+            ctrl.reset()
+            faulted = False
+            tainted = False
+        a, b1, b2 = j_js_l[i], j_p1_l[i], j_p2_l[i]
+        if a < 0 or b1 < 0 or b2 < 0:
+            res.skipped_no_sample += 1
+            tainted = stateful
+            continue
+        stamp = c_stamp_l[i]
+        yy, vv = y[a], v[a]
+        if mode == "stamp":
+            r = int(j_ref[i])
+            if r < 0:
+                res.skipped_no_reference += 1
+                continue
+            yd, vd, ad, jd = r_vals[r]
+        else:
+            k = int(k_last[i])
+            js_ = j_st_l[i]
+            pick = None
+            if st_e is not None and st_de is not None and js_ >= 0:
+                e_rec, de_rec = st_e[js_], st_de[js_]
+                for dk in _SEARCH:
+                    kk = k + dk
+                    if 0 <= kk < nref:
+                        r = r_order[kk]
+                        cand = extrapolate(*r_vals[r], (stamp - r_stamp[r]) * 1e-9)
+                        if yy - cand[0] == e_rec and vv - cand[1] == de_rec:
+                            pick = cand
+                            res.reference_identified += 1
+                            break
+            if pick is None:
+                if k < 0:
+                    res.skipped_no_reference += 1
+                    continue
+                r = r_order[k]
+                pick = extrapolate(*r_vals[r], (stamp - r_stamp[r]) * 1e-9)
+                res.reference_guessed += 1
+            yd, vd, ad, jd = pick
+        checkable[i] = not tainted
+        am = st_a[j_st_l[i]] if (use_meas and st_a is not None and j_st_l[i] >= 0) else (0.0 if not use_meas else nan)
+        u_new[i] = update(yy, vv, p1[b1], p2[b2], am, yd, vd, ad, jd)
+    t0 = time_origin_ns(run) or (int(c_stamp[0]) if n else 0)
+    res.t_s = (c_stamp - t0) * _NS
+    if res.reference_guessed:
+        notes.append("%d tick(s): the reference used could not be identified from controller/state; "
+                     "took the newest one recorded before the command" % res.reference_guessed)
+    if res.skipped_no_sample:
+        notes.append("%d command(s) without their sensor sample in the bag (not replayed)%s" % (
+            res.skipped_no_sample, "; the controller's internal state (%s) misses those ticks, so the "
+            "%d ticks after such a gap (until a reset) are not checkable" % (
+                "differentiator" if kind == "cascade" else "integral", int(n - checkable.sum()))
+            if stateful else ""))
+    if config_changes:
+        notes.append("open loop: the recorded plant did not react to the new commands")
+    return res
+
+
+def plot_replay(res: ReplayResult, path, label: str = "") -> None:
+    """Recorded and recomputed U [V] against t, and ΔU [V] below (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    k = max(1, res.t_s.size // 20000)
+    a1.plot(res.t_s[::k], res.u_recorded[::k], lw=1.2, label="recorded U")
+    a1.plot(res.t_s[::k], res.u_replayed[::k], lw=0.8, ls="--", label="replayed U")
+    a1.set_ylabel("valve voltage U [V]")
+    changes = ", ".join("%s = %s" % (kk.split(".", 1)[-1], vv[1]) for kk, vv in res.config_changes.items())
+    a1.set_title("Replay %s: %s" % (label, changes or "recorded gains"))
+    a1.legend(loc="upper right", fontsize=8)
+    a2.plot(res.t_s[::k], res.du[::k], lw=0.8, color="C3")
+    a2.set_ylabel("ΔU = replayed - recorded [V]")
+    a2.set_xlabel("t [s]")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def format_stats(s: Dict[str, Any]) -> str:
+    """Human-readable lines of :meth:`ReplayResult.stats`."""
+    def v(x, fmt="%.3g"):
+        return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else fmt % x
+    lines = ["%d commands: %d replayed (%d by the law, %d safe voltage), %d without their sensor "
+             "sample, %d without a reference" % (s["commands"], s["replayed"], s["law_ticks"],
+                                                  s["safe_voltage_ticks"], s["skipped_no_sensor_sample"],
+                                                  s["skipped_no_reference"])]
+    ref = {"stamp": "the reference message with the sensor sample's stamp",
+           "extrapolate": "newest reference extrapolated to the sensor stamp (%d identified from "
+                          "controller/state, %d guessed)" % (s["reference_identified"], s["reference_guessed"])}
+    lines.append("reference: " + ref.get(s["reference_mode"], s["reference_mode"]))
+    ch = s["config_changes"]
+    lines.append("gains: " + ("recorded" if not ch else ", ".join("%s %s -> %s" % (k, a, b) for k, (a, b) in ch.items())))
+    lines.append("max |dU| = %s V, RMS dU = %s V, ticks differing by > %g V: %d (%s %%)" % (
+        v(s["max_abs_du_v"]), v(s["rms_du_v"]), s["tolerance_v"], s["ticks_differing"],
+        v(100 * s["fraction_differing"] if s["replayed"] else float("nan"), "%.2f")))
+    if s["ticks_after_a_gap"]:
+        lines.append("checkable ticks (no missing sample since the last reset): %d, differing: %d"
+                     % (s["ticks_checkable"], s["ticks_differing_checkable"]))
+    if s["first_difference_s"] is not None:
+        lines.append("first difference at t = %.4f s" % s["first_difference_s"])
+    return "\n".join(lines)

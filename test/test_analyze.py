@@ -1,0 +1,414 @@
+"""``pneumatic-cascade analyze`` on real bags: a ``simulate --bag`` run (figures agree with the
+in-memory simulation), a bag written by the independent ``rosbags`` library in the rosbag2
+directory layout (namespaced, remapped, no controller/state, latency and dropped commands), a cut
+bag, a 4-node ROS run (slow), and the one-line errors."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pneumatic_cascade import topics as T
+from pneumatic_cascade.analysis import AnalysisError, compute_metrics, load_run, resolve_topics
+from pneumatic_cascade.cli import main
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _cli(*args, env=None, timeout=300):
+    return subprocess.run([sys.executable, "-m", "pneumatic_cascade.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=str(REPO), env=env)
+
+
+def _rel(a, b):
+    return abs(a - b) / abs(b)
+
+
+# ----------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory):
+    """A ``simulate --bag`` run covering the whole default window [2, 8.28] s, and its summary."""
+    d = tmp_path_factory.mktemp("sim")
+    bag = d / "sim_bag"
+    rc = main(["simulate", "--mass", "3", "--duration", "8.4", "--out", str(d / "out"), "--bag", str(bag), "-q"])
+    assert rc == 0
+    summary = json.loads((d / "out" / "summary.json").read_text())
+    return bag, summary
+
+
+def _write_rosbags_bag(path, res, cfg, namespace="/axis2", command_topic="valve_cmd", drop=(),
+                       latency_ns=250_000, ref_shift_ns=500_000, compression=None):
+    """Write a run with ``rosbags`` (rosbag2 directory, MCAP storage): sensors, a reference stamped
+    ``ref_shift_ns`` after each sensor sample (trajectory sampled there), commands logged
+    ``latency_ns`` after their stamp, some commands dropped; no controller/state, no metadata."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from pneumatic_cascade.simulation import build_trajectory
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    Duration = ts.types["builtin_interfaces/msg/Duration"]
+    Header = ts.types["std_msgs/msg/Header"]
+    JS = ts.types["sensor_msgs/msg/JointState"]
+    FP = ts.types["sensor_msgs/msg/FluidPressure"]
+    JT = ts.types["trajectory_msgs/msg/JointTrajectory"]
+    JTP = ts.types["trajectory_msgs/msg/JointTrajectoryPoint"]
+    traj = build_trajectory(cfg, start_position_m=cfg.plant.initial_position_m)
+    t0 = 1_700_000_000 * 10**9
+    a = lambda *x: np.array(x, dtype=np.float64)  # noqa: E731
+
+    def hdr(ns):
+        return Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id="")
+
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    if compression:
+        from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+        writer.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
+    with writer as w:
+        c_js = w.add_connection(namespace + "/joint_states", JS.__msgtype__, typestore=ts)
+        c_p1 = w.add_connection(namespace + "/chamber1/pressure", FP.__msgtype__, typestore=ts)
+        c_p2 = w.add_connection(namespace + "/chamber2/pressure", FP.__msgtype__, typestore=ts)
+        c_ref = w.add_connection(namespace + "/reference", JT.__msgtype__, typestore=ts)
+        c_cmd = w.add_connection(namespace + "/" + command_topic, JS.__msgtype__, typestore=ts)
+        col = res.array
+        for k, (t, y, v, p1, p2, u) in enumerate(zip(col("t_s"), col("y_m"), col("v_m_s"), col("p1_pa"),
+                                                     col("p2_pa"), col("voltage_v"))):
+            stamp = t0 + int(round(t * 1e9))
+            ser = ts.serialize_cdr
+            w.write(c_js, stamp + 50_000, ser(JS(header=hdr(stamp), name=["axis"], position=a(y), velocity=a(v),
+                                                 effort=a(0.0)), JS.__msgtype__))
+            w.write(c_p1, stamp + 60_000, ser(FP(header=hdr(stamp), fluid_pressure=float(p1), variance=0.0),
+                                              FP.__msgtype__))
+            w.write(c_p2, stamp + 70_000, ser(FP(header=hdr(stamp), fluid_pressure=float(p2), variance=0.0),
+                                              FP.__msgtype__))
+            tr = t + ref_shift_ns * 1e-9
+            yd, vd, ad, jd = traj.sample(tr)
+            rs = stamp + ref_shift_ns
+            w.write(c_ref, rs + 30_000, ser(JT(header=hdr(rs), joint_names=["axis"], points=[JTP(
+                positions=a(yd), velocities=a(vd), accelerations=a(ad), effort=a(jd),
+                time_from_start=Duration(sec=int(tr), nanosec=int(round((tr - int(tr)) * 1e9))))]),
+                JT.__msgtype__))
+            if k not in drop:
+                w.write(c_cmd, stamp + latency_ns, ser(JS(header=hdr(stamp), name=["valve"], position=a(u),
+                                                          velocity=a(), effort=a()), JS.__msgtype__))
+
+
+@pytest.fixture(scope="module")
+def rosbags_run(tmp_path_factory):
+    from pneumatic_cascade.config import default_paths, load_config
+    from pneumatic_cascade.simulation import simulate
+
+    cfg = load_config(default_paths(), {"plant.mass_kg": 10.0, "simulation.duration_s": 4.0})
+    res = simulate(cfg)
+    path = tmp_path_factory.mktemp("rosbags") / "ros_bag"
+    drop = set(range(1000, 4000, 300))    # 10 commands lost
+    _write_rosbags_bag(path, res, cfg, drop=drop)
+    return path, res, cfg, drop
+
+
+# ----------------------------------------------------------------------------- simulate --bag
+def test_offline_bag_reproduces_simulate_figures(sim_run, tmp_path, capsys):
+    bag, summary = sim_run
+    sim = summary["metrics"]
+    out = tmp_path / "a.json"
+    rc = main(["analyze", str(bag), "--json", str(out), "--out", str(tmp_path / "png"), "-q",
+               "--report", str(tmp_path / "report.html")])
+    assert rc == 0
+    rec = json.loads(out.read_text())[0]
+    tr = rec["tracking"]
+    assert rec["window_s"] == pytest.approx(sim["window_s"])
+    assert tr["window_covered"]
+    for key in ("peak_error_m", "rms_error_m", "peak_error_whole_run_m", "rms_error_whole_run_m"):
+        assert _rel(tr[key], sim[key]) < 0.01, key
+    assert tr["error_source"].startswith("controller/state")
+    assert _rel(rec["pressure"]["rms_pressure_error_pa"], sim["rms_pressure_error_pa"]) < 0.01
+    assert _rel(rec["valve"]["total_variation_v_per_s"], sim["voltage_total_variation_v_per_s"]) < 0.01
+    assert rec["valve"]["saturated_fraction"] == pytest.approx(sim["valve_saturated_fraction"], abs=1e-9)
+    assert rec["valve"]["sign_flip_fraction"] == pytest.approx(sim["voltage_sign_flip_fraction"], abs=1e-9)
+    assert rec["run"]["mass_kg"] == 3.0 and rec["run"]["read"]["complete"]
+    assert rec["run"]["recording"]["source"] == "pneumatic-cascade simulate"
+    assert rec["run"]["gains"]["controller.kd_n_s_per_m"] == summary["config"]["controller.kd_n_s_per_m"]
+    n = int(round(8.4 * 1000))
+    assert rec["run"]["message_counts"]["valve_command"] == n
+    assert rec["timing"]["missed_ticks"] == 0 and rec["timing"]["latency_s"]["max"] == 0.0
+    assert rec["timing"]["command_period_s"]["p50"] == pytest.approx(1e-3)
+    for name in ("position.png", "position_error.png", "pressures.png", "valve_voltage.png",
+                 "control_periods.png"):
+        assert (tmp_path / "png" / name).stat().st_size > 10_000
+    html = (tmp_path / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 5 and "peak |y-yd| window [mm]" in html
+    text = capsys.readouterr().out
+    assert "peak |y-yd| window [mm]" in text and "M = 3 kg" in text
+
+
+def test_recomputed_pressure_error_matches_controller_state(sim_run):
+    """Without controller/state the analysis recomputes p̃Δ from sensors, reference and gains."""
+    bag, _ = sim_run
+    full = load_run(bag)
+    part = load_run(bag, streams=[k for k in full.streams if k != T.CONTROLLER_STATE.name])
+    mf, mp = compute_metrics(full), compute_metrics(part)
+    assert mp["pressure"]["source"].startswith("recomputed")
+    assert mp["tracking"]["error_source"].startswith("joint_states y - reference y_d with the same stamp")
+    assert _rel(mp["pressure"]["rms_pressure_error_pa"], mf["pressure"]["rms_pressure_error_pa"]) < 1e-6
+    assert _rel(mp["tracking"]["rms_error_m"], mf["tracking"]["rms_error_m"]) < 1e-9
+    assert mp["valve"]["saturation_source"].startswith("valve_command at its limits")
+
+
+def test_several_bags_overlaid_with_markdown_report(sim_run, rosbags_run, tmp_path):
+    bag, _ = sim_run
+    rb, *_ = rosbags_run
+    rc = main(["analyze", str(bag), str(rb), "--label", "offline", "--label", "rosbags", "-q",
+               "--out", str(tmp_path), "--report", str(tmp_path / "r.md"), "--json", str(tmp_path / "x.json")])
+    assert rc == 0
+    md = (tmp_path / "r.md").read_text()
+    assert "| run | offline | rosbags |" in md and "](position.png)" in md
+    recs = json.loads((tmp_path / "x.json").read_text())
+    assert [r["label"] for r in recs] == ["offline", "rosbags"]
+
+
+# ----------------------------------------------------------------------------- rosbags bag
+def test_rosbags_directory_bag(rosbags_run):
+    path, res, cfg, drop = rosbags_run
+    assert (path / "metadata.yaml").is_file()
+    with pytest.raises(AnalysisError, match="valve_cmd"):
+        load_run(path, remaps=[("valve_command", "valve_command_nope")])
+    run = load_run(path, remaps=[("valve_command", "valve_cmd")])
+    assert any("namespace /axis2" in n for n in run.notes)
+    assert run.topic_map[T.VALVE_COMMAND.name] == "/axis2/valve_cmd"
+    assert run.fast_decoded == run.messages_read          # rosbags' CDR goes through the fast path
+    m = compute_metrics(run, window=(2.0, 4.0))
+    tr = m["tracking"]
+    assert "interpolated (cubic Hermite" in tr["error_source"]
+    t, e = res.array("t_s"), res.array("y_m") - res.array("yd_m")
+    w = (t >= 2.0) & (t <= 4.0)
+    assert _rel(tr["peak_error_m"], np.max(np.abs(e[w]))) < 0.01
+    assert _rel(tr["rms_error_m"], np.sqrt(np.mean(e[w] ** 2))) < 0.01
+    tm = m["timing"]
+    assert tm["commands"] == len(t) - len(drop)
+    assert tm["control_rate_source"] == "median command period"
+    assert tm["missed_ticks"] == len(drop) and tm["late_periods"] == len(drop)
+    assert tm["sensor_samples_without_command"] == len(drop)
+    assert tm["latency_s"]["p50"] == pytest.approx(250e-6, abs=1e-9)
+    assert m["run"]["mass_kg"] is None and any("no run configuration" in n for n in m["notes"])
+    assert m["pressure"]["source"].startswith("none")
+
+
+@pytest.mark.parametrize("mode", ["file", "message"])
+def test_rosbag2_compressed_bags(tmp_path, mode):
+    """``ros2 bag record --compression-mode file|message --compression-format zstd`` layouts."""
+    from pneumatic_cascade.config import default_paths, load_config
+    from pneumatic_cascade.simulation import simulate
+
+    cfg = load_config(default_paths(), {"simulation.duration_s": 1.0})
+    res = simulate(cfg)
+    path = tmp_path / ("bag_" + mode)
+    _write_rosbags_bag(path, res, cfg, namespace="", command_topic="valve_command", compression=mode)
+    assert (next(path.glob("*.zstd")) if mode == "file" else next(path.glob("*.mcap")))
+    run = load_run(path)
+    assert run.messages_read == 5000 and run.decode_errors == 0
+    assert any("rosbag2 %s compression" % mode in n for n in run.notes)
+    m = compute_metrics(run)
+    t, e = res.array("t_s"), res.array("y_m") - res.array("yd_m")
+    assert _rel(m["tracking"]["peak_error_whole_run_m"], np.max(np.abs(e[t >= 5e-4]))) < 0.01
+    assert m["run"]["read"]["complete"] and m["run"]["read"]["messages_lost"] == 0
+    assert all(Path(f).exists() for f in run.files)
+
+
+def test_namespace_and_remap_options(rosbags_run, tmp_path):
+    path, *_ = rosbags_run
+    r = _cli("analyze", str(path), "--namespace", "/axis2", "--remap", "valve_command=valve_cmd",
+             "--no-plots", "--json", str(tmp_path / "a.json"), "--window", "2:4")
+    assert r.returncode == 0, r.stderr
+    rec = json.loads((tmp_path / "a.json").read_text())[0]
+    assert rec["run"]["topics"]["valve_command"] == "/axis2/valve_cmd"
+    assert rec["window_s"] == [2.0, 4.0] and rec["window_source"] == "set by the user"
+    r = _cli("analyze", str(path), "--namespace", "/axis3", "--no-plots")
+    assert r.returncode == 2 and "no topic of the contract found under the namespace /axis3" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_resolve_topics_rules():
+    names = ["/joint_states", "/reference", "/axis1/joint_states", "/diagnostics"]
+    found, _ = resolve_topics(names)
+    assert found["joint_states"] == "/joint_states" and found["/diagnostics"] == "/diagnostics"
+    found, _ = resolve_topics(names, namespace="/axis1")
+    assert found == {"joint_states": "/axis1/joint_states", "/diagnostics": "/diagnostics"}
+    with pytest.raises(AnalysisError, match="several namespaces"):
+        resolve_topics(["/a/joint_states", "/b/joint_states"])
+    with pytest.raises(AnalysisError, match="not a contract topic"):
+        resolve_topics(names, remaps=[("position", "/x")])
+
+
+# ----------------------------------------------------------------------------- damaged bags
+@pytest.mark.parametrize("layout", ["bare_file", "bag_dir"])
+def test_truncated_bag_is_analysed_as_far_as_it_goes(sim_run, tmp_path, layout):
+    """A file cut at 60 % (writer killed): read up to the cut; the loss is counted from the
+    recorded config (bare file) or from metadata.yaml (bag directory)."""
+    bag, _ = sim_run
+    src = next(Path(bag).glob("*.mcap"))
+    data = src.read_bytes()
+    if layout == "bare_file":
+        target = cut = tmp_path / "cut.mcap"
+    else:
+        target = tmp_path / "cutdir"
+        shutil.copytree(bag, target)
+        cut = target / src.name
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    r = _cli("analyze", str(target), "--no-plots", "--json", str(tmp_path / "c.json"))
+    assert r.returncode == 0, r.stderr
+    assert "TRUNCATED: " in r.stdout and "messages recovered (" in r.stdout
+    rec = json.loads((tmp_path / "c.json").read_text())[0]
+    rd = rec["run"]["read"]
+    assert rd["truncated"] and not rd["complete"]
+    total = 6 * 8400
+    assert 0.5 * total < rd["messages_recovered"] < 0.62 * total
+    assert rd["messages_expected"] == total
+    assert rd["messages_lost"] == total - rd["messages_recovered"]
+    assert ("metadata.yaml" if layout == "bag_dir" else "recorded config") in rd["messages_expected_basis"]
+    assert rec["tracking"]["samples"] > 4000 and math.isfinite(rec["tracking"]["peak_error_m"])
+    assert any("damaged/cut bag" in n for n in rec["notes"])
+    assert 4.5 < rec["run"]["duration_s"] < 5.2
+
+
+def test_cut_bag_without_any_expectation_says_unknown(tmp_path):
+    from pneumatic_cascade.bag.bench import synthesize_contract_bag
+
+    p = tmp_path / "s.mcap"
+    synthesize_contract_bag(p, 2.0)
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) // 2])
+    run = load_run(p)
+    m = compute_metrics(run)
+    assert m["run"]["read"]["messages_lost"] is None
+    assert any("loss after the cut is unknown" in n for n in m["notes"])
+    from pneumatic_cascade.analysis.report import read_status
+
+    assert "loss after the cut unknown" in read_status(m)
+
+
+@pytest.mark.parametrize("kind", ["text", "empty_dir", "missing", "sqlite"])
+def test_not_a_bag_is_one_line_exit_2(tmp_path, kind):
+    p = tmp_path / "x.mcap"
+    if kind == "text":
+        p.write_text("hello, I am not a bag\n" * 10)
+    elif kind == "empty_dir":
+        p = tmp_path / "d"
+        p.mkdir()
+    elif kind == "sqlite":
+        p = tmp_path / "b.db3"
+        p.write_bytes(b"SQLite format 3\x00" + b"\x00" * 100)
+    else:
+        p = tmp_path / "nope"
+    r = _cli("analyze", str(p), "--no-plots")
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("pneumatic-cascade: error:")
+
+
+def test_bad_options_are_one_line(sim_run):
+    bag, _ = sim_run
+    for args in (["--window", "5:2"], ["--remap", "nonsense"], ["--label", "a", "--label", "b"],
+                 ["--cutoff", "-3"]):
+        r = _cli("analyze", str(bag), "--no-plots", *args)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, args
+
+
+def test_zstd_chunks_and_progress(tmp_path, capsys):
+    """Chunk-compressed bag (our writer, zstd), streamed, with the progress lines."""
+    from pneumatic_cascade.bag.bench import synthesize_contract_bag
+
+    p = tmp_path / "z.mcap"
+    synthesize_contract_bag(p, 2.0, compression="zstd")
+    import io
+
+    buf = io.StringIO()
+    run = load_run(p, progress=True, progress_stream=buf)
+    assert run.messages_read == 10_000 and run.fast_decoded == 10_000
+    assert "reading z.mcap: 100 %" in buf.getvalue()
+    m = compute_metrics(run)
+    assert m["tracking"]["error_source"].startswith("joint_states y - reference y_d with the same stamp")
+    assert m["timing"]["latency_s"]["p50"] == pytest.approx(84e-6, abs=2e-6)
+
+
+def test_fast_path_falls_back_on_other_shapes(tmp_path):
+    """Messages of one topic with other shapes (joint order, frame_id length) decode correctly,
+    also when the byte length is the same as the first message's."""
+    from pneumatic_cascade.bag import BagWriter
+    from pneumatic_cascade.bag.cdr import JointState, encode_joint_state
+
+    p = tmp_path / "shapes.mcap"
+    with BagWriter(p) as w:
+        w.add_topic("/joint_states", T.JOINT_STATES.msg_type)
+        for k in range(300):
+            y = 0.001 * k
+            if k % 3 == 0:
+                m = JointState(k * 10**6, ("axis", "jb"), (y, 9.0), (1.0, 9.0), (2.0, 9.0), "")
+            elif k % 3 == 1:  # same byte length, the axis is the second joint
+                m = JointState(k * 10**6, ("jb", "axis"), (9.0, y), (9.0, 1.0), (9.0, 2.0), "")
+            else:
+                m = JointState(k * 10**6, ("axis",), (y,), (1.0,), (2.0,), "frame_%d" % k)
+            w.write("/joint_states", encode_joint_state(m), k * 10**6)
+    run = load_run(p)
+    js = run.streams["joint_states"]
+    assert len(js) == 300
+    np.testing.assert_allclose(js.cols["y"], 0.001 * np.arange(300), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(js.cols["v"], np.ones(300))
+    np.testing.assert_array_equal(js.stamp_ns, np.arange(300) * 10**6)
+
+
+def test_bench_script_prints_name_value_lines():
+    r = subprocess.run([sys.executable, str(REPO / "scripts" / "bench_bag.py"), "--duration", "1",
+                        "--repeat", "1", "--no-mcap-ros2"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    vals = dict(ln.split(": ", 1) for ln in r.stdout.splitlines())
+    assert int(vals["bag_messages"]) == 5000 and int(vals["analysis_read_decode_messages"]) == 5000
+    assert float(vals["analysis_read_decode_msgs_per_s"]) > 0 and vals["goal_met_wall"] in ("yes", "no")
+
+
+def test_core_is_ros_free():
+    code = ("import sys; import pneumatic_cascade.analysis as a, pneumatic_cascade.replay, "
+            "pneumatic_cascade.commands_bag, pneumatic_cascade.analysis.figures; "
+            "print(sorted(m for m in ('rclpy', 'matplotlib') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=str(REPO))
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+# ----------------------------------------------------------------------------- ROS run
+@pytest.mark.slow
+@pytest.mark.ros
+def test_ros_run_of_the_four_nodes(tmp_path):
+    try:
+        import rclpy  # noqa: F401
+
+        from pneumatic_cascade import runner  # noqa: F401
+    except ImportError as exc:
+        pytest.skip(f"no ROS run possible here: {exc}")
+    bag = tmp_path / "ros_run"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=str(1 + (os.getpid() + 37) % 100))
+    r = _cli("up", "--duration", "6", "--bag", str(bag), "--quiet", env=env, timeout=240)
+    assert r.returncode in (0, 1), r.stderr[-3000:]
+    assert bag.exists(), r.stdout + r.stderr[-3000:]
+    r = _cli("analyze", str(bag), "--no-plots", "--json", str(tmp_path / "a.json"))
+    assert r.returncode == 0, r.stderr
+    rec = json.loads((tmp_path / "a.json").read_text())[0]
+    assert rec["run"]["recording"]["source"] == "bag_recorder"
+    assert rec["run"]["mass_kg"] == 1.0
+    assert rec["tracking"]["error_source"].startswith("controller/state")
+    assert rec["timing"]["commands"] > 1000
+    lat = rec["timing"]["latency_s"]
+    assert 0.0 < lat["p50"] < 0.05        # log time - stamp: a real (positive) transport latency
+    assert math.isfinite(rec["tracking"]["peak_error_m"])
+    r = _cli("replay", str(bag), "--check")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "max |dU| = 0 V" in r.stdout
