@@ -200,6 +200,9 @@ class SimulationParams:
     window_start_s: float = _param(2.0, "s", "start of the steady-state statistics window", "ge0")
     window_periods: float = _param(2.0, "-", "window length in periods of the sinusoid (≥ 2)", "gt0")
     log_decimation: int = _param(1, "-", "keep every n-th control tick in the time series", "gt0")
+    command_delay_s: float = _param(
+        0.0, "s", "sensor-sample-to-valve delay of the loop (computation + transport); the ROS "
+        "system measures 0.3-1 ms on this machine", "ge0")
 
 
 SECTIONS: Dict[str, type] = {

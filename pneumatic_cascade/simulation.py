@@ -119,6 +119,16 @@ def simulate(cfg: AxisConfig, duration_s: Optional[float] = None,
     dt = 1.0 / cfg.controller.control_rate_hz
     n = int(round(duration / dt))
     dec = cfg.simulation.log_decimation
+    # command delay: whole ticks through a queue, the fraction by splitting the hold interval
+    delay = cfg.simulation.command_delay_s
+    whole = int(math.floor(delay / dt + 1e-9))
+    delay_frac = delay - whole * dt
+    if delay_frac < 1e-12:
+        delay_frac = 0.0
+    from collections import deque
+
+    null = cfg.valve.null_voltage_v
+    queue = deque([null] * (whole + 1)) if (whole or delay_frac) else deque()
     base_rows, sig_rows = array("d"), array("d")      # row-major, split into columns at the end
     base, sig = base_rows.extend, sig_rows.extend
     step, update, sample, signals = plant.step, ctrl.update, traj.sample, ctrl.signals
@@ -134,7 +144,18 @@ def simulate(cfg: AxisConfig, duration_s: Optional[float] = None,
             sig(signals())
         if on_tick is not None:
             on_tick(t, plant, ctrl, (yd, vd, ad, jd))
-        step(u, dt)
+        if delay_frac == 0.0 and not queue:
+            step(u, dt)
+        else:
+            # transport + computation delay: the valve keeps the previous command for `delay` s
+            queue.append(u)
+            u_old, u_new = queue[0], queue[1]
+            if delay_frac > 0.0:
+                step(u_old, delay_frac)
+                step(u_new, dt - delay_frac)
+            else:
+                step(u_new, dt)
+            queue.popleft()
         if progress is not None and k % every == 0:
             progress(k / n)
     wall = time.perf_counter() - t0
