@@ -1,0 +1,318 @@
+"""bag_recorder: records every stream of the topic contract into a rosbag2-compatible MCAP bag.
+
+Subscriptions
+    One raw subscription per topic of :data:`pneumatic_cascade.topics.ALL_TOPICS`, by its *relative*
+    name (``/diagnostics`` absolute), so ``-r __ns:=/axis2`` or a remapping records that axis; the
+    bag stores the fully qualified (resolved) names, as ``ros2 bag record`` does. Reliability,
+    durability and history are the contract's (:func:`topics.qos_profile`); only the *reader-side*
+    queue depth is raised to at least :data:`MIN_DEPTH`: the DDS layer fills that queue in its own
+    threads, so a stall of the Python thread (a GC pause, a chunk write, a loaded machine) of up to
+    ``MIN_DEPTH`` ms does not drop 1 kHz samples from the bag. The depth a subscriber requests is
+    not part of QoS matching, and the bag stores the contract's *offered* profiles, as rosbag2 does.
+
+Receiving (node parameter ``receive_mode``, read-only)
+    ``poll`` (default): the subscriptions are rcl subscriptions that no executor dispatches; a
+    steady timer every :data:`POLL_PERIOD_S` takes every queued message of every topic
+    (``take_message(raw=True)``: the CDR bytes and the message info), sorts the batch by reception
+    time and hands it to the writer. ``log_time`` = the DDS *reception* timestamp
+    (``received_timestamp``, system clock, the clock the nodes stamp with, so ``log_time -
+    header.stamp`` is the transport latency, not inflated by the recorder's own polling) and
+    ``publish_time`` = the publisher's ``source_timestamp``. Measured here, this halves the
+    recorder's Python-thread CPU against one callback per message (about 6 % instead of 13 % of a
+    core at 6 000 messages/s; the DDS receive threads add 5-9 % in both modes).
+    ``callback``: one ``raw=True`` rclpy subscription callback per message; ``log_time`` =
+    ``time.time_ns()`` in the callback, ``publish_time = log_time``: on this machine's rclpy 7.1.6
+    the EventsExecutor fails with ``SystemError`` on a two-argument (message, info) callback. Poll
+    mode falls back to it if the rclpy internals it uses are missing. Either way the per-message
+    Python work is: bytes to the writer, nothing else (no decoding).
+
+Bag
+    ``recorder.output_path``: a path ending in ``.mcap`` is written as a bare MCAP file, anything
+    else as a rosbag2 bag directory (``<dir>_0.mcap`` + ``metadata.yaml``); an existing bag there is
+    replaced. Chunks of ``recorder.chunk_size_bytes`` (default 32 KiB, about 35 ms of the contract
+    streams) are each written with one unbuffered ``write``; the 1 Hz timer also writes a chunk that
+    has been open for a whole second. So ``kill -9`` loses at most the last (open) chunk.
+    ``recorder.compression``: ``none``, ``zstd`` or ``lz4`` chunks. The ``recorder.*`` parameters
+    are read at start; a change at run time is rejected.
+
+Configuration record
+    Before the first message, two MCAP metadata records: ``pneumatic_cascade.parameters`` holds
+    every parameter override the node was given (all params files and ``-p``, schema or not) as
+    given; ``pneumatic_cascade`` holds the resulting complete configuration as flat
+    ``section.field`` keys (schema defaults for keys not given), plus ``source``, ``node``,
+    ``ros_domain_id`` and ``start_time_ns`` (the form ``simulate --bag`` writes and the analysis
+    reads). The record is written even if the given values do not form a valid configuration
+    (then ``config_error`` says why and the flat keys are the given ones).
+
+Diagnostics (~1 Hz, steady clock) on ``/diagnostics``: messages per topic, total, messages already
+safe on disk, chunks, message rate. The recorder subscribes to ``/diagnostics`` itself, so its own
+diagnostics ARE recorded in the bag (the last one before closing included).
+
+Stop: SIGINT or SIGTERM (see :func:`common.run_node`) ends the spin loop; ``stop()`` takes what is
+still queued (poll mode), destroys the subscriptions and closes the bag (last chunk, summary,
+metadata.yaml) before the node goes away. The recorder's timers guarantee that the Python signal
+handler runs within 10 ms (poll) or 1 s (callback mode without traffic).
+
+Log lines the runner waits for: ``recording <n> topics into <path>`` once the subscriptions exist,
+and ``first message on <topic>`` once per topic (in callback mode within the 1 Hz timer).
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+from operator import itemgetter
+from typing import Any, Dict, List
+
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from ..config import ConfigError, from_flat, schema
+from ..topics import ALL_TOPICS, qos_profile
+from .common import (Diagnostics, SchemaParams, declare_node_param, parameter_overrides, run_node,
+                     steady_clock)
+
+NODE_NAME = "bag_recorder"
+SECTIONS = ("recorder",)
+#: Smallest reader-side queue depth of a recorder subscription (see the module doc).
+MIN_DEPTH = 1000
+#: Poll mode: period of taking the queued messages [s] (10 ms = 10 messages per 1 kHz stream).
+POLL_PERIOD_S = 0.01
+_FIRST = itemgetter(0)
+#: Marker of the start-up log line (``pneumatic_cascade.runner`` waits for it).
+READY_MARKER = "recording"
+#: Start of the log line the recorder prints when a topic's first message arrived (the runner
+#: waits for the sensor streams before it starts the trajectory).
+FIRST_MESSAGE_MARKER = "first message on"
+#: Metadata record names.
+CONFIG_RECORD = "pneumatic_cascade"
+PARAMETERS_RECORD = "pneumatic_cascade.parameters"
+
+_SCHEMA = schema()
+
+
+def message_class(msg_type: str):
+    """``'sensor_msgs/msg/JointState'`` -> the rclpy message class."""
+    pkg, _, name = msg_type.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def _raw_subscription(node, cls, topic: str, qos: QoSProfile):
+    """An rcl subscription of ``node`` that no executor sees: the recorder takes its messages
+    itself (``take_message(cls, raw=True) -> (bytes, info) or None``). This is what
+    ``Node.create_subscription`` creates inside its Subscription wrapper (rclpy 7.x)."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.type_support import check_is_valid_msg_type
+
+    check_is_valid_msg_type(cls)             # loads the type support
+    with node.handle:
+        return _rclpy.Subscription(node.handle, cls, topic, qos.get_c_qos_profile())
+
+
+def _make_callback(write, topic: str, counter: List[int], now=time.time_ns):
+    """The hot path: CDR bytes and the receive time to the writer (and one counter), nothing else."""
+    def callback(data):
+        write(topic, data, now())
+        counter[0] += 1
+    return callback
+
+
+def config_record(given: Dict[str, Any]) -> Dict[str, Any]:
+    """The ``pneumatic_cascade`` metadata record for the parameter overrides ``given``."""
+    flat_given = {k: v for k, v in given.items() if k in _SCHEMA}
+    try:
+        record: Dict[str, Any] = dict(from_flat(flat_given).to_flat())
+    except (ConfigError, TypeError, ValueError) as exc:
+        record = dict(flat_given)
+        record["config_error"] = str(exc)
+    return record
+
+
+class BagRecorderNode(Node):
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        from ..bag import BagError, BagWriter
+
+        self.params = SchemaParams(self, SECTIONS, validate=self._refuse_change)
+        rec = self.params.cfg.recorder
+        path = os.path.abspath(os.path.expanduser(rec.output_path))
+        bag_dir = not path.endswith(".mcap")
+        if os.path.exists(path if not bag_dir else os.path.join(path, "metadata.yaml")):
+            self.get_logger().warn(f"replacing the bag at {path}")
+        self.path = path
+        try:
+            self.writer = BagWriter(path, chunk_size=rec.chunk_size_bytes, compression=rec.compression,
+                                    bag_dir=bag_dir, overwrite=True)
+        except (BagError, OSError) as exc:      # a user's path: one line, exit code 2
+            raise ConfigError(f"recorder.output_path = {rec.output_path!r}: cannot write a bag "
+                              f"there: {exc}") from None
+        given = parameter_overrides(self)
+        self.writer.write_metadata(given, name=PARAMETERS_RECORD)
+        record = config_record(given)
+        domain = os.environ.get("ROS_DOMAIN_ID", "").strip() or "0"
+        record.update(source="bag_recorder", node=self.get_fully_qualified_name(),
+                      ros_domain_id=int(domain) if domain.isdigit() else domain,
+                      start_time_ns=time.time_ns())
+        self.writer.write_metadata(record, name=CONFIG_RECORD)
+        if "config_error" in record:
+            self.get_logger().warn(f"the recorded parameters are not a valid configuration: "
+                                   f"{record['config_error']}")
+
+        self.receive_mode = declare_node_param(
+            self, "receive_mode", "poll", "poll: take the messages of all subscriptions every "
+            f"{POLL_PERIOD_S * 1e3:g} ms with their DDS timestamps; callback: one executor callback "
+            "per message (receive time = callback time)", read_only=True, choices=("poll", "callback"))
+        self._topics: List[str] = []
+        self._counts: Dict[str, List[int]] = {}
+        self._subs = []            # rclpy Subscriptions (callback mode)
+        self._takers = []          # (take_message, msg class, bag topic, counter) (poll mode)
+        self._raw_subs = []        # the rcl subscriptions behind the takers
+        specs = []
+        for topic in ALL_TOPICS:
+            contract = qos_profile(topic)
+            qos = QoSProfile(history=contract.history, depth=max(topic.depth, MIN_DEPTH),
+                             reliability=contract.reliability, durability=contract.durability)
+            name = self.resolve_topic_name(topic.name)
+            self.writer.add_topic(name, topic.msg_type)       # contract offered QoS, namespaced too
+            self._counts[name] = [0]
+            self._topics.append(name)
+            specs.append((topic, name, qos, message_class(topic.msg_type)))
+        if self.receive_mode == "poll":
+            try:
+                for topic, name, qos, cls in specs:
+                    raw = _raw_subscription(self, cls, topic.name, qos)
+                    self._raw_subs.append(raw)
+                    self._takers.append((raw.take_message, cls, name, self._counts[name]))
+            except (AttributeError, TypeError, ImportError) as exc:   # another rclpy: callbacks
+                self.get_logger().warn(f"cannot poll raw subscriptions ({exc}); using callbacks")
+                self._destroy_raw()
+                self.receive_mode = "callback"
+        if self.receive_mode == "callback":
+            write = self.writer.write
+            for topic, name, qos, cls in specs:
+                self._subs.append(self.create_subscription(
+                    cls, topic.name, _make_callback(write, name, self._counts[name]), qos, raw=True))
+
+        self._diag = Diagnostics(self)
+        self._steady = steady_clock()
+        self._last_chunks = 0
+        self._last_count = 0
+        self._last_t = time.monotonic()
+        self._seen = set()
+        self._t_start = time.monotonic()
+        if self._takers:
+            self.create_timer(POLL_PERIOD_S, self.drain, clock=self._steady)
+        self.create_timer(1.0, self._on_timer, clock=self._steady)
+        self.get_logger().info(
+            f"{READY_MARKER} {len(self._topics)} topics into {path} "
+            f"({'bag directory' if bag_dir else 'MCAP file'}, chunks of {rec.chunk_size_bytes} B, "
+            f"compression {rec.compression}, receive mode {self.receive_mode})")
+
+    # ------------------------------------------------------------------ parameters
+    def _refuse_change(self, _new_cfg, keys):
+        raise ConfigError("recorder parameters (%s) are read at start only; restart the recorder"
+                          % ", ".join(sorted(keys)))
+
+    # ------------------------------------------------------------------ periodic work
+    def drain(self) -> int:
+        """Poll mode: take every queued message of every subscription, write them in order of
+        their DDS reception time; returns the number written."""
+        batch = []
+        add = batch.append
+        now = None
+        for take, cls, name, counter in self._takers:
+            k = 0
+            while True:
+                got = take(cls, True)
+                if got is None:
+                    break
+                data, info = got
+                rt = info.get("received_timestamp") or 0
+                if rt <= 0:                 # an RMW without reception stamps: the take time
+                    rt = now = now or time.time_ns()
+                add((rt, info.get("source_timestamp") or rt, name, data))
+                k += 1
+            if k:
+                if not counter[0]:
+                    self._first_message(name)
+                counter[0] += k
+        if batch:
+            batch.sort(key=_FIRST)
+            write = self.writer.write
+            for rt, st, name, data in batch:
+                write(name, data, rt, st)
+        return len(batch)
+
+    def _first_message(self, topic: str) -> None:
+        self._seen.add(topic)
+        self.get_logger().info(f"{FIRST_MESSAGE_MARKER} {topic} "
+                               f"({time.monotonic() - self._t_start:.2f} s after start)")
+
+    def _on_timer(self) -> None:
+        w = self.writer
+        if w.closed:
+            return
+        # a chunk open for a whole second (low traffic) is written now: bounds a crash's loss in time
+        if w.chunk_count == self._last_chunks and w.message_count > w.messages_flushed:
+            w.flush()
+        self._last_chunks = w.chunk_count
+        now = time.monotonic()
+        count = w.message_count
+        rate = (count - self._last_count) / (now - self._last_t) if now > self._last_t else 0.0
+        self._last_count, self._last_t = count, now
+        counts = {t: c[0] for t, c in self._counts.items()}
+        silent = [t for t in self._topics if counts[t] == 0]
+        if not self._takers:                        # callback mode: first messages seen here
+            for t in self._topics:
+                if counts[t] and t not in self._seen:
+                    self._first_message(t)
+        level = Diagnostics.OK
+        msg = f"recording into {self.path}"
+        if silent:
+            msg += "; no message yet on " + ", ".join(silent)
+        items = [("bag", self.path), ("messages", count), ("messages_on_disk", w.messages_flushed),
+                 ("chunks", w.chunk_count), ("message_rate_hz", round(rate, 1))]
+        items += [(f"count:{t}", counts[t]) for t in self._topics]
+        self._diag.publish(level, msg, items)
+
+    # ------------------------------------------------------------------ stop
+    def _destroy_raw(self) -> None:
+        for raw in self._raw_subs:
+            raw.destroy_when_not_in_use()
+        self._raw_subs = []
+        self._takers = []
+
+    def stop(self) -> None:
+        """Write what is still queued, destroy the subscriptions, close the bag (idempotent)."""
+        if self._takers and not self.writer.closed:
+            try:
+                self.drain()
+            except Exception as exc:  # noqa: BLE001 - closing the bag matters more
+                self.get_logger().error(f"last drain failed: {exc}")
+        self._destroy_raw()
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        if not self.writer.closed:
+            n = self.writer.message_count
+            self.writer.close()
+            self.get_logger().info(f"bag closed: {n} messages in {self.path}")
+
+    def destroy_node(self):
+        try:
+            self.stop()
+        finally:
+            super().destroy_node()
+
+
+def make_node():
+    return BagRecorderNode()
+
+
+def main(args=None) -> int:
+    return run_node(make_node, NODE_NAME, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,561 @@
+"""cascade_controller: the 1 kHz cascade (or PID) controller of the axis, as a lifecycle node.
+
+Inputs (topic contract, :mod:`pneumatic_cascade.topics`): ``joint_states``, ``chamber1/pressure``,
+``chamber2/pressure`` and ``reference``. A *sensor sample* is complete when the three sensor
+messages with the same ``header.stamp`` have arrived; the controller uses the newest complete
+sample, and evaluates the reference at that sample's stamp by Taylor extrapolation from the newest
+reference message (:func:`extrapolate`). The law
+(:func:`pneumatic_cascade.controller.make_controller`) runs once per new sample:
+
+* ``compute_on = sample`` (default): as soon as the sample is complete, in its callback. The
+  control-rate timer (``controller.control_rate_hz``, steady clock) then only supervises:
+  it counts ticks without a new sample and publishes the safe voltage when no sample came for
+  ``controller.sensor_timeout_s``.
+* ``compute_on = timer``: on the next control-rate tick (the literal design). It adds the wait for
+  the tick (0..1 period, 0.5 ms on average) to the loop delay; offline, one period of extra delay
+  turns the tuned default's 0.9 mm peak error into about 40 mm (see the node report).
+
+Outputs per computed sample: ``valve_command`` (JointState, name ``valve``, position[0] = U [V],
+header.stamp = stamp of the sensor sample used) and ``controller/state`` (JointState, name =
+``SIGNAL_NAMES``, position = ``signals()``). Both messages are preallocated and reused.
+
+Safe voltage (``controller.safe_voltage_v``, valve null) is published instead of the law's output
+while any input is invalid: a NaN/inf or implausible value on a sensor topic or the reference (the
+input stays faulted until a valid message on that topic arrives), a sensor sample older than
+``controller.sensor_timeout_s`` (node clock now - stamp), a reference older than
+:data:`REFERENCE_TIMEOUT_PERIODS` control periods, or no reference yet. ``/diagnostics`` (about
+1 Hz) names the input and the reason, with loop statistics: timer period p50/p99/p99.9/max, missed
+ticks (period > 1.5x nominal), compute time per sample p50/p99 and as a fraction of the period,
+sensor-stamp-to-command latency, safe-voltage count, last fault.
+
+``controller.acceleration_source = measured`` is not available over the topic contract (JointState
+carries no acceleration): the node runs the ``differentiator`` source instead, says so once at
+WARN and in the diagnostics key ``acceleration_source_used``.
+
+Lifecycle: ``autostart`` (default true) configures and activates the node at start-up, so no
+lifecycle client is needed. Deactivate publishes the safe voltage once and stops computing (the
+simulator's watchdog then holds the valve at null); activate resets the controller state.
+Parameters: schema sections ``cylinder gas valve controller pid`` and ``simulation.controller``
+(cascade | pid), all live (gains through ``configure``; a change of kind builds a new controller).
+"""
+from __future__ import annotations
+
+import math
+import struct
+import sys
+import time
+
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+from sensor_msgs.msg import FluidPressure, JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from ..config import AxisConfig
+from ..controller import SIGNAL_NAMES, make_controller
+from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
+                      REFERENCE, VALVE_COMMAND, qos_profile)
+from .common import (Diagnostics, LogThrottle, RingStats, SchemaParams, declare_node_param, fmt,
+                     make_now_ns, read_fluid_pressure, read_joint_state, read_reference, run_node,
+                     set_stamp, stats_items, steady_clock)
+
+NODE_NAME = "cascade_controller"
+SECTIONS = ("cylinder", "gas", "valve", "controller", "pid")
+EXTRA_KEYS = ("simulation.controller",)
+#: A reference message older than this many control periods is stale (safe voltage).
+REFERENCE_TIMEOUT_PERIODS = 10.0
+#: A timer period longer than this many nominal periods counts as a missed tick.
+MISSED_TICK_FACTOR = 1.5
+#: Plausibility limits of the inputs (beyond them the value is treated as a sensor fault).
+POSITION_TOLERANCE_FRACTION = 0.1      # y within [-0.1 L, 1.1 L]
+VELOCITY_LIMIT_M_S = 50.0
+PRESSURE_LIMIT_FACTOR = 2.0            # 0 < p <= 2 p_supply
+#: Pending-sample slots (sensor messages of a few stamps may interleave).
+_SLOTS = 8
+_JS, _P1, _P2 = 1, 2, 4
+_ALL = _JS | _P1 | _P2
+_DONE = 8
+
+_LEVEL_WARN, _LEVEL_ERROR = 1, 2
+
+
+def _out_of_range(name: str, x: float, lo: float, hi: float, unit: str) -> str:
+    """Why ``x`` is not a valid ``name`` in [lo, hi] ("" if it is)."""
+    if lo <= x <= hi:
+        return ""
+    if x != x or x in (math.inf, -math.inf):
+        return f"{name} is {x!r}"
+    return f"{name} {x!r} {unit} outside [{lo:g}, {hi:g}] {unit}"
+
+
+def extrapolate(yd: float, vd: float, ad: float, jd: float, dt: float):
+    """Reference ``dt`` seconds after its stamp, by Taylor expansion with constant jerk."""
+    return (yd + dt * (vd + dt * (0.5 * ad + dt * (jd / 6.0))),
+            vd + dt * (ad + dt * 0.5 * jd),
+            ad + dt * jd,
+            jd)
+
+
+class CascadeControllerNode(LifecycleNode):
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        self._autostart = declare_node_param(
+            self, "autostart", True,
+            "configure and activate at start-up (no lifecycle client needed)", read_only=True)
+        self._compute_on = declare_node_param(
+            self, "compute_on", "sample",
+            "sample: run the law when a sensor sample completes; timer: on the next control tick",
+            read_only=True, choices=("sample", "timer"))
+        self.params = SchemaParams(self, SECTIONS, EXTRA_KEYS, apply=self._apply)
+        self._steady = steady_clock()
+        self._now_ns = make_now_ns(self)
+        self._log = LogThrottle(self.get_logger())
+        self._diag = Diagnostics(self)
+        self._ctrl = None
+        self._active = False
+        self._timer = None
+        self._pubs = []
+        self._subs = []
+        self._state_label = "unconfigured"
+        self._accel_note = ""
+        self._reset_inputs()
+        self._reset_stats()
+        self._load(self.params.cfg)
+        self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+
+    # ------------------------------------------------------------------ start / stop hooks
+    def start(self) -> None:
+        """Called by ``main()`` before spinning: autostart = configure + activate."""
+        if self._autostart:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    def stop(self) -> None:
+        """Called by ``main()`` on SIGINT/SIGTERM: leave the valve at the safe voltage."""
+        if self._active:
+            self._publish_safe(self._now_ns())
+
+    # ------------------------------------------------------------------ configuration
+    def _effective(self, cfg: AxisConfig) -> AxisConfig:
+        if cfg.controller.acceleration_source == "measured":
+            self._accel_note = ("measured requested, not available over the topic contract "
+                                "(JointState has no acceleration): using differentiator")
+            return cfg.replace(**{"controller.acceleration_source": "differentiator"})
+        self._accel_note = ""
+        return cfg
+
+    def _load(self, cfg: AxisConfig) -> None:
+        had_note = self._accel_note
+        eff = self._effective(cfg)
+        if self._accel_note and not had_note:       # once, when it becomes true
+            self.get_logger().warn(f"controller.acceleration_source: {self._accel_note}")
+        self._eff = eff
+        c = cfg.controller
+        self._period_s = 1.0 / c.control_rate_hz
+        self._period_ms = 1e3 * self._period_s
+        self._sensor_timeout_ns = int(c.sensor_timeout_s * 1e9)
+        self._ref_timeout_ns = int(REFERENCE_TIMEOUT_PERIODS * self._period_s * 1e9)
+        self._safe_u = c.safe_voltage_v
+        L = cfg.cylinder.stroke_m
+        tol = POSITION_TOLERANCE_FRACTION * L
+        self._y_lo, self._y_hi = -tol, L + tol
+        self._ref_lo, self._ref_hi = 0.0, L
+        self._p_max = PRESSURE_LIMIT_FACTOR * cfg.gas.supply_pressure_pa
+        self._kind = cfg.simulation.controller
+
+    def _apply(self, old: AxisConfig, new: AxisConfig, keys, _prepared) -> None:
+        self._load(new)
+        if self._ctrl is not None:
+            if new.simulation.controller != old.simulation.controller:
+                self._ctrl = make_controller(self._eff)
+            else:
+                self._ctrl.configure(self._eff)
+            if "controller.control_rate_hz" in keys and self._timer is not None:
+                self._start_timer()
+        self.get_logger().info("parameters applied: " + ", ".join(
+            f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys)))
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        self._ctrl = make_controller(self._eff)
+        self._cmd = JointState(name=["valve"], position=[self._safe_u])
+        self._state_msg = JointState(name=list(SIGNAL_NAMES), position=[0.0] * len(SIGNAL_NAMES))
+        self._pub_cmd = self.create_publisher(JointState, VALVE_COMMAND.name,
+                                              qos_profile(VALVE_COMMAND))
+        self._pub_state = self.create_publisher(JointState, CONTROLLER_STATE.name,
+                                                qos_profile(CONTROLLER_STATE))
+        self._pubs = [self._pub_cmd, self._pub_state]
+        # raw subscriptions: the CDR readers of .common take out the used fields (about 3 us
+        # against 40-60 us for rclpy's deserialisation)
+        self._subs = [
+            self.create_subscription(JointState, JOINT_STATES.name, self._on_joint_states,
+                                     qos_profile(JOINT_STATES), raw=True),
+            self.create_subscription(FluidPressure, CHAMBER1_PRESSURE.name, self._on_p1,
+                                     qos_profile(CHAMBER1_PRESSURE), raw=True),
+            self.create_subscription(FluidPressure, CHAMBER2_PRESSURE.name, self._on_p2,
+                                     qos_profile(CHAMBER2_PRESSURE), raw=True),
+            self.create_subscription(JointTrajectory, REFERENCE.name, self._on_reference,
+                                     qos_profile(REFERENCE), raw=True),
+        ]
+        self._state_label = "inactive"
+        self.get_logger().info(
+            f"configured: {self._kind} controller at {1.0 / self._period_s:g} Hz, compute_on = "
+            f"{self._compute_on}, acceleration source {self._eff.controller.acceleration_source}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        self._ctrl.reset()
+        self._faulted = True       # so that the first valid sample logs "running"
+        self._active = True
+        self._start_timer()
+        self._state_label = "active"
+        self.get_logger().info("active")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        self._active = False
+        self._stop_timer()
+        self._publish_safe(self._now_ns())
+        self._state_label = "inactive"
+        self.get_logger().info(f"inactive: safe voltage {self._safe_u:g} V published once")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        self._teardown()
+        self._state_label = "unconfigured"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        if self._active:
+            self._active = False
+            self._publish_safe(self._now_ns())
+        self._teardown()
+        self._state_label = "finalized"
+        return TransitionCallbackReturn.SUCCESS
+
+    def _teardown(self) -> None:
+        self._stop_timer()
+        for s in self._subs:
+            self.destroy_subscription(s)
+        for p in self._pubs:
+            self.destroy_publisher(p)
+        self._subs, self._pubs = [], []
+        self._ctrl = None
+
+    def _start_timer(self) -> None:
+        self._stop_timer()
+        self._last_tick_ns = time.monotonic_ns()
+        self._timer = self.create_timer(self._period_s, self._tick, clock=self._steady)
+
+    def _stop_timer(self) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+
+    # ------------------------------------------------------------------ inputs
+    def _reset_inputs(self) -> None:
+        self._pend_stamp = [-1] * _SLOTS
+        self._pend_mask = [0] * _SLOTS
+        self._pend_y = [0.0] * _SLOTS
+        self._pend_v = [0.0] * _SLOTS
+        self._pend_p1 = [0.0] * _SLOTS
+        self._pend_p2 = [0.0] * _SLOTS
+        self._s_stamp = -1                 # newest complete sample
+        self._s_y = self._s_v = self._s_p1 = self._s_p2 = 0.0
+        self._s_arrival_ns = 0             # steady time it completed
+        self._new_sample = False
+        self._bad = {"joint_states": "", "chamber1/pressure": "", "chamber2/pressure": "",
+                     "reference": ""}
+        self._n_bad = 0
+        self._have_ref = False
+        self._ref_stamp = 0
+        self._ref = (0.0, 0.0, 0.0, 0.0)
+        self._faulted = True
+
+    def _input_fault(self, topic: str, why: str) -> None:
+        """An invalid message on ``topic``: the input is faulted until a valid one arrives."""
+        first = not self._bad[topic]
+        self._bad[topic] = why
+        self._n_bad += 1
+        if self._active and first:
+            self._enter_fault((_LEVEL_ERROR, f"{topic}: {why}"))
+            self._publish_safe(self._now_ns())
+
+    def _slot(self, stamp: int) -> int:
+        st = self._pend_stamp
+        for i in range(_SLOTS):
+            if st[i] == stamp:
+                return i
+        i = st.index(min(st))
+        st[i] = stamp
+        self._pend_mask[i] = 0
+        return i
+
+    def _merged(self, i: int, bit: int) -> None:
+        m = self._pend_mask[i] | bit
+        self._pend_mask[i] = m
+        if m == _ALL:
+            self._pend_mask[i] = _ALL | _DONE
+            stamp = self._pend_stamp[i]
+            if stamp > self._s_stamp:
+                self._s_stamp = stamp
+                self._s_y, self._s_v = self._pend_y[i], self._pend_v[i]
+                self._s_p1, self._s_p2 = self._pend_p1[i], self._pend_p2[i]
+                self._s_arrival_ns = time.monotonic_ns()
+                self._sample_period.add((self._s_arrival_ns - self._last_sample_ns) * 1e-6)
+                self._last_sample_ns = self._s_arrival_ns
+                self._n_samples += 1
+                if self._compute_on == "sample":
+                    if self._active:
+                        self._compute()
+                else:
+                    self._new_sample = True
+
+    def _on_joint_states(self, data: bytes) -> None:
+        try:
+            stamp, npos, y, nvel, v = read_joint_state(data)
+        except struct.error:
+            self._input_fault("joint_states", "malformed message")
+            return
+        if npos < 1 or nvel < 1:
+            self._input_fault("joint_states", "position[0] or velocity[0] missing")
+            return
+        if not (self._y_lo <= y <= self._y_hi and -VELOCITY_LIMIT_M_S <= v <= VELOCITY_LIMIT_M_S):
+            self._input_fault("joint_states",
+                              _out_of_range("position", y, self._y_lo, self._y_hi, "m")
+                              or _out_of_range("velocity", v, -VELOCITY_LIMIT_M_S,
+                                               VELOCITY_LIMIT_M_S, "m/s"))
+            return
+        self._bad["joint_states"] = ""
+        i = self._slot(stamp)
+        self._pend_y[i] = y
+        self._pend_v[i] = v
+        self._merged(i, _JS)
+
+    def _pressure(self, data: bytes, topic: str, bit: int, store) -> None:
+        try:
+            stamp, p = read_fluid_pressure(data)
+        except struct.error:
+            self._input_fault(topic, "malformed message")
+            return
+        if not (0.0 < p <= self._p_max):
+            self._input_fault(topic, _out_of_range("pressure", p, 0.0, self._p_max, "Pa")
+                              or f"pressure {p!r} Pa is not above 0 Pa (absolute)")
+            return
+        self._bad[topic] = ""
+        i = self._slot(stamp)
+        store[i] = p
+        self._merged(i, bit)
+
+    def _on_p1(self, data: bytes) -> None:
+        self._pressure(data, "chamber1/pressure", _P1, self._pend_p1)
+
+    def _on_p2(self, data: bytes) -> None:
+        self._pressure(data, "chamber2/pressure", _P2, self._pend_p2)
+
+    def _on_reference(self, data: bytes) -> None:
+        try:
+            stamp, npts, yd, vd, ad, jd = read_reference(data)
+        except struct.error:
+            self._input_fault("reference", "malformed message")
+            return
+        if npts < 1:
+            self._input_fault("reference", "no trajectory point")
+            return
+        if not (self._ref_lo <= yd <= self._ref_hi):
+            self._input_fault("reference",
+                              _out_of_range("position", yd, self._ref_lo, self._ref_hi, "m"))
+            return
+        if not (vd - vd == 0.0 and ad - ad == 0.0 and jd - jd == 0.0):
+            # (a missing field reads as nan)
+            self._input_fault("reference", f"non-finite or missing derivative (velocity {vd!r}, "
+                              f"acceleration {ad!r}, jerk {jd!r})")
+            return
+        self._bad["reference"] = ""
+        self._ref = (yd, vd, ad, jd)
+        self._ref_stamp = stamp
+        self._have_ref = True
+
+    # ------------------------------------------------------------------ control
+    def _fault_reason(self, now_ns: int):
+        """(level, text) of the first reason not to run the law, or None."""
+        bad = self._bad
+        for topic in ("joint_states", "chamber1/pressure", "chamber2/pressure", "reference"):
+            why = bad[topic]
+            if why:
+                return _LEVEL_ERROR, f"{topic}: {why}"
+        age = now_ns - self._s_stamp
+        if age > self._sensor_timeout_ns:
+            return _LEVEL_WARN, (f"sensor sample {age * 1e-6:.1f} ms old (> controller."
+                                 f"sensor_timeout_s = {self._sensor_timeout_ns * 1e-9:g} s)")
+        if not self._have_ref:
+            return _LEVEL_WARN, "reference: none received yet"
+        age = now_ns - self._ref_stamp
+        if age > self._ref_timeout_ns:
+            return _LEVEL_WARN, (f"reference {age * 1e-6:.1f} ms old "
+                                 f"(> {REFERENCE_TIMEOUT_PERIODS:g} control periods)")
+        return None
+
+    def _compute(self) -> None:
+        t0 = time.perf_counter_ns()
+        now = self._now_ns()
+        stamp = self._s_stamp
+        fault = self._fault_reason(now)
+        if fault is not None:
+            self._enter_fault(fault)
+            self._publish_safe(stamp)
+            return
+        if self._faulted:
+            self._faulted = False
+            self._ctrl.reset()
+            self._log.info("running", "inputs valid: controller running")
+        yd, vd, ad, jd = extrapolate(*self._ref, (stamp - self._ref_stamp) * 1e-9)
+        u = self._ctrl.update(self._s_y, self._s_v, self._s_p1, self._s_p2, 0.0, yd, vd, ad, jd)
+        cmd = self._cmd
+        set_stamp(cmd.header.stamp, stamp)
+        cmd.position[0] = u
+        self._pub_cmd.publish(cmd)
+        self._latency_ms.add((self._now_ns() - stamp) * 1e-6)   # sensor stamp -> command out
+        st = self._state_msg
+        st.header.stamp = cmd.header.stamp
+        pos = st.position
+        i = 0
+        for x in self._ctrl.signals():
+            pos[i] = x
+            i += 1
+        self._pub_state.publish(st)
+        self._n_computed += 1
+        self._compute_ms.add((time.perf_counter_ns() - t0) * 1e-6)
+
+    def _enter_fault(self, fault) -> None:
+        level, text = fault
+        self._n_safe += 1
+        self._win_safe += 1
+        if level > self._win_level:
+            self._win_level = level
+        self._last_fault = text
+        self._last_fault_ns = time.monotonic_ns()
+        if not self._faulted:
+            self._faulted = True
+            self._log.warn("fault", f"safe voltage {self._safe_u:g} V: {text}")
+
+    def _publish_safe(self, stamp: int) -> None:
+        if not self._pubs:
+            return
+        cmd = self._cmd
+        set_stamp(cmd.header.stamp, max(stamp, 0))
+        cmd.position[0] = self._safe_u
+        self._pub_cmd.publish(cmd)
+
+    def _tick(self) -> None:
+        t = time.monotonic_ns()
+        dt_ms = (t - self._last_tick_ns) * 1e-6
+        self._last_tick_ns = t
+        self._period.add(dt_ms)
+        self._ticks += 1
+        if dt_ms > MISSED_TICK_FACTOR * self._period_ms:
+            self._missed_ticks += 1
+        if not self._active:
+            return
+        if self._new_sample:
+            self._new_sample = False
+            self._compute()
+            return
+        if self._s_arrival_ns <= self._last_seen_arrival_ns:
+            self._ticks_without_sample += 1
+            fault = None
+            bad = self._bad
+            for topic in ("joint_states", "chamber1/pressure", "chamber2/pressure"):
+                if bad[topic]:
+                    fault = (_LEVEL_ERROR, f"{topic}: {bad[topic]}")
+                    break
+            if fault is None and t - self._s_arrival_ns > self._sensor_timeout_ns:
+                if self._s_stamp < 0:
+                    fault = (_LEVEL_WARN,
+                             "no complete sensor sample yet (joint_states + both pressures)")
+                else:
+                    fault = (_LEVEL_WARN, "no new sensor sample for "
+                             f"{(t - self._s_arrival_ns) * 1e-6:.1f} ms "
+                             "(> controller.sensor_timeout_s)")
+            if fault is not None:
+                self._enter_fault(fault)
+                self._publish_safe(self._now_ns())
+        self._last_seen_arrival_ns = self._s_arrival_ns
+
+    # ------------------------------------------------------------------ diagnostics
+    def _reset_stats(self) -> None:
+        self._period = RingStats()
+        self._compute_ms = RingStats()
+        self._latency_ms = RingStats()
+        self._sample_period = RingStats()
+        self._ticks = 0
+        self._missed_ticks = 0
+        self._ticks_without_sample = 0
+        self._last_seen_arrival_ns = 0
+        self._last_sample_ns = time.monotonic_ns()
+        self._last_tick_ns = time.monotonic_ns()
+        self._n_samples = 0
+        self._n_computed = 0
+        self._n_safe = 0
+        self._win_safe = 0
+        self._win_level = 0
+        self._last_fault = ""
+        self._last_fault_ns = 0
+
+    def _publish_diagnostics(self) -> None:
+        per = self._period.summary()
+        comp = self._compute_ms.summary()
+        lat = self._latency_ms.summary()
+        smp = self._sample_period.summary()
+        if not self._active:
+            level = 0
+            msg = f"{self._state_label}: not computing (valve left to the simulator watchdog)"
+        elif self._win_safe:
+            level = self._win_level
+            current = "now" if self._faulted else "recovered"
+            msg = f"safe voltage on {self._win_safe} sample(s) ({current}): {self._last_fault}"
+        else:
+            level, msg = 0, "running"
+        items = [
+            ("state", self._state_label),
+            ("controller", self._kind),
+            ("compute_on", self._compute_on),
+            ("acceleration_source_used", self._eff.controller.acceleration_source),
+            ("acceleration_source_note", self._accel_note or "-"),
+            ("control_rate_hz", 1.0 / self._period_s),
+            ("ticks", self._ticks),
+            ("missed_ticks", self._missed_ticks),
+            ("ticks_without_new_sample", self._ticks_without_sample),
+            ("samples", self._n_samples),
+            ("commands_computed", self._n_computed),
+            ("safe_voltage_count", self._n_safe),
+            ("safe_voltage_window", self._win_safe),
+            ("faulted", self._faulted),
+            ("last_fault", self._last_fault or "-"),
+            ("last_fault_age_s", (time.monotonic_ns() - self._last_fault_ns) * 1e-9
+             if self._last_fault else float("nan")),
+            ("invalid_input_messages", self._n_bad),
+            ("compute_fraction_of_period_p50", comp["p50"] / self._period_ms),
+            ("compute_fraction_of_period_p99", comp["p99"] / self._period_ms),
+            ("valve_command_v", self._cmd.position[0] if self._pubs else float("nan")),
+        ]
+        if self._ctrl is not None:
+            items.append(("y_err_m", self._ctrl.y_err))
+            items.append(("saturated", bool(self._ctrl.saturated)))
+        items += stats_items("timer_period", per)
+        items += stats_items("compute", comp)
+        items += stats_items("latency_stamp_to_command", lat)
+        items += stats_items("sample_period", smp)
+        self._win_safe = 0
+        self._win_level = 0
+        self._diag.publish(level, msg, items)
+
+
+def make_node():
+    return CascadeControllerNode()
+
+
+def main(args=None) -> int:
+    return run_node(make_node, NODE_NAME, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

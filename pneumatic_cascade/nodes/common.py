@@ -1,0 +1,538 @@
+"""Shared helpers of the ROS nodes: schema parameters, loop statistics, diagnostics, ``main()``.
+
+Parameters
+    :class:`SchemaParams` declares the :func:`~pneumatic_cascade.config.schema` parameters of the
+    sections a node uses (dotted names ``section.key``, the schema default, a ParameterDescriptor
+    with the doc, unit and rule), builds the node's :class:`~pneumatic_cascade.config.AxisConfig`
+    from them and keeps it current: a change is validated through the schema (``coerce`` and the
+    cross checks of a rebuilt AxisConfig, plus a node-specific check) and rejected with the
+    ConfigError text as ``SetParametersResult.reason``; an accepted change is handed to the
+    node's ``apply`` callback after rclpy stored it. Values are dynamically typed at the ROS level
+    and checked by the schema instead, so ``kd: 2000`` (an integer) is accepted and stored as
+    2000.0 and a string gets the schema's message rather than rclpy's "Wrong parameter type".
+
+Loop statistics
+    :class:`RingStats` stores samples in a preallocated ``array('d')`` ring (hot path: one store);
+    percentiles are computed only when diagnostics are published (about 1 Hz).
+
+Executor and main()
+    :func:`spin` runs the node on the ``EventsExecutor``. On this machine (rclpy 7.1.6 wheels)
+    ``EventsExecutor.spin()`` without a timeout dispatched no timer callback at all, held the GIL
+    and ignored SIGINT/SIGTERM; ``spin_until_future_complete(future, timeout_sec=...)`` works, so
+    :func:`spin` loops on that until a stop Future completes. :func:`run_node` is the ``main()``
+    boilerplate of ros2/demos: init, node, spin, KeyboardInterrupt / ExternalShutdownException,
+    destroy_node, try_shutdown; SIGINT and SIGTERM stop the node with exit code 0; a configuration
+    error is logged as one line naming key and value and gives exit code 2.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import sys
+import time
+from array import array
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
+
+from ..config import SECTIONS, AxisConfig, ConfigError, coerce, schema
+
+#: Exit code of a node that refused its configuration.
+EXIT_CONFIG_ERROR = 2
+
+_SCHEMA = schema()
+
+
+# ---------------------------------------------------------------------------------------- params
+def schema_keys(sections: Iterable[str], extra_keys: Iterable[str] = ()) -> List[str]:
+    """The schema keys of ``sections`` (in schema order) plus ``extra_keys``."""
+    sections = tuple(sections)
+    keys = [k for k in _SCHEMA if k.split(".", 1)[0] in sections]
+    for k in extra_keys:
+        if k not in _SCHEMA:
+            raise KeyError(f"{k!r} is not a schema key")
+        if k not in keys:
+            keys.append(k)
+    return keys
+
+
+def _rule_text(meta: Dict[str, Any]) -> str:
+    rule = meta.get("check")
+    parts = {"gt0": "> 0", "ge0": ">= 0", "ratio": "0 < x < 1", "finite": "finite"}.get(rule, "")
+    choices = meta.get("choices") or ()
+    if choices:
+        parts = "one of " + ", ".join(map(str, choices))
+    return parts
+
+
+def descriptor(key: str):
+    """The ParameterDescriptor of schema key ``key`` (doc + unit, rule as constraint)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    f = _SCHEMA[key]
+    meta = f.metadata
+    unit = meta.get("unit", "-")
+    return ParameterDescriptor(
+        description=f"{meta.get('doc', '')} [{unit}] (default {f.default!r})",
+        additional_constraints=_rule_text(meta),
+        dynamic_typing=True,
+    )
+
+
+def parameter_overrides(node) -> Dict[str, Any]:
+    """``{name: value}`` of the node's parameter overrides (params files, ``-p``)."""
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    return {name: p.value for name, p in overrides.items()}
+
+
+def check_unknown_overrides(node, sections: Iterable[str]) -> None:
+    """Refuse an override of a key that looks like a schema key but is not one (a typo)."""
+    sections = set(sections) | set(SECTIONS)
+    for name in parameter_overrides(node):
+        sec = name.split(".", 1)[0]
+        if sec in sections and name not in _SCHEMA:
+            raise ConfigError(f"unknown config key '{name}'")
+
+
+class SchemaParams:
+    """The schema parameters of one node and the AxisConfig built from them.
+
+    ``validate(new_cfg, changed_keys)`` may raise ConfigError / ValueError to reject a change (its
+    text becomes the reason); whatever it returns is passed on as ``prepared`` to
+    ``apply(old_cfg, new_cfg, changed_keys, prepared)``, which runs after rclpy stored the values.
+    Non-schema parameters (``use_sim_time``, node-only ones) are left alone.
+    """
+
+    def __init__(self, node, sections: Sequence[str], extra_keys: Sequence[str] = (),
+                 validate: Optional[Callable] = None, apply: Optional[Callable] = None):
+        self.node = node
+        self.keys = schema_keys(sections, extra_keys)
+        self.keyset = frozenset(self.keys)
+        self._validate = validate
+        self._apply = apply
+        self._pending: Optional[Tuple[AxisConfig, frozenset, Any]] = None
+        check_unknown_overrides(node, sections)
+        overrides = parameter_overrides(node)
+        values = {}
+        for key in self.keys:
+            raw = overrides[key] if key in overrides else _SCHEMA[key].default
+            values[key] = coerce(key, raw)               # ConfigError names key and value
+        self.cfg = AxisConfig().replace(**values)        # + cross checks
+        for key in self.keys:
+            node.declare_parameter(key, values[key], descriptor(key), ignore_override=True)
+        node.add_pre_set_parameters_callback(self._pre_set)
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._post_set)
+
+    def value(self, key: str) -> Any:
+        sec, name = key.split(".", 1)
+        return getattr(getattr(self.cfg, sec), name)
+
+    # rclpy callbacks ---------------------------------------------------------------------
+    def _pre_set(self, params):
+        """Integers for float keys become floats (``ros2 param set ... 2000`` is an integer)."""
+        from rclpy.parameter import Parameter
+
+        out = []
+        for p in params:
+            if p.name in self.keyset and type(_SCHEMA[p.name].default) is float \
+                    and isinstance(p.value, int) and not isinstance(p.value, bool):
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            out.append(p)
+        return out
+
+    def _on_set(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+
+        changes = {p.name: p.value for p in params if p.name in self.keyset}
+        self._pending = None
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            for key, value in changes.items():
+                coerce(key, value)
+            new_cfg = self.cfg.replace(**changes)
+            keys = frozenset(changes)
+            prepared = self._validate(new_cfg, keys) if self._validate else None
+        except (ConfigError, ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._pending = (new_cfg, keys, prepared)
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, params):
+        if self._pending is None:
+            return
+        new_cfg, keys, prepared = self._pending
+        self._pending = None
+        old, self.cfg = self.cfg, new_cfg
+        if self._apply is not None:
+            self._apply(old, new_cfg, keys, prepared)
+
+
+def declare_node_param(node, name: str, default: Any, doc: str, read_only: bool = False,
+                       choices: Sequence[Any] = ()) -> Any:
+    """Declare a node-only (non-schema) parameter; return its value (choices checked)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    d = ParameterDescriptor(description=doc, read_only=read_only,
+                            additional_constraints=("one of " + ", ".join(map(str, choices)))
+                            if choices else "")
+    value = node.declare_parameter(name, default, d).value
+    if choices and value not in choices:
+        raise ConfigError(f"parameter '{name}' = {value!r}: must be one of "
+                          f"{', '.join(map(str, choices))}")
+    return value
+
+
+# ------------------------------------------------------------------------------------ statistics
+class RingStats:
+    """Samples (e.g. loop periods in ms) in a preallocated ring; summaries on demand.
+
+    :meth:`add` is the hot path (one store, no allocation). :meth:`summary` sorts the samples of
+    the current window (since the last summary, at most ``size`` of them) and resets the window.
+    """
+
+    __slots__ = ("buf", "size", "i", "window", "total", "max_all")
+
+    def __init__(self, size: int = 4096):
+        self.buf = array("d", bytes(8 * size))
+        self.size = size
+        self.i = 0
+        self.window = 0
+        self.total = 0
+        self.max_all = 0.0
+
+    def add(self, x: float) -> None:
+        i = self.i
+        self.buf[i] = x
+        i += 1
+        self.i = 0 if i == self.size else i
+        self.window += 1
+
+    def summary(self) -> Dict[str, float]:
+        """``n, p50, p99, p999, max`` of the current window (NaN if empty); starts a new window."""
+        n = min(self.window, self.size)
+        self.total += self.window
+        self.window = 0
+        if n == 0:
+            nan = float("nan")
+            return {"n": 0, "p50": nan, "p99": nan, "p999": nan, "max": nan}
+        i = self.i
+        if n <= i:
+            vals = sorted(self.buf[i - n:i])
+        else:
+            vals = sorted(self.buf[self.size - (n - i):] + self.buf[:i])
+        top = vals[-1]
+        if top > self.max_all:
+            self.max_all = top
+        return {"n": n, "p50": _pct(vals, 0.50), "p99": _pct(vals, 0.99),
+                "p999": _pct(vals, 0.999), "max": top}
+
+
+def _pct(sorted_vals, q: float) -> float:
+    n = len(sorted_vals)
+    return sorted_vals[min(n - 1, int(q * n))]
+
+
+def stamp_ns(stamp) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def set_stamp(stamp, ns: int) -> None:
+    """Set a builtin_interfaces/Time (or Duration) in place from integer nanoseconds."""
+    sec, nsec = divmod(ns, 1_000_000_000)
+    stamp.sec = sec
+    stamp.nanosec = nsec
+
+
+def finite(x: float) -> bool:
+    return x - x == 0.0        # False for nan and +-inf, no function call
+
+
+def make_now_ns(node) -> Callable[[], int]:
+    """A fast ``now()`` of the node clock in integer ns: ``time.time_ns`` (the ROS clock *is* the
+    system clock) unless ``use_sim_time`` is set at start-up, then the node clock (about 10 us a
+    call here, against 0.2 us)."""
+    try:
+        sim = bool(node.get_parameter("use_sim_time").value)
+    except Exception:  # noqa: BLE001 - not declared
+        sim = False
+    if not sim:
+        return time.time_ns
+    clock = node.get_clock()
+    return lambda: clock.now().nanoseconds
+
+
+# ----------------------------------------------------------------------------- raw CDR inputs
+# rclpy deserialises a JointState in about 40 us and a JointTrajectory in about 60 us here; the
+# controller takes five messages per millisecond. Its subscriptions are raw (CDR bytes) and these
+# readers take out the few fields used, in about 2 us, for plain little-endian CDR (encapsulation
+# 0x0001, what Fast DDS sends for ROS 2 types; offsets after the 4-byte encapsulation header,
+# 8-byte values 8-aligned). Any other encapsulation falls back to rclpy's deserialisation.
+# A truncated message raises struct.error (the callers treat it as a malformed input).
+_U32 = struct.Struct("<I").unpack_from
+_STAMP = struct.Struct("<iI").unpack_from
+_F64 = struct.Struct("<d").unpack_from
+_NAN = float("nan")
+
+
+def _after_string(b, r: int) -> int:
+    r = (r + 3) & -4
+    return r + 4 + _U32(b, r + 4)[0]
+
+
+def _after_strings(b, r: int) -> int:
+    r = (r + 3) & -4
+    n = _U32(b, r + 4)[0]
+    r += 4
+    for _ in range(n):
+        r = (r + 3) & -4
+        r += 4 + _U32(b, r + 4)[0]
+    return r
+
+
+def _f64_seq(b, r: int):
+    """(count, first element or nan, offset after the sequence)."""
+    r = (r + 3) & -4
+    n = _U32(b, r + 4)[0]
+    r += 4
+    if n == 0:
+        return 0, _NAN, r
+    r = (r + 7) & -8
+    return n, _F64(b, r + 4)[0], r + 8 * n
+
+
+def _plain_le(b) -> bool:
+    return b[0] == 0 and b[1] == 1
+
+
+def read_joint_state(b):
+    """CDR of sensor_msgs/JointState ->
+    (stamp_ns, n_position, position[0], n_velocity, velocity[0])."""
+    if not _plain_le(b):
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import JointState
+
+        m = deserialize_message(b, JointState)
+        p, v = m.position, m.velocity
+        return (stamp_ns(m.header.stamp), len(p), p[0] if len(p) else _NAN, len(v),
+                v[0] if len(v) else _NAN)
+    sec, nsec = _STAMP(b, 4)
+    r = _after_strings(b, _after_string(b, 8))
+    npos, pos0, r = _f64_seq(b, r)
+    nvel, vel0, r = _f64_seq(b, r)
+    return sec * 1_000_000_000 + nsec, npos, pos0, nvel, vel0
+
+
+def read_fluid_pressure(b):
+    """CDR of sensor_msgs/FluidPressure -> (stamp_ns, fluid_pressure)."""
+    if not _plain_le(b):
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import FluidPressure
+
+        m = deserialize_message(b, FluidPressure)
+        return stamp_ns(m.header.stamp), m.fluid_pressure
+    sec, nsec = _STAMP(b, 4)
+    r = (_after_string(b, 8) + 7) & -8
+    return sec * 1_000_000_000 + nsec, _F64(b, r + 4)[0]
+
+
+def read_reference(b):
+    """CDR of trajectory_msgs/JointTrajectory -> (stamp_ns, n_points, y_d, v_d, a_d, j_d) of the
+    first point (nan for a missing field; the jerk is ``effort[0]`` by the topic contract)."""
+    if not _plain_le(b):
+        from rclpy.serialization import deserialize_message
+        from trajectory_msgs.msg import JointTrajectory
+
+        m = deserialize_message(b, JointTrajectory)
+        if not m.points:
+            return stamp_ns(m.header.stamp), 0, _NAN, _NAN, _NAN, _NAN
+        pt = m.points[0]
+        f = [x[0] if len(x) else _NAN for x in (pt.positions, pt.velocities, pt.accelerations,
+                                                  pt.effort)]
+        return (stamp_ns(m.header.stamp), len(m.points), *f)
+    sec, nsec = _STAMP(b, 4)
+    r = _after_strings(b, _after_string(b, 8))
+    r = (r + 3) & -4
+    npts = _U32(b, r + 4)[0]
+    r += 4
+    if npts == 0:
+        return sec * 1_000_000_000 + nsec, 0, _NAN, _NAN, _NAN, _NAN
+    _, yd, r = _f64_seq(b, r)
+    _, vd, r = _f64_seq(b, r)
+    _, ad, r = _f64_seq(b, r)
+    _, jd, r = _f64_seq(b, r)
+    return sec * 1_000_000_000 + nsec, npts, yd, vd, ad, jd
+
+
+# ----------------------------------------------------------------------------------- logging
+class LogThrottle:
+    """At most one line per ``period_s`` and key; the decision is made before rclpy's logger is
+    called (rclpy's ``throttle_duration_sec`` inspects the caller's frame and source file on every
+    call, about 0.3 ms here, too slow for a condition that may flap at 1 kHz)."""
+
+    def __init__(self, logger, period_s: float = 1.0):
+        self.logger = logger
+        self.period_ns = int(period_s * 1e9)
+        self._next: Dict[str, int] = {}
+
+    def _due(self, key: str) -> bool:
+        now = time.monotonic_ns()
+        if now < self._next.get(key, 0):
+            return False
+        self._next[key] = now + self.period_ns
+        return True
+
+    # one call site per severity: rclpy refuses a call site whose severity changes
+    def info(self, key: str, text: str) -> None:
+        if self._due(key):
+            self.logger.info(text)
+
+    def warn(self, key: str, text: str) -> None:
+        if self._due(key):
+            self.logger.warning(text)
+
+    def error(self, key: str, text: str) -> None:
+        if self._due(key):
+            self.logger.error(text)
+
+
+# ----------------------------------------------------------------------------------- diagnostics
+def fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        return f"{value:.6g}"
+    return str(value)
+
+
+def stats_items(prefix: str, s: Dict[str, float], unit: str = "ms") -> List[Tuple[str, str]]:
+    return [(f"{prefix}_p50_{unit}", fmt(s["p50"])), (f"{prefix}_p99_{unit}", fmt(s["p99"])),
+            (f"{prefix}_p99.9_{unit}", fmt(s["p999"])), (f"{prefix}_max_{unit}", fmt(s["max"])),
+            (f"{prefix}_samples", str(s["n"]))]
+
+
+class Diagnostics:
+    """Publisher of one DiagnosticStatus per call on ``/diagnostics`` (topic contract QoS)."""
+
+    OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+    def __init__(self, node, hardware_id: str = "pneumatic_axis"):
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from ..topics import DIAGNOSTICS, qos_profile
+
+        self.node = node
+        self.hardware_id = hardware_id
+        self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
+                                         qos_profile(DIAGNOSTICS))
+        self.name = node.get_fully_qualified_name().lstrip("/")
+
+    def publish(self, level: int, message: str, items: Sequence[Tuple[str, Any]]) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        st = DiagnosticStatus(level=bytes([level]), name=self.name, message=message,
+                              hardware_id=self.hardware_id,
+                              values=[KeyValue(key=k, value=fmt(v)) for k, v in items])
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        self.pub.publish(arr)
+
+
+def steady_clock():
+    from rclpy.clock import Clock, ClockType
+
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+# -------------------------------------------------------------------------------- spin and main
+def spin(node, stop=None, executor=None) -> None:
+    """Spin ``node`` on the EventsExecutor until ``stop`` (a Future) is done or rclpy shuts down.
+
+    A loop on ``spin_until_future_complete`` (see the module doc for why not ``spin()``).
+    """
+    import rclpy
+    from rclpy.task import Future
+
+    if executor is None:
+        from rclpy.experimental.events_executor import EventsExecutor
+
+        executor = EventsExecutor()
+    executor.add_node(node)
+    stop = Future() if stop is None else stop
+    while not stop.done() and rclpy.ok(context=node.context):
+        executor.spin_until_future_complete(stop, timeout_sec=3600.0)
+
+
+def install_stop_handlers():
+    """SIGINT and SIGTERM complete the returned Future (no exception inside a callback)."""
+    import signal
+
+    from rclpy.task import Future
+
+    stop = Future()
+
+    def handler(signum, _frame):
+        if not stop.done():
+            stop.set_result(signum)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
+
+
+def run_node(factory: Callable[[], Any], name: str, args=None) -> int:
+    """``main()`` of a node: returns 0 on a clean stop (SIGINT, SIGTERM), 2 on a config error.
+
+    rclpy's own signal handlers are not installed: on SIGINT they raise KeyboardInterrupt inside
+    whatever callback runs (the EventsExecutor then logs a FATAL exception); here the signal
+    completes a Future, the spin loop returns, ``node.stop()`` (if any) still has a valid
+    context, and the node is destroyed.
+    """
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = install_stop_handlers()
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - e.g. an unreadable --params-file (RCLError)
+        print(f"[ERROR] [{name}]: cannot start: {exc}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    logger = rclpy.logging.get_logger(name)
+    node = None
+    rc = 0
+    try:
+        node = factory()
+        start = getattr(node, "start", None)
+        if start is not None:
+            start()
+        spin(node, stop)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ConfigError, ParameterException) as exc:
+        logger.error(f"configuration error: {exc}")
+        rc = EXIT_CONFIG_ERROR
+    except Exception as exc:  # noqa: BLE001 - rclpy errors from a bad params file at node creation
+        if type(exc).__name__ == "RCLError":
+            logger.error(f"cannot start: {exc}")
+            rc = EXIT_CONFIG_ERROR
+        else:
+            raise
+    finally:
+        if node is not None:
+            stop_node = getattr(node, "stop", None)
+            if stop_node is not None:
+                try:
+                    stop_node()
+                except Exception:  # noqa: BLE001 - best effort at shutdown
+                    pass
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+def monotonic_ns() -> int:
+    return time.monotonic_ns()

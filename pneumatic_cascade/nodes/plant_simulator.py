@@ -1,0 +1,349 @@
+"""plant_simulator: the servo-pneumatic axis in real time, as a ROS node.
+
+A steady-clock timer at ``simulator.publish_rate_hz`` advances
+:class:`~pneumatic_cascade.plant.PneumaticAxis` by the elapsed steady time in fixed steps of
+``1/publish_rate_hz`` (at most :data:`MAX_CATCHUP_STEPS` per tick; time beyond that is dropped and
+counted as ``sim_time_lost_s``), holding the latest valid valve command (ZOH), and publishes one
+sensor sample: ``joint_states`` (position y, velocity, effort = A·(p1 - p2)),
+``chamber1/pressure``, ``chamber2/pressure`` (absolute Pa), all three with the same
+``header.stamp`` (node clock at publishing). Optional sensor imperfections (``simulator.*``): white noise, quantisation and a
+transport delay of whole steps (ring buffer; the stamp stays the publishing time, so the delay is
+one the controller does not know about).
+
+Subscribes ``valve_command`` (position[0] = U [V]). A command that is NaN/inf, missing or outside
+``[valve.voltage_min_v, valve.voltage_max_v]`` is rejected: the valve goes to
+``valve.null_voltage_v``, the rejection is counted and shown in ``/diagnostics`` (never clipped
+silently). Watchdog (checked every tick, steady clock): no valid command for
+``simulator.command_timeout_s`` -> valve at null, WARN in diagnostics, one log line per transition.
+
+Parameters: the schema sections ``cylinder gas valve friction plant simulator``, all settable at
+run time: ``plant.mass_kg`` / ``plant.external_force_n`` act directly, other plant-model keys
+rebuild the model with the current state carried over, ``simulator.*`` take effect at once.
+Diagnostics (~1 Hz): tick period and step compute-time statistics, watchdog state,
+``valve_applied_v``, rejected commands, mass, state.
+"""
+from __future__ import annotations
+
+import random
+import struct
+import sys
+import time
+
+from rclpy.node import Node
+from sensor_msgs.msg import FluidPressure, JointState
+
+from ..config import AxisConfig
+from ..plant import PneumaticAxis
+from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES, VALVE_COMMAND, AXIS_JOINT,
+                      qos_profile)
+from .common import (Diagnostics, LogThrottle, RingStats, SchemaParams, fmt, make_now_ns,
+                     read_joint_state, run_node, set_stamp, stats_items, steady_clock)
+
+NODE_NAME = "plant_simulator"
+SECTIONS = ("cylinder", "gas", "valve", "friction", "plant", "simulator")
+#: Most integration steps one tick may take to catch up with the steady clock.
+MAX_CATCHUP_STEPS = 5
+#: Keys that act on the running model without rebuilding it.
+_LIVE_PLANT_KEYS = frozenset({"plant.mass_kg", "plant.external_force_n"})
+_MODEL_SECTIONS = ("cylinder", "gas", "valve", "friction", "plant")
+
+
+class PlantSimulatorNode(Node):
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        self.params = SchemaParams(self, SECTIONS, apply=self._apply)
+        cfg = self.params.cfg
+        self.plant = PneumaticAxis(cfg)
+        self._steady = steady_clock()
+        self._now_ns = make_now_ns(self)
+        self._log = LogThrottle(self.get_logger())
+        # messages, preallocated and reused
+        self._js = JointState(name=[AXIS_JOINT], position=[0.0], velocity=[0.0], effort=[0.0])
+        self._fp1 = FluidPressure()
+        self._fp2 = FluidPressure()
+        self._pub_js = self.create_publisher(JointState, JOINT_STATES.name,
+                                             qos_profile(JOINT_STATES))
+        self._pub_p1 = self.create_publisher(FluidPressure, CHAMBER1_PRESSURE.name,
+                                             qos_profile(CHAMBER1_PRESSURE))
+        self._pub_p2 = self.create_publisher(FluidPressure, CHAMBER2_PRESSURE.name,
+                                             qos_profile(CHAMBER2_PRESSURE))
+        self.create_subscription(JointState, VALVE_COMMAND.name, self._on_command,
+                                 qos_profile(VALVE_COMMAND), raw=True)   # CDR reader of .common
+        self._diag = Diagnostics(self)
+        # valve command state
+        self._u_null = cfg.valve.null_voltage_v
+        self._u = self._u_null            # voltage applied to the plant (ZOH)
+        self._u_cmd_last = float("nan")   # last valid command received
+        self._cmd_ns = 0                  # steady time of the last valid command
+        self._have_cmd = False
+        self._watchdog_tripped = True     # no command yet = valve held at null
+        self._watchdog_trips = 0
+        self._trip_after_ms = float("nan")  # last valid command -> watchdog trip [ms]
+        self._n_cmd = 0
+        self._n_rejected = 0
+        self._win_rejected = 0
+        self._last_rejected = ""
+        # loop statistics
+        self._period = RingStats()
+        self._compute = RingStats()
+        self._ticks = 0
+        self._steps = 0
+        self._idle_ticks = 0
+        self._catchup_steps = 0
+        # loop delay seen by the plant: the command applied over [t_k, t_k+1] was computed from
+        # sample k (0 steps late), k-1 (1 step late), ... (its stamp is the sample's stamp)
+        self._u_stamp = -1
+        self._pub_stamps = [-2, -3, -4]   # stamps of the last three published samples
+        self._cmd_late = [0, 0, 0, 0]     # 0, 1, 2, >= 3 (or no command yet / other) samples late
+        self._lost_ns = 0
+        self._last_tick_ns = 0
+        self._diag_t0_ns = time.monotonic_ns()
+        self._diag_steps0 = 0
+        self._timer = None
+        self._load_simulator_settings(cfg)
+        self._start_timer(cfg)
+        self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+        self.get_logger().info(
+            f"plant simulator at {cfg.simulator.publish_rate_hz:g} Hz, "
+            f"mass {cfg.plant.mass_kg:g} kg, "
+            f"y0 = {cfg.plant.initial_position_m:g} m; valve held at null until a command arrives")
+
+    # ------------------------------------------------------------------ configuration
+    def _load_simulator_settings(self, cfg: AxisConfig) -> None:
+        s, v = cfg.simulator, cfg.valve
+        self._u_min, self._u_max = v.voltage_min_v, v.voltage_max_v
+        if self._u == self._u_null or not (self._u_min <= self._u <= self._u_max):
+            self._u = v.null_voltage_v
+        self._u_null = v.null_voltage_v
+        self._timeout_ns = int(s.command_timeout_s * 1e9)
+        self._area = cfg.cylinder.area_m2
+        self._sig_y, self._sig_v, self._sig_p = (s.position_noise_m, s.velocity_noise_m_s,
+                                                 s.pressure_noise_pa)
+        self._noisy = self._sig_y > 0.0 or self._sig_v > 0.0 or self._sig_p > 0.0
+        self._q_y, self._q_p = s.position_quantum_m, s.pressure_quantum_pa
+        if s.noise_seed != getattr(self, "_seed", None):
+            self._seed = s.noise_seed
+            self._rng = random.Random(s.noise_seed)
+            self._gauss = self._rng.gauss
+        delay = int(round(s.sensor_delay_s * s.publish_rate_hz))
+        if delay != getattr(self, "_delay", None):
+            self._delay = delay
+            p = self.plant
+            self._ring = [[p.y, p.v, p.p1, p.p2] for _ in range(delay + 1)]
+            self._ring_i = 0
+
+    def _start_timer(self, cfg: AxisConfig) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        rate = cfg.simulator.publish_rate_hz
+        self._dt = 1.0 / rate
+        self._dt_ns = int(round(1e9 / rate))
+        now = time.monotonic_ns()
+        self._plant_ns = -1         # steady time the plant state corresponds to (set at 1st tick)
+        self._last_tick_ns = now
+        self._timer = self.create_timer(self._dt, self._tick, clock=self._steady)
+
+    def _apply(self, old: AxisConfig, new: AxisConfig, keys, _prepared) -> None:
+        model_keys = {k for k in keys if k.split(".", 1)[0] in _MODEL_SECTIONS}
+        if model_keys - _LIVE_PLANT_KEYS:
+            self._rebuild_plant(new)
+        else:
+            if "plant.mass_kg" in keys:
+                self.plant.set_mass(new.plant.mass_kg)
+            if "plant.external_force_n" in keys:
+                self.plant.set_external_force(new.plant.external_force_n)
+        self._load_simulator_settings(new)
+        if "simulator.publish_rate_hz" in keys:
+            self._start_timer(new)
+        self.get_logger().info("parameters applied: " + ", ".join(
+            f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys)))
+
+    def _rebuild_plant(self, cfg: AxisConfig) -> None:
+        """A new model of ``cfg`` continuing from the current state (no jump in y, v, p)."""
+        old = self.plant
+        new = PneumaticAxis(cfg)
+        new.reset(y=old.y, v=old.v, p1=old.p1, p2=old.p2, z=old.z)
+        new.t = old.t
+        self.plant = new
+
+    # ------------------------------------------------------------------ valve command
+    def _on_command(self, data: bytes) -> None:
+        try:
+            stamp, npos, u, _nv, _v = read_joint_state(data)
+        except struct.error:
+            self._reject("malformed message")
+            return
+        if npos < 1:
+            self._reject("no position[0]")
+            return
+        if self._u_min <= u <= self._u_max:        # False for nan
+            self._u = u
+            self._u_stamp = stamp
+            self._u_cmd_last = u
+            self._cmd_ns = time.monotonic_ns()
+            self._n_cmd += 1
+            self._have_cmd = True
+            if self._watchdog_tripped:
+                self._watchdog_tripped = False
+                self._log.info("follow",
+                               f"valve command received ({u:.3f} V): valve follows the commands")
+            return
+        self._reject(f"{u!r} V outside [{self._u_min:g}, {self._u_max:g}] V" if u == u and
+                     abs(u) != float("inf") else f"{u!r}")
+
+    def _reject(self, why: str) -> None:
+        self._u = self._u_null
+        self._n_rejected += 1
+        self._win_rejected += 1
+        self._last_rejected = why
+        self._log.warn("reject",
+                       f"valve command rejected ({why}): valve at null {self._u_null:g} V")
+
+    # ------------------------------------------------------------------ real-time loop
+    def _tick(self) -> None:
+        now = time.monotonic_ns()
+        self._period.add((now - self._last_tick_ns) * 1e-6)
+        self._last_tick_ns = now
+        self._ticks += 1
+        if not self._watchdog_tripped and now - self._cmd_ns > self._timeout_ns:
+            self._watchdog_tripped = True
+            self._watchdog_trips += 1
+            self._u = self._u_null
+            self._trip_after_ms = (now - self._cmd_ns) * 1e-6
+            self._log.warn("watchdog", f"no valid valve command for {self._trip_after_ms:.1f} ms "
+                      f"(> simulator.command_timeout_s): valve at null {self._u_null:g} V")
+        dt_ns = self._dt_ns
+        if self._plant_ns < 0:      # first tick: start one step behind (no start-up "lag")
+            self._plant_ns = now - dt_ns
+        n = (now - self._plant_ns + (dt_ns >> 1)) // dt_ns
+        if n <= 0:
+            self._idle_ticks += 1
+            return
+        if n > MAX_CATCHUP_STEPS:
+            lost = (n - MAX_CATCHUP_STEPS) * dt_ns
+            self._lost_ns += lost
+            self._plant_ns += lost
+            n = MAX_CATCHUP_STEPS
+        elif n > 1:
+            self._catchup_steps += n - 1
+        plant = self.plant
+        step, u, dt = plant.step, self._u, self._dt
+        st, ps = self._u_stamp, self._pub_stamps
+        self._cmd_late[0 if st == ps[0] else 1 if st == ps[1] else 2 if st == ps[2] else 3] += 1
+        ring = self._ring
+        size = len(ring)
+        i = self._ring_i
+        for _ in range(n):
+            step(u, dt)
+            i += 1
+            if i == size:
+                i = 0
+            r = ring[i]
+            r[0] = plant.y
+            r[1] = plant.v
+            r[2] = plant.p1
+            r[3] = plant.p2
+        self._ring_i = i
+        self._plant_ns += n * dt_ns
+        self._steps += n
+        # the delayed sample: self._delay steps behind the newest (ring of delay + 1)
+        j = i + 1
+        y, v, p1, p2 = ring[j if j < size else 0]
+        if self._noisy:
+            g = self._gauss
+            if self._sig_y > 0.0:
+                y += g(0.0, self._sig_y)
+            if self._sig_v > 0.0:
+                v += g(0.0, self._sig_v)
+            if self._sig_p > 0.0:
+                p1 += g(0.0, self._sig_p)
+                p2 += g(0.0, self._sig_p)
+        q = self._q_y
+        if q > 0.0:
+            y = round(y / q) * q
+        q = self._q_p
+        if q > 0.0:
+            p1 = round(p1 / q) * q
+            p2 = round(p2 / q) * q
+        js, fp1, fp2 = self._js, self._fp1, self._fp2
+        t_ns = self._now_ns()
+        set_stamp(js.header.stamp, t_ns)
+        ps[2] = ps[1]
+        ps[1] = ps[0]
+        ps[0] = t_ns
+        set_stamp(fp1.header.stamp, t_ns)
+        set_stamp(fp2.header.stamp, t_ns)
+        js.position[0] = y
+        js.velocity[0] = v
+        js.effort[0] = self._area * (p1 - p2)
+        fp1.fluid_pressure = p1
+        fp2.fluid_pressure = p2
+        self._pub_js.publish(js)
+        self._pub_p1.publish(fp1)
+        self._pub_p2.publish(fp2)
+        self._compute.add((time.monotonic_ns() - now) * 1e-6)
+
+    # ------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic_ns()
+        wall = (now - self._diag_t0_ns) * 1e-9
+        steps = self._steps - self._diag_steps0
+        self._diag_t0_ns, self._diag_steps0 = now, self._steps
+        rtf = steps * self._dt / wall if wall > 0 else float("nan")
+        per = self._period.summary()
+        comp = self._compute.summary()
+        p = self.plant
+        if not self._have_cmd:
+            wd = "waiting"
+            level, msg = Diagnostics.WARN, "no valve command yet: valve at null"
+        elif self._watchdog_tripped:
+            wd = "tripped"
+            level, msg = Diagnostics.WARN, "command watchdog tripped: valve at null"
+        else:
+            wd = "ok"
+            level, msg = Diagnostics.OK, "running"
+        if self._win_rejected:
+            level = max(level, Diagnostics.WARN)
+            msg = (f"{self._win_rejected} valve command(s) rejected ({self._last_rejected}): "
+                   "valve at null; " + msg)
+        items = [
+            ("watchdog", wd),
+            ("watchdog_trips", self._watchdog_trips),
+            ("watchdog_trip_after_ms", self._trip_after_ms),
+            ("valve_applied_v", self._u),
+            ("valve_command_last_v", self._u_cmd_last),
+            ("commands_valid", self._n_cmd),
+            ("commands_rejected", self._n_rejected),
+            ("commands_rejected_window", self._win_rejected),
+            ("last_rejected", self._last_rejected or "-"),
+            ("mass_kg", p.mass),
+            ("external_force_n", p.external_force),
+            ("y_m", p.y), ("v_m_s", p.v), ("p1_pa", p.p1), ("p2_pa", p.p2),
+            ("sim_time_s", p.t),
+            ("publish_rate_hz", 1.0 / self._dt),
+            ("real_time_factor", rtf),
+            ("ticks", self._ticks), ("steps", self._steps),
+            ("idle_ticks", self._idle_ticks), ("catchup_steps", self._catchup_steps),
+            ("sim_time_lost_s", self._lost_ns * 1e-9),
+            ("sensor_delay_steps", self._delay),
+            ("command_for_last_sample", self._cmd_late[0]),
+            ("command_1_sample_late", self._cmd_late[1]),
+            ("command_2_samples_late", self._cmd_late[2]),
+            ("command_older_or_none", self._cmd_late[3]),
+        ]
+        items += stats_items("tick_period", per)
+        items += stats_items("tick_compute", comp)
+        self._win_rejected = 0
+        self._diag.publish(level, msg, items)
+
+
+def make_node():
+    return PlantSimulatorNode()
+
+
+def main(args=None) -> int:
+    return run_node(make_node, NODE_NAME, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

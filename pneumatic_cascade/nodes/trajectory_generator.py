@@ -1,0 +1,201 @@
+"""trajectory_generator: streams the ``reference`` of the axis at the control rate.
+
+Waits for the first valid ``joint_states`` message, then starts the configured trajectory
+(``trajectory.*``) from the axis' current position with the soft start
+(:func:`pneumatic_cascade.simulation.build_trajectory` with ``start_position_m = y``) and publishes
+one ``reference`` message per control period (``controller.control_rate_hz``, steady-clock timer):
+trajectory_msgs/JointTrajectory with one point, ``positions[0] = y_d``, ``velocities[0]``,
+``accelerations[0]``, ``effort[0] = jerk`` (topic-contract convention), ``time_from_start`` = time
+since the trajectory started, ``header.stamp`` = the node-clock time the value applies to (the
+sampling time). The message is preallocated and reused.
+
+Parameters: schema section ``trajectory`` plus ``cylinder.stroke_m`` and
+``controller.control_rate_hz``. A live change of a trajectory parameter (or the stroke) rebuilds
+the trajectory from the axis' current (latest measured) position and restarts it; an infeasible one
+is rejected with the TrajectoryError text and the running trajectory stays. The trajectory core
+starts every trajectory at rest, so a restart while the axis moves steps the reference velocity.
+An infeasible configuration at start-up is a configuration error (exit code 2).
+"""
+from __future__ import annotations
+
+import struct
+import sys
+import time
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from ..config import AxisConfig, ConfigError
+from ..simulation import build_trajectory, trajectory_params
+from ..topics import AXIS_JOINT, JOINT_STATES, REFERENCE, qos_profile
+from ..trajectory import TrajectoryError
+from .common import (Diagnostics, LogThrottle, RingStats, SchemaParams, fmt, make_now_ns,
+                     read_joint_state, run_node, set_stamp, stats_items, steady_clock)
+
+NODE_NAME = "trajectory_generator"
+SECTIONS = ("trajectory",)
+EXTRA_KEYS = ("cylinder.stroke_m", "controller.control_rate_hz")
+#: Seconds between retries when the trajectory from the measured position is infeasible.
+RETRY_S = 1.0
+
+
+def _describe(cfg: AxisConfig) -> str:
+    """``trajectory.key = value`` of the parameters the configured type uses."""
+    used = [k for k in trajectory_params(cfg) if k != "type"]
+    return ", ".join(f"trajectory.{k} = {getattr(cfg.trajectory, k)!r}" for k in used) + \
+        f" (trajectory.type = {cfg.trajectory.type!r})"
+
+
+class TrajectoryGeneratorNode(Node):
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        self.params = SchemaParams(self, SECTIONS, EXTRA_KEYS, validate=self._validate,
+                                   apply=self._apply)
+        cfg = self.params.cfg
+        try:
+            build_trajectory(cfg)          # the configuration itself must be feasible
+        except TrajectoryError as exc:
+            raise ConfigError(f"infeasible trajectory ({_describe(cfg)}): {exc}") from None
+        self._steady = steady_clock()
+        self._now_ns = make_now_ns(self)
+        self._log = LogThrottle(self.get_logger(), 10.0)
+        self._traj = None
+        self._t0_ns = 0
+        self._y = float("nan")             # latest measured position
+        self._n_js = 0
+        self._error = ""
+        self._retry_ns = 0
+        self._n_published = 0
+        self._restarts = 0
+        self._msg = JointTrajectory(joint_names=[AXIS_JOINT], points=[JointTrajectoryPoint(
+            positions=[0.0], velocities=[0.0], accelerations=[0.0], effort=[0.0])])
+        self._pt = self._msg.points[0]
+        self._pub = self.create_publisher(JointTrajectory, REFERENCE.name, qos_profile(REFERENCE))
+        self.create_subscription(JointState, JOINT_STATES.name, self._on_joint_states,
+                                 qos_profile(JOINT_STATES), raw=True)   # CDR reader of .common
+        self._diag = Diagnostics(self)
+        self._period = RingStats()
+        self._timer = None
+        self._start_timer(cfg)
+        self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+        self.get_logger().info(f"{cfg.trajectory.type} trajectory at "
+                               f"{cfg.controller.control_rate_hz:g} Hz; "
+                               "waiting for the first joint_states message")
+
+    # ------------------------------------------------------------------ trajectory
+    def _build(self, cfg: AxisConfig):
+        """The trajectory of ``cfg`` from the measured position (or the configured start)."""
+        y = self._y if self._n_js else None
+        return build_trajectory(cfg, start_position_m=y)
+
+    def _start(self, traj, why: str) -> None:
+        self._traj = traj
+        self._t0_ns = self._now_ns()
+        self._error = ""
+        self.get_logger().info(f"{why}: {traj!r} from y = {self._y:.4f} m")
+
+    def _validate(self, new_cfg: AxisConfig, keys):
+        if not any(k.startswith("trajectory.") or k == "cylinder.stroke_m" for k in keys):
+            return None
+        try:
+            return self._build(new_cfg)
+        except TrajectoryError as exc:
+            changed = ", ".join(f"{k} = {self._value(new_cfg, k)!r}" for k in sorted(keys))
+            raise ValueError(f"{changed} rejected: {exc}") from None
+
+    @staticmethod
+    def _value(cfg: AxisConfig, key: str):
+        sec, name = key.split(".", 1)
+        return getattr(getattr(cfg, sec), name)
+
+    def _apply(self, old: AxisConfig, new: AxisConfig, keys, prepared) -> None:
+        if "controller.control_rate_hz" in keys:
+            self._start_timer(new)
+        if prepared is not None and self._n_js:
+            self._restarts += 1
+            self._start(prepared, "trajectory restarted")
+        self.get_logger().info("parameters applied: " + ", ".join(
+            f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys)))
+
+    def _on_joint_states(self, data: bytes) -> None:
+        try:
+            _stamp, npos, y, _nv, _v = read_joint_state(data)
+        except struct.error:
+            return
+        if npos < 1 or y - y != 0.0:
+            return
+        self._y = y
+        self._n_js += 1
+        if self._traj is None:
+            now = time.monotonic_ns()
+            if now < self._retry_ns:
+                return
+            try:
+                self._start(self._build(self.params.cfg), "trajectory started")
+            except TrajectoryError as exc:
+                self._error = str(exc)
+                self._retry_ns = now + int(RETRY_S * 1e9)
+                self._log.error("start", f"cannot start the trajectory from y = {y:.4f} m: {exc}")
+
+    # ------------------------------------------------------------------ streaming
+    def _start_timer(self, cfg: AxisConfig) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        self._last_tick_ns = time.monotonic_ns()
+        self._timer = self.create_timer(1.0 / cfg.controller.control_rate_hz, self._tick,
+                                        clock=self._steady)
+
+    def _tick(self) -> None:
+        t = time.monotonic_ns()
+        self._period.add((t - self._last_tick_ns) * 1e-6)
+        self._last_tick_ns = t
+        traj = self._traj
+        if traj is None:
+            return
+        now = self._now_ns()
+        elapsed = now - self._t0_ns
+        yd, vd, ad, jd = traj.sample(elapsed * 1e-9)
+        msg, pt = self._msg, self._pt
+        set_stamp(msg.header.stamp, now)
+        set_stamp(pt.time_from_start, elapsed if elapsed > 0 else 0)
+        pt.positions[0] = yd
+        pt.velocities[0] = vd
+        pt.accelerations[0] = ad
+        pt.effort[0] = jd
+        self._pub.publish(msg)
+        self._n_published += 1
+
+    # ------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self) -> None:
+        per = self._period.summary()
+        cfg = self.params.cfg
+        if self._traj is not None:
+            level, msg = 0, "streaming"
+        elif self._error:
+            level, msg = 2, f"cannot start the trajectory: {self._error}"
+        else:
+            level, msg = 1, "waiting for the first joint_states message"
+        pt = self._pt
+        items = [
+            ("trajectory", repr(self._traj) if self._traj is not None else cfg.trajectory.type),
+            ("time_from_start_s", (self._now_ns() - self._t0_ns) * 1e-9
+             if self._traj is not None else float("nan")),
+            ("y_d_m", pt.positions[0]), ("v_d_m_s", pt.velocities[0]),
+            ("published", self._n_published), ("restarts", self._restarts),
+            ("y_measured_m", self._y),
+        ]
+        items += stats_items("timer_period", per)
+        self._diag.publish(level, msg, items)
+
+
+def make_node():
+    return TrajectoryGeneratorNode()
+
+
+def main(args=None) -> int:
+    return run_node(make_node, NODE_NAME, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

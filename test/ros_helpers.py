@@ -1,0 +1,293 @@
+"""Helpers for the node tests: a private ROS domain on loopback, node processes, a listener node.
+
+Every test gets its own ``ROS_DOMAIN_ID`` (100 + (pid + n) % 100, never 0) and
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so no DDS traffic leaves loopback and parallel runs do
+not cross-talk. Nodes run as real processes (``sys.executable -m pneumatic_cascade.nodes.<name>``);
+the test side is one rclpy node in its own context, spun by an EventsExecutor in a background
+thread. Waiting is always for a condition with a timeout, never a fixed sleep.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import defaultdict, deque
+from pathlib import Path
+from typing import Callable, Dict, List, Optional, Sequence
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIG = REPO / "config"
+DEFAULT_PARAM_FILES = (CONFIG / "axis.yaml", CONFIG / "controller.yaml", CONFIG / "trajectory.yaml")
+_counter = itertools.count()
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+
+def new_domain_id() -> int:
+    return 100 + (os.getpid() + next(_counter)) % 100
+
+
+def ros_env(domain_id: int) -> Dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    extra = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + extra)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+class NodeProcess:
+    """One node in its own process; output goes to a log file (read with :meth:`output`)."""
+
+    def __init__(self, name: str, domain_id: int, params: Optional[Dict[str, object]] = None,
+                 param_files: Sequence[Path] = DEFAULT_PARAM_FILES, extra_args: Sequence[str] = ()):
+        self.name = name
+        cmd = [sys.executable, "-m", f"pneumatic_cascade.nodes.{name}", "--ros-args"]
+        for f in param_files:
+            cmd += ["--params-file", str(f)]
+        for k, v in (params or {}).items():
+            cmd += ["-p", f"{k}:={_ros_value(v)}"]
+        cmd += list(extra_args)
+        self.cmd = cmd
+        self.log = tempfile.NamedTemporaryFile(prefix=f"{name}-", suffix=".log", delete=False)
+        self.proc = subprocess.Popen(cmd, cwd=str(REPO), env=ros_env(domain_id), stdout=self.log,
+                                     stderr=subprocess.STDOUT, start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        self.log.flush()
+        return Path(self.log.name).read_text(errors="replace")
+
+    def send(self, sig) -> None:
+        if self.alive():
+            self.proc.send_signal(sig)
+
+    def stop(self, sig=signal.SIGINT, timeout: float = 15.0) -> int:
+        """Send ``sig`` and wait; kill -9 after ``timeout``. Returns the exit code."""
+        if self.alive():
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        return self.proc.returncode
+
+    def kill9(self) -> None:
+        if self.alive():
+            self.proc.kill()
+            self.proc.wait(5.0)
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout)
+
+    def cpu_seconds(self) -> float:
+        """utime + stime of the process so far (from /proc/<pid>/stat)."""
+        fields = Path(f"/proc/{self.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        tck = os.sysconf("SC_CLK_TCK")
+        return (int(fields[11]) + int(fields[12])) / tck
+
+
+def _ros_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return str(v)
+
+
+class Listener:
+    """A test-side node: subscriptions that record messages, publishers, parameter clients."""
+
+    def __init__(self, domain_id: int, name: str = "test_listener"):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.node import Node
+
+        from rclpy.experimental.events_executor import EventsExecutor
+        from rclpy.task import Future
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node(name, context=self.context)
+        # EventsExecutor: a fraction of the SingleThreadedExecutor's CPU for 1 kHz streams, so
+        # the test process disturbs the nodes' timing less; spun with a stop Future (its
+        # spin() without a timeout dispatches nothing here, see pneumatic_cascade.nodes.common)
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = Future()
+        self._lock = threading.Lock()
+        self.msgs: Dict[str, deque] = defaultdict(lambda: deque(maxlen=20000))
+        self.counts: Dict[str, int] = defaultdict(int)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        try:
+            while not self._stop.done() and self.context.ok():
+                self.executor.spin_until_future_complete(self._stop, timeout_sec=1.0)
+        except Exception:  # noqa: BLE001 - test teardown (ExternalShutdownException, ...)
+            pass
+
+    # recording ---------------------------------------------------------------------------
+    def subscribe(self, topic, key: Optional[str] = None, parse: Optional[Callable] = None):
+        """Record every message of ``topic`` (a pneumatic_cascade.topics.Topic) as (t_recv, msg).
+
+        With ``parse`` the subscription is raw and ``parse(cdr_bytes)`` is recorded instead of
+        the message (cheap enough for a 1 kHz stream in this Python process)."""
+        from pneumatic_cascade.topics import qos_profile
+
+        key = key or topic.name
+        cls = message_class(topic)
+
+        def cb(msg, key=key):
+            if parse is not None:
+                msg = parse(msg)
+            with self._lock:
+                self.msgs[key].append((time.monotonic(), msg))
+                self.counts[key] += 1
+
+        return self.node.create_subscription(cls, topic.name, cb, qos_profile(topic),
+                                             raw=parse is not None)
+
+    def latest(self, key: str):
+        with self._lock:
+            q = self.msgs.get(key)
+            return q[-1] if q else None
+
+    def since(self, key: str, t: float) -> List:
+        with self._lock:
+            return [m for (tr, m) in self.msgs.get(key, ()) if tr >= t]
+
+    def wait_for(self, predicate: Callable[[], object], timeout: float, what: str = "condition"):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            r = predicate()
+            if r:
+                return r
+            time.sleep(0.02)
+        raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+    def wait_count(self, key: str, n: int = 1, timeout: float = 15.0) -> None:
+        start = self.counts[key]
+        self.wait_for(lambda: self.counts[key] >= start + n, timeout, f"{n} message(s) on {key}")
+
+    # diagnostics -------------------------------------------------------------------------
+    def diag(self, node_name: str, since: float = 0.0):
+        """Newest DiagnosticStatus of ``node_name`` received at or after ``since`` (or None)."""
+        with self._lock:
+            items = list(self.msgs.get("/diagnostics", ()))
+        for tr, arr in reversed(items):
+            if tr < since:
+                break
+            for st in arr.status:
+                if st.name == node_name:
+                    return st
+        return None
+
+    def wait_diag(self, node_name: str,
+                  predicate: Callable[[dict, object], bool] = lambda v, s: True,
+                  timeout: float = 15.0, since: Optional[float] = None):
+        """Wait for a diagnostics status of ``node_name`` (after ``since``) satisfying ``predicate``
+        (called with the key/value dict and the status); returns (values, status)."""
+        since = time.monotonic() if since is None else since
+        found = {}
+
+        def check():
+            with self._lock:
+                items = [(tr, a) for tr, a in self.msgs.get("/diagnostics", ()) if tr >= since]
+            for _tr, arr in items:
+                for st in arr.status:
+                    if st.name == node_name:
+                        vals = {kv.key: kv.value for kv in st.values}
+                        if predicate(vals, st):
+                            found["r"] = (vals, st)
+                            return True
+            return False
+
+        self.wait_for(check, timeout, f"diagnostics of {node_name}")
+        return found["r"]
+
+    # graph -------------------------------------------------------------------------------
+    def wait_publishers(self, topic_name: str, n: int = 1, timeout: float = 15.0) -> None:
+        self.wait_for(lambda: self.node.count_publishers(topic_name) >= n, timeout,
+                      f"{n} publisher(s) on {topic_name}")
+
+    def wait_subscribers(self, topic_name: str, n: int = 1, timeout: float = 15.0) -> None:
+        self.wait_for(lambda: self.node.count_subscribers(topic_name) >= n, timeout,
+                      f"{n} subscriber(s) on {topic_name}")
+
+    # parameters --------------------------------------------------------------------------
+    def param_client(self, node_name: str):
+        from rclpy.parameter_client import AsyncParameterClient
+
+        return AsyncParameterClient(self.node, node_name)
+
+    def call(self, future, timeout: float = 10.0):
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > deadline:
+                raise AssertionError("service call timed out")
+            time.sleep(0.01)
+        return future.result()
+
+    def close(self) -> None:
+        self._stop.set_result(True)
+        self._thread.join(5.0)
+        try:
+            self.node.destroy_node()
+        except Exception:  # noqa: BLE001
+            pass
+        self.context.try_shutdown()
+        self._thread.join(3.0)
+
+
+def message_class(topic):
+    """The rclpy message class of a topics.Topic (``pkg/msg/Type``)."""
+    import importlib
+
+    pkg, _, name = topic.msg_type.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def diag_float(values: dict, key: str) -> float:
+    return float(values[key])
+
+
+class Rig:
+    """One test's ROS world: a private domain, a listener node and the node processes started.
+
+    ``close()`` stops every process still running (SIGINT, then kill -9) and returns their exit
+    codes; it also prints the tail of each node's log, which pytest shows for a failing test.
+    """
+
+    def __init__(self):
+        self.domain_id = new_domain_id()
+        self.listener = Listener(self.domain_id)
+        self.procs: List[NodeProcess] = []
+
+    def start(self, name: str, params: Optional[Dict[str, object]] = None, **kw) -> NodeProcess:
+        p = NodeProcess(name, self.domain_id, params=params, **kw)
+        self.procs.append(p)
+        return p
+
+    def close(self) -> Dict[str, int]:
+        codes = {}
+        for p in self.procs:
+            codes[p.name] = p.stop(signal.SIGINT)
+        for p in self.procs:
+            out = p.output()
+            print(f"----- {p.name} (pid {p.pid}, exit {p.proc.returncode}) -----")
+            print(out[-4000:])
+        self.listener.close()
+        return codes

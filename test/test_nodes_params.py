@@ -1,0 +1,227 @@
+"""Parameters, start-up errors, lifecycle and signals of the real node processes.
+
+(c) a rejected parameter update (through the set_parameters service, rclpy's parameter client)
+    leaves the old value in force and the reason names the key; accepted updates apply live.
+Start-up: a bad value in a params file or on the command line -> one error line naming key and
+value, exit code 2, no traceback. SIGINT and SIGTERM stop every node with exit code 0.
+"""
+from __future__ import annotations
+
+import signal
+import time
+
+import pytest
+from ros_helpers import CONFIG, DEFAULT_PARAM_FILES, NodeProcess, Rig, message_class, new_domain_id
+
+from pneumatic_cascade import topics as T
+
+
+NODES = ("plant_simulator", "cascade_controller", "trajectory_generator")
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def rig():
+    r = Rig()
+    yield r
+    r.close()
+
+
+def _param(name, value):
+    from rclpy.parameter import Parameter
+
+    return Parameter(name, value=value)
+
+
+def _get(lis, client, *names):
+    res = lis.call(client.get_parameters(list(names)))
+    from rclpy.parameter import parameter_value_to_python
+
+    return [parameter_value_to_python(v) for v in res.values]
+
+
+def _set(lis, client, name, value):
+    return lis.call(client.set_parameters([_param(name, value)])).results[0]
+
+
+# ------------------------------------------------------------------------------------------ (c)
+def test_controller_rejects_bad_gain_and_applies_good_one(rig):
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    rig.start("cascade_controller")
+    client = lis.param_client("cascade_controller")
+    assert client.wait_for_services(timeout_sec=20.0)
+    key = "controller.kd_n_s_per_m"
+    assert _get(lis, client, key) == [1500.0]
+    r = _set(lis, client, key, -1.0)
+    assert not r.successful
+    assert key in r.reason and "-1.0" in r.reason
+    assert _get(lis, client, key) == [1500.0]
+    r = _set(lis, client, key, "stiff")
+    assert not r.successful and key in r.reason
+    assert _get(lis, client, key) == [1500.0]
+    # a cross check: the safe voltage must lie inside the valve range
+    r = _set(lis, client, "controller.safe_voltage_v", 12.0)
+    assert not r.successful and "controller.safe_voltage_v" in r.reason
+    # accepted: an integer for a float key is stored as float and applied
+    r = _set(lis, client, key, 1600)
+    assert r.successful, r.reason
+    assert _get(lis, client, key) == [1600.0]
+    # 'measured' acceleration is not available over the contract: differentiator, said so
+    r = _set(lis, client, "controller.acceleration_source", "measured")
+    assert r.successful, r.reason
+    vals, _ = lis.wait_diag("cascade_controller",
+                            lambda v, s: v["acceleration_source_used"] == "differentiator",
+                            timeout=10)
+    assert "not available" in vals["acceleration_source_note"]
+    # read-only node parameter
+    r = _set(lis, client, "autostart", False)
+    assert not r.successful
+
+
+def test_trajectory_rejects_infeasible_and_restarts_on_feasible(rig):
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    lis.subscribe(T.REFERENCE)
+    rig.start("trajectory_generator")
+    JointState = message_class(T.JOINT_STATES)
+    pub = lis.node.create_publisher(JointState, T.JOINT_STATES.name, T.qos_profile(T.JOINT_STATES))
+    lis.node.create_timer(0.02, lambda: pub.publish(
+        JointState(name=["axis"], position=[0.4], velocity=[0.0], effort=[0.0])))
+    lis.wait_count("reference", 20, timeout=30)
+    ref = lis.latest("reference")[1]
+    assert abs(ref.points[0].positions[0] - 0.4) < 0.01      # starts from the axis position
+    client = lis.param_client("trajectory_generator")
+    assert client.wait_for_services(timeout_sec=20.0)
+    r = _set(lis, client, "trajectory.amplitude_m", 0.6)         # leaves the 1 m stroke
+    assert not r.successful
+    assert "trajectory.amplitude_m" in r.reason and "leaves the stroke" in r.reason
+    assert _get(lis, client, "trajectory.amplitude_m") == [0.45]
+    r = _set(lis, client, "trajectory.omega_rad_s", -2.0)        # schema rule
+    assert not r.successful and "trajectory.omega_rad_s" in r.reason
+    r = _set(lis, client, "trajectory.amplitude_m", 0.2)
+    assert r.successful, r.reason
+    vals, _ = lis.wait_diag("trajectory_generator", lambda v, s: v["restarts"] == "1", timeout=10)
+    assert "amplitude_m=0.2" in vals["trajectory"]
+
+
+def test_simulator_mass_and_force_live(rig):
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    rig.start("plant_simulator")
+    client = lis.param_client("plant_simulator")
+    assert client.wait_for_services(timeout_sec=20.0)
+    r = _set(lis, client, "plant.mass_kg", -1.0)
+    assert not r.successful and "plant.mass_kg" in r.reason
+    assert _get(lis, client, "plant.mass_kg") == [1.0]
+    r = _set(lis, client, "plant.mass_kg", 3.0)
+    assert r.successful, r.reason
+    r = _set(lis, client, "plant.external_force_n", -20.0)
+    assert r.successful, r.reason
+    lis.wait_diag("plant_simulator", lambda v, s: float(v["mass_kg"]) == 3.0
+                  and float(v["external_force_n"]) == -20.0, timeout=10)
+    # a model parameter rebuilds the model and keeps running
+    r = _set(lis, client, "friction.coulomb_n", 35.0)
+    assert r.successful, r.reason
+    lis.wait_diag("plant_simulator", lambda v, s: float(v["mass_kg"]) == 3.0, timeout=10,
+                  since=time.monotonic())
+
+
+def test_simulator_sensor_noise_quantisation_delay(rig):
+    from pneumatic_cascade.nodes.common import read_joint_state
+
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    lis.subscribe(T.JOINT_STATES, parse=read_joint_state)
+    q = 5e-4
+    rig.start("plant_simulator", {"simulator.position_noise_m": 1e-3,
+                                  "simulator.position_quantum_m": q,
+                                  "simulator.sensor_delay_s": 0.005})
+    lis.wait_count("joint_states", 200, timeout=30)
+    ys = [y for _st, _n, y, _nv, _v in lis.since("joint_states", 0.0)]
+    assert all(abs(y / q - round(y / q)) < 1e-6 for y in ys)      # quantised
+    assert len(set(ys)) > 3                                         # noisy (the plant is at rest)
+    vals, _ = lis.wait_diag("plant_simulator", timeout=10, since=0.0)
+    assert vals["sensor_delay_steps"] == "5"
+
+
+# -------------------------------------------------------------------------------- lifecycle
+def test_controller_lifecycle_deactivate_publishes_safe_voltage(rig):
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    lis = rig.listener
+    lis.subscribe(T.VALVE_COMMAND)
+    lis.subscribe(T.DIAGNOSTICS)
+    rig.start("cascade_controller")
+    get_state = lis.node.create_client(GetState, "cascade_controller/get_state")
+    change = lis.node.create_client(ChangeState, "cascade_controller/change_state")
+    assert get_state.wait_for_service(timeout_sec=20.0)
+    assert lis.call(get_state.call_async(GetState.Request())).current_state.label == "active"
+    lis.wait_subscribers(T.VALVE_COMMAND.name, 1, timeout=20)   # our subscription matched
+    lis.wait_publishers(T.VALVE_COMMAND.name, 1, timeout=20)
+    t0 = time.monotonic()
+    r = lis.call(change.call_async(ChangeState.Request(transition=Transition(
+        id=Transition.TRANSITION_DEACTIVATE))))
+    assert r.success
+    lis.wait_for(lambda: lis.since("valve_command", t0), 10, "the safe voltage on deactivate")
+    lis.wait_diag("cascade_controller", lambda v, s: v["state"] == "inactive", timeout=10)
+    t1 = time.monotonic()
+    # (without sensors the active node commands the safe voltage too; inactive: nothing)
+    assert all(m.position[0] == 5.0 for m in lis.since("valve_command", t0))
+    lis.wait_diag("cascade_controller", timeout=10, since=t1)
+    assert lis.since("valve_command", t1) == []
+    r = lis.call(change.call_async(ChangeState.Request(transition=Transition(
+        id=Transition.TRANSITION_ACTIVATE))))
+    assert r.success
+    assert lis.call(get_state.call_async(GetState.Request())).current_state.label == "active"
+
+
+# ------------------------------------------------------------------------- start-up errors
+def _run_to_exit(name, params=None, param_files=DEFAULT_PARAM_FILES, timeout=30.0):
+    p = NodeProcess(name, new_domain_id(), params=params, param_files=param_files)
+    try:
+        rc = p.wait(timeout)
+    finally:
+        p.kill9()
+    return rc, p.output()
+
+
+@pytest.mark.parametrize("name,key,value", [
+    ("plant_simulator", "plant.mass_kg", -3.0),
+    ("cascade_controller", "controller.kd_n_s_per_m", 0.0),
+    ("trajectory_generator", "trajectory.amplitude_m", 0.7),
+])
+def test_bad_start_value_exits_2_naming_key(name, key, value):
+    rc, out = _run_to_exit(name, {key: value})
+    assert rc == 2, out
+    assert key in out and str(value) in out, out
+    assert "Traceback" not in out, out
+    assert len([l for l in out.splitlines() if "ERROR" in l]) == 1, out
+
+
+def test_bad_value_in_params_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    controller:\n      lambda_per_s: -60.0\n"
+                   "    plant:\n      mas_kg: 2.0\n")
+    rc, out = _run_to_exit("cascade_controller", param_files=DEFAULT_PARAM_FILES + (bad,))
+    assert rc == 2 and "Traceback" not in out, out
+    assert "plant.mas_kg" in out or "controller.lambda_per_s" in out, out
+    bad.write_text("/**:\n  ros__parameters:\n    controller:\n      lambda_per_s: fast\n")
+    rc, out = _run_to_exit("cascade_controller", param_files=DEFAULT_PARAM_FILES + (bad,))
+    assert rc == 2 and "controller.lambda_per_s" in out and "fast" in out, out
+    rc, out = _run_to_exit("plant_simulator", param_files=(CONFIG / "does-not-exist.yaml",))
+    assert rc == 2 and "Traceback" not in out, out
+
+
+# --------------------------------------------------------------------------------- signals
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signals_stop_cleanly(rig, sig):
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    procs = [rig.start(n) for n in NODES]
+    for n in ("plant_simulator", "cascade_controller", "trajectory_generator"):
+        lis.wait_diag(n, timeout=30, since=0.0)
+    for p in procs:
+        assert p.stop(sig) == 0, p.output()
+        assert "Traceback" not in p.output()

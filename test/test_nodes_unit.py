@@ -1,0 +1,134 @@
+"""Unit tests of the node helpers that need no running node: CDR readers, reference
+extrapolation, loop statistics, plausibility texts, parameter descriptors."""
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from pneumatic_cascade.config import schema
+from pneumatic_cascade.nodes.cascade_controller import _out_of_range, extrapolate
+from pneumatic_cascade.nodes.common import (RingStats, descriptor, read_fluid_pressure,
+                                            read_joint_state, read_reference, schema_keys,
+                                            set_stamp, stamp_ns)
+
+
+def _stamp(msg, rng):
+    msg.header.stamp.sec = rng.randint(0, 2 ** 31 - 1)
+    msg.header.stamp.nanosec = rng.randint(0, 999_999_999)
+    msg.header.frame_id = "f" * rng.randint(0, 9)
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _first(seq):
+    return seq[0] if len(seq) else math.nan
+
+
+def test_cdr_readers_match_rclpy_serialisation():
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import FluidPressure, JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    rng = random.Random(7)
+    vals = lambda: [rng.uniform(-1e6, 1e6) for _ in range(rng.randint(0, 3))]  # noqa: E731
+    for _ in range(500):
+        m = JointState(name=["n" * rng.randint(0, 6) for _ in range(rng.randint(0, 3))],
+                       position=vals(), velocity=vals(), effort=vals())
+        st = _stamp(m, rng)
+        got = read_joint_state(serialize_message(m))
+        exp = (st, len(m.position), _first(m.position), len(m.velocity), _first(m.velocity))
+        assert repr(got) == repr(exp)
+        f = FluidPressure(fluid_pressure=rng.uniform(0, 1e6), variance=rng.random())
+        st = _stamp(f, rng)
+        assert read_fluid_pressure(serialize_message(f)) == (st, f.fluid_pressure)
+        pts = [JointTrajectoryPoint(positions=vals(), velocities=vals(), accelerations=vals(),
+                                    effort=vals()) for _ in range(rng.randint(0, 2))]
+        t = JointTrajectory(joint_names=["axis"] * rng.randint(0, 2), points=pts)
+        st = _stamp(t, rng)
+        got = read_reference(serialize_message(t))
+        if pts:
+            p = pts[0]
+            exp = (st, len(pts), _first(p.positions), _first(p.velocities),
+                   _first(p.accelerations), _first(p.effort))
+        else:
+            exp = (st, 0) + (math.nan,) * 4
+        assert repr(got) == repr(exp)
+
+
+def test_cdr_reader_rejects_truncated_message():
+    import struct
+
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    b = serialize_message(JointState(name=["axis"], position=[0.5], velocity=[0.1]))
+    with pytest.raises(struct.error):
+        read_joint_state(b[:30])
+
+
+def test_extrapolate_is_exact_for_a_cubic():
+    # y(t) = 0.3 + 0.9 t - 2 t^2 + 5 t^3 (constant jerk 30)
+    y = lambda t: 0.3 + 0.9 * t - 2 * t * t + 5 * t ** 3  # noqa: E731
+    v = lambda t: 0.9 - 4 * t + 15 * t * t  # noqa: E731
+    a = lambda t: -4 + 30 * t  # noqa: E731
+    for dt in (-2e-3, -5e-4, 0.0, 7e-4, 0.01):
+        yd, vd, ad, jd = extrapolate(y(0), v(0), a(0), 30.0, dt)
+        assert yd == pytest.approx(y(dt), abs=1e-12)
+        assert vd == pytest.approx(v(dt), abs=1e-12)
+        assert ad == pytest.approx(a(dt), abs=1e-12)
+        assert jd == 30.0
+
+
+def test_extrapolation_matters_for_the_paper_sinusoid():
+    # 0.5 ms stale at 0.9 m/s is 0.45 mm; Taylor from the stale sample recovers it to < 1 um
+    w, A = 2.0, 0.45
+    t = 0.0
+    yd, vd, ad, jd = (0.5 + A * math.sin(w * t), A * w * math.cos(w * t),
+                      -A * w * w * math.sin(w * t), -A * w ** 3 * math.cos(w * t))
+    exact = 0.5 + A * math.sin(w * 5e-4)
+    assert abs(yd - exact) > 4e-4
+    assert abs(extrapolate(yd, vd, ad, jd, 5e-4)[0] - exact) < 1e-6
+
+
+def test_ring_stats_window_and_wrap():
+    r = RingStats(size=100)
+    for i in range(250):
+        r.add(float(i))
+    s = r.summary()
+    assert s["n"] == 100 and s["max"] == 249.0 and s["p50"] == 200.0
+    assert r.summary()["n"] == 0
+    for x in (1.0, 2.0, 3.0):
+        r.add(x)
+    s = r.summary()
+    assert s["n"] == 3 and s["p50"] == 2.0 and s["max"] == 3.0
+    assert r.total == 253
+
+
+def test_out_of_range_texts():
+    assert _out_of_range("position", 0.5, 0.0, 1.0, "m") == ""
+    assert _out_of_range("position", math.nan, 0.0, 1.0, "m") == "position is nan"
+    assert _out_of_range("position", -math.inf, 0.0, 1.0, "m") == "position is -inf"
+    assert "outside [0, 1] m" in _out_of_range("position", 3.0, 0.0, 1.0, "m")
+
+
+def test_stamps_round_trip():
+    from builtin_interfaces.msg import Time
+
+    t = Time()
+    set_stamp(t, 1_797_000_000_123_456_789)
+    assert (t.sec, t.nanosec) == (1_797_000_000, 123_456_789)
+    assert stamp_ns(t) == 1_797_000_000_123_456_789
+
+
+def test_schema_keys_and_descriptors():
+    keys = schema_keys(("controller",), ("simulation.controller",))
+    assert "controller.kd_n_s_per_m" in keys and keys[-1] == "simulation.controller"
+    assert all(k.startswith("controller.") for k in keys[:-1])
+    d = descriptor("controller.kd_n_s_per_m")
+    f = schema()["controller.kd_n_s_per_m"]
+    assert f.metadata["doc"] in d.description and "[N s/m]" in d.description
+    assert d.additional_constraints == "> 0" and d.dynamic_typing
+    assert "one of" in descriptor("controller.acceleration_source").additional_constraints
+    with pytest.raises(KeyError):
+        schema_keys((), ("controller.nope",))
