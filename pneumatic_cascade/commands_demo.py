@@ -1,8 +1,8 @@
 """``pneumatic-cascade demo``: what ``make demo`` runs.
 
-With the ROS nodes available it runs the paper scenario as four ROS 2 processes for about 10 s
-(``pneumatic-cascade up``) and prints the tracking error and loop timing measured from the bag;
-it always runs the offline payload-mass sweep (paper Fig. 4/5) first.
+The offline payload-mass sweep (paper Fig. 4/5), then the paper scenario as four ROS 2 processes for
+about 10 s (``pneumatic-cascade up``) with the tracking error and loop timing measured from the bag,
+then the analysis report of that bag (``pneumatic-cascade analyze --report``).
 """
 from __future__ import annotations
 
@@ -22,7 +22,13 @@ def cmd_demo(args) -> int:
         print("(the ROS 2 run is not available in this build)")
         return 0
     print("\n== ROS 2: four nodes as separate processes, 10 s (pneumatic-cascade up) ==", flush=True)
-    return cli_main(["up", "--duration", str(args.duration), "--bag", args.bag, "--summary"])
+    rc = cli_main(["up", "--duration", str(args.duration), "--bag", args.bag, "--summary", "--overwrite",
+                   "--quiet"])
+    if rc:
+        return rc
+    print("\n== analysis of the recorded bag (pneumatic-cascade analyze) ==", flush=True)
+    return cli_main(["analyze", args.bag, "--out", "out/demo/analysis", "--report", "out/demo/report.html",
+                     "--json", "out/demo/analysis.json"])
 
 
 def register(sub) -> None:

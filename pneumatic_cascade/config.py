@@ -507,6 +507,19 @@ def config_dir() -> Path:
 DEFAULT_FILES = ("axis.yaml", "controller.yaml", "trajectory.yaml")
 
 
+#: The files the ROS system loads (``pneumatic-cascade up``, launch/axis.launch.py): the default axis
+#: plus the latency-tolerant gains, because over DDS a sample's command reaches the valve a tick late
+#: often enough to destabilise the zero-delay tuning (config/controller_robust.yaml explains).
+ROS_FILES = ("axis.yaml", "controller.yaml", "controller_robust.yaml", "trajectory.yaml")
+
+
 def default_paths() -> Tuple[Path, ...]:
+    """The offline default: :data:`DEFAULT_FILES` in the package's config folder."""
     d = config_dir()
     return tuple(d / n for n in DEFAULT_FILES)
+
+
+def ros_default_paths() -> Tuple[Path, ...]:
+    """The ROS system's default: :data:`ROS_FILES` in the package's config folder."""
+    d = config_dir()
+    return tuple(d / n for n in ROS_FILES)

@@ -1,0 +1,54 @@
+"""One servo-pneumatic axis on a ROS 2 install: ``ros2 launch pneumatic_cascade axis.launch.py``.
+
+A plain mirror of ``pneumatic-cascade up`` (pneumatic_cascade/runner.py): the same four
+executables of package ``pneumatic_cascade`` (bag_recorder, plant_simulator, cascade_controller,
+trajectory_generator), each with the same three params files from the package's share directory
+(config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml), in one namespace.
+
+Arguments:
+    namespace   ROS namespace of the four nodes (default: none), e.g. ``namespace:=axis2``;
+                the topic names of the contract are relative, so a second axis runs beside the first.
+    bag         the recorder's ``recorder.output_path`` (default: the value in config/axis.yaml).
+
+Differences to ``up``: launch starts the nodes together (``up`` waits for the recorder's
+subscriptions first and stops the nodes in reverse order), and keeps DDS discovery as configured
+in the environment (``up`` forces ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
+This file needs the ``launch`` and ``launch_ros`` packages; it is not run on the development
+machines (they have no ROS install); test/test_launch.py checks it statically.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition, UnlessCondition
+from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch_ros.actions import Node
+
+PACKAGE = "pneumatic_cascade"
+CONFIG_FILES = ("axis.yaml", "controller.yaml", "controller_robust.yaml", "trajectory.yaml")
+EXECUTABLES = ("bag_recorder", "plant_simulator", "cascade_controller", "trajectory_generator")
+
+
+def generate_launch_description():
+    share = get_package_share_directory(PACKAGE)
+    params = [os.path.join(share, "config", name) for name in CONFIG_FILES]
+    namespace = LaunchConfiguration("namespace")
+    bag = LaunchConfiguration("bag")
+    no_bag = PythonExpression(["'", bag, "' == ''"])
+    actions = [
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="namespace of the four nodes (empty: none)"),
+        DeclareLaunchArgument("bag", default_value="",
+                              description="bag path of the recorder (empty: recorder.output_path "
+                                          "of config/axis.yaml)"),
+        Node(package=PACKAGE, executable="bag_recorder", name="bag_recorder", namespace=namespace,
+             parameters=params, output="screen", condition=IfCondition(no_bag)),
+        Node(package=PACKAGE, executable="bag_recorder", name="bag_recorder", namespace=namespace,
+             parameters=params + [{"recorder.output_path": bag}], output="screen",
+             condition=UnlessCondition(no_bag)),
+    ]
+    for exe in EXECUTABLES[1:]:
+        actions.append(Node(package=PACKAGE, executable=exe, name=exe, namespace=namespace,
+                            parameters=params, output="screen"))
+    return LaunchDescription(actions)

@@ -1,0 +1,268 @@
+"""A short summary of one recorded run (a bag of ``pneumatic-cascade up``), ROS-free.
+
+:func:`summarize_run` reads the bag once with :func:`pneumatic_cascade.bag.open_bag` and returns a
+dict; :func:`format_summary` prints it. ``python -m pneumatic_cascade.bag_summary BAG`` does both.
+The full analysis (``analyze``) is elsewhere; this is the small, checked subset the demo and the
+system test need. Definitions:
+
+* **control ticks**: ``valve_command`` messages vs ``span × controller.control_rate_hz + 1``, where
+  span is the time between the first and the last ``valve_command`` *receive* time (bag log time);
+  target ≥ 99.5 %. Also "missed ticks": gaps between consecutive command stamps longer than 1.5
+  periods, each counted as round(gap / period) − 1.
+* **tracking error**: from ``controller/state`` signal ``y_err_m`` (ỹ = y − y_d as the controller
+  computed it for each sensor sample, the same quantity as the offline simulation's), in the
+  steady-state window of :func:`pneumatic_cascade.simulation.steady_window` (default t ∈ [2 s,
+  2 s + 2 periods]) of *trajectory time*: t = stamp − t₀ with t₀ = ``header.stamp −
+  time_from_start`` of the first ``reference`` message (the instant the trajectory started). If the
+  bag has no ``controller/state``, ``joint_states`` position minus the reference position linearly
+  interpolated at the sample stamp is used instead (``error_source`` says which).
+* **command period**: differences of consecutive ``valve_command`` receive times (p50/p99/p99.9/max).
+* **latency**: ``valve_command`` receive time − its ``header.stamp`` (the stamp of the sensor sample
+  it was computed from): sensor sample to command, as seen by the recorder.
+* **counts**: messages per topic; the configuration comes from the bag's ``pneumatic_cascade``
+  metadata record (schema defaults if there is none).
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+
+from . import topics as T
+
+#: Share of the expected control ticks that must have produced a command.
+TICKS_TARGET = 0.995
+_NS = 1e9
+
+
+def _resolve(bag_topics, name: str) -> Optional[str]:
+    """The bag's topic for contract topic ``name``: ``/name``, ``name`` or a unique ``/ns/name``."""
+    if name.startswith("/"):
+        return name if name in bag_topics else None
+    for cand in ("/" + name, name):
+        if cand in bag_topics:
+            return cand
+    found = [t for t in bag_topics if t.endswith("/" + name)]
+    return found[0] if len(found) == 1 else None
+
+
+def _config(bag):
+    from .config import AxisConfig, ConfigError, from_flat, schema
+
+    keys = set(schema())
+    for rec_name in ("pneumatic_cascade",):
+        values = bag.metadata_values(rec_name)
+        flat = {k: v for k, v in values.items() if k in keys}
+        if flat:
+            try:
+                return from_flat(flat), rec_name
+            except ConfigError:
+                pass
+    return AxisConfig(), None
+
+
+def _percentiles(x: np.ndarray) -> Dict[str, float]:
+    if x.size == 0:
+        nan = float("nan")
+        return {"p50": nan, "p99": nan, "p99.9": nan, "max": nan, "n": 0}
+    p50, p99, p999 = np.percentile(x, [50.0, 99.0, 99.9])
+    return {"p50": float(p50), "p99": float(p99), "p99.9": float(p999), "max": float(x.max()),
+            "n": int(x.size)}
+
+
+def _missed(stamps: np.ndarray, period_ms: float) -> int:
+    """Control periods without a command: gaps between consecutive command *stamps* (the sensor
+    sample times) longer than 1.5 periods, each counted as round(gap / period) - 1. Stamps, not
+    receive times: commands delayed and then delivered in a bunch are late, not missed."""
+    if stamps.size < 2:
+        return 0
+    gaps = np.diff(stamps) / 1e6
+    big = gaps[gaps > 1.5 * period_ms]
+    return int(np.sum(np.rint(big / period_ms) - 1.0))
+
+
+def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dict[str, Any]:
+    """Read the bag at ``bag_path`` and return the summary dict (see the module doc).
+
+    Times are in ms (periods, latency) or s, errors in m. ``log_window = (t0_ns, t1_ns)`` restricts
+    the command figures (ticks, period, latency) to commands received in that interval (e.g. the
+    steady part of a benchmark). ``diagnostics`` holds the last status of every node,
+    ``diagnostics_series`` every one as ``(log_time_ns, {key: value})``. Raises ``BagError`` for a
+    path that is not a bag. A truncated bag (killed recorder) is summarized as far as it can be
+    read (``bag_complete`` False)."""
+    from .bag import open_bag
+    from .simulation import steady_window
+
+    bag = open_bag(bag_path)
+    cfg, cfg_source = _config(bag)
+    names = list(bag.topics)
+    topic = {t.name: _resolve(names, t.name) for t in T.ALL_TOPICS}
+    t_cmd, t_state, t_ref, t_js, t_diag = (topic[T.VALVE_COMMAND.name], topic[T.CONTROLLER_STATE.name],
+                                           topic[T.REFERENCE.name], topic[T.JOINT_STATES.name],
+                                           topic[T.DIAGNOSTICS.name])
+    wanted = {t for t in (t_cmd, t_state, t_ref, t_js, t_diag) if t}
+    cmd_log: List[int] = []
+    cmd_stamp: List[int] = []
+    st_stamp: List[int] = []
+    st_err: List[float] = []
+    ref_stamp: List[int] = []
+    ref_pos: List[float] = []
+    js_stamp: List[int] = []
+    js_pos: List[float] = []
+    t0_traj: Optional[int] = None
+    first_ref_log: Optional[int] = None
+    err_index: Optional[int] = None
+    err_names: Optional[Tuple[str, ...]] = None
+    diags: Dict[str, Dict[str, str]] = {}
+    series: Dict[str, List[Tuple[int, Dict[str, str]]]] = {}
+    for name, log_ns, _pub_ns, msg in bag.iter_messages(topics=wanted, decode=True):
+        if name == t_cmd:
+            cmd_log.append(log_ns)
+            cmd_stamp.append(msg.stamp)
+        elif name == t_state:
+            if msg.name is not err_names:
+                err_names = msg.name
+                err_index = msg.name.index("y_err_m") if "y_err_m" in msg.name else None
+            if err_index is not None and err_index < len(msg.position):
+                st_stamp.append(msg.stamp)
+                st_err.append(msg.position[err_index])
+        elif name == t_ref:
+            if msg.points and msg.points[0].positions:
+                pt = msg.points[0]
+                if t0_traj is None or log_ns < first_ref_log:
+                    t0_traj = msg.stamp - pt.time_from_start
+                    first_ref_log = log_ns
+                ref_stamp.append(msg.stamp)
+                ref_pos.append(pt.positions[0])
+        elif name == t_js:
+            if msg.position:
+                js_stamp.append(msg.stamp)
+                js_pos.append(msg.position[0])
+        elif name == t_diag:
+            for st in msg.status:
+                values = diags[st.name] = {kv.key: kv.value for kv in st.values}
+                series.setdefault(st.name, []).append((log_ns, values))
+    report = bag.report
+    rate = cfg.controller.control_rate_hz
+    period_ms = 1e3 / rate
+    out: Dict[str, Any] = {
+        "bag": str(bag_path),
+        "bag_complete": bool(bag.has_summary and not report.truncated),
+        "read_report": str(report),
+        "config_source": cfg_source or "schema defaults (no config record in the bag)",
+        "mass_kg": cfg.plant.mass_kg,
+        "control_rate_hz": rate,
+        "message_counts": {k: v for k, v in bag.message_counts.items()},
+        "duration_s": ((bag.end_time - bag.start_time) / _NS) if bag.start_time is not None else 0.0,
+    }
+
+    # control ticks, command period, latency
+    cl = np.asarray(cmd_log, dtype=np.int64)
+    cs = np.asarray(cmd_stamp, dtype=np.int64)
+    order = np.argsort(cl, kind="stable")
+    cl, cs = cl[order], cs[order]
+    if log_window is not None:
+        keep = (cl >= log_window[0]) & (cl <= log_window[1])
+        cl, cs = cl[keep], cs[keep]
+    n_cmd = int(cl.size)
+    span = (cl[-1] - cl[0]) / _NS if n_cmd > 1 else 0.0
+    expected = span * rate + 1.0 if n_cmd else 0.0
+    periods = np.diff(cl) / 1e6 if n_cmd > 1 else np.empty(0)
+    out.update({
+        "commands": n_cmd,
+        "command_span_s": span,
+        "ticks_expected": expected,
+        "ticks_fraction": n_cmd / expected if expected > 0 else float("nan"),
+        "ticks_target": TICKS_TARGET,
+        "missed_ticks": _missed(np.sort(cs), period_ms),
+        "command_period_ms": _percentiles(periods),
+        "latency_ms": _percentiles((cl - cs) / 1e6),
+    })
+    out["ticks_ok"] = bool(out["ticks_fraction"] >= TICKS_TARGET)
+
+    # steady-state tracking error
+    w0, w1 = steady_window(cfg)
+    out["window_s"] = [w0, w1]
+    e = t_rel = None
+    if t0_traj is not None and st_stamp:
+        out["error_source"] = "controller/state y_err_m"
+        t_rel = (np.asarray(st_stamp, dtype=np.int64) - t0_traj) / _NS
+        e = np.asarray(st_err, dtype=float)
+    elif t0_traj is not None and js_stamp and len(ref_stamp) > 1:
+        out["error_source"] = "joint_states position - reference position (interpolated at the stamp)"
+        rs = np.asarray(ref_stamp, dtype=np.int64)
+        ro = np.argsort(rs, kind="stable")
+        js = np.asarray(js_stamp, dtype=np.int64)
+        t_rel = (js - t0_traj) / _NS
+        e = np.asarray(js_pos) - np.interp(js.astype(float), rs[ro].astype(float), np.asarray(ref_pos)[ro])
+    else:
+        out["error_source"] = "none (no reference or no controller/state and joint_states in the bag)"
+    if e is not None:
+        m = (t_rel >= w0) & (t_rel <= w1)
+        ew = e[m]
+        out["window_samples"] = int(ew.size)
+        out["window_covered"] = bool(ew.size > 0 and t_rel[m].max() >= w1 - 2.0 / rate
+                                     and t_rel[m].min() <= w0 + 2.0 / rate)
+        out["peak_error_m"] = float(np.max(np.abs(ew))) if ew.size else float("nan")
+        out["rms_error_m"] = float(np.sqrt(np.mean(ew * ew))) if ew.size else float("nan")
+        out["trajectory_time_s"] = float(t_rel.max()) if t_rel.size else float("nan")
+    else:
+        out.update(window_samples=0, window_covered=False, peak_error_m=float("nan"),
+                   rms_error_m=float("nan"), trajectory_time_s=float("nan"))
+    out["diagnostics"] = diags
+    out["diagnostics_series"] = series
+    return out
+
+
+def _ms(d: Dict[str, float]) -> str:
+    return (f"p50 {d['p50']:.3f}  p99 {d['p99']:.3f}  p99.9 {d['p99.9']:.3f}  max {d['max']:.3f} ms"
+            if d.get("n") else "n/a")
+
+
+def format_summary(s: Dict[str, Any]) -> str:
+    """The summary dict as a few aligned lines."""
+    def mm(x: float) -> str:
+        return "n/a" if x is None or not math.isfinite(x) else f"{x * 1e3:.3f} mm"
+
+    lines = [
+        f"bag              {s['bag']} ({'complete' if s['bag_complete'] else 'TRUNCATED'}; "
+        f"{s['duration_s']:.2f} s; mass {s['mass_kg']:g} kg)",
+        f"control ticks    {s['commands']} commands / {s['ticks_expected']:.0f} expected over "
+        f"{s['command_span_s']:.2f} s = {100 * s['ticks_fraction']:.2f} % "
+        f"(target >= {100 * s['ticks_target']:.1f} %: {'ok' if s['ticks_ok'] else 'FAIL'}), "
+        f"missed {s['missed_ticks']}",
+        f"tracking error   peak {mm(s['peak_error_m'])}, RMS {mm(s['rms_error_m'])} in "
+        f"t = [{s['window_s'][0]:g}, {s['window_s'][1]:.2f}] s"
+        + ("" if s["window_covered"] else " (window NOT fully covered)")
+        + f"; from {s['error_source']}",
+        f"command period   {_ms(s['command_period_ms'])}",
+        f"latency          {_ms(s['latency_ms'])} (sensor stamp -> command received)",
+        "messages         " + ", ".join(f"{k} {v}" for k, v in s["message_counts"].items()),
+    ]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    import argparse
+    import json
+
+    from .bag import BagError
+
+    p = argparse.ArgumentParser(prog="python -m pneumatic_cascade.bag_summary",
+                                description="Summary of a recorded run.")
+    p.add_argument("bag")
+    p.add_argument("--json", action="store_true", help="print the summary dict as JSON")
+    a = p.parse_args(argv)
+    try:
+        s = summarize_run(a.bag)
+    except BagError as exc:
+        print(f"bag_summary: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(s, indent=2, default=str) if a.json else format_summary(s))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

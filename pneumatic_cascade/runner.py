@@ -1,0 +1,575 @@
+"""``pneumatic-cascade up``: the four ROS nodes of one axis as separate OS processes, and a bag.
+
+What ``up`` does, in order:
+
+1. Validates the configuration the nodes will get: the ``--config`` files (default
+   :func:`config.ros_default_paths`) and the ``--set section.key=value`` / ``--mass`` overrides through
+   the schema (:func:`config.load_config`); a mistake is a one-line error (exit 2) before any
+   process starts.
+2. Starts ``bag_recorder`` (``sys.executable -m pneumatic_cascade.nodes.bag_recorder --ros-args
+   --params-file F ... -p key:=value ...``) and waits for its start-up line ("recording <n> topics
+   into ..."), i.e. until its subscriptions exist; then ``plant_simulator`` and
+   ``cascade_controller`` the same way; waits until the recorder has received their streams
+   (its "first message on <topic>" lines: DDS discovery took up to 2.5 s here), and only then
+   starts ``trajectory_generator``, so the bag holds the loop from the trajectory's t = 0 on. Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=
+   LOCALHOST`` and one ``ROS_DOMAIN_ID`` (``--domain-id``, else ``$ROS_DOMAIN_ID``, else ``1 + pid %
+   100``). Their output is forwarded line by line, prefixed ``[name]``.
+3. Waits until the controller reports "controller running" (all inputs valid), then runs for
+   ``--duration`` seconds (or until Ctrl-C / SIGTERM / SIGHUP, or until a node exits by itself).
+4. Stops the nodes in reverse order, one by one: SIGINT, wait; SIGTERM, wait; SIGKILL as a last
+   resort; reports each exit code, and checks that no process of the run is left (all children are
+   in one process group of their own, so a Ctrl-C in the terminal reaches only the runner, which
+   stops them in order; if the runner itself is killed, each child gets SIGTERM through
+   ``PR_SET_PDEATHSIG``).
+5. Prints where the bag is (``--bag``, default ``runs/<timestamp>``; with ``--summary`` also
+   :func:`pneumatic_cascade.bag_summary.format_summary` of it).
+
+Exit code: 0 when every node exited with 0 and the bag was closed, 1 otherwise, 2 for a user error.
+The :class:`Runner` class is the same machinery as an API (tests, ``scripts/bench_ros.py``).
+"""
+from __future__ import annotations
+
+import datetime
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, TextIO
+
+#: Node modules in start order (stopped in reverse order).
+NODES = ("bag_recorder", "plant_simulator", "cascade_controller", "trajectory_generator")
+#: Log line (regular expression) a node prints when it is ready: the recorder's subscriptions
+#: exist / the controller has valid inputs and computes.
+READY_MARKERS = {"bag_recorder": r"\]: recording \d+ topics into ",
+                 "cascade_controller": r"controller running"}
+#: Streams (contract names) each node publishes; before the last node (the trajectory) starts,
+#: the runner waits until the recorder has received the streams of the nodes started before it,
+#: so that the bag holds the loop from the trajectory's t = 0 on (DDS discovery between two
+#: processes took up to 2.5 s here).
+STREAMS = {"plant_simulator": ("joint_states", "chamber1/pressure", "chamber2/pressure"),
+           "cascade_controller": ("valve_command",),
+           "trajectory_generator": ("reference",)}
+_FIRST_MESSAGE = re.compile(r"\]: first message on (\S+)")
+#: Seconds to wait for the recorder to receive those streams.
+STREAMS_TIMEOUT_S = 60.0
+#: Niceness added to the recorder: on a saturated machine the 1 kHz loop gets the CPU first; the
+#: recorder's deep DDS queues (1000 messages per topic) absorb its lag.
+RECORDER_NICE = 10
+#: Seconds to wait for SIGINT, then SIGTERM to end a node before the next escalation.
+SIGINT_WAIT_S = 5.0
+SIGTERM_WAIT_S = 3.0
+#: Seconds to wait for the recorder's start-up line / for the controller to run.
+RECORDER_READY_TIMEOUT_S = 60.0
+RUNNING_TIMEOUT_S = 60.0
+
+_PR_SET_PDEATHSIG = 1
+
+
+def default_domain_id() -> int:
+    """A free-ish ROS domain id in 1..100 derived from the pid (never 0, the shared default)."""
+    return 1 + os.getpid() % 100
+
+
+def resolve_domain_id(option: Optional[int]) -> int:
+    """``--domain-id``, else ``$ROS_DOMAIN_ID``, else :func:`default_domain_id`; checked 0..232."""
+    from .cli import UserError
+
+    if option is not None:
+        value = option
+    elif os.environ.get("ROS_DOMAIN_ID", "").strip():
+        raw = os.environ["ROS_DOMAIN_ID"].strip()
+        try:
+            value = int(raw)
+        except ValueError:
+            raise UserError(f"ROS_DOMAIN_ID={raw!r} is not an integer") from None
+    else:
+        value = default_domain_id()
+    if not 0 <= value <= 232:
+        raise UserError(f"ROS domain id {value} outside 0..232")
+    return value
+
+
+def ros_param_value(value: Any) -> str:
+    """A schema value as the YAML text of ``-p name:=value`` (typed as the schema types it)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        text = repr(value)
+        if "e" in text and "." not in text.split("e")[0]:
+            mant, exp = text.split("e")
+            text = f"{mant}.0e{exp}"
+        return text
+    text = str(value).replace("'", "''")
+    return f"'{text}'"
+
+
+def default_bag_path(base: Path = Path("runs")) -> Path:
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    path = base / stamp
+    k = 1
+    while path.exists():
+        path = base / f"{stamp}-{k}"
+        k += 1
+    return path
+
+
+def _package_root() -> str:
+    """The directory holding the ``pneumatic_cascade`` package the runner itself runs from."""
+    return str(Path(__file__).resolve().parent.parent)
+
+
+def _preexec(nice: int = 0):
+    """A ``preexec_fn``: SIGTERM to the child when the runner dies (``PR_SET_PDEATHSIG``, Linux),
+    and ``nice`` added to the child's niceness."""
+    try:
+        import ctypes
+
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        prctl = None
+    if prctl is None and not nice:
+        return None
+
+    def preexec():
+        if prctl is not None:
+            prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        if nice:
+            try:
+                os.nice(nice)
+            except OSError:
+                pass
+
+    return preexec
+
+
+def signal_name(rc: Optional[int]) -> str:
+    if rc is None:
+        return "running"
+    if rc < 0:
+        try:
+            return f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"killed by signal {-rc}"
+    return f"exit code {rc}"
+
+
+@dataclass
+class NodeProcess:
+    """One node process of a run."""
+
+    name: str
+    argv: List[str]
+    popen: subprocess.Popen
+    started: float
+    ready: threading.Event = field(default_factory=threading.Event)
+    lines: deque = field(default_factory=lambda: deque(maxlen=50))
+    thread: Optional[threading.Thread] = None
+    stop_signal: Optional[str] = None      # the signal that ended it ("SIGINT", ...), None: by itself
+    topics_seen: set = field(default_factory=set)   # recorder: topics with a first message
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    @property
+    def returncode(self) -> Optional[int]:
+        return self.popen.poll()
+
+    def cpu_seconds(self) -> Optional[float]:
+        """CPU time (user + system, all threads) used so far, from ``/proc/<pid>/task/*/schedstat``
+        (exact; ``stat`` utime/stime are tick-sampled); None if the process is gone."""
+        return process_cpu_seconds(self.pid)
+
+
+def process_cpu_seconds(pid: int) -> Optional[float]:
+    """Run time of all live threads of ``pid`` [s] from schedstat (None if the process is gone)."""
+    total = 0
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return None
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                total += int(f.read().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue
+    return total * 1e-9
+
+
+class Runner:
+    """Start, supervise and stop the four node processes of one axis.
+
+    :param config_files: params files given to every node (``--params-file``), in order.
+    :param overrides: ``{"section.key": value}`` given to every node as ``-p`` (after the files).
+    :param bag_path: the recorder's ``recorder.output_path``.
+    :param domain_id: ``ROS_DOMAIN_ID`` of every process.
+    :param output: where the children's output goes, prefixed ``[name]`` (None: discarded).
+    :param nodes: the node modules to start, in start order (default :data:`NODES`).
+    :param extra_ros_args: more ``--ros-args`` arguments for every node (e.g. ``-r __ns:=/axis2``).
+    :param recorder_nice: niceness added to the recorder process (see :data:`RECORDER_NICE`).
+    """
+
+    def __init__(self, config_files: Sequence[os.PathLike], overrides: Mapping[str, Any],
+                 bag_path: os.PathLike, domain_id: int, output: Optional[TextIO] = sys.stderr,
+                 nodes: Sequence[str] = NODES, extra_ros_args: Sequence[str] = (),
+                 log: Optional[Callable[[str], None]] = None, recorder_nice: int = RECORDER_NICE):
+        self.config_files = [str(Path(p).resolve()) for p in config_files]
+        self.overrides = dict(overrides)
+        self.bag_path = Path(bag_path).resolve()
+        self.domain_id = int(domain_id)
+        self.output = output
+        self.node_names = tuple(nodes)
+        self.extra_ros_args = list(extra_ros_args)
+        self._log = log or (lambda msg: print(f"pneumatic-cascade up: {msg}", file=sys.stderr, flush=True))
+        self.procs: List[NodeProcess] = []
+        self.pgid: Optional[int] = None
+        self._out_lock = threading.Lock()
+        self.recorder_nice = int(recorder_nice)
+        self._preexec = {0: _preexec(0)}
+        self.running_since: Optional[float] = None
+
+    # ------------------------------------------------------------------ process set-up
+    def env(self) -> Dict[str, str]:
+        env = dict(os.environ)
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        env["ROS_DOMAIN_ID"] = str(self.domain_id)
+        env.pop("ROS_STATIC_PEERS", None)
+        env["PYTHONUNBUFFERED"] = "1"
+        env["RCUTILS_COLORIZED_OUTPUT"] = "0"
+        root = _package_root()
+        path = env.get("PYTHONPATH", "")
+        env["PYTHONPATH"] = root + (os.pathsep + path if path else "")
+        return env
+
+    def argv(self, name: str) -> List[str]:
+        args = [sys.executable, "-m", f"pneumatic_cascade.nodes.{name}", "--ros-args"]
+        for f in self.config_files:
+            args += ["--params-file", f]
+        values = dict(self.overrides)
+        if name == "bag_recorder":
+            values["recorder.output_path"] = str(self.bag_path)
+        for key, value in values.items():
+            args += ["-p", f"{key}:={ros_param_value(value)}"]
+        return args + self.extra_ros_args
+
+    def _spawn(self, name: str) -> NodeProcess:
+        argv = self.argv(name)
+        nice = self.recorder_nice if name == "bag_recorder" else 0
+        if nice not in self._preexec:
+            self._preexec[nice] = _preexec(nice)
+        popen = subprocess.Popen(
+            argv, env=self.env(), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True, errors="replace", bufsize=1,
+            process_group=0 if self.pgid is None else self.pgid, preexec_fn=self._preexec[nice])
+        if self.pgid is None:
+            self.pgid = popen.pid
+        proc = NodeProcess(name=name, argv=argv, popen=popen, started=time.monotonic())
+        proc.thread = threading.Thread(target=self._pump, args=(proc,), name=f"out-{name}", daemon=True)
+        proc.thread.start()
+        self.procs.append(proc)
+        return proc
+
+    def _pump(self, proc: NodeProcess) -> None:
+        marker = READY_MARKERS.get(proc.name)
+        marker = re.compile(marker) if marker else None
+        for line in proc.popen.stdout:
+            line = line.rstrip("\n")
+            proc.lines.append(line)
+            if marker is not None and not proc.ready.is_set() and marker.search(line):
+                proc.ready.set()
+            if proc.name == "bag_recorder":
+                m = _FIRST_MESSAGE.search(line)
+                if m:
+                    proc.topics_seen.add(m.group(1))
+            if self.output is not None:
+                with self._out_lock:
+                    try:
+                        self.output.write(f"[{proc.name}] {line}\n")
+                        self.output.flush()
+                    except (OSError, ValueError):
+                        pass
+        proc.popen.stdout.close()
+
+    def proc(self, name: str) -> NodeProcess:
+        for p in self.procs:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    # ------------------------------------------------------------------ start and supervise
+    def _wait_ready(self, proc: NodeProcess, timeout: float, stop: Optional[threading.Event]) -> bool:
+        """True when ``proc`` printed its ready line; False on timeout, exit or ``stop``."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if proc.ready.wait(0.05):
+                return True
+            if proc.returncode is not None or (stop is not None and stop.is_set()):
+                return False
+        return False
+
+    def start(self, stop: Optional[threading.Event] = None,
+              recorder_timeout: float = RECORDER_READY_TIMEOUT_S,
+              running_timeout: float = RUNNING_TIMEOUT_S) -> bool:
+        """Start the nodes (the recorder first, until it is subscribed); True when the controller
+        reports running. False if ``stop`` was set or a node exited while starting (see
+        :meth:`failed`), or the recorder did not get ready; after a timeout for the recorder's
+        streams or the controller it carries on (True) with a warning."""
+
+        for name in self.node_names:
+            if name == "trajectory_generator":
+                self._wait_streams([p.name for p in self.procs if p.name != "bag_recorder"], stop)
+            if stop is not None and stop.is_set():
+                return False
+            proc = self._spawn(name)
+            self._log(f"started {name} (pid {proc.pid})")
+            if name == "bag_recorder":
+                if not self._wait_ready(proc, recorder_timeout, stop):
+                    if stop is not None and stop.is_set():
+                        return False
+                    if proc.returncode is None:
+                        self._log(f"bag_recorder did not report ready within {recorder_timeout:g} s")
+                    return False
+            if self.failed():
+                return False
+        ctrl = next((p for p in self.procs if p.name == "cascade_controller"), None)
+        if ctrl is not None and not self._wait_ready(ctrl, running_timeout, stop):
+            if (stop is not None and stop.is_set()) or self.failed():
+                return False
+            self._log(f"cascade_controller did not report running within {running_timeout:g} s; "
+                      "carrying on")
+        self.running_since = time.monotonic()
+        return True
+
+    def _wait_streams(self, nodes: Sequence[str], stop: Optional[threading.Event],
+                      timeout: float = STREAMS_TIMEOUT_S) -> bool:
+        """Wait until the recorder has a first message on every stream of ``nodes``."""
+        try:
+            rec = self.proc("bag_recorder")
+        except KeyError:
+            return False
+        want = [t for n in nodes for t in STREAMS.get(n, ())]
+
+        def missing():
+            return [t for t in want if not any(s == "/" + t or s.endswith("/" + t) for s in rec.topics_seen)]
+
+        end = time.monotonic() + timeout
+        while missing() and time.monotonic() < end:
+            if (stop is not None and stop.is_set()) or self.failed():
+                return False
+            time.sleep(0.05)
+        if missing():
+            self._log(f"the recorder received no {', '.join(missing())} within {timeout:g} s; carrying on")
+            return False
+        return True
+
+    def failed(self) -> List[NodeProcess]:
+        """Nodes that exited although nobody stopped them."""
+        return [p for p in self.procs if p.stop_signal is None and p.returncode is not None]
+
+    def run(self, duration: Optional[float], stop: threading.Event,
+            on_poll: Optional[Callable[[float], None]] = None) -> bool:
+        """Wait ``duration`` seconds (None: until ``stop``); False if a node exited by itself."""
+        t0 = time.monotonic()
+        while not stop.is_set():
+            elapsed = time.monotonic() - t0
+            if duration is not None and elapsed >= duration:
+                break
+            if self.failed():
+                return False
+            if on_poll is not None:
+                on_poll(elapsed)
+            stop.wait(0.1 if duration is None else min(0.1, max(0.0, duration - elapsed)))
+        return not self.failed()
+
+    # ------------------------------------------------------------------ stop
+    def _end(self, proc: NodeProcess, sig: int, wait: Optional[float]) -> bool:
+        if proc.returncode is not None:
+            return True
+        try:
+            proc.popen.send_signal(sig)
+        except ProcessLookupError:
+            return True
+        if proc.stop_signal is None or sig != signal.SIGINT:
+            proc.stop_signal = signal.Signals(sig).name
+        try:
+            proc.popen.wait(wait)
+            return True
+        except subprocess.TimeoutExpired:
+            return False
+
+    def stop(self, sigint_wait: float = SIGINT_WAIT_S, sigterm_wait: float = SIGTERM_WAIT_S) -> Dict[str, int]:
+        """Stop the nodes in reverse start order (SIGINT, SIGTERM, SIGKILL); return exit codes."""
+        for proc in reversed(self.procs):
+            if proc.returncode is not None:
+                continue
+            self._log(f"stopping {proc.name}")
+            if not self._end(proc, signal.SIGINT, sigint_wait):
+                self._log(f"{proc.name} still running {sigint_wait:g} s after SIGINT: SIGTERM")
+                if not self._end(proc, signal.SIGTERM, sigterm_wait):
+                    self._log(f"{proc.name} still running {sigterm_wait:g} s after SIGTERM: SIGKILL")
+                    self._end(proc, signal.SIGKILL, None)
+        for proc in self.procs:
+            if proc.thread is not None:
+                proc.thread.join(2.0)
+        self.kill_leftovers()
+        return {p.name: p.returncode for p in self.procs}
+
+    def group_alive(self) -> bool:
+        """True while any process of the run's process group exists."""
+        if self.pgid is None:
+            return False
+        try:
+            os.killpg(self.pgid, 0)
+            return True
+        except ProcessLookupError:
+            return False
+        except PermissionError:  # pragma: no cover - a foreign group reused the id
+            return False
+
+    def kill_leftovers(self) -> bool:
+        """SIGKILL whatever is left in the process group; True if something had to be killed."""
+        if not self.group_alive():
+            return False
+        self._log(f"processes left in group {self.pgid}: SIGKILL")
+        try:
+            os.killpg(self.pgid, signal.SIGKILL)
+        except ProcessLookupError:
+            return False
+        end = time.monotonic() + 5.0
+        while self.group_alive() and time.monotonic() < end:
+            time.sleep(0.05)
+        return True
+
+
+# ---------------------------------------------------------------------------------------- CLI
+def _bag_closed(path: Path) -> bool:
+    """True for a bag that was finished (summary and footer; metadata.yaml for a directory)."""
+    from .bag import BagError, open_bag
+
+    if path.suffix != ".mcap" and not (path / "metadata.yaml").is_file():
+        return False
+    try:
+        return open_bag(path).has_summary
+    except (BagError, OSError):
+        return False
+
+
+def cmd_up(args) -> int:
+    from .cli import UserError
+    from .config import coerce, load_config, parse_override, ros_default_paths
+
+    files = [Path(f) for f in args.config] if args.config else list(ros_default_paths())
+    for f in files:
+        if not f.is_file():
+            raise UserError(f"config file '{f}' not found")
+    overrides: Dict[str, Any] = {}
+    for text in args.set or ():
+        key, value = parse_override(text)
+        overrides[key] = value
+    if args.mass is not None:
+        overrides["plant.mass_kg"] = args.mass
+    load_config(files, overrides)                     # ConfigError: one line, exit 2
+    overrides = {k: coerce(k, v) for k, v in overrides.items()}
+    if args.duration is not None and not args.duration > 0:
+        raise UserError(f"--duration {args.duration:g}: must be > 0 s")
+    if args.bag:
+        bag = Path(args.bag)
+    elif "recorder.output_path" in overrides:          # an explicit --set is an explicit wish
+        bag = Path(str(overrides["recorder.output_path"]))
+    else:
+        bag = default_bag_path()
+    overrides.pop("recorder.output_path", None)
+    if bag.exists() and (not bag.is_dir() or any(bag.iterdir())) and not args.overwrite:
+        raise UserError(f"bag path '{bag}' exists already (choose another --bag or pass --overwrite)")
+    domain_id = resolve_domain_id(args.domain_id)
+
+    stop = threading.Event()
+    received: List[str] = []
+
+    def on_signal(signum, _frame):
+        received.append(signal.Signals(signum).name)
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    runner = Runner(files, overrides, bag, domain_id, output=None if args.quiet else sys.stderr)
+    log = runner._log
+    log(f"ROS_DOMAIN_ID={domain_id}, bag {runner.bag_path}, config {', '.join(map(str, files))}"
+        + (f", overrides {overrides}" if overrides else ""))
+    codes: Dict[str, Optional[int]] = {}
+    started = False
+    try:
+        started = runner.start(stop)
+        if started:
+            log(f"running for {args.duration:g} s" if args.duration else "running until Ctrl-C")
+            runner.run(args.duration, stop)
+        if received:
+            log(f"{received[0]} received: stopping")
+    finally:
+        failed = runner.failed()
+        codes = runner.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    for p in failed:
+        log(f"{p.name} exited by itself ({signal_name(p.returncode)}); its last output:\n    "
+            + "\n    ".join(list(p.lines)[-10:]))
+    for p in runner.procs:
+        how = f" (after {p.stop_signal})" if p.stop_signal else ""
+        log(f"{p.name}: {signal_name(p.returncode)}{how}")
+    clean = (started or bool(received)) and not failed and all(rc == 0 for rc in codes.values())
+    if runner.group_alive():
+        log("WARNING: processes of the run are still alive")
+        clean = False
+    if _bag_closed(runner.bag_path):
+        print(f"bag: {runner.bag_path}", flush=True)
+    elif runner.bag_path.exists():
+        print(f"bag (not closed cleanly): {runner.bag_path}", flush=True)
+        clean = False
+    else:
+        print("no bag was written", flush=True)
+        clean = False
+    if args.summary and runner.bag_path.exists():
+        from .bag import BagError
+        from .bag_summary import format_summary, summarize_run
+
+        try:
+            print(format_summary(summarize_run(runner.bag_path)), flush=True)
+        except (BagError, ValueError, OSError) as exc:
+            log(f"cannot summarize the bag: {exc}")
+            clean = False
+    return 0 if clean else 1
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "up", help="run the four ROS nodes (recorder, plant simulator, controller, trajectory) "
+                   "as separate processes and record a bag",
+        description="Start bag_recorder, plant_simulator, cascade_controller and trajectory_generator "
+                    "as separate processes (DDS on localhost only), run for --duration seconds or "
+                    "until Ctrl-C, stop them in reverse order and leave a bag.")
+    p.add_argument("--config", action="append", metavar="FILE",
+                   help="ROS params file for every node (repeatable, in order; default "
+                        "config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml)")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                   help="override one parameter (repeatable; validated against the schema)")
+    p.add_argument("--mass", type=float, metavar="KG", help="shortcut for --set plant.mass_kg=KG")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="seconds to run once the controller runs (default: until Ctrl-C)")
+    p.add_argument("--bag", metavar="PATH",
+                   help="bag directory (or .mcap file) to write (default: --set recorder.output_path "
+                        "if given, else runs/<timestamp>; recorder.output_path of the config files "
+                        "is not used)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing bag at --bag")
+    p.add_argument("--domain-id", type=int, metavar="N",
+                   help="ROS_DOMAIN_ID (default $ROS_DOMAIN_ID, else 1 + pid %% 100)")
+    p.add_argument("--summary", action="store_true", help="print the bag summary at the end")
+    p.add_argument("--quiet", action="store_true", help="do not forward the nodes' output")
+    p.set_defaults(func=cmd_up)

@@ -1,0 +1,191 @@
+#!/usr/bin/env python3
+"""Benchmark of the ROS system: the four nodes as separate processes over DDS (localhost only).
+
+Runs ``pneumatic-cascade up``'s machinery (:class:`pneumatic_cascade.runner.Runner`) for
+``--duration`` seconds (default 20) of the default configuration, then prints one line per figure
+as ``name: value``:
+
+* control period p50/p99/p99.9/max and missed ticks: from the bag, the DDS reception times of
+  ``valve_command`` at the recorder, and from the controller's own diagnostics (timer period,
+  missed ticks, compute time per sample as a fraction of the period): the worst of its ~1 s
+  windows inside the measured interval, counters as differences over it;
+* command ticks: valve_command messages vs the expected count (span x rate), in the measured
+  interval (``--warmup`` s after the controller runs until the stop);
+* sensor-to-command latency p50/p99: valve_command receive time - its header.stamp;
+* CPU of each node and of the four control nodes together, as % of one core, from
+  ``/proc/<pid>/task/*/schedstat`` (exact run time; ``top`` and ``/proc/<pid>/stat`` are
+  tick-sampled and misreport 1 kHz loads) between ``--warmup`` seconds after the controller runs
+  and the end of the run (start-up and imports excluded);
+* machine load: steal and idle share of all CPUs over the same interval (from ``/proc/stat``), so a
+  noisy neighbour shows in the figures.
+
+Goals (printed with ``ok``/``FAIL``): period p99 <= 1.25 ms, >= 99.9 % ticks, latency p99 <= 1 ms,
+controller compute p99 <= 10 % of the period, every node < 60 % of one core. A benchmark, not a
+test: the exit code is 0 unless the run itself failed.
+
+    .venv/bin/python scripts/bench_ros.py [--duration 20] [--warmup 2] [--domain-id N] [--keep]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pneumatic_cascade.bag_summary import summarize_run  # noqa: E402
+from pneumatic_cascade.config import ros_default_paths  # noqa: E402
+from pneumatic_cascade.runner import (NODES, RECORDER_NICE, Runner, default_domain_id,  # noqa: E402
+                                      signal_name)
+
+CONTROL_NODES = ("plant_simulator", "cascade_controller", "trajectory_generator", "bag_recorder")
+
+
+def _proc_stat():
+    with open("/proc/stat") as f:
+        vals = [int(x) for x in f.readline().split()[1:]]
+    return vals  # user nice system idle iowait irq softirq steal ...
+
+
+def _num(x, default=float("nan")):
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return default
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=20.0, help="seconds of control (default 20)")
+    ap.add_argument("--warmup", type=float, default=2.0, help="seconds excluded from the CPU figures")
+    ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--bag", default=None, help="bag path (default: a temporary directory)")
+    ap.add_argument("--keep", action="store_true", help="keep the bag")
+    ap.add_argument("--verbose", action="store_true", help="forward the nodes' output")
+    ap.add_argument("--recorder-nice", type=int, default=None,
+                    help="niceness added to the recorder (default: the runner's, %d)" % RECORDER_NICE)
+    a = ap.parse_args(argv)
+
+    tmp = None
+    if a.bag:
+        bag = Path(a.bag)
+    else:
+        tmp = tempfile.mkdtemp(prefix="bench_ros_")
+        bag = Path(tmp) / "bag"
+    domain = a.domain_id if a.domain_id is not None else 101 + default_domain_id()
+    runner = Runner(ros_default_paths(), {}, bag, domain, output=sys.stderr if a.verbose else None,
+                    log=(lambda m: print(f"# {m}", file=sys.stderr, flush=True)),
+                    recorder_nice=RECORDER_NICE if a.recorder_nice is None else a.recorder_nice)
+    stop = threading.Event()
+    cpu0 = {}
+    cpu1 = {}
+    stat = {}
+    ok = False
+    try:
+        if not runner.start(stop):
+            print("# the system did not start", file=sys.stderr)
+            return 1
+
+        def on_poll(elapsed):
+            if not cpu0 and elapsed >= a.warmup:
+                stat["t0"], stat["s0"], stat["w0"] = time.monotonic(), _proc_stat(), time.time_ns()
+                for p in runner.procs:
+                    cpu0[p.name] = p.cpu_seconds()
+
+        ok = runner.run(a.duration + a.warmup, stop, on_poll=on_poll)
+        stat["t1"], stat["s1"], stat["w1"] = time.monotonic(), _proc_stat(), time.time_ns()
+        for p in runner.procs:
+            cpu1[p.name] = p.cpu_seconds()
+    finally:
+        codes = runner.stop()
+    for name, rc in codes.items():
+        if rc != 0:
+            print(f"# {name}: {signal_name(rc)}", file=sys.stderr)
+    if not ok or not cpu0:
+        print("# a node exited during the run", file=sys.stderr)
+        return 1
+
+    s = summarize_run(bag, log_window=(stat["w0"], stat["w1"]))
+    dt = stat["t1"] - stat["t0"]
+    d = [b - a_ for a_, b in zip(stat["s0"], stat["s1"])]
+    total_ticks = sum(d[:8]) or 1
+    lines = []
+
+    def out(name, value, fmt="{:.3f}", goal=None):
+        text = fmt.format(value) if isinstance(value, (int, float)) and math.isfinite(value) else str(value)
+        if goal is not None:
+            text += "  (goal %s: %s)" % (goal[0], "ok" if goal[1] else "FAIL")
+        lines.append(f"{name}: {text}")
+
+    cp = s["command_period_ms"]
+    out("bag_command_period_p50_ms", cp["p50"])
+    out("bag_command_period_p99_ms", cp["p99"], goal=("<= 1.25", cp["p99"] <= 1.25))
+    out("bag_command_period_p99.9_ms", cp["p99.9"])
+    out("bag_command_period_max_ms", cp["max"])
+    out("bag_command_missed_ticks", s["missed_ticks"], "{:d}")
+    out("bag_command_ticks_percent", 100 * s["ticks_fraction"], "{:.2f}",
+        goal=(">= 99.9", s["ticks_fraction"] >= 0.999))
+    # the controller's own figures: its ~1 s diagnostics windows inside the measured interval
+    wins = [v for t, v in s["diagnostics_series"].get("cascade_controller", [])
+            if stat["w0"] + 1_000_000_000 <= t <= stat["w1"]]
+
+    def worst(key):
+        vals = [_num(v.get(key)) for v in wins]
+        vals = [x for x in vals if math.isfinite(x)]
+        return max(vals) if vals else float("nan")
+
+    def delta(key):
+        vals = [_num(v.get(key)) for v in wins]
+        return vals[-1] - vals[0] if len(vals) > 1 else float("nan")
+
+    out("controller_diag_windows", len(wins), "{:d}")
+    out("controller_timer_period_p50_ms", worst("timer_period_p50_ms"))
+    out("controller_timer_period_p99_ms", worst("timer_period_p99_ms"), goal=("<= 1.25", worst("timer_period_p99_ms") <= 1.25))
+    out("controller_timer_period_p99.9_ms", worst("timer_period_p99.9_ms"))
+    out("controller_timer_period_max_ms", worst("timer_period_max_ms"))
+    ticks, missed = delta("ticks"), delta("missed_ticks")
+    out("controller_ticks", ticks, "{:.0f}")
+    out("controller_missed_ticks", missed, "{:.0f}")
+    out("controller_computed", delta("commands_computed"), "{:.0f}")
+    frac = worst("compute_fraction_of_period_p99")
+    out("controller_compute_p99_fraction_of_period", frac, goal=("<= 0.10", frac <= 0.10))
+    lat = s["latency_ms"]
+    out("latency_p50_ms", lat["p50"])
+    out("latency_p99_ms", lat["p99"], goal=("<= 1.0", lat["p99"] <= 1.0))
+    out("latency_p99.9_ms", lat["p99.9"])
+    out("latency_max_ms", lat["max"])
+    total = 0.0
+    for name in NODES:
+        c0, c1 = cpu0.get(name), cpu1.get(name)
+        if c0 is None or c1 is None:
+            out(f"cpu_{name}_percent", "n/a", "{}")
+            continue
+        pct = 100.0 * (c1 - c0) / dt
+        if name != "bag_recorder":
+            total += pct
+        out(f"cpu_{name}_percent", pct, "{:.1f}", goal=("< 60", pct < 60.0))
+    out("cpu_control_nodes_total_percent", total, "{:.1f}")
+    rec = cpu1.get("bag_recorder"), cpu0.get("bag_recorder")
+    if None not in rec:
+        out("cpu_all_four_nodes_total_percent", total + 100.0 * (rec[0] - rec[1]) / dt, "{:.1f}")
+    out("machine_steal_percent", 100.0 * d[7] / total_ticks, "{:.1f}")
+    out("machine_idle_percent", 100.0 * (d[3] + d[4]) / total_ticks, "{:.1f}")
+    out("cpu_interval_s", dt, "{:.2f}")
+    out("peak_error_mm", 1e3 * s["peak_error_m"])
+    out("bag_messages", sum(s["message_counts"].values()), "{:d}")
+    print("\n".join(lines), flush=True)
+    if a.keep or a.bag:
+        print(f"# bag: {bag}", file=sys.stderr)
+    elif tmp:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

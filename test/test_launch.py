@@ -1,0 +1,141 @@
+"""Static checks of launch/axis.launch.py (the ``launch`` package is not installed here).
+
+The launch file is parsed with ``ast`` only: every executable it names must be a console script of
+setup.py, every params file it names must exist in config/, and it must mirror what
+``pneumatic-cascade up`` starts (same executables in the same order, same default params files)."""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+LAUNCH = REPO / "launch" / "axis.launch.py"
+
+
+def _module_constants(tree: ast.Module) -> dict:
+    """Module-level ``NAME = <literal>`` assignments."""
+    out = {}
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            try:
+                out[node.targets[0].id] = ast.literal_eval(node.value)
+            except ValueError:
+                pass
+    return out
+
+
+def _calls(tree, func_name: str):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+            if name == func_name:
+                yield node
+
+
+def _kwarg(call: ast.Call, name: str):
+    for kw in call.keywords:
+        if kw.arg == name:
+            return kw.value
+    return None
+
+
+def console_scripts() -> dict:
+    """``{script: "module:func"}`` of setup.py, read from its AST (setup() is not run)."""
+    tree = ast.parse((REPO / "setup.py").read_text())
+    for call in _calls(tree, "setup"):
+        eps = _kwarg(call, "entry_points")
+        if eps is None:
+            continue
+        value = ast.literal_eval(eps)
+        return dict(s.replace(" ", "").split("=", 1) for s in value["console_scripts"])
+    raise AssertionError("setup.py has no entry_points")
+
+
+@pytest.fixture(scope="module")
+def launch_tree():
+    return ast.parse(LAUNCH.read_text(), filename=str(LAUNCH))
+
+
+def named_executables(tree) -> list:
+    """Executables of every ``Node(...)``: literal ``executable=`` values, or the names a loop
+    variable takes from a module-level tuple (``for exe in EXECUTABLES[...]``)."""
+    consts = _module_constants(tree)
+    loops = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.For) and isinstance(node.target, ast.Name):
+            it = node.iter
+            base = it.value if isinstance(it, ast.Subscript) else it
+            if isinstance(base, ast.Name) and base.id in consts:
+                seq = list(consts[base.id])
+                if isinstance(it, ast.Subscript):
+                    sl = it.slice
+                    assert isinstance(sl, ast.Slice), "only slices of the executable tuple"
+                    bound = [None if b is None else ast.literal_eval(b) for b in (sl.lower, sl.upper, sl.step)]
+                    seq = seq[slice(*bound)]
+                loops[node.target.id] = list(seq)
+    out = []
+    for call in _calls(tree, "Node"):
+        value = _kwarg(call, "executable")
+        assert value is not None, f"Node(...) at line {call.lineno} names no executable"
+        if isinstance(value, ast.Constant):
+            out.append(value.value)
+        elif isinstance(value, ast.Name) and value.id in loops:
+            out.extend(loops[value.id])
+        else:
+            raise AssertionError(f"cannot resolve executable at line {call.lineno}: {ast.dump(value)}")
+    return out
+
+
+def test_launch_file_parses_and_declares_namespace(launch_tree):
+    names = [n.name for n in launch_tree.body if isinstance(n, ast.FunctionDef)]
+    assert "generate_launch_description" in names
+    declared = [c.args[0].value for c in _calls(launch_tree, "DeclareLaunchArgument")
+                if c.args and isinstance(c.args[0], ast.Constant)]
+    assert "namespace" in declared
+    for call in _calls(launch_tree, "Node"):
+        assert _kwarg(call, "namespace") is not None, f"Node at line {call.lineno} has no namespace"
+        pkg = _kwarg(call, "package")
+        consts = _module_constants(launch_tree)
+        value = pkg.value if isinstance(pkg, ast.Constant) else consts.get(getattr(pkg, "id", None))
+        assert value == "pneumatic_cascade"
+
+
+def test_every_executable_is_a_console_script(launch_tree):
+    scripts = console_scripts()
+    exes = named_executables(launch_tree)
+    assert exes, "the launch file names no executable"
+    for exe in exes:
+        assert exe in scripts, f"launch names {exe!r}, which is not a console script of setup.py"
+        module = scripts[exe].split(":")[0]
+        assert (REPO / (module.replace(".", "/") + ".py")).is_file(), f"{exe}: module {module} missing"
+
+
+def test_launch_mirrors_up(launch_tree):
+    from pneumatic_cascade.config import DEFAULT_FILES
+    from pneumatic_cascade.runner import NODES
+
+    exes = named_executables(launch_tree)
+    assert sorted(set(exes)) == sorted(NODES)
+    assert list(dict.fromkeys(exes)) == list(NODES), "same start order as `up`"
+    consts = _module_constants(launch_tree)
+    assert tuple(consts["CONFIG_FILES"]) == tuple(DEFAULT_FILES)
+
+
+def test_every_config_file_exists(launch_tree):
+    consts = _module_constants(launch_tree)
+    named = set(consts.get("CONFIG_FILES", ()))
+    for node in ast.walk(launch_tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.endswith(".yaml"):
+            named.add(node.value)
+    assert named, "the launch file names no params file"
+    for name in named:
+        assert (REPO / "config" / Path(name).name).is_file(), f"config/{name} does not exist"
+
+
+def test_launch_file_is_installed():
+    """setup.py installs launch/*.py into share/pneumatic_cascade/launch."""
+    text = (REPO / "setup.py").read_text()
+    assert 'glob("launch/*.py")' in text or "glob('launch/*.py')" in text

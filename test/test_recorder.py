@@ -1,0 +1,332 @@
+"""bag_recorder node: real processes over DDS (localhost only, a private ROS_DOMAIN_ID per test).
+
+A small rclpy publisher process of the test's own (``PUBLISHER`` below) feeds the recorder, so these
+tests do not depend on the other nodes. Checked: every contract topic recorded with its type and
+QoS, no message lost or reordered, log time = receive time (>= the publisher's stamp), the given
+parameters in the MCAP metadata, an independent reader (``rosbags``) reads the bag, bare ``.mcap``
+output, a namespace, clean close on SIGINT and SIGTERM, and ``kill -9`` losing exactly the open
+chunk and nothing else.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from pneumatic_cascade import topics as T  # noqa: E402
+from pneumatic_cascade.bag import open_bag  # noqa: E402
+from pneumatic_cascade.nodes.bag_recorder import CONFIG_RECORD, PARAMETERS_RECORD, READY_MARKER  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+CONFIG = REPO / "config"
+PARAMS = [CONFIG / "axis.yaml", CONFIG / "controller.yaml", CONFIG / "trajectory.yaml"]
+_ids = itertools.count()
+
+
+def domain_id() -> int:
+    """A private domain per test: 200 + (pid + n) % 20 (never 0; apart from other test files' ids)."""
+    return 200 + (os.getpid() + next(_ids)) % 20
+
+
+def ros_env(domain: int) -> dict:
+    env = dict(os.environ)
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1",
+               RCUTILS_COLORIZED_OUTPUT="0")
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    return env
+
+
+class Proc:
+    """A process with its output in a temporary file."""
+
+    def __init__(self, argv, env, cwd=REPO):
+        self.log = tempfile.NamedTemporaryFile(prefix="test_recorder-", suffix=".log", delete=False)
+        self.p = subprocess.Popen(argv, env=env, cwd=str(cwd), stdout=self.log, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def output(self) -> str:
+        return Path(self.log.name).read_text(errors="replace")
+
+    def wait_for(self, pattern: str, timeout: float = 60.0) -> re.Match:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = re.search(pattern, self.output())
+            if m:
+                return m
+            if self.p.poll() is not None:
+                m = re.search(pattern, self.output())
+                if m:
+                    return m
+                raise AssertionError(f"process exited ({self.p.returncode}) before {pattern!r}:\n{self.output()}")
+            time.sleep(0.05)
+        raise AssertionError(f"timeout waiting for {pattern!r}:\n{self.output()}")
+
+    def stop(self, sig=signal.SIGINT, timeout: float = 20.0) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        try:
+            return self.p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait(5)
+            raise AssertionError(f"no exit within {timeout} s after {sig!r}:\n{self.output()}")
+
+    def kill(self):
+        if self.p.poll() is None:
+            os.killpg(self.p.pid, signal.SIGKILL)
+            self.p.wait(5)
+
+
+@pytest.fixture
+def procs():
+    started = []
+    yield started
+    for p in started:
+        p.kill()
+
+
+def start_recorder(procs, domain, out, extra=()):
+    argv = [sys.executable, "-m", "pneumatic_cascade.nodes.bag_recorder", "--ros-args"]
+    for f in PARAMS:
+        argv += ["--params-file", str(f)]
+    argv += ["-p", f"recorder.output_path:={out}", *extra]
+    rec = Proc(argv, ros_env(domain))
+    procs.append(rec)
+    rec.wait_for(READY_MARKER)
+    return rec
+
+
+#: The test's publisher: ``all N`` publishes N messages on every contract topic (payload index i
+#: in a float field, stamp = time.time_ns() at publishing); ``burst N`` publishes N joint_states,
+#: at about 5 kHz, then waits for the recorder's diagnostics to show all N received but not all on
+#: disk and prints ``READY on_disk=<n> total=<m>`` (the recorder also writes a chunk that stayed
+#: open for a whole 1 Hz timer period, so the burst must fill chunks faster than that).
+PUBLISHER = r'''
+import sys, time
+import rclpy
+from rclpy.node import Node
+from rclpy.executors import SingleThreadedExecutor
+from pneumatic_cascade import topics as T
+from pneumatic_cascade.nodes.bag_recorder import message_class
+from sensor_msgs.msg import JointState, FluidPressure
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+mode, n = sys.argv[1], int(sys.argv[2])
+rclpy.init()
+node = Node("test_publisher")
+ex = SingleThreadedExecutor(); ex.add_node(node)
+pubs = {t.name: node.create_publisher(message_class(t.msg_type), t.name, T.qos_profile(t)) for t in T.ALL_TOPICS}
+if mode == "burst":   # fast (several chunks a second), with a deep publisher queue: nothing dropped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    pubs = {T.JOINT_STATES.name: node.create_publisher(
+        JointState, T.JOINT_STATES.name, QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))}
+end = time.time() + 60
+while any(p.get_subscription_count() == 0 for p in pubs.values()) and time.time() < end:
+    time.sleep(0.01)
+print("matched", flush=True)
+time.sleep(0.5)
+
+def stamp(msg):
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
+
+def make(name, i):
+    if name in (T.JOINT_STATES.name, T.VALVE_COMMAND.name, T.CONTROLLER_STATE.name):
+        m = JointState(name=["axis"], position=[float(i)], velocity=[0.0], effort=[0.0])
+    elif name.startswith("chamber"):
+        m = FluidPressure(fluid_pressure=float(i))
+    elif name == T.REFERENCE.name:
+        m = JointTrajectory(joint_names=["axis"], points=[JointTrajectoryPoint(
+            positions=[float(i)], velocities=[0.0], accelerations=[0.0], effort=[0.0])])
+    else:
+        m = DiagnosticArray(status=[DiagnosticStatus(name="test_publisher", message=str(i),
+                                                     values=[KeyValue(key="i", value=str(i))])])
+    stamp(m)
+    return m
+
+for i in range(n):
+    for name, p in pubs.items():
+        p.publish(make(name, i))
+    time.sleep(0.001 if mode == "all" else 0.0002)
+print("published", n, flush=True)
+if mode == "burst":
+    seen = {}
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith("bag_recorder"):
+                seen.update({kv.key: kv.value for kv in st.values})
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, T.qos_profile(T.DIAGNOSTICS))
+    end = time.time() + 30
+    while time.time() < end:
+        ex.spin_once(timeout_sec=0.01)
+        if seen and int(seen.get("count:/joint_states", 0)) == n and \
+                int(seen["messages_on_disk"]) < int(seen["messages"]):
+            print("READY on_disk=%s total=%s" % (seen["messages_on_disk"], seen["messages"]), flush=True)
+            seen.clear()
+            break
+    else:
+        print("never ready; last diagnostics:", seen, flush=True)
+    time.sleep(20)
+else:
+    time.sleep(1.0)
+'''
+
+
+def run_publisher(procs, domain, mode, n):
+    pub = Proc([sys.executable, "-c", PUBLISHER, mode, str(n)], ros_env(domain))
+    procs.append(pub)
+    return pub
+
+
+def test_records_every_contract_topic(procs, tmp_path):
+    dom = domain_id()
+    out = tmp_path / "bag"
+    rec = start_recorder(procs, dom, out, ["-p", "plant.mass_kg:=3.0", "-p", "test.extra:=hello"])
+    n = 300
+    pub = run_publisher(procs, dom, "all", n)
+    pub.wait_for(r"published", timeout=90)
+    assert pub.p.wait(30) == 0, pub.output()
+    assert rec.stop(signal.SIGINT) == 0, rec.output()
+    assert "bag closed" in rec.output()
+
+    assert (out / "metadata.yaml").is_file()
+    bag = open_bag(out)
+    assert bag.has_summary and not bag.truncated and bag.report.ok
+    assert not bag.warnings, bag.warnings
+    topics = bag.topics
+    for t in T.ALL_TOPICS:
+        name = t.name if t.name.startswith("/") else "/" + t.name
+        assert name in topics, f"{name} missing from {list(topics)}"
+        info = topics[name]
+        assert info.msg_type == t.msg_type
+        q = info.qos_profiles[0]
+        assert q["depth"] == t.depth and q["reliability"] == "reliable" and q["history"] == "keep_last"
+        if t is not T.DIAGNOSTICS:
+            assert info.message_count == n, (name, info.message_count)
+    # the recorder's own diagnostics are recorded too
+    assert topics["/diagnostics"].message_count >= n
+    per_topic = {}
+    for topic, log_ns, pub_ns, msg in bag.iter_messages(decode=True):
+        if topic == "/diagnostics":
+            st = msg.status[0]
+            if st.name != "test_publisher":
+                assert st.name.endswith("bag_recorder")
+                continue
+            value = float(st.message)
+        elif topic.startswith("/chamber"):
+            value = msg.fluid_pressure
+        elif topic == "/reference":
+            value = msg.points[0].positions[0]
+        else:
+            value = msg.position[0]
+        per_topic.setdefault(topic, []).append(value)
+        # poll mode: log time = DDS reception, publish time = the publisher's source timestamp
+        assert msg.stamp <= pub_ns <= log_ns, (topic, msg.stamp, pub_ns, log_ns)
+        assert log_ns - msg.stamp < 5_000_000_000, (topic, log_ns - msg.stamp)
+    for topic, values in per_topic.items():
+        assert values == [float(i) for i in range(n)], f"{topic}: lost or reordered messages"
+
+    # the configuration it was given
+    given = bag.metadata_values(PARAMETERS_RECORD)
+    assert given["plant.mass_kg"] == 3.0 and given["test.extra"] == "hello"
+    assert given["controller.kd_n_s_per_m"] == 1500.0          # from the params files
+    cfg = bag.metadata_values(CONFIG_RECORD)
+    assert cfg["source"] == "bag_recorder" and cfg["plant.mass_kg"] == 3.0
+    assert cfg["recorder.output_path"] == str(out)
+    from pneumatic_cascade.config import from_flat, schema
+
+    assert from_flat({k: v for k, v in cfg.items() if k in schema()}).plant.mass_kg == 3.0
+
+    # an independent reader
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([out]) as reader:
+        count = 0
+        for conn, _t, raw in reader.messages():
+            if conn.topic == "/joint_states":
+                reader.deserialize(raw, conn.msgtype)
+            count += 1
+    assert count == bag.message_count
+
+
+def test_bare_mcap_namespace_callback_mode_and_sigterm(procs, tmp_path):
+    dom = domain_id()
+    out = tmp_path / "run.mcap"
+    rec = start_recorder(procs, dom, out, ["-r", "__ns:=/axis2", "-p", "recorder.compression:=zstd",
+                                           "-p", "receive_mode:=callback"])
+    assert "receive mode callback" in rec.output()
+    pub = Proc([sys.executable, "-c", PUBLISHER, "all", "50", "--ros-args", "-r", "__ns:=/axis2"],
+               ros_env(dom))
+    procs.append(pub)
+    pub.wait_for("published", timeout=90)
+    assert pub.p.wait(30) == 0, pub.output()
+    assert not (tmp_path / "metadata.yaml").exists()
+    assert rec.stop(signal.SIGTERM) == 0, rec.output()
+    bag = open_bag(out)
+    assert bag.message_counts["/axis2/joint_states"] == 50
+    for _t, log_ns, pub_ns, msg in bag.iter_messages(topics=["/axis2/valve_command"], decode=True):
+        assert pub_ns == log_ns >= msg.stamp          # callback mode: no message info
+    assert bag.has_summary and not bag.truncated
+    names = set(bag.topics)
+    assert "/axis2/joint_states" in names and "/axis2/controller/state" in names
+    assert "/diagnostics" in names            # absolute: not namespaced
+    assert all(n.startswith("/axis2/") for n in names - {"/diagnostics"})
+
+
+def test_bad_recorder_parameter_is_a_clean_error(procs, tmp_path):
+    dom = domain_id()
+    argv = [sys.executable, "-m", "pneumatic_cascade.nodes.bag_recorder", "--ros-args",
+            "-p", f"recorder.output_path:={tmp_path / 'b'}", "-p", "recorder.compression:=rar"]
+    p = Proc(argv, ros_env(dom))
+    procs.append(p)
+    assert p.p.wait(60) == 2, p.output()
+    assert "recorder.compression" in p.output() and "Traceback" not in p.output()
+    (tmp_path / "file").write_text("x")
+    argv = [sys.executable, "-m", "pneumatic_cascade.nodes.bag_recorder", "--ros-args",
+            "-p", f"recorder.output_path:={tmp_path / 'file'}"]
+    p = Proc(argv, ros_env(dom))
+    procs.append(p)
+    assert p.p.wait(60) == 2, p.output()
+    assert "recorder.output_path" in p.output() and "Traceback" not in p.output()
+
+
+def test_kill9_loses_only_the_open_chunk(procs, tmp_path):
+    dom = domain_id()
+    out = tmp_path / "bag"
+    rec = start_recorder(procs, dom, out)
+    n = 3000
+    pub = run_publisher(procs, dom, "burst", n)
+    m = pub.wait_for(r"READY on_disk=(\d+) total=(\d+)", timeout=120)
+    rec.kill()                                          # SIGKILL, no chance to finish the file
+    on_disk, total = int(m.group(1)), int(m.group(2))
+    assert on_disk < total
+
+    assert not (out / "metadata.yaml").exists()
+    bag = open_bag(out)                                 # a bag directory without metadata.yaml
+    assert bag.truncated and not bag.has_summary
+    js = [msg.position[0] for topic, _l, _p, msg in bag.iter_messages(decode=True) if topic == "/joint_states"]
+    report = bag.report
+    assert report.bad_chunks == 0 and report.chunks >= 1
+    # exactly what the recorder had on disk, and a contiguous prefix of what it received
+    assert report.messages == on_disk, (report, on_disk)
+    assert js == [float(i) for i in range(len(js))]
+    # the loss is the open chunk: less than one chunk of messages
+    from pneumatic_cascade.config import load_config
+
+    from pneumatic_cascade.bag.cdr import JointState, encode_joint_state
+
+    chunk = load_config(PARAMS).recorder.chunk_size_bytes
+    record = 31 + len(encode_joint_state(JointState(0, ("axis",), (0.0,), (0.0,), (0.0,), "")))
+    assert 0 < n - len(js) <= chunk // record + 1, (n, len(js), chunk // record)

@@ -1,0 +1,242 @@
+"""``pneumatic-cascade up`` (pneumatic_cascade/runner.py).
+
+Without ROS: the command lines and environment the runner builds, the domain-id rule, and every user
+mistake (exit code 2, one line, no process started). With ROS (one short real run): the overrides
+reach the nodes with their schema types, all four nodes exit 0 after the ordered stop, the bag is
+closed and no process of the run is left.
+"""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from pneumatic_cascade import cli, runner  # noqa: E402
+from pneumatic_cascade.config import default_paths  # noqa: E402
+
+
+def test_ros_param_values_keep_their_types():
+    v = runner.ros_param_value
+    assert v(True) == "true" and v(False) == "false"
+    assert v(3) == "3"
+    assert v(3.0) == "3.0" and v(1e-05) == "1.0e-05" and v(2.5e-7) == "2.5e-07" and v(7e5) == "700000.0"
+    assert v("point_to_point") == "'point_to_point'"
+    assert v("it's") == "'it''s'"
+    assert v("true") == "'true'"        # a string stays a string
+
+
+def test_argv_and_env(tmp_path):
+    files = default_paths()
+    r = runner.Runner(files, {"plant.mass_kg": 3.0, "trajectory.type": "sinusoid"}, tmp_path / "bag", 42)
+    for name in runner.NODES:
+        argv = r.argv(name)
+        assert argv[:4] == [sys.executable, "-m", f"pneumatic_cascade.nodes.{name}", "--ros-args"]
+        pf = [argv[i + 1] for i, a in enumerate(argv) if a == "--params-file"]
+        assert pf == [str(Path(f).resolve()) for f in files]
+        ps = [argv[i + 1] for i, a in enumerate(argv) if a == "-p"]
+        assert "plant.mass_kg:=3.0" in ps and "trajectory.type:='sinusoid'" in ps
+        has_out = any(p.startswith("recorder.output_path:=") for p in ps)
+        assert has_out == (name == "bag_recorder")
+        assert argv.index("-p") > max(i for i, a in enumerate(argv) if a == "--params-file"), \
+            "overrides come after the files (the later wins)"
+    assert f"recorder.output_path:='{(tmp_path / 'bag').resolve()}'" in r.argv("bag_recorder")
+    env = r.env()
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"] == "42"
+    assert env["PYTHONPATH"].split(os.pathsep)[0] == str(REPO)
+
+
+def test_domain_id_rule(monkeypatch):
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    d = runner.resolve_domain_id(None)
+    assert 1 <= d <= 100 and d == runner.default_domain_id()
+    monkeypatch.setenv("ROS_DOMAIN_ID", "17")
+    assert runner.resolve_domain_id(None) == 17
+    assert runner.resolve_domain_id(5) == 5
+    for bad in (-1, 233):
+        with pytest.raises(cli.UserError):
+            runner.resolve_domain_id(bad)
+    monkeypatch.setenv("ROS_DOMAIN_ID", "x")
+    with pytest.raises(cli.UserError):
+        runner.resolve_domain_id(None)
+
+
+def test_default_bag_path_is_new(tmp_path):
+    a = runner.default_bag_path(tmp_path)
+    a.mkdir()
+    b = runner.default_bag_path(tmp_path)
+    assert a != b and not b.exists() and b.parent == tmp_path
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--set", "plant.mass_kg=-1"], ["plant.mass_kg", "-1"]),
+    (["--set", "plant.nope=1"], ["plant.nope"]),
+    (["--set", "plant.mass_kg"], ["section.key=value"]),
+    (["--mass", "0"], ["plant.mass_kg"]),
+    (["--set", "trajectory.type=zigzag"], ["trajectory.type", "zigzag"]),
+    (["--config", "/nonexistent/axis.yaml"], ["/nonexistent/axis.yaml"]),
+    (["--duration", "0"], ["--duration"]),
+    (["--domain-id", "400"], ["400"]),
+])
+def test_user_errors_exit_2_before_starting(args, words, capsys, monkeypatch, tmp_path):
+    started = []
+    monkeypatch.setattr(runner.Runner, "_spawn", lambda self, name: started.append(name))
+    rc = cli.main(["up", "--bag", str(tmp_path / "b")] + args)
+    err = capsys.readouterr().err.strip()
+    assert rc == 2, err
+    assert err.startswith("pneumatic-cascade: error:") and "\n" not in err and "Traceback" not in err
+    for w in words:
+        assert w in err
+    assert not started
+
+
+def test_existing_bag_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(runner.Runner, "_spawn", lambda self, name: pytest.fail("started a node"))
+    bag = tmp_path / "old"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("x")
+    assert cli.main(["up", "--bag", str(bag)]) == 2
+    assert "exists" in capsys.readouterr().err
+
+
+def test_help_lists_the_options(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["up", "--help"])
+    out = capsys.readouterr().out
+    for opt in ("--config", "--set", "--duration", "--bag", "--mass", "--domain-id"):
+        assert opt in out
+
+
+def _alive(pid: int) -> bool:
+    """True for a live process (a zombie, exited but not yet reaped by its new parent, is dead)."""
+    try:
+        os.kill(pid, 0)
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (ProcessLookupError, FileNotFoundError):
+        return False
+    return state != "Z"
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_short_run(tmp_path):
+    """3 s of the real system with overrides: typed parameters, exit codes, closed bag, no leftovers."""
+    bag = tmp_path / "bag"
+    dom = 229 + os.getpid() % 2          # 229..230: apart from the other test files' domains
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(dom))
+    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--duration", "3", "--bag", str(bag),
+           "--mass", "3", "--set", "controller.kd_n_s_per_m=2000", "--set", "trajectory.type=sinusoid",
+           "--quiet"]
+    p = subprocess.run(cmd, cwd=str(REPO), env=env, capture_output=True, text=True, timeout=240)
+    out = p.stdout + p.stderr
+    assert p.returncode == 0, out
+    assert f"ROS_DOMAIN_ID={dom}" in out
+    pids = {m.group(1): int(m.group(2)) for m in re.finditer(r"started (\w+) \(pid (\d+)\)", out)}
+    assert list(pids) == list(runner.NODES)
+    for name in runner.NODES:
+        assert re.search(rf"{name}: exit code 0 \(after SIGINT\)", out), out
+    stopped = [m.group(1) for m in re.finditer(r"up: stopping (\w+)", out)]
+    assert stopped == list(reversed(runner.NODES)), "stopped in reverse start order"
+    assert f"bag: {bag.resolve()}" in out
+    time.sleep(0.2)
+    assert not any(_alive(pid) for pid in pids.values())
+    assert not _group_alive(pids["bag_recorder"])
+
+    from pneumatic_cascade.bag import open_bag
+
+    b = open_bag(bag)
+    assert b.has_summary and not b.truncated
+    cfg = b.metadata_values("pneumatic_cascade")
+    assert cfg["plant.mass_kg"] == 3.0 and cfg["controller.kd_n_s_per_m"] == 2000.0
+    assert cfg["ros_domain_id"] == dom
+    counts = b.message_counts
+    assert counts["/valve_command"] > 100 and counts["/reference"] > 100     # plumbing, not timing
+    diags = {}
+    for _t, _l, _p, msg in b.iter_messages(topics=["/diagnostics"], decode=True):
+        for st in msg.status:
+            diags[st.name] = {kv.key: kv.value for kv in st.values}
+    assert set(diags) >= set(runner.NODES), "every node published diagnostics"
+    assert float(diags["plant_simulator"]["mass_kg"]) == 3.0
+
+
+# --------------------------------------------------------------------------- bag summary (ROS-free)
+@pytest.fixture(scope="module")
+def offline_bag(tmp_path_factory):
+    """``simulate --bag``'s bag of 8.5 s of the default configuration, and the simulation."""
+    from pneumatic_cascade.config import load_config
+    from pneumatic_cascade.offline_bag import OfflineBagWriter
+    from pneumatic_cascade.simulation import simulate
+
+    cfg = load_config(default_paths(), {"simulation.duration_s": 8.5})
+    path = tmp_path_factory.mktemp("offline") / "bag"
+    w = OfflineBagWriter(path, cfg)
+    res = simulate(cfg, on_tick=w.on_tick)
+    w.close()
+    return path, res
+
+
+def test_summary_of_an_offline_run_matches_the_simulation(offline_bag):
+    from pneumatic_cascade.bag_summary import format_summary, summarize_run
+
+    path, res = offline_bag
+    s = summarize_run(path)
+    m = res.metrics()
+    assert s["bag_complete"] and s["window_covered"]
+    assert s["window_s"] == m["window_s"]
+    assert s["commands"] == res.ticks and s["ticks_fraction"] == pytest.approx(1.0) and s["ticks_ok"]
+    assert s["missed_ticks"] == 0
+    assert s["peak_error_m"] == pytest.approx(m["peak_error_m"], rel=1e-12)
+    assert s["rms_error_m"] == pytest.approx(m["rms_error_m"], rel=1e-12)
+    assert s["command_period_ms"]["p99"] == pytest.approx(1.0, abs=1e-6)
+    assert s["latency_ms"]["max"] == 0.0            # offline: command stamp = log time
+    assert s["error_source"].startswith("controller/state")
+    assert s["config_source"] == "pneumatic_cascade" and s["mass_kg"] == 1.0
+    text = format_summary(s)
+    assert "100.00 %" in text and f"{m['peak_error_m'] * 1e3:.3f} mm" in text
+
+
+def test_summary_without_controller_state_uses_joint_states(offline_bag, tmp_path):
+    from pneumatic_cascade.bag import BagWriter, open_bag
+    from pneumatic_cascade.bag_summary import summarize_run
+
+    path, res = offline_bag
+    src = open_bag(path)
+    out = tmp_path / "no_state.mcap"
+    with BagWriter(out) as w:
+        for name, values in src.metadata_records:
+            if name != "rosbag2":
+                w.write_metadata(values, name=name)
+        for name, info in src.topics.items():
+            if name != "controller/state":
+                w.add_topic(name, info.msg_type, info.qos)
+        for name, log_ns, pub_ns, data in src.iter_messages():
+            if name != "controller/state":
+                w.write(name, data, log_ns, pub_ns)
+    s = summarize_run(out)
+    assert s["error_source"].startswith("joint_states")
+    assert s["peak_error_m"] == pytest.approx(res.metrics()["peak_error_m"], rel=1e-9)
+
+
+def test_summary_of_a_bag_with_a_time_window(offline_bag):
+    from pneumatic_cascade.bag import open_bag
+    from pneumatic_cascade.bag_summary import summarize_run
+
+    path, _res = offline_bag
+    t0 = open_bag(path).start_time
+    s = summarize_run(path, log_window=(t0 + 1_000_000_000, t0 + 3_000_000_000))
+    assert s["commands"] == 2001 and s["command_span_s"] == pytest.approx(2.0)
