@@ -252,14 +252,39 @@ class Runner:
 
     def argv(self, name: str) -> List[str]:
         args = [sys.executable, "-m", f"pneumatic_cascade.nodes.{name}", "--ros-args"]
-        for f in self.config_files:
-            args += ["--params-file", f]
         values = dict(self.overrides)
         if name == "bag_recorder":
             values["recorder.output_path"] = str(self.bag_path)
+        files = list(self.config_files)
+        if values:
+            # rcl (Jazzy) lets a second --params-file beat a -p override, so the overrides also go
+            # into a last params file; the -p copies keep the command line readable.
+            files.append(self._override_file(name, values))
+        for f in files:
+            args += ["--params-file", f]
         for key, value in values.items():
             args += ["-p", f"{key}:={ros_param_value(value)}"]
         return args + self.extra_ros_args
+
+    def _override_file(self, name: str, values: Mapping[str, Any]) -> str:
+        """A ``/**`` params file holding ``values`` (dotted keys nested), written once per node."""
+        import tempfile
+
+        import yaml
+
+        if getattr(self, "_tmpdir", None) is None:
+            self._tmpdir = tempfile.mkdtemp(prefix="pneumatic-cascade-up-")
+        nested: Dict[str, Any] = {}
+        for key, value in values.items():
+            node = nested
+            parts = key.split(".")
+            for part in parts[:-1]:
+                node = node.setdefault(part, {})
+            node[parts[-1]] = value
+        path = os.path.join(self._tmpdir, f"overrides_{name}.yaml")
+        with open(path, "w") as f:
+            yaml.safe_dump({"/**": {"ros__parameters": nested}}, f, sort_keys=False)
+        return path
 
     def _spawn(self, name: str) -> NodeProcess:
         argv = self.argv(name)
@@ -421,6 +446,11 @@ class Runner:
             if proc.thread is not None:
                 proc.thread.join(2.0)
         self.kill_leftovers()
+        if getattr(self, "_tmpdir", None):
+            import shutil
+
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._tmpdir = None
         return {p.name: p.returncode for p in self.procs}
 
     def group_alive(self) -> bool:

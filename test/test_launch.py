@@ -114,14 +114,14 @@ def test_every_executable_is_a_console_script(launch_tree):
 
 
 def test_launch_mirrors_up(launch_tree):
-    from pneumatic_cascade.config import DEFAULT_FILES
+    from pneumatic_cascade.config import ROS_FILES
     from pneumatic_cascade.runner import NODES
 
     exes = named_executables(launch_tree)
     assert sorted(set(exes)) == sorted(NODES)
     assert list(dict.fromkeys(exes)) == list(NODES), "same start order as `up`"
     consts = _module_constants(launch_tree)
-    assert tuple(consts["CONFIG_FILES"]) == tuple(DEFAULT_FILES)
+    assert tuple(consts["CONFIG_FILES"]) == tuple(ROS_FILES)
 
 
 def test_every_config_file_exists(launch_tree):

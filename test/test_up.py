@@ -40,7 +40,8 @@ def test_argv_and_env(tmp_path):
         argv = r.argv(name)
         assert argv[:4] == [sys.executable, "-m", f"pneumatic_cascade.nodes.{name}", "--ros-args"]
         pf = [argv[i + 1] for i, a in enumerate(argv) if a == "--params-file"]
-        assert pf == [str(Path(f).resolve()) for f in files]
+        assert pf[:-1] == [str(Path(f).resolve()) for f in files]
+        assert "overrides_" in pf[-1]   # the overrides again as the last file (rcl precedence)
         ps = [argv[i + 1] for i, a in enumerate(argv) if a == "-p"]
         assert "plant.mass_kg:=3.0" in ps and "trajectory.type:='sinusoid'" in ps
         has_out = any(p.startswith("recorder.output_path:=") for p in ps)
