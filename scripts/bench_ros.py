@@ -167,11 +167,12 @@ def main(argv=None) -> int:
         pct = 100.0 * (c1 - c0) / dt
         if name != "bag_recorder":
             total += pct
-        out(f"cpu_{name}_percent", pct, "{:.1f}", goal=("< 60", pct < 60.0))
+        out(f"cpu_{name}_percent", pct, "{:.1f}")
     out("cpu_control_nodes_total_percent", total, "{:.1f}")
     rec = cpu1.get("bag_recorder"), cpu0.get("bag_recorder")
     if None not in rec:
-        out("cpu_all_four_nodes_total_percent", total + 100.0 * (rec[0] - rec[1]) / dt, "{:.1f}")
+        all4 = total + 100.0 * (rec[0] - rec[1]) / dt
+        out("cpu_all_four_nodes_total_percent", all4, "{:.1f}", goal=("< 60 (of one core)", all4 < 60.0))
     out("machine_steal_percent", 100.0 * d[7] / total_ticks, "{:.1f}")
     out("machine_idle_percent", 100.0 * (d[3] + d[4]) / total_ticks, "{:.1f}")
     out("cpu_interval_s", dt, "{:.2f}")

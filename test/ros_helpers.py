@@ -291,3 +291,22 @@ class Rig:
             print(out[-4000:])
         self.listener.close()
         return codes
+
+
+def process_alive(pid: int) -> bool:
+    """True for a live process (a zombie, exited but not yet reaped by its new parent, is dead)."""
+    try:
+        os.kill(pid, 0)
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (ProcessLookupError, FileNotFoundError):
+        return False
+    return state != "Z"
+
+
+def group_alive(pgid: int) -> bool:
+    """True while any process of the process group ``pgid`` exists."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True

@@ -27,6 +27,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ros_helpers import group_alive as _group_alive  # noqa: E402
+from ros_helpers import process_alive as _alive  # noqa: E402
 
 from pneumatic_cascade import runner as R  # noqa: E402
 from pneumatic_cascade.bag import open_bag  # noqa: E402
@@ -52,22 +55,6 @@ def _steal() -> list:
         return [int(x) for x in f.readline().split()[1:]]
 
 
-def _alive(pid: int) -> bool:
-    """True for a live process (a zombie, exited but not yet reaped by its new parent, is dead)."""
-    try:
-        os.kill(pid, 0)
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (ProcessLookupError, FileNotFoundError):
-        return False
-    return state != "Z"
-
-
-def _group_alive(pgid: int) -> bool:
-    try:
-        os.killpg(pgid, 0)
-    except ProcessLookupError:
-        return False
-    return True
 
 
 def _paper_run(tmp_path):
