@@ -31,6 +31,7 @@
       g_min_pa_per_s: 1.0
       safe_voltage_v: 5.0
       sensor_timeout_s: 0.01
+      reference_timeout_s: 0.05
     pid:                          # baseline (simulation.controller: pid); gains from a grid search
                                   # over kp, kd, ki for the worst peak error of 0.3, 1 and 30 kg
       kp_v_per_m: 600.0

@@ -130,6 +130,9 @@ class ControllerParams:
     g_min_pa_per_s: float = _param(1.0, "Pa/s", "singularity guard of the valve-map inversion (§3.4)", "gt0")
     safe_voltage_v: float = _param(5.0, "V", "voltage commanded on stale or invalid data (valve null)", "finite")
     sensor_timeout_s: float = _param(0.01, "s", "sensor sample older than this: safe voltage", "gt0")
+    reference_timeout_s: float = _param(
+        0.05, "s", "reference older than this: safe voltage (until then it is extrapolated to the "
+        "sensor stamp with its derivatives; 50 ms of a 2 rad/s sinusoid extrapolate to 2 µm)", "gt0")
 
 
 @dataclass(frozen=True)

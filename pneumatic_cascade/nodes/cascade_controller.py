@@ -23,7 +23,7 @@ Safe voltage (``controller.safe_voltage_v``, valve null) is published instead of
 while any input is invalid: a NaN/inf or implausible value on a sensor topic or the reference (the
 input stays faulted until a valid message on that topic arrives), a sensor sample older than
 ``controller.sensor_timeout_s`` (node clock now - stamp), a reference older than
-:data:`REFERENCE_TIMEOUT_PERIODS` control periods, or no reference yet. ``/diagnostics`` (about
+``controller.reference_timeout_s``, or no reference yet. ``/diagnostics`` (about
 1 Hz) names the input and the reason, with loop statistics: timer period p50/p99/p99.9/max, missed
 ticks (period > 1.5x nominal), compute time per sample p50/p99 and as a fraction of the period,
 sensor-stamp-to-command latency, safe-voltage count, last fault.
@@ -60,8 +60,6 @@ from .common import (Diagnostics, LogThrottle, RingStats, SchemaParams, declare_
 NODE_NAME = "cascade_controller"
 SECTIONS = ("cylinder", "gas", "valve", "controller", "pid")
 EXTRA_KEYS = ("simulation.controller",)
-#: A reference message older than this many control periods is stale (safe voltage).
-REFERENCE_TIMEOUT_PERIODS = 10.0
 #: A timer period longer than this many nominal periods counts as a missed tick.
 MISSED_TICK_FACTOR = 1.5
 #: Plausibility limits of the inputs (beyond them the value is treated as a sensor fault).
@@ -152,7 +150,7 @@ class CascadeControllerNode(LifecycleNode):
         self._period_s = 1.0 / c.control_rate_hz
         self._period_ms = 1e3 * self._period_s
         self._sensor_timeout_ns = int(c.sensor_timeout_s * 1e9)
-        self._ref_timeout_ns = int(REFERENCE_TIMEOUT_PERIODS * self._period_s * 1e9)
+        self._ref_timeout_ns = int(c.reference_timeout_s * 1e9)
         self._safe_u = c.safe_voltage_v
         L = cfg.cylinder.stroke_m
         tol = POSITION_TOLERANCE_FRACTION * L
@@ -391,7 +389,7 @@ class CascadeControllerNode(LifecycleNode):
         age = now_ns - self._ref_stamp
         if age > self._ref_timeout_ns:
             return _LEVEL_WARN, (f"reference {age * 1e-6:.1f} ms old "
-                                 f"(> {REFERENCE_TIMEOUT_PERIODS:g} control periods)")
+                                 f"(> controller.reference_timeout_s = {self._ref_timeout_ns * 1e-9:g} s)")
         return None
 
     def _compute(self) -> None:
