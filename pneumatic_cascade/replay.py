@@ -78,6 +78,8 @@ class ReplayResult:
     skipped_no_reference: int = 0
     reference_identified: int = 0
     reference_guessed: int = 0
+    #: guessed ticks whose reference (per controller/state) is not in the bag: reported, not checked
+    reference_unrecorded: int = 0
     #: per tick: False where a stateful controller (differentiator, PID integral) had missed a
     #: tick of the bag since its last reset, so that its state cannot match the recorded one
     checkable: Optional[np.ndarray] = None
@@ -106,6 +108,7 @@ class ReplayResult:
             "reference_mode": self.reference_mode,
             "reference_identified": self.reference_identified,
             "reference_guessed": self.reference_guessed,
+            "reference_unrecorded": self.reference_unrecorded,
             "max_abs_du_v": float(np.max(np.abs(d))) if n else float("nan"),
             "rms_du_v": float(np.sqrt(np.mean(d * d))) if n else float("nan"),
             "mean_du_v": float(np.mean(d)) if n else float("nan"),
@@ -261,6 +264,7 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
             continue
         stamp = c_stamp_l[i]
         yy, vv = y[a], v[a]
+        unrecorded = False
         if mode == "stamp":
             r = int(j_ref[i])
             if r < 0:
@@ -289,8 +293,13 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
                 r = r_order[k]
                 pick = extrapolate(*r_vals[r], (stamp - r_stamp[r]) * 1e-9)
                 res.reference_guessed += 1
+                if st_e is not None and js_ >= 0:
+                    # controller/state says no recorded reference is the one used: it never reached
+                    # the bag (e.g. the trajectory node's last messages at shutdown); not checkable
+                    res.reference_unrecorded += 1
+                    unrecorded = True
             yd, vd, ad, jd = pick
-        checkable[i] = not tainted
+        checkable[i] = not tainted and not unrecorded
         am = st_a[j_st_l[i]] if (use_meas and st_a is not None and j_st_l[i] >= 0) else (0.0 if not use_meas else nan)
         u_new[i] = update(yy, vv, p1[b1], p2[b2], am, yd, vd, ad, jd)
     t0 = time_origin_ns(run) or (int(c_stamp[0]) if n else 0)
@@ -298,6 +307,9 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     if res.reference_guessed:
         notes.append("%d tick(s): the reference used could not be identified from controller/state; "
                      "took the newest one recorded before the command" % res.reference_guessed)
+    if res.reference_unrecorded:
+        notes.append("%d of them: controller/state shows the reference used is not in the bag; "
+                     "not checked" % res.reference_unrecorded)
     if res.skipped_no_sample:
         notes.append("%d command(s) without their sensor sample in the bag (not replayed)%s" % (
             res.skipped_no_sample, "; the controller's internal state (%s) misses those ticks, so the "
