@@ -25,8 +25,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- mcap / mcap_ros2 are pip packages on most ROS installs (no rosdep key on every distro). -->
-  <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- The MCAP bag code is our own (pneumatic_cascade/bag); its chunk compression needs the pip
+       packages zstandard and lz4 (requirements.txt), which have no rosdep key on every distro. -->
 
   <test_depend>python3-pytest</test_depend>
 
