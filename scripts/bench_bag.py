@@ -22,7 +22,6 @@ import os
 import sys
 import tempfile
 import time
-import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -91,18 +90,9 @@ def main(argv=None) -> int:
         emit("analysis_full_msgs_per_cpu_s", n2 / cpu2 if cpu2 > 0 else float("inf"))
 
         if not args.no_mcap_ros2:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", DeprecationWarning)
-                from mcap_ros2.reader import read_ros2_messages
+            from pneumatic_cascade.bag.bench import mcap_ros2_loop
 
-                def theirs():
-                    k = 0
-                    for f in bag.files:
-                        for _m in read_ros2_messages(str(f)):
-                            k += 1
-                    return k
-
-                k, wall3, cpu3 = _timed(theirs)
+            k, wall3, cpu3 = _timed(lambda: mcap_ros2_loop(bag.files))
             emit("mcap_ros2_loop_messages", k)
             emit("mcap_ros2_loop_seconds", wall3)
             emit("mcap_ros2_loop_msgs_per_s", k / wall3)

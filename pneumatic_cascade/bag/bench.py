@@ -151,6 +151,21 @@ def _best(fn, repeat: int):
     return min(runs, key=lambda r: (r[2], r[1]))
 
 
+def mcap_ros2_loop(files) -> int:
+    """The plain ``mcap_ros2`` reader loop over ``files`` (decodes every message): the baseline."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        from mcap_ros2.reader import read_ros2_messages
+
+        k = 0
+        for f in files:
+            for _m in read_ros2_messages(str(f)):
+                k += 1
+    return k
+
+
 def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True, repeat: int = 3) -> Dict[str, Any]:
     """Time, on the same bag in the same run: our reader raw, our reader + decoder (per message
     and per chunk batch), each the best of ``repeat`` passes, and one pass of the plain
@@ -176,23 +191,16 @@ def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True, repeat:
         _rates(name, *_best(fn, repeat), out)
     out["report"] = str(bag.report)
     if mcap_ros2:
-        try:
-            import warnings
+        import warnings
 
+        try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", DeprecationWarning)
-                from mcap_ros2.reader import read_ros2_messages
+                import mcap_ros2.reader  # noqa: F401 - is the baseline installed?
         except ImportError:
             out["mcap_ros2_msgs_per_s"] = None
         else:
-            def theirs():
-                k = 0
-                for f in bag.files:
-                    for _m in read_ros2_messages(str(f)):
-                        k += 1
-                return k
-
-            k, wall, cpu = _timed(theirs)
+            k, wall, cpu = _timed(lambda: mcap_ros2_loop(bag.files))
             _rates("mcap_ros2", k, wall, cpu, out)
             out["mcap_ros2_messages"] = k
             out["speedup_decoded_vs_mcap_ros2"] = out["ours_decoded_msgs_per_s"] / out["mcap_ros2_msgs_per_s"]
