@@ -179,6 +179,16 @@ def plot_sweep(traces: Dict[str, list], out: Path) -> List[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    def finish(fig, ax, title: str, path: Path) -> Path:
+        ax.set_xlabel("t [s]")
+        ax.set_title(f"{title} - {VARIANTS.get(variant, ('', '', variant))[2]}")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return path
+
     paths = []
     for variant, runs in traces.items():
         fig, ax = plt.subplots(figsize=(8, 4.5))
@@ -186,30 +196,19 @@ def plot_sweep(traces: Dict[str, list], out: Path) -> List[Path]:
         ax.plot(t0, yd0, color="black", lw=2.0, label="reference $y_d$")
         for mass, (t, y, _yd) in runs:
             ax.plot(t, y, lw=1.0, label=f"M = {mass:g} kg")
-        ax.set_xlabel("t [s]")
         ax.set_ylabel("position y [m]")
-        ax.set_title(f"Positions against the reference (paper Fig. 4) - {VARIANTS.get(variant, ('', '', variant))[2]}")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-        p4 = out / f"fig4_positions_{variant}.png"
-        fig.tight_layout()
-        fig.savefig(p4, dpi=110)
-        plt.close(fig)
+        paths.append(finish(fig, ax, "Positions against the reference (paper Fig. 4)",
+                            out / f"fig4_positions_{variant}.png"))
         fig, ax = plt.subplots(figsize=(8, 4.5))
+        worst = 0.0
         for mass, (t, y, yd) in runs:
-            ax.plot(t, [(a - b) * 1e3 for a, b in zip(y, yd)], lw=1.0, label=f"M = {mass:g} kg")
-        ax.set_xlabel("t [s]")
+            err_mm = [(a - b) * 1e3 for a, b in zip(y, yd)]
+            worst = max(worst, max(abs(e) for e in err_mm))
+            ax.plot(t, err_mm, lw=1.0, label=f"M = {mass:g} kg")
         ax.set_ylabel("position error y - y_d [mm]")
-        ax.set_title(f"Position errors (paper Fig. 5) - {VARIANTS.get(variant, ('', '', variant))[2]}")
-        lim = max(3.0, min(20.0, max(max(abs((a - b) * 1e3) for a, b in zip(y, yd) if True) for _, (t, y, yd) in runs)))
+        lim = max(3.0, min(20.0, worst))
         ax.set_ylim(-lim, lim)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-        p5 = out / f"fig5_errors_{variant}.png"
-        fig.tight_layout()
-        fig.savefig(p5, dpi=110)
-        plt.close(fig)
-        paths += [p4, p5]
+        paths.append(finish(fig, ax, "Position errors (paper Fig. 5)", out / f"fig5_errors_{variant}.png"))
     return paths
 
 
@@ -225,6 +224,8 @@ def _parse_masses(text: str) -> List[float]:
 
 
 def cmd_sweep(args) -> int:
+    from .simulation import steady_window
+
     masses = _parse_masses(args.masses)
     variants = args.variant or ["tuned"]
     for v in variants:
@@ -235,7 +236,7 @@ def cmd_sweep(args) -> int:
         files, overrides, _ = VARIANTS[v]
         cfg = _config_from_args(args, files, overrides)
         if args.duration is None:
-            w0, w1 = __import__("pneumatic_cascade.simulation", fromlist=["steady_window"]).steady_window(cfg)
+            w0, w1 = steady_window(cfg)
             cfg = cfg.replace(**{"simulation.duration_s": w1 + 0.05})
         jobs += [(v, m, cfg) for m in masses]
     out = Path(args.out)

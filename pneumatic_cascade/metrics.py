@@ -37,9 +37,10 @@ def sign_flip_fraction(u: np.ndarray, null_v: float = 5.0, threshold_v: float = 
     return float(np.mean(flips))
 
 
-def run_metrics(t, y, yd, voltage, saturated, p_err, window) -> dict:
+def run_metrics(t, y, yd, voltage, saturated, p_err, window, null_v: float = 5.0) -> dict:
     """Peak/RMS tracking error in the steady-state ``window`` (t0, t1) [s] and over the whole run,
-    valve saturation fraction, chattering (total variation [V/s], sign-flip fraction) and peak |p̃Δ|."""
+    valve saturation fraction, chattering (total variation [V/s], sign-flip fraction about the null
+    voltage ``null_v`` [V]) and peak |p̃Δ|."""
     e = y - yd
     m = window_mask(t, window)
     peak, rms = peak_rms(e[m])
@@ -54,7 +55,7 @@ def run_metrics(t, y, yd, voltage, saturated, p_err, window) -> dict:
         "valve_saturated_fraction": float(np.mean(saturated[m])) if m.any() else float("nan"),
         "valve_saturated_fraction_whole_run": float(np.mean(saturated)) if saturated.size else float("nan"),
         "voltage_total_variation_v_per_s": total_variation_per_s(voltage[m], t[m]) if m.any() else math.nan,
-        "voltage_sign_flip_fraction": sign_flip_fraction(voltage[m]) if m.any() else math.nan,
+        "voltage_sign_flip_fraction": sign_flip_fraction(voltage[m], null_v) if m.any() else math.nan,
         "peak_pressure_error_pa": float(np.max(np.abs(p_err[m]))) if m.any() else math.nan,
         "rms_pressure_error_pa": float(np.sqrt(np.mean(p_err[m] ** 2))) if m.any() else math.nan,
     }

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 from array import array
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Dict, Optional
 
@@ -84,7 +85,7 @@ class SimResult:
         w = window or steady_window(self.cfg)
         m = run_metrics(self.array("t_s"), self.array("y_m"), self.array("yd_m"),
                         self.array("voltage_v"), self.array("saturated"),
-                        self.array("p_delta_err_pa"), w)
+                        self.array("p_delta_err_pa"), w, self.cfg.valve.null_voltage_v)
         m.update(mass_kg=self.cfg.plant.mass_kg, control_rate_hz=self.cfg.controller.control_rate_hz,
                  controller=self.cfg.simulation.controller,
                  real_time_factor=(self.array("t_s")[-1] + 1.0 / self.cfg.controller.control_rate_hz)
@@ -125,8 +126,6 @@ def simulate(cfg: AxisConfig, duration_s: Optional[float] = None,
     delay_frac = delay - whole * dt
     if delay_frac < 1e-12:
         delay_frac = 0.0
-    from collections import deque
-
     null = cfg.valve.null_voltage_v
     queue = deque([null] * (whole + 1)) if (whole or delay_frac) else deque()
     base_rows, sig_rows = array("d"), array("d")      # row-major, split into columns at the end
