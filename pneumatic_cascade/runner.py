@@ -61,6 +61,11 @@ STREAMS_TIMEOUT_S = 60.0
 #: Niceness added to the recorder: on a saturated machine the 1 kHz loop gets the CPU first; the
 #: recorder's deep DDS queues (1000 messages per topic) absorb its lag.
 RECORDER_NICE = 10
+#: ``--realtime``: SCHED_FIFO priority of each node of the control loop (the sensor clock highest,
+#: as ros2_control's controller manager runs its loop at SCHED_FIFO 50); the recorder keeps normal
+#: scheduling. Linux throttles real-time threads to 95 % of each second
+#: (``/proc/sys/kernel/sched_rt_runtime_us``), so a runaway node cannot lock the machine up.
+REALTIME_PRIORITIES = {"plant_simulator": 60, "cascade_controller": 55, "trajectory_generator": 50}
 #: Seconds to wait for SIGINT, then SIGTERM to end a node before the next escalation.
 SIGINT_WAIT_S = 5.0
 SIGTERM_WAIT_S = 3.0
@@ -126,16 +131,18 @@ def _package_root() -> str:
     return str(Path(__file__).resolve().parent.parent)
 
 
-def _preexec(nice: int = 0):
+def _preexec(nice: int = 0, rt_priority: int = 0):
     """A ``preexec_fn``: SIGTERM to the child when the runner dies (``PR_SET_PDEATHSIG``, Linux),
-    and ``nice`` added to the child's niceness."""
+    ``nice`` added to the child's niceness, and with ``rt_priority`` > 0 the ``SCHED_FIFO`` policy
+    at that priority (before ``exec``, so every thread the node creates inherits it; silently
+    skipped where it is not permitted: :meth:`Runner._spawn` checks what the child got)."""
     try:
         import ctypes
 
         prctl = ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
         prctl = None
-    if prctl is None and not nice:
+    if prctl is None and not nice and not rt_priority:
         return None
 
     def preexec():
@@ -144,6 +151,11 @@ def _preexec(nice: int = 0):
         if nice:
             try:
                 os.nice(nice)
+            except OSError:
+                pass
+        if rt_priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
             except OSError:
                 pass
 
@@ -216,12 +228,17 @@ class Runner:
     :param nodes: the node modules to start, in start order (default :data:`NODES`).
     :param extra_ros_args: more ``--ros-args`` arguments for every node (e.g. ``-r __ns:=/axis2``).
     :param recorder_nice: niceness added to the recorder process (see :data:`RECORDER_NICE`).
+    :param realtime: run the control-loop nodes with ``SCHED_FIFO`` at
+        :data:`REALTIME_PRIORITIES` (needs CAP_SYS_NICE or an ``rtprio`` limit; where it is not
+        permitted the nodes run with normal scheduling and one log line says so).
+        :attr:`realtime_applied` lists the nodes that got it.
     """
 
     def __init__(self, config_files: Sequence[os.PathLike], overrides: Mapping[str, Any],
                  bag_path: os.PathLike, domain_id: int, output: Optional[TextIO] = sys.stderr,
                  nodes: Sequence[str] = NODES, extra_ros_args: Sequence[str] = (),
-                 log: Optional[Callable[[str], None]] = None, recorder_nice: int = RECORDER_NICE):
+                 log: Optional[Callable[[str], None]] = None, recorder_nice: int = RECORDER_NICE,
+                 realtime: bool = False):
         self.config_files = [str(Path(p).resolve()) for p in config_files]
         self.overrides = dict(overrides)
         self.bag_path = Path(bag_path).resolve()
@@ -234,7 +251,9 @@ class Runner:
         self.pgid: Optional[int] = None
         self._out_lock = threading.Lock()
         self.recorder_nice = int(recorder_nice)
-        self._preexec = {0: _preexec(0)}
+        self.realtime = bool(realtime)
+        self.realtime_applied: Dict[str, int] = {}
+        self._preexec: Dict[tuple, Any] = {}
         self.running_since: Optional[float] = None
 
     # ------------------------------------------------------------------ process set-up
@@ -289,19 +308,36 @@ class Runner:
     def _spawn(self, name: str) -> NodeProcess:
         argv = self.argv(name)
         nice = self.recorder_nice if name == "bag_recorder" else 0
-        if nice not in self._preexec:
-            self._preexec[nice] = _preexec(nice)
+        prio = REALTIME_PRIORITIES.get(name, 0) if self.realtime else 0
+        key = (nice, prio)
+        if key not in self._preexec:
+            self._preexec[key] = _preexec(nice, prio)
         popen = subprocess.Popen(
             argv, env=self.env(), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, text=True, errors="replace", bufsize=1,
-            process_group=0 if self.pgid is None else self.pgid, preexec_fn=self._preexec[nice])
+            process_group=0 if self.pgid is None else self.pgid, preexec_fn=self._preexec[key])
         if self.pgid is None:
             self.pgid = popen.pid
+        if prio:
+            self._check_realtime(name, popen.pid, prio)
         proc = NodeProcess(name=name, argv=argv, popen=popen, started=time.monotonic())
         proc.thread = threading.Thread(target=self._pump, args=(proc,), name=f"out-{name}", daemon=True)
         proc.thread.start()
         self.procs.append(proc)
         return proc
+
+    def _check_realtime(self, name: str, pid: int, prio: int) -> None:
+        try:
+            got = (os.sched_getscheduler(pid) == os.SCHED_FIFO and
+                   os.sched_getparam(pid).sched_priority == prio)
+        except OSError:
+            got = False
+        if got:
+            self.realtime_applied[name] = prio
+        elif not getattr(self, "_rt_warned", False):
+            self._rt_warned = True
+            self._log("--realtime: SCHED_FIFO not permitted here (needs CAP_SYS_NICE or an rtprio "
+                      "limit, see `ulimit -r`): the nodes run with normal scheduling")
 
     def _pump(self, proc: NodeProcess) -> None:
         marker = READY_MARKERS.get(proc.name)
@@ -530,7 +566,8 @@ def cmd_up(args) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
-    runner = Runner(files, overrides, bag, domain_id, output=None if args.quiet else sys.stderr)
+    runner = Runner(files, overrides, bag, domain_id, output=None if args.quiet else sys.stderr,
+                    realtime=args.realtime)
     log = runner._log
     log(f"ROS_DOMAIN_ID={domain_id}, bag {runner.bag_path}, config {', '.join(map(str, files))}"
         + (f", overrides {overrides}" if overrides else ""))
@@ -539,6 +576,8 @@ def cmd_up(args) -> int:
     try:
         started = runner.start(stop)
         if started:
+            if runner.realtime_applied:
+                log("SCHED_FIFO: " + ", ".join(f"{n} {p}" for n, p in runner.realtime_applied.items()))
             log(f"running for {args.duration:g} s" if args.duration else "running until Ctrl-C")
             runner.run(args.duration, stop)
         if received:
@@ -602,4 +641,8 @@ def register(subparsers) -> None:
                    help="ROS_DOMAIN_ID (default $ROS_DOMAIN_ID, else 1 + pid %% 100)")
     p.add_argument("--summary", action="store_true", help="print the bag summary at the end")
     p.add_argument("--quiet", action="store_true", help="do not forward the nodes' output")
+    p.add_argument("--realtime", action="store_true",
+                   help="run plant_simulator, cascade_controller and trajectory_generator with "
+                        "SCHED_FIFO priorities 60/55/50 where permitted (CAP_SYS_NICE or an rtprio "
+                        "limit); otherwise normal scheduling, with a warning")
     p.set_defaults(func=cmd_up)

@@ -19,6 +19,11 @@ as ``name: value``:
 * machine load: steal and idle share of all CPUs over the same interval (from ``/proc/stat``), so a
   noisy neighbour shows in the figures.
 
+Scheduling: normal by default; ``--realtime`` runs the plant, controller and trajectory nodes with
+SCHED_FIFO (priorities 60/55/50) where permitted, as ``up --realtime``; the ``scheduling`` line
+says which. (Measured on this VM: no clear gain, the figures varied more between runs than between
+the two modes.)
+
 Goals (printed with ``ok``/``FAIL``): period p99 <= 1.25 ms, >= 99.9 % ticks, latency p99 <= 1 ms,
 controller compute p99 <= 10 % of the period, every node < 60 % of one core. A benchmark, not a
 test: the exit code is 0 unless the run itself failed.
@@ -68,6 +73,8 @@ def main(argv=None) -> int:
     ap.add_argument("--verbose", action="store_true", help="forward the nodes' output")
     ap.add_argument("--recorder-nice", type=int, default=None,
                     help="niceness added to the recorder (default: the runner's, %d)" % RECORDER_NICE)
+    ap.add_argument("--realtime", action="store_true",
+                    help="SCHED_FIFO for the control-loop nodes where permitted (as `up --realtime`)")
     a = ap.parse_args(argv)
 
     tmp = None
@@ -79,7 +86,8 @@ def main(argv=None) -> int:
     domain = a.domain_id if a.domain_id is not None else 101 + default_domain_id()
     runner = Runner(ros_default_paths(), {}, bag, domain, output=sys.stderr if a.verbose else None,
                     log=(lambda m: print(f"# {m}", file=sys.stderr, flush=True)),
-                    recorder_nice=RECORDER_NICE if a.recorder_nice is None else a.recorder_nice)
+                    recorder_nice=RECORDER_NICE if a.recorder_nice is None else a.recorder_nice,
+                    realtime=a.realtime)
     stop = threading.Event()
     cpu0 = {}
     cpu1 = {}
@@ -121,6 +129,9 @@ def main(argv=None) -> int:
             text += "  (goal %s: %s)" % (goal[0], "ok" if goal[1] else "FAIL")
         lines.append(f"{name}: {text}")
 
+    rt = runner.realtime_applied
+    out("scheduling", ("SCHED_FIFO " + ", ".join(f"{n} {p}" for n, p in rt.items())) if rt
+        else "normal (SCHED_OTHER)", "{}")
     cp = s["command_period_ms"]
     out("bag_command_period_p50_ms", cp["p50"])
     out("bag_command_period_p99_ms", cp["p99"], goal=("<= 1.25", cp["p99"] <= 1.25))

@@ -9,6 +9,7 @@ serialization needs no node.
 import math
 import os
 import random
+import struct
 import time
 
 import pytest
@@ -330,3 +331,41 @@ def test_decoder_speed_report(capsys):
     with capsys.disabled():
         print("\ndecoder msgs per CPU second:", {k: round(v) for k, v in rates.items()})
     assert all(v > 10_000 for v in rates.values())
+
+
+# ------------------------------------------------------------------ fixed-shape packers (nodes)
+
+def test_packers_equal_the_general_encoders():
+    """The nodes' fixed-shape packers give the same bytes as the encoders tested above against
+    rclpy and rosbags, for the shapes the nodes publish and a few others."""
+    rng = random.Random(7)
+    for _ in range(50):
+        names = tuple("n" * rng.randint(0, 6) + str(k) for k in range(rng.randint(0, 14)))
+        n_pos, n_vel, n_eff = rng.randint(0, 14), rng.randint(0, 3), rng.randint(0, 3)
+        frame = "f" * rng.randint(0, 9)
+        sec, nsec = rng.randint(0, 2 ** 31 - 1), rng.randint(0, 999_999_999)
+        pos, vel, eff = rand_floats(rng, n_pos), rand_floats(rng, n_vel), rand_floats(rng, n_eff)
+        pack = cdr.joint_state_packer(names, n_pos, n_vel, n_eff, frame)
+        ref = cdr.encode_joint_state(cdr.JointState(sec * 10 ** 9 + nsec, names, tuple(pos),
+                                                    tuple(vel), tuple(eff), frame))
+        assert pack(sec, nsec, *pos, *vel, *eff) == ref
+
+        p, var = rng.uniform(0, 1e6), rng.uniform(0, 10)
+        assert (cdr.fluid_pressure_packer(frame)(sec, nsec, p, var) ==
+                cdr.encode_fluid_pressure(cdr.FluidPressure(sec * 10 ** 9 + nsec, p, var, frame)))
+
+        counts = [rng.randint(0, 3) for _ in range(4)]
+        arrs = [rand_floats(rng, c) for c in counts]
+        tfs = rng.randint(0, 10 ** 12)
+        pack = cdr.joint_trajectory_point_packer(names, *counts, frame_id=frame)
+        ref = cdr.encode_joint_trajectory(cdr.JointTrajectory(
+            sec * 10 ** 9 + nsec, names, (cdr.JointTrajectoryPoint(*map(tuple, arrs), tfs),), frame))
+        assert pack(sec, nsec, *[x for a in arrs for x in a], *divmod(tfs, 10 ** 9)) == ref
+
+
+def test_packer_rejects_a_wrong_value_count():
+    pack = cdr.joint_state_packer(["valve"], 1)
+    with pytest.raises(TypeError):
+        pack(1, 2, 4.5, 5.0)
+    with pytest.raises(struct.error):
+        pack(1, 2, "4.5")

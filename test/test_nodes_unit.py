@@ -132,3 +132,55 @@ def test_schema_keys_and_descriptors():
     assert "one of" in descriptor("controller.acceleration_source").additional_constraints
     with pytest.raises(KeyError):
         schema_keys((), ("controller.nope",))
+
+
+@pytest.mark.ros
+def test_polled_subscription_takes_queued_messages_in_order():
+    """The controller's pressure/reference inputs and the trajectory's position input: messages
+    wait in the reader queue (keep last ``depth``) until taken, oldest first, with no callback;
+    a destroyed subscription takes nothing."""
+    import sys
+    import time
+    from pathlib import Path
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import FluidPressure
+
+    from pneumatic_cascade.bag import cdr
+    from pneumatic_cascade.nodes.common import PolledSubscription
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from ros_helpers import new_domain_id
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=new_domain_id())
+    try:
+        node = Node("polled_test", context=ctx)
+        qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        sub = PolledSubscription(node, FluidPressure, "p", qos)
+        assert sub.polled
+        pub = node.create_publisher(FluidPressure, "p", qos)
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        pack = cdr.fluid_pressure_packer()
+        for k in range(8):
+            pub.publish(pack(k, 0, 1e5 + k, 0.0))
+        got = []
+        while (not got or got[-1] != 1e5 + 7) and time.monotonic() < deadline:
+            data = sub.take()
+            if data is None:
+                time.sleep(0.01)
+                continue
+            got.append(read_fluid_pressure(data)[1])
+        # oldest first, nothing twice, the newest last; at most ``depth`` were queued at a time
+        assert got[-1] == 1e5 + 7 and got == sorted(set(got)), got
+        assert sub.take() is None
+        sub.destroy()
+        assert sub.take() is None                # destroyed: nothing, no error
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

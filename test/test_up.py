@@ -228,3 +228,28 @@ def test_summary_of_a_bag_with_a_time_window(offline_bag):
     t0 = open_bag(path).start_time
     s = summarize_run(path, log_window=(t0 + 1_000_000_000, t0 + 3_000_000_000))
     assert s["commands"] == 2001 and s["command_span_s"] == pytest.approx(2.0)
+
+
+def test_realtime_gives_the_child_sched_fifo_or_says_why(tmp_path):
+    """``up --realtime``: the child runs SCHED_FIFO at its priority where permitted; where not, the
+    child still starts (normal scheduling) and one log line says why."""
+    logs = []
+    r = runner.Runner(default_paths(), {}, tmp_path / "bag", 42, log=logs.append, realtime=True)
+    pre = runner._preexec(0, runner.REALTIME_PRIORITIES["cascade_controller"])
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)"], preexec_fn=pre)
+    try:
+        r._check_realtime("cascade_controller", child.pid, runner.REALTIME_PRIORITIES["cascade_controller"])
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            permitted = True
+        except PermissionError:
+            permitted = False
+        if permitted:
+            assert os.sched_getscheduler(child.pid) == os.SCHED_FIFO
+            assert r.realtime_applied == {"cascade_controller": 55} and not logs
+        else:
+            assert r.realtime_applied == {} and "not permitted" in logs[0]
+    finally:
+        child.kill()
+        child.wait()

@@ -66,6 +66,9 @@ __all__ = [
     "make_decoder",
     "stamp_to_ns",
     "ns_to_stamp",
+    "joint_state_packer",
+    "fluid_pressure_packer",
+    "joint_trajectory_point_packer",
 ]
 
 #: The encapsulation header rmw_fastrtps writes: representation CDR_LE, options 0.
@@ -758,3 +761,100 @@ def encode(msg, msg_type: str = None) -> bytes:
     if fn is None:
         raise CdrError("no CDR encoder for %r" % (msg_type or type(msg).__name__))
     return fn(msg)
+
+
+# --------------------------------------------------------------------------------------------
+# Fixed-shape packers: the publishers of the 1 kHz streams
+# --------------------------------------------------------------------------------------------
+# A node that publishes one stream keeps one shape (same names, same array sizes) for its whole
+# life. A packer compiles that shape once, with the strings as constants, into a function of only
+# the varying values: ``pack(sec, nanosec, x0, x1, ...) -> bytes`` (about 1 us). rclpy publishes
+# such bytes as they are (``Publisher.publish(bytes)`` = ``publish_raw``), which skips rclpy's
+# Python-to-C message conversion (about 40 us for a JointState with 15 names here).
+
+class _FixedShape:
+    """Builds a packer: constants (strings, counts) are baked in, values are parameters."""
+
+    def __init__(self):
+        self.lay = _Layout(encode=True)
+        self.args = ["1", "sec", "nsec"]
+        self.lay.prim("i", 4)
+        self.lay.prim("I", 4)
+        self.consts: Dict[str, bytes] = {}
+        self.values: list = []
+
+    def string(self, s: str) -> None:
+        b = s.encode()
+        self.lay.string(len(b) + 1)
+        name = "c%d" % len(self.consts)
+        self.consts[name] = b
+        self.args += [str(len(b) + 1), name]
+
+    def strings(self, items) -> None:
+        self.lay.prim("I", 4)
+        self.args.append(str(len(items)))
+        for s in items:
+            self.string(s)
+
+    def count(self, n: int) -> None:
+        self.lay.prim("I", 4)
+        self.args.append(str(n))
+
+    def f64s(self, n: int) -> None:
+        self.lay.f64s(n)
+        self.args.append(str(n))
+        for _ in range(n):
+            self.value()
+
+    def value(self, code: str = None) -> None:
+        if code is not None:
+            self.lay.prim(code, struct.calcsize(code))
+        name = "x%d" % len(self.values)
+        self.values.append(name)
+        self.args.append(name)
+
+    def build(self, fn_name: str) -> Callable:
+        params = "".join(", " + v for v in self.values)
+        src = "def %s(sec, nsec%s):\n    return pack(%s)\n" % (fn_name, params, ", ".join(self.args))
+        env: Dict[str, Any] = {"pack": self.lay.compile().pack}
+        env.update(self.consts)
+        return _exec(src, env, fn_name)
+
+
+def joint_state_packer(names, n_position: int, n_velocity: int = 0, n_effort: int = 0,
+                       frame_id: str = "") -> Callable[..., bytes]:
+    """``pack(sec, nanosec, *position, *velocity, *effort) -> CDR bytes`` of a
+    sensor_msgs/msg/JointState with these ``names`` and array sizes (positional float values,
+    ``n_position + n_velocity + n_effort`` of them)."""
+    f = _FixedShape()
+    f.string(frame_id)
+    f.strings(list(names))
+    for n in (n_position, n_velocity, n_effort):
+        f.f64s(n)
+    return f.build("pack_joint_state")
+
+
+def fluid_pressure_packer(frame_id: str = "") -> Callable[..., bytes]:
+    """``pack(sec, nanosec, fluid_pressure_pa, variance_pa2) -> CDR bytes`` of a
+    sensor_msgs/msg/FluidPressure."""
+    f = _FixedShape()
+    f.string(frame_id)
+    f.value("d")
+    f.value("d")
+    return f.build("pack_fluid_pressure")
+
+
+def joint_trajectory_point_packer(joint_names, n_positions: int, n_velocities: int,
+                                  n_accelerations: int, n_effort: int,
+                                  frame_id: str = "") -> Callable[..., bytes]:
+    """``pack(sec, nanosec, *positions, *velocities, *accelerations, *effort, tfs_sec,
+    tfs_nanosec) -> CDR bytes`` of a trajectory_msgs/msg/JointTrajectory with one point."""
+    f = _FixedShape()
+    f.string(frame_id)
+    f.strings(list(joint_names))
+    f.count(1)
+    for n in (n_positions, n_velocities, n_accelerations, n_effort):
+        f.f64s(n)
+    f.value("i")
+    f.value("I")
+    return f.build("pack_joint_trajectory")

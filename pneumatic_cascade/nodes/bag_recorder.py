@@ -70,8 +70,8 @@ from rclpy.qos import QoSProfile
 
 from ..config import ConfigError, from_flat, schema
 from ..topics import ALL_TOPICS, qos_profile
-from .common import (Diagnostics, SchemaParams, declare_node_param, parameter_overrides, run_node,
-                     steady_clock)
+from .common import (Diagnostics, SchemaParams, declare_node_param, parameter_overrides,
+                     rcl_subscription, run_node, steady_clock)
 
 NODE_NAME = "bag_recorder"
 SECTIONS = ("recorder",)
@@ -96,18 +96,6 @@ def message_class(msg_type: str):
     """``'sensor_msgs/msg/JointState'`` -> the rclpy message class."""
     pkg, _, name = msg_type.split("/")
     return getattr(importlib.import_module(f"{pkg}.msg"), name)
-
-
-def _raw_subscription(node, cls, topic: str, qos: QoSProfile):
-    """An rcl subscription of ``node`` that no executor sees: the recorder takes its messages
-    itself (``take_message(cls, raw=True) -> (bytes, info) or None``). This is what
-    ``Node.create_subscription`` creates inside its Subscription wrapper (rclpy 7.x)."""
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-    from rclpy.type_support import check_is_valid_msg_type
-
-    check_is_valid_msg_type(cls)             # loads the type support
-    with node.handle:
-        return _rclpy.Subscription(node.handle, cls, topic, qos.get_c_qos_profile())
 
 
 def _make_callback(write, topic: str, counter: List[int], now=time.time_ns):
@@ -181,7 +169,7 @@ class BagRecorderNode(Node):
         if self.receive_mode == "poll":
             try:
                 for topic, name, qos, cls in specs:
-                    raw = _raw_subscription(self, cls, topic.name, qos)
+                    raw = rcl_subscription(self, cls, topic.name, qos)
                     self._raw_subs.append(raw)
                     self._takers.append((raw.take_message, cls, name, self._counts[name]))
             except (AttributeError, TypeError, ImportError) as exc:   # another rclpy: callbacks

@@ -17,7 +17,8 @@ reference message (:func:`extrapolate`). The law
 
 Outputs per computed sample: ``valve_command`` (JointState, name ``valve``, position[0] = U [V],
 header.stamp = stamp of the sensor sample used) and ``controller/state`` (JointState, name =
-``SIGNAL_NAMES``, position = ``signals()``). Both messages are preallocated and reused.
+``SIGNAL_NAMES``, position = ``signals()``). Both are packed to CDR by fixed-shape packers and
+published as bytes (no rclpy message conversion: about 40 us less per message here).
 
 Safe voltage (``controller.safe_voltage_v``, valve null) is published instead of the law's output
 while any input is invalid: a NaN/inf or implausible value on a sensor topic or the reference (the
@@ -49,13 +50,14 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from sensor_msgs.msg import FluidPressure, JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from ..bag.cdr import joint_state_packer
 from ..config import AxisConfig
 from ..controller import SIGNAL_NAMES, make_controller
 from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
                       REFERENCE, VALVE_COMMAND, qos_profile)
-from .common import (Diagnostics, LogThrottle, RingStats, SchemaParams, declare_node_param, fmt,
-                     make_now_ns, read_fluid_pressure, read_joint_state, read_reference, run_node,
-                     set_stamp, stats_items, steady_clock)
+from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams,
+                     declare_node_param, fmt, make_now_ns, read_fluid_pressure, read_joint_state,
+                     read_reference, run_node, stats_items, steady_clock)
 
 NODE_NAME = "cascade_controller"
 SECTIONS = ("cylinder", "gas", "valve", "controller", "pid")
@@ -112,6 +114,7 @@ class CascadeControllerNode(LifecycleNode):
         self._timer = None
         self._pubs = []
         self._subs = []
+        self._polled = []          # (PolledSubscription, handler) of the polled inputs
         self._state_label = "unconfigured"
         self._accel_note = ""
         self._reset_inputs()
@@ -174,24 +177,30 @@ class CascadeControllerNode(LifecycleNode):
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state) -> TransitionCallbackReturn:
         self._ctrl = make_controller(self._eff)
-        self._cmd = JointState(name=["valve"], position=[self._safe_u])
-        self._state_msg = JointState(name=list(SIGNAL_NAMES), position=[0.0] * len(SIGNAL_NAMES))
+        # fixed-shape CDR packers: both outputs are published as bytes (publish_raw)
+        self._pack_cmd = joint_state_packer(["valve"], 1)
+        self._u_out = self._safe_u        # last voltage published [V]
+        self._pack_state = joint_state_packer(SIGNAL_NAMES, len(SIGNAL_NAMES))
         self._pub_cmd = self.create_publisher(JointState, VALVE_COMMAND.name,
                                               qos_profile(VALVE_COMMAND))
         self._pub_state = self.create_publisher(JointState, CONTROLLER_STATE.name,
                                                 qos_profile(CONTROLLER_STATE))
         self._pubs = [self._pub_cmd, self._pub_state]
         # raw subscriptions: the CDR readers of .common take out the used fields (about 3 us
-        # against 40-60 us for rclpy's deserialisation)
+        # against 40-60 us for rclpy's deserialisation). Only joint_states wakes the node; the
+        # pressures and the reference are polled subscriptions, drained when a joint_states
+        # sample arrives (and on every control tick), so a sensor sample costs one callback.
         self._subs = [
             self.create_subscription(JointState, JOINT_STATES.name, self._on_joint_states,
                                      qos_profile(JOINT_STATES), raw=True),
-            self.create_subscription(FluidPressure, CHAMBER1_PRESSURE.name, self._on_p1,
-                                     qos_profile(CHAMBER1_PRESSURE), raw=True),
-            self.create_subscription(FluidPressure, CHAMBER2_PRESSURE.name, self._on_p2,
-                                     qos_profile(CHAMBER2_PRESSURE), raw=True),
-            self.create_subscription(JointTrajectory, REFERENCE.name, self._on_reference,
-                                     qos_profile(REFERENCE), raw=True),
+        ]
+        self._polled = [
+            (PolledSubscription(self, FluidPressure, CHAMBER1_PRESSURE.name,
+                                qos_profile(CHAMBER1_PRESSURE)), self._on_p1),
+            (PolledSubscription(self, FluidPressure, CHAMBER2_PRESSURE.name,
+                                qos_profile(CHAMBER2_PRESSURE)), self._on_p2),
+            (PolledSubscription(self, JointTrajectory, REFERENCE.name,
+                                qos_profile(REFERENCE)), self._on_reference),
         ]
         self._state_label = "inactive"
         self.get_logger().info(
@@ -233,6 +242,9 @@ class CascadeControllerNode(LifecycleNode):
         self._stop_timer()
         for s in self._subs:
             self.destroy_subscription(s)
+        for sub, _handler in self._polled:
+            sub.destroy()
+        self._polled = []
         for p in self._pubs:
             self.destroy_publisher(p)
         self._subs, self._pubs = [], []
@@ -307,7 +319,17 @@ class CascadeControllerNode(LifecycleNode):
                 else:
                     self._new_sample = True
 
+    def _drain(self) -> None:
+        """Hand every queued message of the polled inputs to its handler, oldest first."""
+        for sub, handler in self._polled:
+            take = sub.take
+            data = take()
+            while data is not None:
+                handler(data)
+                data = take()
+
     def _on_joint_states(self, data: bytes) -> None:
+        self._drain()          # the pressures of this sample were published before it
         try:
             stamp, npos, y, nvel, v = read_joint_state(data)
         except struct.error:
@@ -407,19 +429,11 @@ class CascadeControllerNode(LifecycleNode):
             self._log.info("running", "inputs valid: controller running")
         yd, vd, ad, jd = extrapolate(*self._ref, (stamp - self._ref_stamp) * 1e-9)
         u = self._ctrl.update(self._s_y, self._s_v, self._s_p1, self._s_p2, 0.0, yd, vd, ad, jd)
-        cmd = self._cmd
-        set_stamp(cmd.header.stamp, stamp)
-        cmd.position[0] = u
-        self._pub_cmd.publish(cmd)
+        sec, nsec = divmod(stamp, 1_000_000_000)
+        self._pub_cmd.publish(self._pack_cmd(sec, nsec, u))
+        self._u_out = u
         self._latency_ms.add((self._now_ns() - stamp) * 1e-6)   # sensor stamp -> command out
-        st = self._state_msg
-        st.header.stamp = cmd.header.stamp
-        pos = st.position
-        i = 0
-        for x in self._ctrl.signals():
-            pos[i] = x
-            i += 1
-        self._pub_state.publish(st)
+        self._pub_state.publish(self._pack_state(sec, nsec, *self._ctrl.signals()))
         self._n_computed += 1
         self._compute_ms.add((time.perf_counter_ns() - t0) * 1e-6)
 
@@ -438,10 +452,9 @@ class CascadeControllerNode(LifecycleNode):
     def _publish_safe(self, stamp: int) -> None:
         if not self._pubs:
             return
-        cmd = self._cmd
-        set_stamp(cmd.header.stamp, max(stamp, 0))
-        cmd.position[0] = self._safe_u
-        self._pub_cmd.publish(cmd)
+        sec, nsec = divmod(max(stamp, 0), 1_000_000_000)
+        self._pub_cmd.publish(self._pack_cmd(sec, nsec, self._safe_u))
+        self._u_out = self._safe_u
 
     def _tick(self) -> None:
         t = time.monotonic_ns()
@@ -453,6 +466,7 @@ class CascadeControllerNode(LifecycleNode):
             self._missed_ticks += 1
         if not self._active:
             return
+        self._drain()          # completes a sample whose pressures came after its joint_states
         if self._new_sample:
             self._new_sample = False
             self._compute()
@@ -533,7 +547,7 @@ class CascadeControllerNode(LifecycleNode):
             ("invalid_input_messages", self._n_bad),
             ("compute_fraction_of_period_p50", comp["p50"] / self._period_ms),
             ("compute_fraction_of_period_p99", comp["p99"] / self._period_ms),
-            ("valve_command_v", self._cmd.position[0] if self._pubs else float("nan")),
+            ("valve_command_v", self._u_out if self._pubs else float("nan")),
         ]
         if self._ctrl is not None:
             items.append(("y_err_m", self._ctrl.y_err))

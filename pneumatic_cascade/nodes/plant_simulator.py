@@ -5,8 +5,10 @@ A steady-clock timer at ``simulator.publish_rate_hz`` advances
 ``1/publish_rate_hz`` (at most :data:`MAX_CATCHUP_STEPS` per tick; time beyond that is dropped and
 counted as ``sim_time_lost_s``), holding the latest valid valve command (ZOH), and publishes one
 sensor sample: ``joint_states`` (position y, velocity, effort = A·(p1 - p2)),
-``chamber1/pressure``, ``chamber2/pressure`` (absolute Pa), all three with the same
-``header.stamp`` (node clock at publishing). Optional sensor imperfections (``simulator.*``): white noise, quantisation and a
+``chamber1/pressure``, ``chamber2/pressure`` (absolute Pa, ``variance`` = the configured pressure
+noise squared), all three with the same ``header.stamp`` (node clock at publishing), pressures first.
+The messages are packed to CDR by fixed-shape packers and published as bytes (no rclpy message
+conversion). Optional sensor imperfections (``simulator.*``): white noise, quantisation and a
 transport delay of whole steps (ring buffer; the stamp stays the publishing time, so the delay is
 one the controller does not know about).
 
@@ -32,12 +34,13 @@ import time
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 
+from ..bag.cdr import fluid_pressure_packer, joint_state_packer
 from ..config import AxisConfig
 from ..plant import PneumaticAxis
 from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES, VALVE_COMMAND, AXIS_JOINT,
                       qos_profile)
 from .common import (Diagnostics, LogThrottle, RingStats, SchemaParams, fmt, make_now_ns,
-                     read_joint_state, run_node, set_stamp, stats_items, steady_clock)
+                     read_joint_state, run_node, stats_items, steady_clock)
 
 NODE_NAME = "plant_simulator"
 SECTIONS = ("cylinder", "gas", "valve", "friction", "plant", "simulator")
@@ -57,10 +60,9 @@ class PlantSimulatorNode(Node):
         self._steady = steady_clock()
         self._now_ns = make_now_ns(self)
         self._log = LogThrottle(self.get_logger())
-        # messages, preallocated and reused
-        self._js = JointState(name=[AXIS_JOINT], position=[0.0], velocity=[0.0], effort=[0.0])
-        self._fp1 = FluidPressure()
-        self._fp2 = FluidPressure()
+        # fixed-shape CDR packers: the sensor messages are published as bytes (publish_raw)
+        self._pack_js = joint_state_packer([AXIS_JOINT], 1, 1, 1)
+        self._pack_fp = fluid_pressure_packer()
         self._pub_js = self.create_publisher(JointState, JOINT_STATES.name,
                                              qos_profile(JOINT_STATES))
         self._pub_p1 = self.create_publisher(FluidPressure, CHAMBER1_PRESSURE.name,
@@ -119,6 +121,7 @@ class PlantSimulatorNode(Node):
         self._area = cfg.cylinder.area_m2
         self._sig_y, self._sig_v, self._sig_p = (s.position_noise_m, s.velocity_noise_m_s,
                                                  s.pressure_noise_pa)
+        self._var_p = self._sig_p * self._sig_p   # FluidPressure.variance [Pa^2]
         self._noisy = self._sig_y > 0.0 or self._sig_v > 0.0 or self._sig_p > 0.0
         self._q_y, self._q_p = s.position_quantum_m, s.pressure_quantum_pa
         if s.noise_seed != getattr(self, "_seed", None):
@@ -265,22 +268,17 @@ class PlantSimulatorNode(Node):
         if q > 0.0:
             p1 = round(p1 / q) * q
             p2 = round(p2 / q) * q
-        js, fp1, fp2 = self._js, self._fp1, self._fp2
         t_ns = self._now_ns()
-        set_stamp(js.header.stamp, t_ns)
         ps[2] = ps[1]
         ps[1] = ps[0]
         ps[0] = t_ns
-        set_stamp(fp1.header.stamp, t_ns)
-        set_stamp(fp2.header.stamp, t_ns)
-        js.position[0] = y
-        js.velocity[0] = v
-        js.effort[0] = self._area * (p1 - p2)
-        fp1.fluid_pressure = p1
-        fp2.fluid_pressure = p2
-        self._pub_js.publish(js)
-        self._pub_p1.publish(fp1)
-        self._pub_p2.publish(fp2)
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        # pressures first, motion last: a controller that completes the sample on joint_states
+        # finds the pressures of the same stamp already there
+        pack_fp, var = self._pack_fp, self._var_p
+        self._pub_p1.publish(pack_fp(sec, nsec, p1, var))
+        self._pub_p2.publish(pack_fp(sec, nsec, p2, var))
+        self._pub_js.publish(self._pack_js(sec, nsec, y, v, self._area * (p1 - p2)))
         self._compute.add((time.monotonic_ns() - now) * 1e-6)
 
     # ------------------------------------------------------------------ diagnostics

@@ -1,13 +1,14 @@
 """trajectory_generator: streams the ``reference`` of the axis at the control rate.
 
-Waits for the first valid ``joint_states`` message, then starts the configured trajectory
+Waits for the first valid ``joint_states`` message (a polled subscription, read every 10 ms until
+then, and again whenever a trajectory is rebuilt: no callback per 1 kHz sample), then starts the configured trajectory
 (``trajectory.*``) from the axis' current position with the soft start
 (:func:`pneumatic_cascade.simulation.build_trajectory` with ``start_position_m = y``) and publishes
 one ``reference`` message per control period (``controller.control_rate_hz``, steady-clock timer):
 trajectory_msgs/JointTrajectory with one point, ``positions[0] = y_d``, ``velocities[0]``,
 ``accelerations[0]``, ``effort[0] = jerk`` (topic-contract convention), ``time_from_start`` = time
 since the trajectory started, ``header.stamp`` = the node-clock time the value applies to (the
-sampling time). The message is preallocated and reused.
+sampling time). It is packed to CDR by a fixed-shape packer and published as bytes.
 
 Parameters: schema section ``trajectory`` plus ``cylinder.stroke_m`` and
 ``controller.control_rate_hz``. A live change of a trajectory parameter (or the stroke) rebuilds
@@ -24,20 +25,23 @@ import time
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
+from ..bag.cdr import joint_trajectory_point_packer
 from ..config import AxisConfig, ConfigError
 from ..simulation import build_trajectory, trajectory_params
 from ..topics import AXIS_JOINT, JOINT_STATES, REFERENCE, qos_profile
 from ..trajectory import TrajectoryError
-from .common import (Diagnostics, LogThrottle, RingStats, SchemaParams, fmt, make_now_ns,
-                     read_joint_state, run_node, set_stamp, stats_items, steady_clock)
+from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams, fmt,
+                     make_now_ns, read_joint_state, run_node, stats_items, steady_clock)
 
 NODE_NAME = "trajectory_generator"
 SECTIONS = ("trajectory",)
 EXTRA_KEYS = ("cylinder.stroke_m", "controller.control_rate_hz")
 #: Seconds between retries when the trajectory from the measured position is infeasible.
 RETRY_S = 1.0
+#: Period of looking for the first ``joint_states`` sample before the trajectory starts [s].
+START_POLL_S = 0.01
 
 
 def _describe(cfg: AxisConfig) -> str:
@@ -68,12 +72,16 @@ class TrajectoryGeneratorNode(Node):
         self._retry_ns = 0
         self._n_published = 0
         self._restarts = 0
-        self._msg = JointTrajectory(joint_names=[AXIS_JOINT], points=[JointTrajectoryPoint(
-            positions=[0.0], velocities=[0.0], accelerations=[0.0], effort=[0.0])])
-        self._pt = self._msg.points[0]
+        # fixed-shape CDR packer: the reference is published as bytes (publish_raw)
+        self._pack = joint_trajectory_point_packer([AXIS_JOINT], 1, 1, 1, 1)
+        self._last = (float("nan"), float("nan"), float("nan"), float("nan"))
         self._pub = self.create_publisher(JointTrajectory, REFERENCE.name, qos_profile(REFERENCE))
-        self.create_subscription(JointState, JOINT_STATES.name, self._on_joint_states,
-                                 qos_profile(JOINT_STATES), raw=True)   # CDR reader of .common
+        # the position is read only to start or restart a trajectory: a polled subscription costs
+        # no callback per 1 kHz sample (the start poll timer runs until the first sample)
+        self._js = PolledSubscription(self, JointState, JOINT_STATES.name,
+                                      qos_profile(JOINT_STATES))
+        self._wait_timer = self.create_timer(START_POLL_S, self._wait_for_position,
+                                             clock=self._steady)
         self._diag = Diagnostics(self)
         self._period = RingStats()
         self._timer = None
@@ -86,6 +94,7 @@ class TrajectoryGeneratorNode(Node):
     # ------------------------------------------------------------------ trajectory
     def _build(self, cfg: AxisConfig):
         """The trajectory of ``cfg`` from the measured position (or the configured start)."""
+        self._read_position()
         y = self._y if self._n_js else None
         return build_trajectory(cfg, start_position_m=y)
 
@@ -118,25 +127,41 @@ class TrajectoryGeneratorNode(Node):
         self.get_logger().info("parameters applied: " + ", ".join(
             f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys)))
 
-    def _on_joint_states(self, data: bytes) -> None:
-        try:
-            _stamp, npos, y, _nv, _v = read_joint_state(data)
-        except struct.error:
-            return
-        if npos < 1 or y - y != 0.0:
-            return
-        self._y = y
-        self._n_js += 1
-        if self._traj is None:
-            now = time.monotonic_ns()
-            if now < self._retry_ns:
-                return
+    def _read_position(self) -> bool:
+        """Take every queued ``joint_states`` sample; keep the newest valid position.
+        True if there was one."""
+        got = False
+        take = self._js.take
+        while True:
+            data = take()
+            if data is None:
+                return got
             try:
-                self._start(self._build(self.params.cfg), "trajectory started")
-            except TrajectoryError as exc:
-                self._error = str(exc)
-                self._retry_ns = now + int(RETRY_S * 1e9)
-                self._log.error("start", f"cannot start the trajectory from y = {y:.4f} m: {exc}")
+                _stamp, npos, y, _nv, _v = read_joint_state(data)
+            except struct.error:
+                continue
+            if npos < 1 or y - y != 0.0:
+                continue
+            self._y = y
+            self._n_js += 1
+            got = True
+
+    def _wait_for_position(self) -> None:
+        """Start poll (every START_POLL_S until the trajectory runs)."""
+        if not self._read_position() or self._traj is not None:
+            return
+        now = time.monotonic_ns()
+        if now < self._retry_ns:
+            return
+        try:
+            self._start(self._build(self.params.cfg), "trajectory started")
+        except TrajectoryError as exc:
+            self._error = str(exc)
+            self._retry_ns = now + int(RETRY_S * 1e9)
+            self._log.error("start", f"cannot start the trajectory from y = {self._y:.4f} m: {exc}")
+            return
+        self.destroy_timer(self._wait_timer)
+        self._wait_timer = None
 
     # ------------------------------------------------------------------ streaming
     def _start_timer(self, cfg: AxisConfig) -> None:
@@ -155,19 +180,16 @@ class TrajectoryGeneratorNode(Node):
             return
         now = self._now_ns()
         elapsed = now - self._t0_ns
-        yd, vd, ad, jd = traj.sample(elapsed * 1e-9)
-        msg, pt = self._msg, self._pt
-        set_stamp(msg.header.stamp, now)
-        set_stamp(pt.time_from_start, elapsed if elapsed > 0 else 0)
-        pt.positions[0] = yd
-        pt.velocities[0] = vd
-        pt.accelerations[0] = ad
-        pt.effort[0] = jd
-        self._pub.publish(msg)
+        ref = traj.sample(elapsed * 1e-9)
+        self._last = ref
+        sec, nsec = divmod(now, 1_000_000_000)
+        tsec, tnsec = divmod(elapsed if elapsed > 0 else 0, 1_000_000_000)
+        self._pub.publish(self._pack(sec, nsec, *ref, tsec, tnsec))
         self._n_published += 1
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
+        self._read_position()
         per = self._period.summary()
         cfg = self.params.cfg
         if self._traj is not None:
@@ -176,12 +198,11 @@ class TrajectoryGeneratorNode(Node):
             level, msg = 2, f"cannot start the trajectory: {self._error}"
         else:
             level, msg = 1, "waiting for the first joint_states message"
-        pt = self._pt
         items = [
             ("trajectory", repr(self._traj) if self._traj is not None else cfg.trajectory.type),
             ("time_from_start_s", (self._now_ns() - self._t0_ns) * 1e-9
              if self._traj is not None else float("nan")),
-            ("y_d_m", pt.positions[0]), ("v_d_m_s", pt.velocities[0]),
+            ("y_d_m", self._last[0]), ("v_d_m_s", self._last[1]),
             ("published", self._n_published), ("restarts", self._restarts),
             ("y_measured_m", self._y),
         ]
