@@ -67,7 +67,9 @@ JOINT_STATES = Topic(
         ("velocity[0]", "piston velocity dy/dt [m/s], positive enlarges chamber 1"),
         ("effort[0]", "pneumatic force A*(p1 - p2) [N]"),
     ),
-    description="Piston motion, one message per sensor sample (plant simulator or valve driver).",
+    description="Piston motion, one message per sensor sample (plant simulator or valve driver), "
+                "published after the sample's two pressures: the controller completes the sample "
+                "on it (pressures that come later complete it at the next control tick).",
 )
 
 CHAMBER1_PRESSURE = Topic(

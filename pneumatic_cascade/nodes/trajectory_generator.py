@@ -1,8 +1,8 @@
 """trajectory_generator: streams the ``reference`` of the axis at the control rate.
 
 Waits for the first valid ``joint_states`` message (a polled subscription, read every 10 ms until
-then, and again whenever a trajectory is rebuilt: no callback per 1 kHz sample), then starts the configured trajectory
-(``trajectory.*``) from the axis' current position with the soft start
+then and again whenever a trajectory is rebuilt: no callback per 1 kHz sample), then starts the
+configured trajectory (``trajectory.*``) from the axis' current position with the soft start
 (:func:`pneumatic_cascade.simulation.build_trajectory` with ``start_position_m = y``) and publishes
 one ``reference`` message per control period (``controller.control_rate_hz``, steady-clock timer):
 trajectory_msgs/JointTrajectory with one point, ``positions[0] = y_d``, ``velocities[0]``,
