@@ -12,7 +12,8 @@ Offline part (issue 2):
   loosest tolerance that is at least as accurate as ours; ``lsoda_over_ours_speed_ratio`` is the
   ratio of their CPU times in this run (goal ≥ 5).
 
-Then the ROS benchmark (``scripts/bench_ros.py``) and the bag-reading benchmark, when present.
+Then the bag-reading benchmark, the publish-cost micro-benchmark and the ROS benchmark
+(``scripts/bench_bag.py``, ``bench_publish_cost.py``, ``bench_ros.py``), when present.
 """
 from __future__ import annotations
 
@@ -106,7 +107,7 @@ def offline() -> None:
 def main() -> int:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     offline()
-    for script in ("scripts/bench_bag.py", "scripts/bench_ros.py"):
+    for script in ("scripts/bench_bag.py", "scripts/bench_publish_cost.py", "scripts/bench_ros.py"):
         path = ROOT / script
         if path.exists():
             rc = subprocess.call([sys.executable, str(path)], env=env, cwd=ROOT)

@@ -2,8 +2,11 @@
 
 Inputs (topic contract, :mod:`pneumatic_cascade.topics`): ``joint_states``, ``chamber1/pressure``,
 ``chamber2/pressure`` and ``reference``. A *sensor sample* is complete when the three sensor
-messages with the same ``header.stamp`` have arrived; the controller uses the newest complete
-sample, and evaluates the reference at that sample's stamp by Taylor extrapolation from the newest
+messages with the same ``header.stamp`` have arrived (only ``joint_states`` has a callback; the
+pressures and the reference are :class:`~.common.PolledSubscription` queues drained in it and on
+every control tick, so a sample whose pressures arrive after its motion completes at that tick,
+and a sample costs one wake-up instead of four); the controller uses the newest complete sample,
+and evaluates the reference at that sample's stamp by Taylor extrapolation from the newest
 reference message (:func:`extrapolate`). The law
 (:func:`pneumatic_cascade.controller.make_controller`) runs once per new sample:
 
