@@ -768,9 +768,10 @@ def encode(msg, msg_type: str = None) -> bytes:
 # --------------------------------------------------------------------------------------------
 # A node that publishes one stream keeps one shape (same names, same array sizes) for its whole
 # life. A packer compiles that shape once, with the strings as constants, into a function of only
-# the varying values: ``pack(sec, nanosec, x0, x1, ...) -> bytes`` (about 1 us). rclpy publishes
+# the varying values: ``pack(sec, nanosec, x0, x1, ...) -> bytes`` (2.5 us for 15 floats here). rclpy publishes
 # such bytes as they are (``Publisher.publish(bytes)`` = ``publish_raw``), which skips rclpy's
-# Python-to-C message conversion (about 40 us for a JointState with 15 names here).
+# Python-to-C message conversion: a cold publish (after a 1 ms sleep, as in a 1 kHz node) took
+# 44 us as bytes and 64 us as a FluidPressure message here (scripts/bench_publish_cost.py).
 
 class _FixedShape:
     """Builds a packer: constants (strings, counts) are baked in, values are parameters."""

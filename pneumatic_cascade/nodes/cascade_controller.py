@@ -21,7 +21,8 @@ reference message (:func:`extrapolate`). The law
 Outputs per computed sample: ``valve_command`` (JointState, name ``valve``, position[0] = U [V],
 header.stamp = stamp of the sensor sample used) and ``controller/state`` (JointState, name =
 ``SIGNAL_NAMES``, position = ``signals()``). Both are packed to CDR by fixed-shape packers and
-published as bytes (no rclpy message conversion: about 40 us less per message here).
+published as bytes (no rclpy message conversion: about 20 us less per cold publish here,
+``scripts/bench_publish_cost.py``).
 
 Safe voltage (``controller.safe_voltage_v``, valve null) is published instead of the law's output
 while any input is invalid: a NaN/inf or implausible value on a sensor topic or the reference (the
@@ -272,6 +273,7 @@ class CascadeControllerNode(LifecycleNode):
         self._pend_p1 = [0.0] * _SLOTS
         self._pend_p2 = [0.0] * _SLOTS
         self._s_stamp = -1                 # newest complete sample
+        self._js_stamp = -1                # newest valid joint_states stamp
         self._s_y = self._s_v = self._s_p1 = self._s_p2 = 0.0
         self._s_arrival_ns = 0             # steady time it completed
         self._new_sample = False
@@ -348,6 +350,8 @@ class CascadeControllerNode(LifecycleNode):
                                                VELOCITY_LIMIT_M_S, "m/s"))
             return
         self._bad["joint_states"] = ""
+        if stamp > self._js_stamp:
+            self._js_stamp = stamp
         i = self._slot(stamp)
         self._pend_y[i] = y
         self._pend_v[i] = v
@@ -469,7 +473,11 @@ class CascadeControllerNode(LifecycleNode):
             self._missed_ticks += 1
         if not self._active:
             return
-        self._drain()          # completes a sample whose pressures came after its joint_states
+        if self._js_stamp > self._s_stamp or self._s_arrival_ns <= self._last_seen_arrival_ns:
+            # a sample whose pressures came after its joint_states, or no new sample since the
+            # last tick (keeps the polled inputs' fault state current); otherwise the joint_states
+            # callback has just drained the queues
+            self._drain()
         if self._new_sample:
             self._new_sample = False
             self._compute()

@@ -383,8 +383,8 @@ class PolledSubscription:
     """A raw subscription whose messages the node takes when it needs them.
 
     No executor dispatches it, so an arriving message costs no wake-up of the node's Python thread
-    and no callback (the DDS receive thread only queues it; about 5-10 us against 50-70 us for an
-    executor callback here). The reader-side queue is the QoS ``depth`` (keep last). Used for
+    and no callback (the DDS receive thread only queues it: the recorder's receive thread took
+    7.7 % of a core for 6 000 polled messages/s here, about 13 us a message). The reader-side queue is the QoS ``depth`` (keep last). Used for
     inputs that are read at a moment of the node's choosing: the controller reads the pressures
     and the reference when a ``joint_states`` sample arrives; the trajectory generator reads the
     position when it starts a trajectory.
