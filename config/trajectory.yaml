@@ -18,3 +18,7 @@
       margin_m: 0.01
       v_max_m_s: 2.0
       a_max_m_s2: 50.0
+      # ROS trajectory node only: one message every 10 control periods carrying 20 points one
+      # period apart (10 ms of preview beyond the next message, so a late message costs nothing)
+      publish_every_ticks: 10
+      preview_points: 20

@@ -166,6 +166,11 @@ class TrajectoryParams:
     margin_m: float = _param(0.01, "m", "minimum clearance to the end stops", "ge0")
     v_max_m_s: float = _param(2.0, "m/s", "velocity limit of the axis for the feasibility check", "gt0")
     a_max_m_s2: float = _param(50.0, "m/s^2", "acceleration limit for the feasibility check", "gt0")
+    publish_every_ticks: int = _param(
+        10, "-", "ROS trajectory node: one reference message every this many control periods", "gt0")
+    preview_points: int = _param(
+        20, "-", "ROS trajectory node: points per reference message, one control period apart from "
+        "the message stamp on (>= publish_every_ticks; the points beyond bridge a late message)", "gt0")
 
 
 @dataclass(frozen=True)
@@ -362,6 +367,10 @@ def _cross_checks(cfg: AxisConfig) -> None:
     if sim.window_periods < 2.0:
         raise ConfigError(f"config key 'simulation.window_periods' = {sim.window_periods!r}: the "
                           "steady-state window must span at least two periods")
+    if tr.preview_points < tr.publish_every_ticks:
+        raise ConfigError(f"config key 'trajectory.preview_points' = {tr.preview_points!r}: must be "
+                          f">= trajectory.publish_every_ticks = {tr.publish_every_ticks!r} (the "
+                          "reference would have gaps between messages)")
     if tr.margin_m * 2 >= c.stroke_m:
         raise ConfigError(f"config key 'trajectory.margin_m' = {tr.margin_m!r}: leaves no stroke")
 

@@ -7,8 +7,9 @@ Per recorded ``valve_command`` (in the order it was published, i.e. by log time)
   stamp (``joint_states`` y, ẏ; ``chamber1/2/pressure`` p1, p2);
 * the reference the controller used:
   - ``stamp`` (``simulate --bag``): the reference message with that same stamp;
-  - ``extrapolate`` (a ROS run, as ``nodes/cascade_controller.py`` does): the newest reference the
-    controller had, Taylor-extrapolated to the sensor stamp (:func:`extrapolate`). Which message
+  - ``extrapolate`` (a ROS run, as ``nodes/cascade_controller.py`` does): the newest reference
+    message the controller had, its last point at or before the sensor stamp (point 0 if none)
+    Taylor-extrapolated to the stamp (:func:`extrapolate`). Which message
     that was is not in the bag; it is identified exactly with ``controller/state`` (the candidate
     near the command's log time whose extrapolation reproduces the recorded ỹ and dỹ bit for bit),
     else the newest reference recorded before the command is taken (counted as a guess);
@@ -216,9 +217,6 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
             notes.append("no controller/state in the bag: every command is taken as computed by the law")
     y, v = js.cols["y"].tolist(), js.cols["v"].tolist()
     p1, p2 = s1.cols["p"].tolist(), s2.cols["p"].tolist()
-    r_stamp = ref.stamp_ns.tolist()
-    r_vals = list(zip(ref.cols["yd"].tolist(), ref.cols["vd"].tolist(), ref.cols["ad"].tolist(),
-                      ref.cols["jd"].tolist()))
     st_e = st.cols["y_err_m"].tolist() if st is not None and "y_err_m" in st.cols else None
     st_de = st.cols["v_err_m_s"].tolist() if st is not None and "v_err_m_s" in st.cols else None
     st_a = st.cols["accel_used_m_s2"].tolist() if st is not None and "accel_used_m_s2" in st.cols else None
@@ -226,12 +224,32 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
         ia, ir = _match(c_stamp, ref.stamp_ns)
         j_ref = np.full(n, -1)
         j_ref[ia] = ir
+        r_vals = list(zip(ref.cols["yd"].tolist(), ref.cols["vd"].tolist(),
+                          ref.cols["ad"].tolist(), ref.cols["jd"].tolist()))
     else:
-        # reference messages in the order the recorder got them; the newest before each command
-        r_order = np.argsort(ref.log_ns, kind="stable")
-        r_log = ref.log_ns[r_order]
-        k_last = np.searchsorted(r_log, c_log, side="right") - 1
-        r_order = r_order.tolist()
+        # reference messages (batches of points) in the order the recorder got them; the newest
+        # before each command
+        pts = ref.points if ref.points is not None else dict(
+            ref.cols, stamp_ns=ref.stamp_ns, log_ns=ref.log_ns, msg=np.arange(len(ref)),
+            point=np.zeros(len(ref)))
+        starts = np.flatnonzero(pts["point"] == 0)
+        ends = np.append(starts[1:], pts["point"].size)
+        m_order = np.argsort(pts["log_ns"][starts], kind="stable")
+        k_last = np.searchsorted(pts["log_ns"][starts][m_order], c_log, side="right") - 1
+        p_t = pts["stamp_ns"].tolist()
+        p_vals = list(zip(pts["yd"].tolist(), pts["vd"].tolist(), pts["ad"].tolist(),
+                          pts["jd"].tolist()))
+        msgs = [(int(starts[m]), int(ends[m])) for m in m_order]
+        nref = len(msgs)
+
+        def at(m: int, stamp: int):
+            """The controller's rule: the message's last point at or before the stamp (else its
+            point 0), extrapolated to the stamp."""
+            lo, hi = msgs[m]
+            i = lo
+            while i + 1 < hi and p_t[i + 1] <= stamp:
+                i += 1
+            return extrapolate(*p_vals[i], (stamp - p_t[i]) * 1e-9)
     u_new = np.full(n, np.nan)
     res = ReplayResult(t_s=np.zeros(0), u_recorded=u_rec, u_replayed=u_new, computed=computed,
                        reference_mode=mode, tolerance_v=tolerance_v,
@@ -247,7 +265,6 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     nan = float("nan")
     c_stamp_l = c_stamp.tolist()
     j_js_l, j_p1_l, j_p2_l, j_st_l = j_js.tolist(), j_p1.tolist(), j_p2.tolist(), j_st.tolist()
-    nref = len(r_stamp)
     for i in range(n):
         if not computed[i]:
             u_new[i] = safe_u
@@ -280,8 +297,7 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
                 for dk in _SEARCH:
                     kk = k + dk
                     if 0 <= kk < nref:
-                        r = r_order[kk]
-                        cand = extrapolate(*r_vals[r], (stamp - r_stamp[r]) * 1e-9)
+                        cand = at(kk, stamp)
                         if yy - cand[0] == e_rec and vv - cand[1] == de_rec:
                             pick = cand
                             res.reference_identified += 1
@@ -290,8 +306,7 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
                 if k < 0:
                     res.skipped_no_reference += 1
                     continue
-                r = r_order[k]
-                pick = extrapolate(*r_vals[r], (stamp - r_stamp[r]) * 1e-9)
+                pick = at(k, stamp)
                 res.reference_guessed += 1
                 if st_e is not None and js_ >= 0:
                     # controller/state says no recorded reference is the one used: it never reached

@@ -104,15 +104,22 @@ REFERENCE = Topic(
     depth=10,
     reliable=True,
     fields=(
-        ("header.stamp", "time at which this reference value applies"),
+        ("header.stamp", "time at which points[0] applies"),
         ("joint_names[0]", f"'{AXIS_JOINT}'"),
-        ("points[0].positions[0]", "y_d [m]"),
-        ("points[0].velocities[0]", "dy_d/dt [m/s]"),
-        ("points[0].accelerations[0]", "d2y_d/dt2 [m/s^2]"),
-        ("points[0].effort[0]", "CONVENTION: d3y_d/dt3, the jerk [m/s^3] (no standard field holds it)"),
-        ("points[0].time_from_start", "time since the trajectory started"),
+        ("points[i]", "CONVENTION: a batch of points one control period apart; point i applies at "
+                      "header.stamp + time_from_start[i] - time_from_start[0]"),
+        ("points[i].positions[0]", "y_d [m]"),
+        ("points[i].velocities[0]", "dy_d/dt [m/s]"),
+        ("points[i].accelerations[0]", "d2y_d/dt2 [m/s^2]"),
+        ("points[i].effort[0]", "CONVENTION: d3y_d/dt3, the jerk [m/s^3] (no standard field holds it)"),
+        ("points[i].time_from_start", "time since the trajectory started"),
     ),
-    description="Desired trajectory and its first three derivatives, one point per control tick.",
+    description="Desired trajectory and its first three derivatives: every "
+                "trajectory.publish_every_ticks control periods (10) one message of "
+                "trajectory.preview_points points (20), so the points beyond the next message are a "
+                "preview that bridges a late message. A consumer evaluates it at time t from the newest "
+                "message: its last point at or before t, extrapolated with its derivatives. A "
+                "one-point message per period is a valid batch of one.",
 )
 
 VALVE_COMMAND = Topic(

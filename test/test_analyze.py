@@ -412,3 +412,32 @@ def test_ros_run_of_the_four_nodes(tmp_path):
     r = _cli("replay", str(bag), "--check")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "max |dU| = 0 V" in r.stdout
+
+
+def test_batched_reference_fast_and_slow_paths_agree(tmp_path):
+    """A batched reference (N points per message) reads the same through the numpy fast path
+    (groups of >= 4 equal-length messages) and the decoder (fewer), every point at
+    stamp + tfs_i - tfs_0, and the stream rows keep each message's points before the next."""
+    from pneumatic_cascade.bag import BagWriter
+    from pneumatic_cascade.bag.cdr import JointTrajectory, JointTrajectoryPoint, encode_joint_trajectory
+
+    def write(p, n_msgs):
+        with BagWriter(p) as w:
+            w.add_topic("/reference", T.REFERENCE.msg_type)
+            for m in range(n_msgs):
+                stamp = 5 * 10**9 + m * 3_000_000 + 17
+                pts = tuple(JointTrajectoryPoint((0.1 * m + 0.001 * i,), (1.0 * i,), (2.0,), (m + 0.5,),
+                                                 10**9 + m * 3_000_000 + i * 1_000_000) for i in range(5))
+                w.write("/reference", encode_joint_trajectory(JointTrajectory(stamp, ("axis",), pts)),
+                        stamp + 1000)
+    fast, slow = tmp_path / "fast.mcap", tmp_path / "slow.mcap"
+    write(fast, 8)
+    write(slow, 3)
+    rf, rs = load_run(fast).stream("reference"), load_run(slow).stream("reference")
+    assert rf.points["point"].size == 40 and rs.points["point"].size == 15
+    for k in ("yd", "vd", "ad", "jd", "tfs", "msg", "point", "stamp_ns", "log_ns"):
+        np.testing.assert_array_equal(rf.points[k][:15], rs.points[k], err_msg=k)
+    # messages every 3 ms with 5 points: 3 rows of each message, 5 of the last one
+    assert len(rf) == 7 * 3 + 5 and np.all(np.diff(rf.stamp_ns) == 1_000_000)
+    np.testing.assert_array_equal(rf.cols["point"], [0, 1, 2] * 7 + [0, 1, 2, 3, 4])
+    assert rf.stamp_ns[0] == 5 * 10**9 + 17 and rf.cols["yd"][4] == pytest.approx(0.101)

@@ -355,12 +355,17 @@ def test_packers_equal_the_general_encoders():
                 cdr.encode_fluid_pressure(cdr.FluidPressure(sec * 10 ** 9 + nsec, p, var, frame)))
 
         counts = [rng.randint(0, 3) for _ in range(4)]
-        arrs = [rand_floats(rng, c) for c in counts]
-        tfs = rng.randint(0, 10 ** 12)
-        pack = cdr.joint_trajectory_point_packer(names, *counts, frame_id=frame)
+        n_points = rng.randint(1, 4)
+        points, args = [], []
+        for _k in range(n_points):
+            arrs = [rand_floats(rng, c) for c in counts]
+            tfs = rng.randint(0, 10 ** 12)
+            points.append(cdr.JointTrajectoryPoint(*map(tuple, arrs), tfs))
+            args += [x for a in arrs for x in a] + list(divmod(tfs, 10 ** 9))
+        pack = cdr.joint_trajectory_point_packer(names, *counts, frame_id=frame, n_points=n_points)
         ref = cdr.encode_joint_trajectory(cdr.JointTrajectory(
-            sec * 10 ** 9 + nsec, names, (cdr.JointTrajectoryPoint(*map(tuple, arrs), tfs),), frame))
-        assert pack(sec, nsec, *[x for a in arrs for x in a], *divmod(tfs, 10 ** 9)) == ref
+            sec * 10 ** 9 + nsec, names, tuple(points), frame))
+        assert pack(sec, nsec, *args) == ref
 
 
 def test_packer_rejects_a_wrong_value_count():

@@ -10,7 +10,7 @@ import pytest
 from pneumatic_cascade.config import schema
 from pneumatic_cascade.nodes.cascade_controller import _out_of_range, extrapolate
 from pneumatic_cascade.nodes.common import (RingStats, descriptor, read_fluid_pressure,
-                                            read_joint_state, read_reference, schema_keys,
+                                            read_joint_state, read_reference_points, schema_keys,
                                             set_stamp, stamp_ns)
 
 
@@ -43,16 +43,17 @@ def test_cdr_readers_match_rclpy_serialisation():
         st = _stamp(f, rng)
         assert read_fluid_pressure(serialize_message(f)) == (st, f.fluid_pressure)
         pts = [JointTrajectoryPoint(positions=vals(), velocities=vals(), accelerations=vals(),
-                                    effort=vals()) for _ in range(rng.randint(0, 2))]
+                                    effort=vals()) for _ in range(rng.randint(0, 4))]
+        for p in pts:
+            p.time_from_start.sec = rng.randint(0, 100)
+            p.time_from_start.nanosec = rng.randint(0, 999_999_999)
         t = JointTrajectory(joint_names=["axis"] * rng.randint(0, 2), points=pts)
         st = _stamp(t, rng)
-        got = read_reference(serialize_message(t))
-        if pts:
-            p = pts[0]
-            exp = (st, len(pts), _first(p.positions), _first(p.velocities),
-                   _first(p.accelerations), _first(p.effort))
-        else:
-            exp = (st, 0) + (math.nan,) * 4
+        got = read_reference_points(serialize_message(t))
+        tfs = [p.time_from_start.sec * 10 ** 9 + p.time_from_start.nanosec for p in pts]
+        exp = (st, [st + x - tfs[0] for x in tfs],
+               *([_first(getattr(p, f)) for p in pts]
+                 for f in ("positions", "velocities", "accelerations", "effort")))
         assert repr(got) == repr(exp)
 
 

@@ -101,11 +101,16 @@ def test_extrapolate_is_the_nodes_formula():
         assert extrapolate(*args) == node_extrapolate(*args)
 
 
-def _ros_like_bag(path, drop_state=False, drop_samples=()):
+def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None):
     """A bag as the 4-node run writes it, built from an offline run: the controller (run here the
     way nodes/cascade_controller.py runs it) uses the newest reference it has, stamped 0.2 ms before
     the sensor sample, sometimes one older, extrapolated to the sensor stamp; ticks 1000..1049 are
-    safe-voltage commands (no controller/state), the law resets after them."""
+    safe-voltage commands (no controller/state), the law resets after them.
+
+    ``batch = (K, N)``: the reference comes as the trajectory node sends it, every K samples one
+    message of N points 1 ms apart (point 0 0.2 ms before the sample); the controller takes the
+    newest message's last point at or before the sensor stamp (point 0 if none) and extrapolates
+    it; at 30 % of the message changes it still has the previous message."""
     from pneumatic_cascade.bag import BagWriter
     from pneumatic_cascade.bag.cdr import (FluidPressure, JointState, JointTrajectory, JointTrajectoryPoint,
                                            encode_fluid_pressure, encode_joint_state, encode_joint_trajectory)
@@ -126,6 +131,20 @@ def _ros_like_bag(path, drop_state=False, drop_samples=()):
     for t, *_ in rows:
         tr = t - 2e-4
         refs.append((t0 + int(round(t * 1e9)) - 200_000, traj.sample(max(tr, 0.0)), tr))
+    msgs = []      # batch mode: (first sample index, [(point time ns, values)])
+    if batch is not None:
+        K, N = batch
+        for k0 in range(0, len(rows), K):
+            rs, _, tr = refs[k0]
+            msgs.append((k0, [(rs + i * 1_000_000, traj.sample(max(tr + i * 1e-3, 0.0)),
+                               int(round(max(tr, 0) * 1e9)) + i * 1_000_000) for i in range(N)]))
+
+    def batch_ref(m, stamp):
+        pts = msgs[m][1]
+        i = 0
+        while i + 1 < len(pts) and pts[i + 1][0] <= stamp:
+            i += 1
+        return extrapolate(*pts[i][1], (stamp - pts[i][0]) * 1e-9)
     faulted = True
     with BagWriter(path, bag_dir=True, overwrite=True) as w:
         for tpc in (T.JOINT_STATES, T.CHAMBER1_PRESSURE, T.CHAMBER2_PRESSURE, T.REFERENCE, T.VALVE_COMMAND,
@@ -135,8 +154,15 @@ def _ros_like_bag(path, drop_state=False, drop_samples=()):
         for k, (t, y, v, p1, p2) in enumerate(rows):
             stamp = t0 + int(round(t * 1e9))
             rs, (yd, vd, ad, jd), tr = refs[k]
-            w.write("/reference", encode_joint_trajectory(JointTrajectory(rs, ("axis",), (
-                JointTrajectoryPoint((yd,), (vd,), (ad,), (jd,), int(round(max(tr, 0) * 1e9))),))), rs + 100_000)
+            if batch is None:
+                w.write("/reference", encode_joint_trajectory(JointTrajectory(rs, ("axis",), (
+                    JointTrajectoryPoint((yd,), (vd,), (ad,), (jd,), int(round(max(tr, 0) * 1e9))),))),
+                    rs + 100_000)
+            elif k % batch[0] == 0:
+                pts = msgs[k // batch[0]][1]
+                w.write("/reference", encode_joint_trajectory(JointTrajectory(pts[0][0], ("axis",), tuple(
+                    JointTrajectoryPoint((a,), (b,), (c,), (d,), tfs) for _t, (a, b, c, d), tfs in pts))),
+                    rs + 100_000)
             if k not in drop_samples:   # the recorder lost this sensor sample (the controller had it)
                 w.write("/joint_states", encode_joint_state(JointState(stamp, ("axis",), (y,), (v,), (0.0,))),
                         stamp + 50_000)
@@ -149,9 +175,15 @@ def _ros_like_bag(path, drop_state=False, drop_samples=()):
             if faulted:
                 ctrl.reset()
                 faulted = False
-            j = k - 1 if (k > 0 and rng.random() < 0.3) else k
-            rs_j, ref_j, _ = refs[j]
-            yd, vd, ad, jd = extrapolate(*ref_j, (stamp - rs_j) * 1e-9)
+            if batch is None:
+                j = k - 1 if (k > 0 and rng.random() < 0.3) else k
+                rs_j, ref_j, _ = refs[j]
+                yd, vd, ad, jd = extrapolate(*ref_j, (stamp - rs_j) * 1e-9)
+            else:
+                m = k // batch[0]
+                if m > 0 and k % batch[0] == 0 and rng.random() < 0.3:
+                    m -= 1        # the new message had not arrived yet
+                yd, vd, ad, jd = batch_ref(m, stamp)
             u = ctrl.update(y, v, p1, p2, 0.0, yd, vd, ad, jd)
             w.write("/valve_command", encode_joint_state(JointState(stamp, ("valve",), (u,))), stamp + 300_000)
             if not drop_state:
@@ -175,6 +207,28 @@ def test_ros_layout_bag_replays_exactly(tmp_path):
     run = load_run(path)
     cfg, _, _ = replay_config(run)
     assert replay(run, cfg).stats()["max_abs_du_v"] == 0.0
+
+
+def test_batched_reference_replays_exactly_and_reads_as_one_time_line(tmp_path):
+    """The trajectory node's batches (every 10 ms, 20 points): the replay finds the message and
+    point the controller used for every tick; the analysis stream has one row per point on one
+    time line (each message's points before the next message), the full table every point."""
+    path = tmp_path / "ros_like_batched"
+    cfg = _ros_like_bag(path, batch=(10, 20))
+    r = _cli("replay", str(path), "--check", "--json", str(tmp_path / "r.json"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((tmp_path / "r.json").read_text())
+    assert s["reference_identified"] == 1950 and s["reference_guessed"] == 0
+    assert s["max_abs_du_v"] == 0.0
+    run = load_run(path)
+    ref = run.stream(T.REFERENCE.name)
+    assert ref.points["point"].size == 200 * 20 and (ref.points["point"] == 0).sum() == 200
+    assert len(ref) == 2000 + 10          # 10 ms per message, the last one's whole preview
+    assert np.all(np.diff(ref.stamp_ns) == 1_000_000)
+    from pneumatic_cascade.simulation import build_trajectory
+    traj = build_trajectory(cfg, start_position_m=cfg.plant.initial_position_m)
+    yd = [traj.sample(max(t, 0.0))[0] for t in ref.cols["tfs"]]   # tfs [s]: rounded, not exact
+    np.testing.assert_allclose(ref.cols["yd"], yd, rtol=0, atol=1e-9)
 
 
 def test_samples_missing_from_the_bag_are_not_checked_until_a_reset(tmp_path):

@@ -267,6 +267,10 @@ class Stream:
     cols: Dict[str, np.ndarray]
     #: messages of other types or undecodable ones (not in the columns)
     skipped: int = 0
+    #: ``reference`` only: every point of every message (``stamp_ns``, ``log_ns``, ``msg``,
+    #: ``point`` and the value columns) in message then point order. The stream rows above keep
+    #: one time line: each message's points before the next message's point 0.
+    points: Optional[Dict[str, np.ndarray]] = None
 
     def __len__(self) -> int:
         return len(self.stamp_ns)
@@ -293,6 +297,7 @@ class _Builder:
         self.fast = 0
         self.slow = 0
         self.diag: List[Any] = []
+        self.n_msgs = 0            # reference messages seen (their ``msg`` column)
         if msg_type != _CONTRACT[key].msg_type:
             self.kind = "other"
 
@@ -358,10 +363,28 @@ class _Builder:
         values = {}
         for col, fname in lay.values:
             values[col] = np.full(n, np.nan) if fname is None else rec[fname]
-        if lay.tfs is not None:
+        logs = np.array(lts, np.int64)
+        if self.kind != "reference":
+            self._store(stamps, logs, values)
+            return
+        if lay.tfs is None:       # a message without points: one row of NaN at its stamp
+            tfs0 = 0
+            values["tfs"] = np.full(n, np.nan)
+        else:
             s, ns = lay.tfs
-            values["tfs"] = rec[s] + rec[ns] * 1e-9
-        self._store(stamps, np.array(lts, np.int64), values)
+            tfs0 = rec[s].astype(np.int64) * 1_000_000_000 + rec[ns]
+            values["tfs"] = tfs0 * 1e-9           # as the decoder: ns * 1e-9
+        msg = np.arange(self.n_msgs, self.n_msgs + n, dtype=np.float64)
+        self.n_msgs += n
+        values["msg"], values["point"] = msg, np.zeros(n)
+        self._store(stamps, logs, values)
+        for k, (pvalues, (s, ns)) in enumerate(lay.points, start=1):
+            tfs = rec[s].astype(np.int64) * 1_000_000_000 + rec[ns]
+            vals = {col: np.full(n, np.nan) if fname is None else rec[fname]
+                    for col, fname in pvalues}
+            vals["tfs"] = tfs * 1e-9
+            vals["msg"], vals["point"] = msg, np.full(n, float(k))
+            self._store(stamps + (tfs - tfs0), logs, vals)
 
     def _add_slow(self, lts, datas) -> None:
         if self.decoder is None:
@@ -378,6 +401,14 @@ class _Builder:
                 continue
             if self.kind == "diagnostics":
                 self.diag.append((lt, d))
+                continue
+            if self.kind == "reference":
+                for k, (stamp, row) in enumerate(_reference_rows(d)):
+                    row["msg"], row["point"] = float(self.n_msgs), float(k)
+                    stamps.append(stamp)
+                    logs.append(lt)
+                    rows.append(row)
+                self.n_msgs += 1
                 continue
             stamps.append(d.stamp)
             logs.append(lt)
@@ -396,16 +427,56 @@ class _Builder:
     def finish(self) -> Stream:
         stamp, log = self.stamp.get(), self.log.get()
         cols = {k: c.get() for k, c in self.cols.items()}
+        points = None
+        if "point" in cols and stamp.size:
+            stamp, log, cols, points = _trim_batches(stamp, log, cols)
         if stamp.size > 1 and np.any(np.diff(stamp) < 0):
             order = np.argsort(stamp, kind="stable")
             stamp, log = stamp[order], log[order]
             cols = {k: v[order] for k, v in cols.items()}
         # views of the preallocated buffers (no copy: the capacity came from the message counts)
-        return Stream(self.key, self.topic, self.msg_type, stamp, log, cols, self.skipped + self.decode_errors)
+        return Stream(self.key, self.topic, self.msg_type, stamp, log, cols,
+                      self.skipped + self.decode_errors, points)
+
+
+def _trim_batches(stamp, log, cols):
+    """The rows of a batched reference (every point of every message) -> the stream rows (each
+    message's points before the next message's point 0, plus every point 0: one time line) and the
+    full table (:attr:`Stream.points`, in message then point order)."""
+    msg = cols["msg"].astype(np.int64)
+    order = np.lexsort((cols["point"], msg))
+    full = {k: v[order] for k, v in cols.items()}
+    full["stamp_ns"], full["log_ns"] = stamp[order], log[order]
+    m = msg[order]
+    first = full["point"] == 0
+    firsts = full["stamp_ns"][first]                 # point-0 stamp per message (message order)
+    by_time = np.sort(firsts)
+    # the first point-0 stamp after each row's message start: rows at or beyond it are superseded
+    nxt_i = np.searchsorted(by_time, firsts, side="right")
+    nxt = np.where(nxt_i < by_time.size, by_time[np.minimum(nxt_i, by_time.size - 1)],
+                   np.iinfo(np.int64).max)
+    starts = np.flatnonzero(first)
+    limit = nxt[np.searchsorted(starts, np.arange(m.size), side="right") - 1]
+    keep = first | (full["stamp_ns"] < limit)
+    out = {k: v[keep] for k, v in full.items() if k not in ("stamp_ns", "log_ns")}
+    return full["stamp_ns"][keep], full["log_ns"][keep], out, full
 
 
 def _first(seq, i=0):
     return float(seq[i]) if len(seq) > i else np.nan
+
+
+def _reference_rows(d) -> List[Tuple[int, Dict[str, float]]]:
+    """(stamp [ns], column values) of every point of a decoded reference message (one row of NaN
+    at the message stamp if it has none). Point i applies at stamp + tfs_i - tfs_0."""
+    if not d.points:
+        return [(d.stamp, {"yd": np.nan, "vd": np.nan, "ad": np.nan, "jd": np.nan, "tfs": np.nan})]
+    j = d.joint_names.index(T.AXIS_JOINT) if T.AXIS_JOINT in d.joint_names else 0
+    tfs0 = d.points[0].time_from_start
+    return [(d.stamp + p.time_from_start - tfs0,
+             {"yd": _first(p.positions, j), "vd": _first(p.velocities, j),
+              "ad": _first(p.accelerations, j), "jd": _first(p.effort, j),
+              "tfs": p.time_from_start * 1e-9}) for p in d.points]
 
 
 def _values_of(kind: str, d) -> Dict[str, float]:
@@ -416,13 +487,7 @@ def _values_of(kind: str, d) -> Dict[str, float]:
     if kind == "pressure":
         return {"p": float(d.fluid_pressure)}
     if kind == "reference":
-        if not d.points:
-            return {"yd": np.nan, "vd": np.nan, "ad": np.nan, "jd": np.nan, "tfs": np.nan}
-        j = d.joint_names.index(T.AXIS_JOINT) if T.AXIS_JOINT in d.joint_names else 0
-        p = d.points[0]
-        return {"yd": _first(p.positions, j), "vd": _first(p.velocities, j),
-                "ad": _first(p.accelerations, j), "jd": _first(p.effort, j),
-                "tfs": p.time_from_start * 1e-9}
+        return _reference_rows(d)[0][1]
     if kind == "command":
         j = d.name.index("valve") if "valve" in d.name else 0
         return {"u": _first(d.position, j)}
@@ -500,6 +565,8 @@ class _Layout:
         self.checks: List[Tuple[str, int]] = []
         self.values: List[Tuple[str, Optional[str]]] = []
         self.tfs: Optional[Tuple[str, str]] = None
+        #: points 1.. of a batched reference: (values as in ``values``, tfs fields)
+        self.points: List[Tuple[List[Tuple[str, Optional[str]]], Tuple[str, str]]] = []
         self.fixed = None
         self.enc = 0
         self.dtype = None
@@ -508,9 +575,10 @@ class _Layout:
         self.fields[name] = (fmt, off)
         return name
 
-    def f8(self, col: str, arr: Tuple[int, int], i: int) -> None:
+    def f8(self, col: str, arr: Tuple[int, int], i: int, field: str = "") -> None:
         off, c = arr
-        self.values.append((col, self.add("v_" + col, "<f8", off + 8 * i) if i < c else None))
+        name = field or "v_" + col
+        self.values.append((col, self.add(name, "<f8", off + 8 * i) if i < c else None))
 
     @classmethod
     def build(cls, kind: str, buf: bytes) -> "_Layout":
@@ -550,18 +618,23 @@ class _Layout:
                 for col in ("yd", "vd", "ad", "jd", "tfs"):
                     lay.values.append((col, None))
             else:
-                arrs = [w.f64s() for _ in range(4)]
-                w.align(4)
-                lay.tfs = (lay.add("_tfs_s", "<i4", w.pos), lay.add("_tfs_ns", "<u4", w.pos + 4))
-                w.pos += 8
-                for col, arr in zip(("yd", "vd", "ad", "jd"), arrs):
-                    lay.f8(col, arr, j)
-                # later points (if any) are not read, but their counts still fix the layout
-                for _ in range(n_points - 1):
-                    for _f in range(4):
-                        w.f64s()
+                for k in range(n_points):
+                    arrs = [w.f64s() for _ in range(4)]
                     w.align(4)
+                    tfs = (lay.add("_tfs_s%d" % k, "<i4", w.pos),
+                           lay.add("_tfs_ns%d" % k, "<u4", w.pos + 4))
                     w.pos += 8
+                    if k == 0:
+                        lay.tfs = tfs
+                        for col, arr in zip(("yd", "vd", "ad", "jd"), arrs):
+                            lay.f8(col, arr, j)
+                    else:      # later points of a batched reference (topic contract)
+                        values = lay.values
+                        lay.values = []
+                        for col, arr in zip(("yd", "vd", "ad", "jd"), arrs):
+                            lay.f8(col, arr, j, "v_%s%d" % (col, k))
+                        lay.points.append((lay.values, tfs))
+                        lay.values = values
         else:
             raise ValueError("no layout for %s" % kind)
         if w.pos > len(buf):

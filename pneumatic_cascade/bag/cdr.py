@@ -846,16 +846,18 @@ def fluid_pressure_packer(frame_id: str = "") -> Callable[..., bytes]:
 
 
 def joint_trajectory_point_packer(joint_names, n_positions: int, n_velocities: int,
-                                  n_accelerations: int, n_effort: int,
-                                  frame_id: str = "") -> Callable[..., bytes]:
-    """``pack(sec, nanosec, *positions, *velocities, *accelerations, *effort, tfs_sec,
-    tfs_nanosec) -> CDR bytes`` of a trajectory_msgs/msg/JointTrajectory with one point."""
+                                  n_accelerations: int, n_effort: int, frame_id: str = "",
+                                  n_points: int = 1) -> Callable[..., bytes]:
+    """``pack(sec, nanosec, *point_0, *point_1, ...) -> CDR bytes`` of a
+    trajectory_msgs/msg/JointTrajectory with ``n_points`` points of the same shape; each point's
+    arguments are ``*positions, *velocities, *accelerations, *effort, tfs_sec, tfs_nanosec``."""
     f = _FixedShape()
     f.string(frame_id)
     f.strings(list(joint_names))
-    f.count(1)
-    for n in (n_positions, n_velocities, n_accelerations, n_effort):
-        f.f64s(n)
-    f.value("i")
-    f.value("I")
+    f.count(n_points)
+    for _ in range(n_points):
+        for n in (n_positions, n_velocities, n_accelerations, n_effort):
+            f.f64s(n)
+        f.value("i")
+        f.value("I")
     return f.build("pack_joint_trajectory")

@@ -5,9 +5,12 @@ Inputs (topic contract, :mod:`pneumatic_cascade.topics`): ``joint_states``, ``ch
 messages with the same ``header.stamp`` have arrived (only ``joint_states`` has a callback; the
 pressures and the reference are :class:`~.common.PolledSubscription` queues drained in it and on
 every control tick, so a sample whose pressures arrive after its motion completes at that tick,
-and a sample costs one wake-up instead of four); the controller uses the newest complete sample,
-and evaluates the reference at that sample's stamp by Taylor extrapolation from the newest
-reference message (:func:`extrapolate`). The law
+and a sample costs one wake-up instead of four); the controller uses the newest complete sample.
+The reference comes in batches of points one control period apart (topic contract; point i of a
+message applies at ``header.stamp + time_from_start[i] - time_from_start[0]``); the controller
+evaluates it at the sample's stamp from the newest message: the last point at or before the
+stamp (point 0 if the stamp is earlier), Taylor-extrapolated by the remaining fraction of a period
+(:func:`extrapolate`; exact to rounding for the C³ trajectories over one period). The law
 (:func:`pneumatic_cascade.controller.make_controller`) runs once per new sample:
 
 * ``compute_on = sample`` (default): as soon as the sample is complete, in its callback. The
@@ -27,8 +30,9 @@ published as bytes (no rclpy message conversion: about 20 us less per cold publi
 Safe voltage (``controller.safe_voltage_v``, valve null) is published instead of the law's output
 while any input is invalid: a NaN/inf or implausible value on a sensor topic or the reference (the
 input stays faulted until a valid message on that topic arrives), a sensor sample older than
-``controller.sensor_timeout_s`` (node clock now - stamp), a reference older than
-``controller.reference_timeout_s``, or no reference yet. ``/diagnostics`` (about
+``controller.sensor_timeout_s`` (node clock now - stamp), a reference whose last point is older
+than ``controller.reference_timeout_s`` (beyond the batch it is extrapolated from the last point),
+or no reference yet. ``/diagnostics`` (about
 1 Hz) names the input and the reason, with loop statistics: timer period p50/p99/p99.9/max, missed
 ticks (period > 1.5x nominal), compute time per sample p50/p99 and as a fraction of the period,
 sensor-stamp-to-command latency, safe-voltage count, last fault.
@@ -61,7 +65,7 @@ from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, CONTROLLER_STATE, JO
                       REFERENCE, VALVE_COMMAND, qos_profile)
 from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams,
                      declare_node_param, fmt, make_now_ns, read_fluid_pressure, read_joint_state,
-                     read_reference, run_node, stats_items, steady_clock)
+                     read_reference_points, run_node, stats_items, steady_clock)
 
 NODE_NAME = "cascade_controller"
 SECTIONS = ("cylinder", "gas", "valve", "controller", "pid")
@@ -281,8 +285,11 @@ class CascadeControllerNode(LifecycleNode):
                      "reference": ""}
         self._n_bad = 0
         self._have_ref = False
-        self._ref_stamp = 0
-        self._ref = (0.0, 0.0, 0.0, 0.0)
+        # the newest reference batch: point times [ns] and values; cursor of the last point used
+        self._ref_t = [0]
+        self._ref_y, self._ref_v, self._ref_a, self._ref_j = [0.0], [0.0], [0.0], [0.0]
+        self._ref_i = 0
+        self._ref_end = 0                  # time of its last point [ns]
         self._faulted = True
 
     def _input_fault(self, topic: str, why: str) -> None:
@@ -380,26 +387,50 @@ class CascadeControllerNode(LifecycleNode):
 
     def _on_reference(self, data: bytes) -> None:
         try:
-            stamp, npts, yd, vd, ad, jd = read_reference(data)
+            _stamp, t, y, v, a, j = read_reference_points(data)
         except struct.error:
             self._input_fault("reference", "malformed message")
             return
-        if npts < 1:
+        if not t:
             self._input_fault("reference", "no trajectory point")
             return
-        if not (self._ref_lo <= yd <= self._ref_hi):
-            self._input_fault("reference",
-                              _out_of_range("position", yd, self._ref_lo, self._ref_hi, "m"))
-            return
-        if not (vd - vd == 0.0 and ad - ad == 0.0 and jd - jd == 0.0):
-            # (a missing field reads as nan)
-            self._input_fault("reference", f"non-finite or missing derivative (velocity {vd!r}, "
-                              f"acceleration {ad!r}, jerk {jd!r})")
-            return
+        lo, hi = self._ref_lo, self._ref_hi
+        prev = t[0]
+        for i, ti in enumerate(t):
+            yd, vd, ad, jd = y[i], v[i], a[i], j[i]
+            if not (lo <= yd <= hi):
+                self._input_fault("reference", f"point {i}: " +
+                                  _out_of_range("position", yd, lo, hi, "m"))
+                return
+            if not (vd - vd == 0.0 and ad - ad == 0.0 and jd - jd == 0.0):
+                # (a missing field reads as nan)
+                self._input_fault("reference", f"point {i}: non-finite or missing derivative "
+                                  f"(velocity {vd!r}, acceleration {ad!r}, jerk {jd!r})")
+                return
+            if ti < prev:
+                self._input_fault("reference", f"point {i}: time_from_start goes back by "
+                                  f"{(prev - ti) * 1e-9:g} s")
+                return
+            prev = ti
         self._bad["reference"] = ""
-        self._ref = (yd, vd, ad, jd)
-        self._ref_stamp = stamp
+        self._ref_t, self._ref_y, self._ref_v, self._ref_a, self._ref_j = t, y, v, a, j
+        self._ref_i = 0
+        self._ref_end = t[-1]
         self._have_ref = True
+
+    def _reference_at(self, stamp: int):
+        """(y_d, v_d, a_d, j_d) at ``stamp`` [ns]: the newest batch's last point at or before it
+        (point 0 if none), extrapolated to the stamp."""
+        t = self._ref_t
+        i = self._ref_i
+        if t[i] > stamp:
+            i = 0
+        last = len(t) - 1
+        while i < last and t[i + 1] <= stamp:
+            i += 1
+        self._ref_i = i
+        return extrapolate(self._ref_y[i], self._ref_v[i], self._ref_a[i], self._ref_j[i],
+                           (stamp - t[i]) * 1e-9)
 
     # ------------------------------------------------------------------ control
     def _fault_reason(self, now_ns: int):
@@ -415,10 +446,10 @@ class CascadeControllerNode(LifecycleNode):
                                  f"sensor_timeout_s = {self._sensor_timeout_ns * 1e-9:g} s)")
         if not self._have_ref:
             return _LEVEL_WARN, "reference: none received yet"
-        age = now_ns - self._ref_stamp
+        age = now_ns - self._ref_end
         if age > self._ref_timeout_ns:
-            return _LEVEL_WARN, (f"reference {age * 1e-6:.1f} ms old "
-                                 f"(> controller.reference_timeout_s = {self._ref_timeout_ns * 1e-9:g} s)")
+            return _LEVEL_WARN, (f"reference ran out {age * 1e-6:.1f} ms ago (its last point; > "
+                                 f"controller.reference_timeout_s = {self._ref_timeout_ns * 1e-9:g} s)")
         return None
 
     def _compute(self) -> None:
@@ -434,7 +465,7 @@ class CascadeControllerNode(LifecycleNode):
             self._faulted = False
             self._ctrl.reset()
             self._log.info("running", "inputs valid: controller running")
-        yd, vd, ad, jd = extrapolate(*self._ref, (stamp - self._ref_stamp) * 1e-9)
+        yd, vd, ad, jd = self._reference_at(stamp)
         u = self._ctrl.update(self._s_y, self._s_v, self._s_p1, self._s_p2, 0.0, yd, vd, ad, jd)
         sec, nsec = divmod(stamp, 1_000_000_000)
         self._pub_cmd.publish(self._pack_cmd(sec, nsec, u))

@@ -336,32 +336,103 @@ def read_fluid_pressure(b):
     return sec * 1_000_000_000 + nsec, _F64(b, r + 4)[0]
 
 
-def read_reference(b):
-    """CDR of trajectory_msgs/JointTrajectory -> (stamp_ns, n_points, y_d, v_d, a_d, j_d) of the
-    first point (nan for a missing field; the jerk is ``effort[0]`` by the topic contract)."""
+_POINTS_1: dict = {}
+
+
+def _one_value_points(r: int, npts: int, length: int):
+    """``Struct.unpack_from`` bound to offset ``r + 4`` for ``npts`` points of one value per
+    field (count, f64 x 4, then time_from_start), or False if such points do not end the message
+    exactly at ``length``. Per point the tuple holds (1, y, 1, v, 1, a, 1, j, sec, nsec)."""
+    fmt = ["<"]
+    pos = r
+
+    def pad(a: int) -> None:
+        nonlocal pos
+        k = (-pos) % a
+        if k:
+            fmt.append("%dx" % k)
+            pos += k
+    for _ in range(npts):
+        for _f in range(4):
+            pad(4)
+            fmt.append("I")
+            pos += 4
+            pad(8)
+            fmt.append("d")
+            pos += 8
+        pad(4)
+        fmt.append("iI")
+        pos += 8
+    if pos + 4 != length:
+        return False
+    st = struct.Struct("".join(fmt))
+    off = r + 4
+    return lambda b: st.unpack_from(b, off)
+
+
+def read_reference_points(b):
+    """CDR of trajectory_msgs/JointTrajectory -> ``(stamp_ns, t_ns, y_d, v_d, a_d, j_d)``: the
+    message stamp and, per point, its time ``t_ns[i] = stamp + (time_from_start[i] -
+    time_from_start[0])`` [ns] (the topic contract: point 0 applies at the stamp) and its values
+    (lists; NaN for a missing field; the jerk is ``effort[0]`` by the contract). No points: empty
+    lists."""
     if not _plain_le(b):
         from rclpy.serialization import deserialize_message
         from trajectory_msgs.msg import JointTrajectory
 
         m = deserialize_message(b, JointTrajectory)
-        if not m.points:
-            return stamp_ns(m.header.stamp), 0, _NAN, _NAN, _NAN, _NAN
-        pt = m.points[0]
-        f = [x[0] if len(x) else _NAN for x in (pt.positions, pt.velocities, pt.accelerations,
-                                                  pt.effort)]
-        return (stamp_ns(m.header.stamp), len(m.points), *f)
+        stamp = stamp_ns(m.header.stamp)
+        cols = ([], [], [], [], [])
+        tfs0 = None
+        for pt in m.points:
+            tfs = pt.time_from_start.sec * 1_000_000_000 + pt.time_from_start.nanosec
+            if tfs0 is None:
+                tfs0 = tfs
+            cols[0].append(stamp + tfs - tfs0)
+            for col, x in zip(cols[1:], (pt.positions, pt.velocities, pt.accelerations, pt.effort)):
+                col.append(x[0] if len(x) else _NAN)
+        return (stamp, *cols)
     sec, nsec = _STAMP(b, 4)
+    stamp = sec * 1_000_000_000 + nsec
     r = _after_strings(b, _after_string(b, 8))
     r = (r + 3) & -4
     npts = _U32(b, r + 4)[0]
     r += 4
-    if npts == 0:
-        return sec * 1_000_000_000 + nsec, 0, _NAN, _NAN, _NAN, _NAN
-    _, yd, r = _f64_seq(b, r)
-    _, vd, r = _f64_seq(b, r)
-    _, ad, r = _f64_seq(b, r)
-    _, jd, r = _f64_seq(b, r)
-    return sec * 1_000_000_000 + nsec, npts, yd, vd, ad, jd
+    if npts > 1:
+        # the trajectory node's shape (one value per field and point): one unpack call, cached
+        # per (length, offset, points); about 10x faster than the walk below
+        key = (len(b), r, npts)
+        unpack = _POINTS_1.get(key)
+        if unpack is None:
+            unpack = _one_value_points(r, npts, len(b))
+            if len(_POINTS_1) < 64:
+                _POINTS_1[key] = unpack
+        if unpack:
+            v = unpack(b)
+            if (v[0::10] + v[2::10] + v[4::10] + v[6::10]).count(1) == 4 * npts:
+                tfs0 = v[8] * 1_000_000_000 + v[9]
+                base = stamp - tfs0
+                return (stamp, [base + ts * 1_000_000_000 + tns for ts, tns in zip(v[8::10], v[9::10])],
+                        list(v[1::10]), list(v[3::10]), list(v[5::10]), list(v[7::10]))
+    t, yd, vd, ad, jd = [], [], [], [], []
+    tfs0 = 0
+    for i in range(npts):
+        _, y, r = _f64_seq(b, r)
+        _, v, r = _f64_seq(b, r)
+        _, a, r = _f64_seq(b, r)
+        _, j, r = _f64_seq(b, r)
+        r = (r + 3) & -4
+        ts, tns = _STAMP(b, r + 4)
+        r += 8
+        tfs = ts * 1_000_000_000 + tns
+        if i == 0:
+            tfs0 = tfs
+        t.append(stamp + tfs - tfs0)
+        yd.append(y)
+        vd.append(v)
+        ad.append(a)
+        jd.append(j)
+    return stamp, t, yd, vd, ad, jd
 
 
 # ----------------------------------------------------------------------------------- logging

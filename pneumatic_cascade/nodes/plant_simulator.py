@@ -12,10 +12,16 @@ conversion). Optional sensor imperfections (``simulator.*``): white noise, quant
 transport delay of whole steps (ring buffer; the stamp stays the publishing time, so the delay is
 one the controller does not know about).
 
-Subscribes ``valve_command`` (position[0] = U [V]). A command that is NaN/inf, missing or outside
+Reads ``valve_command`` (position[0] = U [V]) at the start of every tick from a polled
+subscription: the newest command is used only by that tick's integration, so taking the queue there
+is the same ZOH as a callback and saves a wake-up per command. KNOWN IDEALISATION: the tick
+integrates the interval since the previous tick with the command taken now, so a command that
+arrived inside the interval acts from its start (up to one period earlier than a real valve would
+see it). A command that is NaN/inf, missing or outside
 ``[valve.voltage_min_v, valve.voltage_max_v]`` is rejected: the valve goes to
 ``valve.null_voltage_v``, the rejection is counted and shown in ``/diagnostics`` (never clipped
-silently). Watchdog (checked every tick, steady clock): no valid command for
+silently). Watchdog (checked every tick, steady clock; a command counts from the tick it is taken
+at): no valid command for
 ``simulator.command_timeout_s`` -> valve at null, WARN in diagnostics, one log line per transition.
 
 Parameters: the schema sections ``cylinder gas valve friction plant simulator``, all settable at
@@ -39,8 +45,8 @@ from ..config import AxisConfig
 from ..plant import PneumaticAxis
 from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES, VALVE_COMMAND, AXIS_JOINT,
                       qos_profile)
-from .common import (Diagnostics, LogThrottle, RingStats, SchemaParams, fmt, make_now_ns,
-                     read_joint_state, run_node, stats_items, steady_clock)
+from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams, fmt,
+                     make_now_ns, read_joint_state, run_node, stats_items, steady_clock)
 
 NODE_NAME = "plant_simulator"
 SECTIONS = ("cylinder", "gas", "valve", "friction", "plant", "simulator")
@@ -69,8 +75,11 @@ class PlantSimulatorNode(Node):
                                              qos_profile(CHAMBER1_PRESSURE))
         self._pub_p2 = self.create_publisher(FluidPressure, CHAMBER2_PRESSURE.name,
                                              qos_profile(CHAMBER2_PRESSURE))
-        self.create_subscription(JointState, VALVE_COMMAND.name, self._on_command,
-                                 qos_profile(VALVE_COMMAND), raw=True)   # CDR reader of .common
+        # polled, not a callback: the command is used only at the next integration step (ZOH
+        # from that tick), so taking it at the tick changes nothing and saves one wake-up of the
+        # node per command (CDR reader of .common)
+        self._cmd_sub = PolledSubscription(self, JointState, VALVE_COMMAND.name,
+                                           qos_profile(VALVE_COMMAND))
         self._diag = Diagnostics(self)
         # valve command state
         self._u_null = cfg.valve.null_voltage_v
@@ -170,7 +179,8 @@ class PlantSimulatorNode(Node):
         self.plant = new
 
     # ------------------------------------------------------------------ valve command
-    def _on_command(self, data: bytes) -> None:
+    def _on_command(self, data: bytes, now_ns: int) -> None:
+        """One ``valve_command`` message, taken at the tick of steady time ``now_ns``."""
         try:
             stamp, npos, u, _nv, _v = read_joint_state(data)
         except struct.error:
@@ -183,7 +193,7 @@ class PlantSimulatorNode(Node):
             self._u = u
             self._u_stamp = stamp
             self._u_cmd_last = u
-            self._cmd_ns = time.monotonic_ns()
+            self._cmd_ns = now_ns
             self._n_cmd += 1
             self._have_cmd = True
             if self._watchdog_tripped:
@@ -208,6 +218,11 @@ class PlantSimulatorNode(Node):
         self._period.add((now - self._last_tick_ns) * 1e-6)
         self._last_tick_ns = now
         self._ticks += 1
+        take = self._cmd_sub.take
+        data = take()
+        while data is not None:           # oldest first: the newest valid command wins
+            self._on_command(data, now)
+            data = take()
         if not self._watchdog_tripped and now - self._cmd_ns > self._timeout_ns:
             self._watchdog_tripped = True
             self._watchdog_trips += 1

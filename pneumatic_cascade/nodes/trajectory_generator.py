@@ -4,11 +4,16 @@ Waits for the first valid ``joint_states`` message (a polled subscription, read 
 then and again whenever a trajectory is rebuilt: no callback per 1 kHz sample), then starts the
 configured trajectory (``trajectory.*``) from the axis' current position with the soft start
 (:func:`pneumatic_cascade.simulation.build_trajectory` with ``start_position_m = y``) and publishes
-one ``reference`` message per control period (``controller.control_rate_hz``, steady-clock timer):
-trajectory_msgs/JointTrajectory with one point, ``positions[0] = y_d``, ``velocities[0]``,
-``accelerations[0]``, ``effort[0] = jerk`` (topic-contract convention), ``time_from_start`` = time
-since the trajectory started, ``header.stamp`` = the node-clock time the value applies to (the
-sampling time). It is packed to CDR by a fixed-shape packer and published as bytes.
+the ``reference`` in batches: every ``trajectory.publish_every_ticks`` control periods (K,
+``controller.control_rate_hz``, steady-clock timer) one trajectory_msgs/JointTrajectory with
+``trajectory.preview_points`` points (N >= K) one control period apart. ``header.stamp`` = the
+node-clock time point 0 applies to (the publishing time); point i applies at ``header.stamp +
+(time_from_start[i] - time_from_start[0])``; ``time_from_start`` = time since the trajectory
+started; per point ``positions[0] = y_d``, ``velocities[0]``, ``accelerations[0]``, ``effort[0] =
+jerk`` (topic-contract convention). The N - K points beyond the next message are a preview: a
+message that comes late (or a short stall of this node) costs the controller nothing. One message
+per K periods instead of one per period: about 18 % of a core -> 5 % here (issue 3 note). It is
+packed to CDR by a fixed-shape packer and published as bytes.
 
 Parameters: schema section ``trajectory`` plus ``cylinder.stroke_m`` and
 ``controller.control_rate_hz``. A live change of a trajectory parameter (or the stroke) rebuilds
@@ -42,6 +47,9 @@ EXTRA_KEYS = ("cylinder.stroke_m", "controller.control_rate_hz")
 RETRY_S = 1.0
 #: Period of looking for the first ``joint_states`` sample before the trajectory starts [s].
 START_POLL_S = 0.01
+#: Keys that change how the reference is streamed, not the trajectory (no restart).
+STREAM_KEYS = frozenset({"trajectory.publish_every_ticks", "trajectory.preview_points",
+                         "controller.control_rate_hz"})
 
 
 def _describe(cfg: AxisConfig) -> str:
@@ -72,8 +80,6 @@ class TrajectoryGeneratorNode(Node):
         self._retry_ns = 0
         self._n_published = 0
         self._restarts = 0
-        # fixed-shape CDR packer: the reference is published as bytes (publish_raw)
-        self._pack = joint_trajectory_point_packer([AXIS_JOINT], 1, 1, 1, 1)
         self._last = (float("nan"), float("nan"), float("nan"), float("nan"))
         self._pub = self.create_publisher(JointTrajectory, REFERENCE.name, qos_profile(REFERENCE))
         # the position is read only to start or restart a trajectory: a polled subscription costs
@@ -105,7 +111,8 @@ class TrajectoryGeneratorNode(Node):
         self.get_logger().info(f"{why}: {traj!r} from y = {self._y:.4f} m")
 
     def _validate(self, new_cfg: AxisConfig, keys):
-        if not any(k.startswith("trajectory.") or k == "cylinder.stroke_m" for k in keys):
+        if not any((k.startswith("trajectory.") or k == "cylinder.stroke_m")
+                   and k not in STREAM_KEYS for k in keys):
             return None
         try:
             return self._build(new_cfg)
@@ -119,7 +126,7 @@ class TrajectoryGeneratorNode(Node):
         return getattr(getattr(cfg, sec), name)
 
     def _apply(self, old: AxisConfig, new: AxisConfig, keys, prepared) -> None:
-        if "controller.control_rate_hz" in keys:
+        if STREAM_KEYS & set(keys):
             self._start_timer(new)
         if prepared is not None and self._n_js:
             self._restarts += 1
@@ -167,8 +174,16 @@ class TrajectoryGeneratorNode(Node):
     def _start_timer(self, cfg: AxisConfig) -> None:
         if self._timer is not None:
             self.destroy_timer(self._timer)
+        tr = cfg.trajectory
+        self._n_points = n = tr.preview_points
+        self._dt_ns = dt = int(round(1e9 / cfg.controller.control_rate_hz))
+        self._offsets_ns = [i * dt for i in range(n)]
+        self._offsets_s = [i * dt * 1e-9 for i in range(n)]
+        # fixed-shape CDR packer of N one-joint points: published as bytes (publish_raw)
+        self._pack = joint_trajectory_point_packer([AXIS_JOINT], 1, 1, 1, 1, n_points=n)
+        self._args = [0.0] * (6 * n)
         self._last_tick_ns = time.monotonic_ns()
-        self._timer = self.create_timer(1.0 / cfg.controller.control_rate_hz, self._tick,
+        self._timer = self.create_timer(tr.publish_every_ticks * dt * 1e-9, self._tick,
                                         clock=self._steady)
 
     def _tick(self) -> None:
@@ -180,11 +195,18 @@ class TrajectoryGeneratorNode(Node):
             return
         now = self._now_ns()
         elapsed = now - self._t0_ns
-        ref = traj.sample(elapsed * 1e-9)
-        self._last = ref
+        if elapsed < 0:
+            elapsed = 0
+        sample, args = traj.sample, self._args
+        t_s = elapsed * 1e-9
+        k = 0
+        for off_ns, off_s in zip(self._offsets_ns, self._offsets_s):
+            args[k], args[k + 1], args[k + 2], args[k + 3] = sample(t_s + off_s)
+            args[k + 4], args[k + 5] = divmod(elapsed + off_ns, 1_000_000_000)
+            k += 6
+        self._last = tuple(args[:4])
         sec, nsec = divmod(now, 1_000_000_000)
-        tsec, tnsec = divmod(elapsed if elapsed > 0 else 0, 1_000_000_000)
-        self._pub.publish(self._pack(sec, nsec, *ref, tsec, tnsec))
+        self._pub.publish(self._pack(sec, nsec, *args))
         self._n_published += 1
 
     # ------------------------------------------------------------------ diagnostics
