@@ -22,3 +22,5 @@
       # period apart (10 ms of preview beyond the next message, so a late message costs nothing)
       publish_every_ticks: 10
       preview_points: 20
+      # start when a controller (subscribes reference, publishes valve_command) is matched
+      wait_for_controller: true

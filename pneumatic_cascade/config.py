@@ -168,6 +168,10 @@ class TrajectoryParams:
     a_max_m_s2: float = _param(50.0, "m/s^2", "acceleration limit for the feasibility check", "gt0")
     publish_every_ticks: int = _param(
         10, "-", "ROS trajectory node: one reference message every this many control periods", "gt0")
+    wait_for_controller: bool = _param(
+        True, "-", "ROS trajectory node: start only when a controller (a node that subscribes "
+        "reference and publishes valve_command) is discovered and every reference subscription is "
+        "matched (else the reference runs ahead of a controller that does not see it yet)")
     preview_points: int = _param(
         20, "-", "ROS trajectory node: points per reference message, one control period apart from "
         "the message stamp on (>= publish_every_ticks; the points beyond bridge a late message)", "gt0")

@@ -83,7 +83,7 @@ def test_trajectory_rejects_infeasible_and_restarts_on_feasible(rig):
     lis = rig.listener
     lis.subscribe(T.DIAGNOSTICS)
     lis.subscribe(T.REFERENCE)
-    rig.start("trajectory_generator")
+    rig.start("trajectory_generator", {"trajectory.wait_for_controller": False})   # no controller
     JointState = message_class(T.JOINT_STATES)
     pub = lis.node.create_publisher(JointState, T.JOINT_STATES.name, T.qos_profile(T.JOINT_STATES))
     lis.node.create_timer(0.02, lambda: pub.publish(

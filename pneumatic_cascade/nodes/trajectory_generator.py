@@ -1,7 +1,13 @@
 """trajectory_generator: streams the ``reference`` of the axis at the control rate.
 
 Waits for the first valid ``joint_states`` message (a polled subscription, read every 10 ms until
-then and again whenever a trajectory is rebuilt: no callback per 1 kHz sample), then starts the
+then and again whenever a trajectory is rebuilt: no callback per 1 kHz sample) and, with
+``trajectory.wait_for_controller`` (default), for a controller: a node that subscribes ``reference``
+and publishes ``valve_command`` is in the ROS graph and every ``reference`` subscription the graph
+shows is matched, for :data:`START_SETTLE_S` in a row. (Without that wait a controller whose
+reader matched late got the reference seconds after it started, and found it far from the axis:
+40 mm at its first tick in one run here; matching a reader also stalled the controller's thread
+for 0.3 s once, so the start waits that out too.) Then it starts the
 configured trajectory (``trajectory.*``) from the axis' current position with the soft start
 (:func:`pneumatic_cascade.simulation.build_trajectory` with ``start_position_m = y``) and publishes
 the ``reference`` in batches: every ``trajectory.publish_every_ticks`` control periods (K,
@@ -35,7 +41,7 @@ from trajectory_msgs.msg import JointTrajectory
 from ..bag.cdr import joint_trajectory_point_packer
 from ..config import AxisConfig, ConfigError
 from ..simulation import build_trajectory, trajectory_params
-from ..topics import AXIS_JOINT, JOINT_STATES, REFERENCE, qos_profile
+from ..topics import AXIS_JOINT, JOINT_STATES, REFERENCE, VALVE_COMMAND, qos_profile
 from ..trajectory import TrajectoryError
 from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams, fmt,
                      make_now_ns, read_joint_state, run_node, stats_items, steady_clock)
@@ -47,9 +53,11 @@ EXTRA_KEYS = ("cylinder.stroke_m", "controller.control_rate_hz")
 RETRY_S = 1.0
 #: Period of looking for the first ``joint_states`` sample before the trajectory starts [s].
 START_POLL_S = 0.01
+#: How long the controller must have been matched before the trajectory starts [s].
+START_SETTLE_S = 0.3
 #: Keys that change how the reference is streamed, not the trajectory (no restart).
 STREAM_KEYS = frozenset({"trajectory.publish_every_ticks", "trajectory.preview_points",
-                         "controller.control_rate_hz"})
+                         "trajectory.wait_for_controller", "controller.control_rate_hz"})
 
 
 def _describe(cfg: AxisConfig) -> str:
@@ -80,6 +88,8 @@ class TrajectoryGeneratorNode(Node):
         self._retry_ns = 0
         self._n_published = 0
         self._restarts = 0
+        self._waiting = "waiting for the first joint_states message"
+        self._ready_ns = 0
         self._last = (float("nan"), float("nan"), float("nan"), float("nan"))
         self._pub = self.create_publisher(JointTrajectory, REFERENCE.name, qos_profile(REFERENCE))
         # the position is read only to start or restart a trajectory: a polled subscription costs
@@ -153,12 +163,35 @@ class TrajectoryGeneratorNode(Node):
             self._n_js += 1
             got = True
 
+    def _controller_ready(self, now_ns: int) -> bool:
+        """True once a controller has been matched for START_SETTLE_S (see the module doc);
+        ``self._waiting`` says what is missing."""
+        if not self.params.cfg.trajectory.wait_for_controller:
+            return True
+        subs = self.get_subscriptions_info_by_topic(self._pub.topic_name)
+        drivers = {(p.node_name, p.node_namespace) for p in
+                   self.get_publishers_info_by_topic(self.resolve_topic_name(VALVE_COMMAND.name))}
+        if not any((s.node_name, s.node_namespace) in drivers for s in subs):
+            self._waiting = ("waiting for a controller (a node subscribing reference and "
+                             "publishing valve_command)")
+            self._ready_ns = 0
+            return False
+        if self._pub.get_subscription_count() < len(subs):
+            self._waiting = "waiting for every reference subscription to match"
+            self._ready_ns = 0
+            return False
+        if not self._ready_ns:
+            self._ready_ns = now_ns
+        self._waiting = "controller matched, settling"
+        return now_ns - self._ready_ns >= int(START_SETTLE_S * 1e9)
+
     def _wait_for_position(self) -> None:
         """Start poll (every START_POLL_S until the trajectory runs)."""
-        if not self._read_position() or self._traj is not None:
+        self._read_position()
+        if self._traj is not None or not self._n_js:
             return
         now = time.monotonic_ns()
-        if now < self._retry_ns:
+        if now < self._retry_ns or not self._controller_ready(now):
             return
         try:
             self._start(self._build(self.params.cfg), "trajectory started")
@@ -219,7 +252,8 @@ class TrajectoryGeneratorNode(Node):
         elif self._error:
             level, msg = 2, f"cannot start the trajectory: {self._error}"
         else:
-            level, msg = 1, "waiting for the first joint_states message"
+            level, msg = 1, (self._waiting if self._n_js else
+                             "waiting for the first joint_states message")
         items = [
             ("trajectory", repr(self._traj) if self._traj is not None else cfg.trajectory.type),
             ("time_from_start_s", (self._now_ns() - self._t0_ns) * 1e-9
