@@ -239,3 +239,21 @@ def test_controller_safe_voltage_when_sensors_stop(rig):
                              and v["faulted"] == "true", timeout=10, since=t0)
     assert st.level == b"\x01"
     assert lis.latest("valve_command")[1].position[0] == NULL_V
+
+
+def test_stalled_simulator_catches_up_the_stalled_time(rig):
+    """SIGSTOP of the simulator process for 40 ms: the next tick integrates the whole gap (the
+    physical axis keeps moving while its driver stalls), no simulated time is dropped."""
+    import os
+
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    sim = rig.start("plant_simulator")
+    v0, _ = lis.wait_diag("plant_simulator", timeout=30)
+    os.kill(sim.proc.pid, signal.SIGSTOP)
+    time.sleep(0.04)
+    os.kill(sim.proc.pid, signal.SIGCONT)
+    t_cont = time.monotonic()
+    v1, _ = lis.wait_diag("plant_simulator", timeout=10, since=t_cont + 0.1)
+    assert int(v1["catchup_steps"]) - int(v0["catchup_steps"]) >= 30, (v0, v1)
+    assert float(v1["sim_time_lost_s"]) == 0.0, v1

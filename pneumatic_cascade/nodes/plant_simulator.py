@@ -2,8 +2,11 @@
 
 A steady-clock timer at ``simulator.publish_rate_hz`` advances
 :class:`~pneumatic_cascade.plant.PneumaticAxis` by the elapsed steady time in fixed steps of
-``1/publish_rate_hz`` (at most :data:`MAX_CATCHUP_STEPS` per tick; time beyond that is dropped and
-counted as ``sim_time_lost_s``), holding the latest valid valve command (ZOH), and publishes one
+``1/publish_rate_hz`` (a late tick catches up the whole elapsed time, up to :data:`MAX_CATCHUP_S`;
+only time beyond that, e.g. a process stopped in a debugger, is dropped and counted as
+``sim_time_lost_s``: a real axis keeps moving under the held valve command while its driver
+stalls, and a simulator that dropped the time let the reference run ahead of the axis, 24 mm after
+a 23 ms stall of this process in one run here), holding the latest valid valve command (ZOH), and publishes one
 sensor sample: ``joint_states`` (position y, velocity, effort = A·(p1 - p2)),
 ``chamber1/pressure``, ``chamber2/pressure`` (absolute Pa, ``variance`` = the configured pressure
 noise squared), all three with the same ``header.stamp`` (node clock at publishing), pressures first.
@@ -50,8 +53,8 @@ from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, Sc
 
 NODE_NAME = "plant_simulator"
 SECTIONS = ("cylinder", "gas", "valve", "friction", "plant", "simulator")
-#: Most integration steps one tick may take to catch up with the steady clock.
-MAX_CATCHUP_STEPS = 5
+#: Most simulated time one tick may catch up with the steady clock [s] (about 2 ms of compute).
+MAX_CATCHUP_S = 0.1
 #: Keys that act on the running model without rebuilding it.
 _LIVE_PLANT_KEYS = frozenset({"plant.mass_kg", "plant.external_force_n"})
 _MODEL_SECTIONS = ("cylinder", "gas", "valve", "friction", "plant")
@@ -150,6 +153,7 @@ class PlantSimulatorNode(Node):
         rate = cfg.simulator.publish_rate_hz
         self._dt = 1.0 / rate
         self._dt_ns = int(round(1e9 / rate))
+        self._max_steps = max(1, int(MAX_CATCHUP_S * rate))
         now = time.monotonic_ns()
         self._plant_ns = -1         # steady time the plant state corresponds to (set at 1st tick)
         self._last_tick_ns = now
@@ -237,11 +241,11 @@ class PlantSimulatorNode(Node):
         if n <= 0:
             self._idle_ticks += 1
             return
-        if n > MAX_CATCHUP_STEPS:
-            lost = (n - MAX_CATCHUP_STEPS) * dt_ns
+        if n > self._max_steps:
+            lost = (n - self._max_steps) * dt_ns
             self._lost_ns += lost
             self._plant_ns += lost
-            n = MAX_CATCHUP_STEPS
+            n = self._max_steps
         elif n > 1:
             self._catchup_steps += n - 1
         plant = self.plant
