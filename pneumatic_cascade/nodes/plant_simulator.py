@@ -6,8 +6,8 @@ A steady-clock timer at ``simulator.publish_rate_hz`` advances
 only time beyond that, e.g. a process stopped in a debugger, is dropped and counted as
 ``sim_time_lost_s``: a real axis keeps moving under the held valve command while its driver
 stalls, and a simulator that dropped the time let the reference run ahead of the axis, 24 mm after
-a 23 ms stall of this process in one run here), holding the latest valid valve command (ZOH), and publishes one
-sensor sample: ``joint_states`` (position y, velocity, effort = A·(p1 - p2)),
+a 23 ms stall of this process in one run here), holding the latest valid valve command (ZOH), and
+publishes one sensor sample: ``joint_states`` (position y, velocity, effort = A·(p1 - p2)),
 ``chamber1/pressure``, ``chamber2/pressure`` (absolute Pa, ``variance`` = the configured pressure
 noise squared), all three with the same ``header.stamp`` (node clock at publishing), pressures first.
 The messages are packed to CDR by fixed-shape packers and published as bytes (no rclpy message
@@ -17,7 +17,8 @@ one the controller does not know about).
 
 Reads ``valve_command`` (position[0] = U [V]) at the start of every tick from a polled
 subscription: the newest command is used only by that tick's integration, so taking the queue there
-is the same ZOH as a callback and saves a wake-up per command. KNOWN IDEALISATION: the tick
+is the same ZOH as a callback and one wake-up fewer per command (no CPU change measurable on this
+VM, 10 s benches: plant 35.8 % of a core before, 36.4-36.8 % after). KNOWN IDEALISATION: the tick
 integrates the interval since the previous tick with the command taken now, so a command that
 arrived inside the interval acts from its start (up to one period earlier than a real valve would
 see it). A command that is NaN/inf, missing or outside
@@ -79,8 +80,7 @@ class PlantSimulatorNode(Node):
         self._pub_p2 = self.create_publisher(FluidPressure, CHAMBER2_PRESSURE.name,
                                              qos_profile(CHAMBER2_PRESSURE))
         # polled, not a callback: the command is used only at the next integration step (ZOH
-        # from that tick), so taking it at the tick changes nothing and saves one wake-up of the
-        # node per command (CDR reader of .common)
+        # from that tick), so taking it at the tick changes nothing (CDR reader of .common)
         self._cmd_sub = PolledSubscription(self, JointState, VALVE_COMMAND.name,
                                            qos_profile(VALVE_COMMAND))
         self._diag = Diagnostics(self)

@@ -6,8 +6,8 @@ then and again whenever a trajectory is rebuilt: no callback per 1 kHz sample) a
 and publishes ``valve_command`` is in the ROS graph and every ``reference`` subscription the graph
 shows is matched, for :data:`START_SETTLE_S` in a row. (Without that wait a controller whose
 reader matched late got the reference seconds after it started, and found it far from the axis:
-40 mm at its first tick in one run here; matching a reader also stalled the controller's thread
-for 0.3 s once, so the start waits that out too.) Then it starts the
+40 mm at its first tick in one run here; the controller's commands also stopped for 0.34 s
+right when its reader matched in one run, so the start waits that out too.) Then it starts the
 configured trajectory (``trajectory.*``) from the axis' current position with the soft start
 (:func:`pneumatic_cascade.simulation.build_trajectory` with ``start_position_m = y``) and publishes
 the ``reference`` in batches: every ``trajectory.publish_every_ticks`` control periods (K,
@@ -18,7 +18,8 @@ node-clock time point 0 applies to (the publishing time); point i applies at ``h
 started; per point ``positions[0] = y_d``, ``velocities[0]``, ``accelerations[0]``, ``effort[0] =
 jerk`` (topic-contract convention). The N - K points beyond the next message are a preview: a
 message that comes late (or a short stall of this node) costs the controller nothing. One message
-per K periods instead of one per period: about 18 % of a core -> 5 % here (issue 3 note). It is
+per K periods instead of one per period: this node's CPU went from about 18 % to 6.5 % of a core
+here (``scripts/bench_ros.py``, issue 3 note). It is
 packed to CDR by a fixed-shape packer and published as bytes.
 
 Parameters: schema section ``trajectory`` plus ``cylinder.stroke_m`` and
@@ -208,8 +209,8 @@ class TrajectoryGeneratorNode(Node):
         if self._timer is not None:
             self.destroy_timer(self._timer)
         tr = cfg.trajectory
-        self._n_points = n = tr.preview_points
-        self._dt_ns = dt = int(round(1e9 / cfg.controller.control_rate_hz))
+        n = tr.preview_points
+        dt = int(round(1e9 / cfg.controller.control_rate_hz))     # point spacing [ns]
         self._offsets_ns = [i * dt for i in range(n)]
         self._offsets_s = [i * dt * 1e-9 for i in range(n)]
         # fixed-shape CDR packer of N one-joint points: published as bytes (publish_raw)
