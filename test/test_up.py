@@ -153,7 +153,8 @@ def test_short_run(tmp_path):
     assert cfg["plant.mass_kg"] == 3.0 and cfg["controller.kd_n_s_per_m"] == 2000.0
     assert cfg["ros_domain_id"] == dom
     counts = b.message_counts
-    assert counts["/valve_command"] > 100 and counts["/reference"] > 100     # plumbing, not timing
+    # plumbing, not timing (the reference is one batch per 10 control periods)
+    assert counts["/valve_command"] > 100 and counts["/reference"] > 10
     diags = {}
     for _t, _l, _p, msg in b.iter_messages(topics=["/diagnostics"], decode=True):
         for st in msg.status:
