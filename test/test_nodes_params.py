@@ -34,7 +34,13 @@ def _param(name, value):
 
 
 def _get(lis, client, *names):
-    res = lis.call(client.get_parameters(list(names)))
+    # a get is idempotent: asked once more if the first response never came (a request sent just
+    # after wait_for_services can lose its response while the client's reader is still matching;
+    # seen once in CI on this machine)
+    try:
+        res = lis.call(client.get_parameters(list(names)))
+    except AssertionError:
+        res = lis.call(client.get_parameters(list(names)))
     from rclpy.parameter import parameter_value_to_python
 
     return [parameter_value_to_python(v) for v in res.values]
