@@ -294,3 +294,29 @@ class PneumaticAxis:
     def state(self):
         """(p1, p2, y, v, z)."""
         return (self.p1, self.p2, self.y, self.v, self.z)
+
+
+def hold_interval(step, u: float, stamp: int, a_ns: int, b_ns: int, pend):
+    """Advance a plant over ``[a_ns, b_ns]`` (steady time [ns]) under a *causal* zero-order hold.
+
+    ``step(U, dt)`` is the plant's :meth:`PneumaticAxis.step`; ``u`` [V] is the voltage in force
+    at ``a_ns`` and ``stamp`` the sensor stamp it was computed from. ``pend`` is a deque of
+    ``(t_ns, U, stamp)`` commands, oldest first, ``t_ns`` the time each reached the valve. Every
+    command with ``t_ns < b_ns`` is popped and acts from ``max(t_ns, a_ns)``: the interval is split
+    there, so a command never acts before it arrived (one received before ``a_ns`` acts from
+    ``a_ns``); later ones stay queued for the next interval. Returns ``(U, stamp)`` in force at
+    ``b_ns``.
+
+    This is the valve side of the loop delay: the offline loop models the same hold with a fixed
+    delay (``simulation.command_delay_s``, :func:`pneumatic_cascade.simulation.simulate`).
+    """
+    a = a_ns
+    while pend and pend[0][0] < b_ns:
+        tc, uc, sc = pend.popleft()
+        if tc > a:
+            step(u, (tc - a) * 1e-9)
+            a = tc
+        u, stamp = uc, sc
+    if b_ns > a:
+        step(u, (b_ns - a) * 1e-9)
+    return u, stamp

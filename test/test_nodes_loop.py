@@ -62,6 +62,12 @@ def test_open_loop_sign_conventions(rig, voltage, sign):
     p1 = {st for st, _p in lis.since("chamber1/pressure", 0.0)}
     p2 = {st for st, _p in lis.since("chamber2/pressure", 0.0)}
     assert len(js & p1 & p2) > 10
+    # the stamp is the sample's time on the simulator's step grid (as a sampling driver stamps
+    # the acquisition), not the jittery publishing time: every gap is a whole number of periods
+    st = sorted(js)
+    gaps = [b - a for a, b in zip(st, st[1:])]
+    off_grid = [g for g in gaps if g < 500_000 or abs(g - round(g / 1e6) * 1e6) > 50_000]
+    assert len(gaps) > 50 and len(off_grid) <= 0.01 * len(gaps), off_grid[:20]
     # the pneumatic force built up in the direction of motion at the start (A*(p1 - p2))
     efforts = [msg.effort[0] for msg in lis.since("joint_states", 0.0)]
     assert sign * (max(efforts, key=lambda e: sign * e) - f0) > 10.0

@@ -161,3 +161,45 @@ def test_runtime_mass_and_force_changes_are_validated():
     for _ in range(100):
         plant.step(CFG.valve.null_voltage_v, 1e-3)
     assert plant.y > y0
+
+
+# ---------------------------------------------------------------- causal zero-order hold
+def _held_pair():
+    cfg = _cfg()
+    return PneumaticAxis(cfg), PneumaticAxis(cfg)
+
+
+def test_a_command_acts_from_the_moment_it_arrives_not_from_the_interval_start():
+    from collections import deque
+
+    from pneumatic_cascade.plant import hold_interval
+    held, ref = _held_pair()
+    u0, u1 = 5.0, 7.5
+    pend = deque([(400_000, u1, 11)])                    # arrives 0.4 ms into [0, 1 ms]
+    u, stamp = hold_interval(held.step, u0, 10, 0, 1_000_000, pend)
+    assert (u, stamp) == (u1, 11) and not pend
+    ref.step(u0, 400_000 * 1e-9)
+    ref.step(u1, 600_000 * 1e-9)
+    assert (held.y, held.v, held.p1, held.p2) == (ref.y, ref.v, ref.p1, ref.p2)
+    # causality, physically: the same step received later has built up less pressure difference
+    early, _ = _held_pair()
+    hold_interval(early.step, u0, 10, 0, 1_000_000, deque([(0, u1, 11)]))
+    base, _ = _held_pair()
+    base.step(u0, 1e-3)
+    assert base.p1 - base.p2 < held.p1 - held.p2 < early.p1 - early.p2
+
+
+def test_a_command_received_after_the_interval_waits_and_earlier_ones_act_from_its_start():
+    from collections import deque
+
+    from pneumatic_cascade.plant import hold_interval
+    held, ref = _held_pair()
+    pend = deque([(-300_000, 6.0, 1), (250_000, 6.5, 2), (700_000, 4.0, 3), (1_000_000, 9.0, 4)])
+    u, stamp = hold_interval(held.step, 5.0, 0, 0, 1_000_000, pend)
+    assert (u, stamp) == (4.0, 3)
+    assert list(pend) == [(1_000_000, 9.0, 4)]          # received at the interval's end: next one
+    ref.step(6.0, 0.25e-3)                               # the late-taken one acts from a, not before
+    ref.step(6.5, 0.45e-3)
+    ref.step(4.0, 0.3e-3)
+    assert abs(held.t - 1e-3) < 1e-12
+    assert (held.y, held.p1, held.p2) == pytest.approx((ref.y, ref.p1, ref.p2), rel=1e-12)

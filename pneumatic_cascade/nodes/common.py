@@ -460,10 +460,11 @@ class PolledSubscription:
     and the reference when a ``joint_states`` sample arrives; the trajectory generator reads the
     position when it starts a trajectory.
 
-    :meth:`take` returns the oldest queued CDR message (bytes) or None. With an rclpy whose
-    internals differ (rclpy 7.x: ``_rclpy.Subscription(...).take_message(cls, raw)``) it falls
-    back to an ordinary raw subscription that stores messages in a deque of ``depth``
-    (``polled`` is then False)."""
+    :meth:`take` returns the oldest queued CDR message (bytes) or None; :meth:`take_timed` the
+    message with its receive time (``received_timestamp`` of the middleware, system clock [ns]).
+    With an rclpy whose internals differ (rclpy 7.x: ``_rclpy.Subscription(...).take_message(cls,
+    raw)``) it falls back to an ordinary raw subscription that stores messages in a deque of
+    ``depth`` with the system time of the callback as receive time (``polled`` is then False)."""
 
     def __init__(self, node, msg_class, topic: str, qos):
         self._node = node
@@ -477,9 +478,9 @@ class PolledSubscription:
             self.polled = True
         except (AttributeError, TypeError, ImportError):
             from collections import deque
-            self._queue = deque(maxlen=max(1, qos.depth))
-            self._sub = node.create_subscription(msg_class, topic, self._queue.append, qos,
-                                                 raw=True)
+            q = self._queue = deque(maxlen=max(1, qos.depth))
+            self._sub = node.create_subscription(
+                msg_class, topic, lambda data: q.append((data, time.time_ns())), qos, raw=True)
             self.polled = False
 
     def take(self):
@@ -487,6 +488,15 @@ class PolledSubscription:
         if self._raw is not None:
             got = self._take_message(self._cls, True)
             return None if got is None else got[0]
+        q = self._queue
+        return q.popleft()[0] if q else None
+
+    def take_timed(self):
+        """``(CDR bytes, received_ns)`` of the oldest queued message, or None. ``received_ns`` is
+        the system-clock time [ns] the middleware received it (rmw ``received_timestamp``)."""
+        if self._raw is not None:
+            got = self._take_message(self._cls, True)
+            return None if got is None else (got[0], got[1]["received_timestamp"])
         q = self._queue
         return q.popleft() if q else None
 

@@ -1,32 +1,35 @@
 """plant_simulator: the servo-pneumatic axis in real time, as a ROS node.
 
 A steady-clock timer at ``simulator.publish_rate_hz`` advances
-:class:`~pneumatic_cascade.plant.PneumaticAxis` by the elapsed steady time in fixed steps of
-``1/publish_rate_hz`` (a late tick catches up the whole elapsed time, up to :data:`MAX_CATCHUP_S`;
-only time beyond that, e.g. a process stopped in a debugger, is dropped and counted as
-``sim_time_lost_s``: a real axis keeps moving under the held valve command while its driver
-stalls, and a simulator that dropped the time let the reference run ahead of the axis, 24 mm after
-a 23 ms stall of this process in one run here), holding the latest valid valve command (ZOH), and
+:class:`~pneumatic_cascade.plant.PneumaticAxis` by the elapsed steady time in whole steps of
+``1/publish_rate_hz`` on the timer's grid (the first tick aligns the plant's time to the timer's
+schedule, so a tick that runs late within a period still advances one step; a late tick catches up
+the whole elapsed time, up to :data:`MAX_CATCHUP_S`; only time beyond that, e.g. a process stopped
+in a debugger, is dropped and counted as ``sim_time_lost_s``: a real axis keeps moving under the
+held valve command while its driver stalls, and a simulator that dropped the time let the
+reference run ahead of the axis, 24 mm after a 23 ms stall of this process in one run here), and
 publishes one sensor sample: ``joint_states`` (position y, velocity, effort = A·(p1 - p2)),
 ``chamber1/pressure``, ``chamber2/pressure`` (absolute Pa, ``variance`` = the configured pressure
-noise squared), all three with the same ``header.stamp`` (node clock at publishing), pressures first.
+noise squared), all three with the same ``header.stamp``, pressures first. The stamp is the
+sample's time (the grid time the state belongs to, on the node clock), as a sampling driver stamps
+the acquisition, not the publishing time: the publishing time runs 0.1-0.5 ms behind it with the
+tick's jitter, and stamping with it put that jitter into the reference time at which the controller
+evaluates y_d (0.9 m/s x 0.3 ms = 0.27 mm of apparent error in the paper scenario).
 The messages are packed to CDR by fixed-shape packers and published as bytes (no rclpy message
 conversion). Optional sensor imperfections (``simulator.*``): white noise, quantisation and a
-transport delay of whole steps (ring buffer; the stamp stays the publishing time, so the delay is
-one the controller does not know about).
+transport delay of whole steps (ring buffer; the stamp stays that of the newest sample, so the
+delay is one the controller does not know about).
 
-Reads ``valve_command`` (position[0] = U [V]) at the start of every tick from a polled
-subscription: the newest command is used only by that tick's integration, so taking the queue there
-is the same ZOH as a callback and one wake-up fewer per command (no CPU change measurable on this
-VM, 10 s benches: plant 35.8 % of a core before, 36.4-36.8 % after). KNOWN IDEALISATION: the tick
-integrates the interval since the previous tick with the command taken now, so a command that
-arrived inside the interval acts from its start (up to one period earlier than a real valve would
-see it). A command that is NaN/inf, missing or outside
-``[valve.voltage_min_v, valve.voltage_max_v]`` is rejected: the valve goes to
-``valve.null_voltage_v``, the rejection is counted and shown in ``/diagnostics`` (never clipped
-silently). Watchdog (checked every tick, steady clock; a command counts from the tick it is taken
-at): no valid command for
-``simulator.command_timeout_s`` -> valve at null, WARN in diagnostics, one log line per transition.
+Valve: a causal zero-order hold. ``valve_command`` (position[0] = U [V]) is a polled subscription
+taken at every tick with each message's middleware receive time; a command acts on the plant from
+the moment it was received (the step is split there), so the loop delay the controller sees is the
+real one, as on a valve (a command received after the integrated interval waits for the next one).
+A command that is NaN/inf, missing or outside ``[valve.voltage_min_v, valve.voltage_max_v]`` is
+rejected: the valve goes to ``valve.null_voltage_v`` from that moment, the rejection is counted and
+shown in ``/diagnostics`` (never clipped silently). Watchdog (checked every tick, steady clock; a
+command counts from the tick it is taken at): no valid command for ``simulator.command_timeout_s``
+-> valve at null from that tick, WARN in diagnostics, one log line per transition.
+Diagnostics ``command_delay_*``: sample stamp -> command received [ms], the loop delay.
 
 Parameters: the schema sections ``cylinder gas valve friction plant simulator``, all settable at
 run time: ``plant.mass_kg`` / ``plant.external_force_n`` act directly, other plant-model keys
@@ -40,13 +43,14 @@ import random
 import struct
 import sys
 import time
+from collections import deque
 
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 
 from ..bag.cdr import fluid_pressure_packer, joint_state_packer
 from ..config import AxisConfig
-from ..plant import PneumaticAxis
+from ..plant import PneumaticAxis, hold_interval
 from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES, VALVE_COMMAND, AXIS_JOINT,
                       qos_profile)
 from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams, fmt,
@@ -104,9 +108,11 @@ class PlantSimulatorNode(Node):
         self._steps = 0
         self._idle_ticks = 0
         self._catchup_steps = 0
-        # loop delay seen by the plant: the command applied over [t_k, t_k+1] was computed from
-        # sample k (0 steps late), k-1 (1 step late), ... (its stamp is the sample's stamp)
+        # loop delay seen by the plant: the command in force at the end of the step [t_k, t_k+1]
+        # was computed from sample k (0 steps late), k-1 (1 step late), ... (its stamp)
         self._u_stamp = -1
+        self._pend = deque(maxlen=64)     # (steady receive time [ns], U [V], sample stamp)
+        self._cmd_delay = RingStats()     # sample stamp -> command received [ms]
         self._pub_stamps = [-2, -3, -4]   # stamps of the last three published samples
         self._cmd_late = [0, 0, 0, 0]     # 0, 1, 2, >= 3 (or no command yet / other) samples late
         self._lost_ns = 0
@@ -183,33 +189,35 @@ class PlantSimulatorNode(Node):
         self.plant = new
 
     # ------------------------------------------------------------------ valve command
-    def _on_command(self, data: bytes, now_ns: int) -> None:
-        """One ``valve_command`` message, taken at the tick of steady time ``now_ns``."""
+    def _on_command(self, data: bytes, received_ns: int, at_ns: int, now_ns: int) -> None:
+        """One ``valve_command`` message, received at steady time ``at_ns`` and taken at the tick
+        of steady time ``now_ns``; ``received_ns`` is its receive time on the node clock. It acts
+        on the plant from ``at_ns`` (queued in ``self._pend``)."""
         try:
             stamp, npos, u, _nv, _v = read_joint_state(data)
         except struct.error:
-            self._reject("malformed message")
+            self._reject("malformed message", at_ns)
             return
         if npos < 1:
-            self._reject("no position[0]")
+            self._reject("no position[0]", at_ns)
             return
         if self._u_min <= u <= self._u_max:        # False for nan
-            self._u = u
-            self._u_stamp = stamp
+            self._pend.append((at_ns, u, stamp))
             self._u_cmd_last = u
             self._cmd_ns = now_ns
             self._n_cmd += 1
             self._have_cmd = True
+            self._cmd_delay.add((received_ns - stamp) * 1e-6)
             if self._watchdog_tripped:
                 self._watchdog_tripped = False
                 self._log.info("follow",
                                f"valve command received ({u:.3f} V): valve follows the commands")
             return
         self._reject(f"{u!r} V outside [{self._u_min:g}, {self._u_max:g}] V" if u == u and
-                     abs(u) != float("inf") else f"{u!r}")
+                     abs(u) != float("inf") else f"{u!r}", at_ns)
 
-    def _reject(self, why: str) -> None:
-        self._u = self._u_null
+    def _reject(self, why: str, at_ns: int) -> None:
+        self._pend.append((at_ns, self._u_null, -1))
         self._n_rejected += 1
         self._win_rejected += 1
         self._last_rejected = why
@@ -217,27 +225,45 @@ class PlantSimulatorNode(Node):
                        f"valve command rejected ({why}): valve at null {self._u_null:g} V")
 
     # ------------------------------------------------------------------ real-time loop
+    def _grid_start(self, now: int) -> int:
+        """Steady time [ns] one step before this tick's *scheduled* time: the plant's sample times
+        then lie on the timer's grid (a real sampler's clock), and a tick that runs late but
+        within a period still advances exactly one step (the timer skips, never queues, missed
+        periods)."""
+        dt_ns = self._dt_ns
+        try:
+            left = self._timer.time_until_next_call()
+        except Exception:  # noqa: BLE001 - a timer without the call (other rclpy)
+            left = None
+        if left is None or not 0 <= left <= dt_ns:
+            return now - dt_ns
+        return now + left - 2 * dt_ns
+
     def _tick(self) -> None:
         now = time.monotonic_ns()
+        off = self._now_ns() - now        # node clock - steady clock [ns]
         self._period.add((now - self._last_tick_ns) * 1e-6)
         self._last_tick_ns = now
         self._ticks += 1
-        take = self._cmd_sub.take
-        data = take()
-        while data is not None:           # oldest first: the newest valid command wins
-            self._on_command(data, now)
-            data = take()
+        take = self._cmd_sub.take_timed
+        got = take()
+        while got is not None:            # oldest first: each acts from its receive time
+            rx = got[1]
+            at = rx - off
+            self._on_command(got[0], rx, at if at < now else now, now)
+            got = take()
         if not self._watchdog_tripped and now - self._cmd_ns > self._timeout_ns:
             self._watchdog_tripped = True
             self._watchdog_trips += 1
-            self._u = self._u_null
+            self._pend.clear()
+            self._pend.append((now, self._u_null, -1))
             self._trip_after_ms = (now - self._cmd_ns) * 1e-6
             self._log.warn("watchdog", f"no valid valve command for {self._trip_after_ms:.1f} ms "
                       f"(> simulator.command_timeout_s): valve at null {self._u_null:g} V")
         dt_ns = self._dt_ns
-        if self._plant_ns < 0:      # first tick: start one step behind (no start-up "lag")
-            self._plant_ns = now - dt_ns
-        n = (now - self._plant_ns + (dt_ns >> 1)) // dt_ns
+        if self._plant_ns < 0:
+            self._plant_ns = self._grid_start(now)
+        n = (now - self._plant_ns) // dt_ns   # whole steps: a sample is never ahead of now
         if n <= 0:
             self._idle_ticks += 1
             return
@@ -250,13 +276,20 @@ class PlantSimulatorNode(Node):
             self._catchup_steps += n - 1
         plant = self.plant
         step, u, dt = plant.step, self._u, self._dt
-        st, ps = self._u_stamp, self._pub_stamps
-        self._cmd_late[0 if st == ps[0] else 1 if st == ps[1] else 2 if st == ps[2] else 3] += 1
+        st = self._u_stamp
+        pend = self._pend
         ring = self._ring
         size = len(ring)
         i = self._ring_i
+        a = self._plant_ns
         for _ in range(n):
-            step(u, dt)
+            b = a + dt_ns
+            if pend and pend[0][0] < b:
+                # causal ZOH: a command acts from the moment it was received
+                u, st = hold_interval(step, u, st, a, b, pend)
+            else:
+                step(u, dt)
+            a = b
             i += 1
             if i == size:
                 i = 0
@@ -265,8 +298,11 @@ class PlantSimulatorNode(Node):
             r[1] = plant.v
             r[2] = plant.p1
             r[3] = plant.p2
+        self._u, self._u_stamp = u, st
+        ps = self._pub_stamps
+        self._cmd_late[0 if st == ps[0] else 1 if st == ps[1] else 2 if st == ps[2] else 3] += 1
         self._ring_i = i
-        self._plant_ns += n * dt_ns
+        self._plant_ns = a
         self._steps += n
         # the delayed sample: self._delay steps behind the newest (ring of delay + 1)
         j = i + 1
@@ -287,7 +323,7 @@ class PlantSimulatorNode(Node):
         if q > 0.0:
             p1 = round(p1 / q) * q
             p2 = round(p2 / q) * q
-        t_ns = self._now_ns()
+        t_ns = a + off                      # the sample's time on the node clock
         ps[2] = ps[1]
         ps[1] = ps[0]
         ps[0] = t_ns
@@ -350,6 +386,7 @@ class PlantSimulatorNode(Node):
         ]
         items += stats_items("tick_period", per)
         items += stats_items("tick_compute", comp)
+        items += stats_items("command_delay", self._cmd_delay.summary())
         self._win_rejected = 0
         self._diag.publish(level, msg, items)
 
