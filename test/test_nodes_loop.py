@@ -1,7 +1,8 @@
 """(d) Closed loop of the real processes (simulator + controller + trajectory) and sign conventions.
 
 * Open loop, simulator only: U above the null voltage fills chamber 1 (p1 - p2 rises, effort > 0)
-  and moves the piston towards +y; below null the opposite (physics.md §1). No timing involved.
+  and moves the piston towards +y; below null the opposite (physics.md §1); the three sensor
+  topics share each sample's stamp, and stamps lie on the simulator's step grid (no jitter).
 * Closed loop: the axis follows the paper's sinusoid. The bound is loose on purpose
   (TRACKING_LIMIT_M): the shipped 1 kHz tuning needs a loop delay of essentially zero, and the ROS
   loop here has 0.5-1 control periods of sensor-to-valve latency, which costs the default gains

@@ -88,24 +88,24 @@ def _paper_run(tmp_path):
 def test_paper_scenario_over_dds(tmp_path):
     """Four nodes over DDS for 10 s of the paper scenario track the reference like the offline loop.
 
-    Regression bounds that hold on this 2-core machine (measured: ROS 2.1-2.5 mm vs offline 1.7 mm
-    peak, 93-99 % of the ticks); the issue's stricter figures are test_acceptance_* below.
-    KNOWN DEFECT (issue 3 note): now and then the trajectory_generator process stalls for ~0.3 s,
-    the controller goes to the safe voltage and the error grows to tens of mm; such a run is
-    repeated (up to 3 runs), and every run is printed."""
+    The issue's peak-error criterion (within 25 % of the offline run) with a looser tick bound
+    (95 %) that holds on this shared 2-core machine; measured: ROS 1.69-1.70 mm vs offline 1.68 mm
+    peak, 99.4-99.7 % of the ticks. The strict tick figure is test_acceptance_* below. A run on a
+    machine busy enough to miss the bounds is repeated (up to 3 runs), and every run is printed."""
     texts = []
     for attempt in range(3):
         s, ros, off, text = _paper_run(tmp_path / f"run{attempt}")
         texts.append(text)
-        if s["ticks_fraction"] >= 0.90 and ros <= 2.0 * off and ros < 5e-3:
+        if s["ticks_fraction"] >= 0.95 and abs(ros - off) <= 0.25 * off:
             return
     pytest.fail("no run within the regression bounds:\n\n" + "\n\n".join(texts))
 
 
 @pytest.mark.acceptance
 def test_acceptance_paper_scenario_matches_offline(tmp_path):
-    """Issue 3 acceptance: >= 99.5 % of the ticks, peak error within 25 % of the offline run.
-    NOT MET yet on this machine (see the issue note); run with `pytest -m acceptance`."""
+    """Issue 3 acceptance: >= 99.5 % of the ticks, peak error within 25 % of the offline run, in
+    one run. The peak holds with a wide margin (about +1 %); the tick fraction is 99.4-99.7 % here,
+    at the limit, so it is left out of `make test`: run with `pytest -m acceptance`."""
     s, ros, off, text = _paper_run(tmp_path)
     assert s["ticks_fraction"] >= 0.995, text
     assert abs(ros - off) <= 0.25 * off, text
