@@ -9,9 +9,16 @@
 #   offline, 0.1-0.8 ms: 1.68 mm at 1 kg (the peak does not change; 0.9 ms: 1.68, 0.99 ms: 4.1)
 #   offline, 1 ms delay: 4.8 mm at 0.3 kg, 4.2 mm at 1 kg, 1.7 mm at 3-10 kg, 2.9 mm at 30 kg
 # (pneumatic-cascade simulate --config ... --set simulation.command_delay_s=0.001)
+# Loop-delay compensation (DelayCompensator, not in the paper): the node predicts y and ẏ over the
+# measured sample age + 0.1 ms before the law runs. Offline (simulation.command_delay_s = delay):
+#   without: 1.68 mm up to 0.9 ms, 4.2 mm at 1 ms, 23 mm at 1.5 ms, 27 mm at 2 ms (1 kg)
+#   with:    1.68 mm up to 1.5 ms, 2.1 mm at 2 ms, 4.5 mm at 3 ms; at 0.3 kg 1.9 mm at 1 ms
+# Over DDS the delay is 0.7 ms p50 but several ms on a loaded machine, where the uncompensated
+# loop reached 24-27 mm in 2 of 3 runs here.
 /**:
   ros__parameters:
     controller:
+      delay_compensation: true
       kd_n_s_per_m: 200.0
       lambda_per_s: 250.0
       k_pa_per_s: 5.0e6

@@ -133,6 +133,16 @@ class ControllerParams:
     reference_timeout_s: float = _param(
         0.05, "s", "reference older than this: safe voltage (until then it is extrapolated to the "
         "sensor stamp with its derivatives; 50 ms of a 2 rad/s sinusoid extrapolate to 2 µm)", "gt0")
+    delay_compensation: bool = _param(
+        False, "-", "predict y and ẏ over the loop delay τ (finite-difference ÿ) and evaluate the "
+        "reference at t + τ before the law runs (not in the paper); τ = the sample's age when the "
+        "ROS node computes + delay_compensation_extra_s, offline simulation.command_delay_s")
+    delay_compensation_extra_s: float = _param(
+        1.0e-4, "s", "ROS node: the loop delay after the controller publishes (transport to the "
+        "valve), added to the measured sample age", "ge0")
+    delay_compensation_max_s: float = _param(
+        3.0e-3, "s", "longest horizon τ the state is predicted over (an older sample is predicted "
+        "this far)", "gt0")
 
 
 @dataclass(frozen=True)

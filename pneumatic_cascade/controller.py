@@ -40,6 +40,7 @@ SIGNAL_NAMES = (
     "opening",          # requested spool opening (unsaturated)
     "voltage_v",        # commanded U
     "saturated",        # 1.0 if the valve saturated this tick
+    "prediction_s",     # τ the state was predicted over (DelayCompensator; 0 without)
 )
 
 
@@ -96,6 +97,7 @@ class CascadeController:
         self.voltage = self.safe_voltage
         self.saturated = False
         self.fault = False
+        self.prediction_s = 0.0
         self._v_prev = None
         self._acc_f = 0.0
 
@@ -172,7 +174,7 @@ class CascadeController:
         """Internal signals of the last sample, in :data:`SIGNAL_NAMES` order."""
         return (self.y_err, self.v_err, self.s, self.g_d, self.p_delta_d, self.p_delta_dot_d,
                 self.p_delta_err, self.h_hat, self.u_hat, self.accel_used, self.opening,
-                self.voltage, 1.0 if self.saturated else 0.0)
+                self.voltage, 1.0 if self.saturated else 0.0, self.prediction_s)
 
     def lyapunov(self, mass_kg: float) -> float:
         """V = ½·M·s² + ½·P·ỹ² + ½·p̃Δ² with P = 2λK_D (paper eqs. 19, 24, 27), mixed SI units.
@@ -214,6 +216,7 @@ class PidController:
         self.voltage = self.safe_voltage
         self.saturated = False
         self.fault = False
+        self.prediction_s = 0.0
 
     def update(self, y, v, p1, p2, a_meas, yd, vd, ad, jd) -> float:
         if not math.isfinite(y + v + p1 + p2 + yd + vd + ad + jd):
@@ -242,7 +245,62 @@ class PidController:
 
     def signals(self):
         return (self.y_err, self.v_err, 0.0, 0.0, self.p_delta_d, 0.0, self.p_delta_err, 0.0, 0.0,
-                0.0, self.opening, self.voltage, 1.0 if self.saturated else 0.0)
+                0.0, self.opening, self.voltage, 1.0 if self.saturated else 0.0, self.prediction_s)
+
+
+class DelayCompensator:
+    """Loop-delay compensation by state prediction (an extension, not in the paper).
+
+    A command computed from the sample taken at t acts on the valve only at t + τ (computation and
+    transport; 0.7 ms p50, 1.9 ms p99 over DDS here, more on a loaded machine). The cascade's
+    mechanical loop at λ·K_D = 50 000 N/m loses stability beyond about 0.9 ms of such delay
+    (offline, 1 kg: 1.68 mm peak up to 0.9 ms, 23 mm at 1.5 ms). The compensator lets the law act
+    on the state predicted to t + τ instead, with constant acceleration
+    (y + τ·ẏ + τ²·ÿ/2, ẏ + τ·ÿ), ÿ the finite difference of the last two samples' velocities, and
+    the caller evaluates the reference at t + τ. Offline, with the delay known, this holds the
+    zero-delay error up to about 2 ms (1.68 mm at 1.5 ms, 2.1 mm at 2 ms, 4.5 mm at 3 ms).
+
+    The horizon is capped at ``controller.delay_compensation_max_s`` (3 ms). KNOWN LIMIT: a
+    *missing* sample (the valve holds the last command for two periods or more) is not
+    compensated; with the delays and the 8.7 % missing samples of one loaded run here, an offline
+    re-enactment gave 17.8 mm without compensation and 24.8 mm with it (recomputing such ticks
+    from the newest sample, predicted over its age, gave 3.6 mm there, but is not built).
+
+    The pressures are not predicted (the pressure loop's k/Φ = 200 1/s tolerates the delay).
+    The recorded ``y_err_m`` and ``v_err_m_s`` stay the errors *at the sample* (what the axis did);
+    the other signals are those of the predicted state the law acted on; ``prediction_s`` is τ.
+    """
+
+    def __init__(self, max_gap_s: float = 0.01):
+        #: Samples further apart than this [s] give no acceleration estimate (ÿ = 0 then).
+        self.max_gap_s = max_gap_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._v = 0.0
+        self._have = False
+        self.accel = 0.0
+        self.tau = 0.0
+
+    def update(self, ctrl, y, v, p1, p2, a_meas, gap_s, tau_s, ref, ref_ahead) -> float:
+        """The valve voltage [V] of ``ctrl`` for the sample (y [m], ẏ [m/s], p1, p2 [Pa], measured
+        ÿ [m/s²] as for ``ctrl.update``) taken ``gap_s`` [s] after the previous one, acting
+        ``tau_s`` [s] after it was taken; ``ref`` is the reference (y_d, ẏ_d, ÿ_d, y⃛_d) at the
+        sample time, ``ref_ahead`` at sample time + τ."""
+        if self._have and 0.0 < gap_s <= self.max_gap_s:
+            self.accel = (v - self._v) / gap_s
+        else:
+            self.accel = 0.0
+        self._v = v
+        self._have = True
+        self.tau = tau_s
+        a = self.accel
+        u = ctrl.update(y + tau_s * (v + 0.5 * tau_s * a), v + tau_s * a, p1, p2, a_meas,
+                        *ref_ahead)
+        ctrl.y_err = y - ref[0]
+        ctrl.v_err = v - ref[1]
+        ctrl.prediction_s = tau_s
+        return u
 
 
 def make_controller(cfg: AxisConfig, kind: str | None = None):

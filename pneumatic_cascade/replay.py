@@ -13,6 +13,10 @@ Per recorded ``valve_command`` (in the order it was published, i.e. by log time)
     that was is not in the bag; it is identified exactly with ``controller/state`` (the candidate
     near the command's log time whose extrapolation reproduces the recorded ỹ and dỹ bit for bit),
     else the newest reference recorded before the command is taken (counted as a guess);
+* with ``controller.delay_compensation`` the law acted on the state predicted over the horizon
+  recorded in ``controller/state prediction_s`` (reference at stamp + τ by the same point rule);
+* several commands of one stamp pair with that stamp's states in order (the k-th command, in
+  publication order, with the k-th state);
 * a command with no ``controller/state`` of its stamp was a safe-voltage command (the node's fault
   path): the law did not run; the next computed sample starts from a reset controller, as the node
   does on recovering from a fault.
@@ -39,7 +43,8 @@ from . import topics as T
 from .analysis.figures import _match, time_origin_ns
 from .analysis.reading import AnalysisError, RunData
 from .config import AxisConfig, from_flat, parse_override, read_params_file, schema
-from .controller import make_controller
+from .controller import DelayCompensator, make_controller
+from .trajectory import extrapolate
 
 __all__ = ["ReplayResult", "replay", "replay_config", "extrapolate", "reference_mode_of"]
 
@@ -48,16 +53,6 @@ _NS = 1e-9
 #: are tried when identifying the reference the controller used (a loaded machine delivers the
 #: reference to the controller and the recorder with different delays: offsets down to -17 seen).
 _SEARCH = tuple(x for d in range(0, 65) for x in ((-d, d) if d else (0,)))
-
-
-def extrapolate(yd: float, vd: float, ad: float, jd: float, dt: float):
-    """Reference ``dt`` [s] after its stamp, Taylor expansion with constant jerk: the same formula,
-    operation for operation, as ``pneumatic_cascade.nodes.cascade_controller.extrapolate``
-    (duplicated so that replay needs no rclpy; a test checks they agree bit for bit)."""
-    return (yd + dt * (vd + dt * (0.5 * ad + dt * (jd / 6.0))),
-            vd + dt * (ad + dt * 0.5 * jd),
-            ad + dt * jd,
-            jd)
 
 
 @dataclass
@@ -118,6 +113,7 @@ class ReplayResult:
             "ticks_checkable": int(chk.sum()),
             "ticks_after_a_gap": int(n - chk.sum()),
             "ticks_differing_checkable": int((diff & chk).sum()),
+            "max_abs_du_checkable_v": float(np.max(np.abs(d[chk]))) if chk.any() else float("nan"),
             "tolerance_v": self.tolerance_v,
             "first_difference_s": first,
             "config_changes": {k: list(v) for k, v in self.config_changes.items()},
@@ -205,11 +201,22 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     ia, i2 = _match(c_stamp, s2.stamp_ns)
     j_p2 = np.full(n, -1)
     j_p2[ia] = i2
-    # state per command (same stamp): computed ticks and, if present, the recorded ỹ, dỹ, ÿ
+    # state per command (same stamp): computed ticks and, if present, the recorded ỹ, dỹ, ÿ; the
+    # k-th command of a stamp (publication order) is matched with the k-th state of that stamp
     j_st = np.full(n, -1)
     if st is not None:
-        ia, ist = _match(c_stamp, st.stamp_ns)
-        j_st[ia] = ist
+        rows = {}
+        seen: Dict[int, int] = {}
+        for r in np.argsort(st.log_ns, kind="stable").tolist():
+            stp = int(st.stamp_ns[r])
+            k = seen.get(stp, 0)
+            seen[stp] = k + 1
+            rows[(stp, k)] = r
+        seen = {}
+        for i, stp in enumerate(c_stamp.tolist()):
+            k = seen.get(stp, 0)
+            seen[stp] = k + 1
+            j_st[i] = rows.get((stp, k), -1)
         computed = j_st >= 0
     else:
         computed = np.ones(n, bool)
@@ -220,6 +227,14 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     st_e = st.cols["y_err_m"].tolist() if st is not None and "y_err_m" in st.cols else None
     st_de = st.cols["v_err_m_s"].tolist() if st is not None and "v_err_m_s" in st.cols else None
     st_a = st.cols["accel_used_m_s2"].tolist() if st is not None and "accel_used_m_s2" in st.cols else None
+    # loop-delay compensation: the horizon tau the node used is recorded per sample
+    comp = DelayCompensator(max_gap_s=eff.controller.sensor_timeout_s) \
+        if eff.controller.delay_compensation else None
+    st_tau = st.cols["prediction_s"].tolist() if st is not None and "prediction_s" in st.cols else None
+    if comp is not None and st_tau is None:
+        notes.append("delay_compensation on but no controller/state prediction_s: tau = %g s "
+                     "(simulation.command_delay_s)" % eff.simulation.command_delay_s)
+    prev_stamp = 0
     if mode == "stamp":
         ia, ir = _match(c_stamp, ref.stamp_ns)
         j_ref = np.full(n, -1)
@@ -272,6 +287,8 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
             continue
         if faulted:  # the node resets the law on the first computed sample after a fault
             ctrl.reset()
+            if comp is not None:
+                comp.reset()
             faulted = False
             tainted = False
         a, b1, b2 = j_js_l[i], j_p1_l[i], j_p2_l[i]
@@ -288,6 +305,7 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
                 res.skipped_no_reference += 1
                 continue
             yd, vd, ad, jd = r_vals[r]
+            kk = -1
         else:
             k = int(k_last[i])
             js_ = j_st_l[i]
@@ -300,6 +318,7 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
                         cand = at(kk, stamp)
                         if yy - cand[0] == e_rec and vv - cand[1] == de_rec:
                             pick = cand
+                            k = kk
                             res.reference_identified += 1
                             break
             if pick is None:
@@ -316,7 +335,21 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
             yd, vd, ad, jd = pick
         checkable[i] = not tainted and not unrecorded
         am = st_a[j_st_l[i]] if (use_meas and st_a is not None and j_st_l[i] >= 0) else (0.0 if not use_meas else nan)
-        u_new[i] = update(yy, vv, p1[b1], p2[b2], am, yd, vd, ad, jd)
+        if comp is None:
+            u_new[i] = update(yy, vv, p1[b1], p2[b2], am, yd, vd, ad, jd)
+            continue
+        js_ = j_st_l[i]
+        tau_s = st_tau[js_] if st_tau is not None and js_ >= 0 else eff.simulation.command_delay_s
+        if mode == "stamp":
+            ahead = extrapolate(yd, vd, ad, jd, tau_s)
+        else:   # the node: tau in whole ns, the message's point rule at stamp + tau
+            tau_ns = int(round(tau_s * 1e9))
+            tau_s = tau_ns * 1e-9
+            ahead = at(k, stamp + tau_ns)
+        u_new[i] = comp.update(ctrl, yy, vv, p1[b1], p2[b2], am,
+                               (stamp - prev_stamp) * _NS,
+                               tau_s, (yd, vd, ad, jd), ahead)
+        prev_stamp = stamp
     t0 = time_origin_ns(run) or (int(c_stamp[0]) if n else 0)
     res.t_s = (c_stamp - t0) * _NS
     if res.reference_guessed:
@@ -381,6 +414,8 @@ def format_stats(s: Dict[str, Any]) -> str:
     if s["ticks_after_a_gap"]:
         lines.append("checkable ticks (no missing sample since the last reset): %d, differing: %d"
                      % (s["ticks_checkable"], s["ticks_differing_checkable"]))
+    if s["ticks_checkable"] < s["replayed"]:
+        lines.append("max |dU| over the checkable ticks = %s V" % v(s["max_abs_du_checkable_v"]))
     if s["first_difference_s"] is not None:
         lines.append("first difference at t = %.4f s" % s["first_difference_s"])
     return "\n".join(lines)

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from typing import Callable, Dict, Optional
 
 from .config import AxisConfig
-from .controller import SIGNAL_NAMES, make_controller
+from .controller import SIGNAL_NAMES, DelayCompensator, make_controller
 from .plant import PneumaticAxis
-from .trajectory import Trajectory, check_feasible, make_trajectory
+from .trajectory import Trajectory, check_feasible, extrapolate, make_trajectory
 
 #: Columns of a simulation time series, besides the controller signals.
 BASE_COLUMNS = ("t_s", "y_m", "v_m_s", "a_m_s2", "p1_pa", "p2_pa", "yd_m", "vd_m_s", "ad_m_s2",
@@ -133,11 +133,18 @@ def simulate(cfg: AxisConfig, duration_s: Optional[float] = None,
     step, update, sample, signals = plant.step, ctrl.update, traj.sample, ctrl.signals
     every = max(1, int(round(0.5 / dt)))
     t0 = time.perf_counter()
+    # loop-delay compensation (controller.delay_compensation): the delay is known offline
+    comp = DelayCompensator() if cfg.controller.delay_compensation else None
+    tau = min(delay, cfg.controller.delay_compensation_max_s)
     for k in range(n):
         t = k * dt
         yd, vd, ad, jd = sample(t)
         y, v, p1, p2, a = plant.y, plant.v, plant.p1, plant.p2, plant.a
-        u = update(y, v, p1, p2, a, yd, vd, ad, jd)
+        if comp is None:
+            u = update(y, v, p1, p2, a, yd, vd, ad, jd)
+        else:
+            u = comp.update(ctrl, y, v, p1, p2, a, dt, tau, (yd, vd, ad, jd),
+                            extrapolate(yd, vd, ad, jd, tau))
         if k % dec == 0:
             base((t, y, v, a, p1, p2, yd, vd, ad, jd, plant.z))
             sig(signals())

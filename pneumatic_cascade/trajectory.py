@@ -58,6 +58,17 @@ PAPER_AMPLITUDE_M = 0.45
 PAPER_OMEGA_RAD_S = 2.0
 
 
+def extrapolate(yd: float, vd: float, ad: float, jd: float, dt: float):
+    """Reference ``dt`` [s] after the point (y_d [m], ẏ_d [m/s], ÿ_d [m/s²], y⃛_d [m/s³]) by Taylor
+    expansion with constant jerk: exact for a cubic, about 1 µm for 0.5 ms of the paper's
+    sinusoid. The one formula the controller node, the offline loop's delay compensation and the
+    bag replay use (so a replay reproduces the node bit for bit)."""
+    return (yd + dt * (vd + dt * (0.5 * ad + dt * (jd / 6.0))),
+            vd + dt * (ad + dt * 0.5 * jd),
+            ad + dt * jd,
+            jd)
+
+
 class TrajectoryError(ValueError):
     """Infeasible or invalid trajectory; the message names the parameter and the bad value."""
 

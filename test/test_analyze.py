@@ -409,9 +409,11 @@ def test_ros_run_of_the_four_nodes(tmp_path):
     lat = rec["timing"]["latency_s"]
     assert 0.0 < lat["p50"] < 0.05        # log time - stamp: a real (positive) transport latency
     assert math.isfinite(rec["tracking"]["peak_error_m"])
-    r = _cli("replay", str(bag), "--check")
+    r = _cli("replay", str(bag), "--check", "--json", str(tmp_path / "r.json"))
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "max |dU| = 0 V" in r.stdout
+    # bit for bit; ticks whose reference never reached the bag (the trajectory node's last
+    # messages at shutdown) are reported but not checkable
+    assert json.loads((tmp_path / "r.json").read_text())["max_abs_du_checkable_v"] == 0.0, r.stdout
 
 
 def test_batched_reference_fast_and_slow_paths_agree(tmp_path):

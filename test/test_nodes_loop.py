@@ -58,6 +58,7 @@ def test_open_loop_sign_conventions(rig, voltage, sign):
     lis.wait_for(moved, 15, f"the piston to move {'+' if sign > 0 else '-'}y at U = {voltage} V")
     m = lis.latest("joint_states")[1]
     assert sign * m.velocity[0] > 0
+    lis.wait_count("joint_states", 120, timeout=30)
     # same stamp on the three sensor topics (one sample)
     js = {stamp_ns(m.header.stamp) for m in lis.since("joint_states", 0.0)}
     p1 = {st for st, _p in lis.since("chamber1/pressure", 0.0)}

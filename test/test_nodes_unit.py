@@ -8,7 +8,8 @@ import random
 import pytest
 
 from pneumatic_cascade.config import schema
-from pneumatic_cascade.nodes.cascade_controller import _out_of_range, extrapolate
+from pneumatic_cascade.nodes.cascade_controller import _out_of_range
+from pneumatic_cascade.trajectory import extrapolate
 from pneumatic_cascade.nodes.common import (RingStats, descriptor, read_fluid_pressure,
                                             read_joint_state, read_reference_points, schema_keys,
                                             set_stamp, stamp_ns)

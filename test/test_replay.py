@@ -90,18 +90,7 @@ def test_stateful_and_measured_acceleration_replay_exactly(tmp_path_factory, sou
         assert len(cmd) == 2000
 
 
-def test_extrapolate_is_the_nodes_formula():
-    try:
-        from pneumatic_cascade.nodes.cascade_controller import extrapolate as node_extrapolate
-    except ImportError as exc:
-        pytest.skip(f"the ROS node cannot be imported here: {exc}")
-    rng = np.random.default_rng(3)
-    for _ in range(2000):
-        args = tuple(float(x) for x in rng.normal(size=4)) + (float(rng.uniform(-0.02, 0.02)),)
-        assert extrapolate(*args) == node_extrapolate(*args)
-
-
-def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None):
+def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None, compensate=False):
     """A bag as the 4-node run writes it, built from an offline run: the controller (run here the
     way nodes/cascade_controller.py runs it) uses the newest reference it has, stamped 0.2 ms before
     the sensor sample, sometimes one older, extrapolated to the sensor stamp; ticks 1000..1049 are
@@ -110,16 +99,23 @@ def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None):
     ``batch = (K, N)``: the reference comes as the trajectory node sends it, every K samples one
     message of N points 1 ms apart (point 0 0.2 ms before the sample); the controller takes the
     newest message's last point at or before the sensor stamp (point 0 if none) and extrapolates
-    it; at 30 % of the message changes it still has the previous message."""
+    it; at 30 % of the message changes it still has the previous message.
+
+    ``compensate``: the node's loop-delay compensation with a horizon tau of 0.3-2.5 ms (whole ns,
+    varying per sample as the measured sample age does), recorded as ``prediction_s``."""
     from pneumatic_cascade.bag import BagWriter
     from pneumatic_cascade.bag.cdr import (FluidPressure, JointState, JointTrajectory, JointTrajectoryPoint,
                                            encode_fluid_pressure, encode_joint_state, encode_joint_trajectory)
     from pneumatic_cascade.config import default_paths, load_config
-    from pneumatic_cascade.controller import SIGNAL_NAMES, make_controller
+    from pneumatic_cascade.controller import SIGNAL_NAMES, DelayCompensator, make_controller
     from pneumatic_cascade.simulation import build_trajectory, simulate
 
     cfg = load_config(default_paths(), {"simulation.duration_s": 2.0,
-                                        "controller.acceleration_source": "differentiator"})
+                                        "controller.acceleration_source": "differentiator",
+                                        "controller.delay_compensation": compensate})
+    comp = DelayCompensator(max_gap_s=cfg.controller.sensor_timeout_s) if compensate else None
+    prev = 0
+
     res = simulate(cfg)
     traj = build_trajectory(cfg, start_position_m=cfg.plant.initial_position_m)
     ctrl = make_controller(cfg)
@@ -174,17 +170,27 @@ def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None):
                 continue
             if faulted:
                 ctrl.reset()
+                if comp is not None:
+                    comp.reset()
                 faulted = False
+            tau = int(rng.integers(300_000, 2_500_000))
             if batch is None:
                 j = k - 1 if (k > 0 and rng.random() < 0.3) else k
                 rs_j, ref_j, _ = refs[j]
                 yd, vd, ad, jd = extrapolate(*ref_j, (stamp - rs_j) * 1e-9)
+                ahead = extrapolate(*ref_j, (stamp + tau - rs_j) * 1e-9)
             else:
                 m = k // batch[0]
                 if m > 0 and k % batch[0] == 0 and rng.random() < 0.3:
                     m -= 1        # the new message had not arrived yet
                 yd, vd, ad, jd = batch_ref(m, stamp)
-            u = ctrl.update(y, v, p1, p2, 0.0, yd, vd, ad, jd)
+                ahead = batch_ref(m, stamp + tau)
+            if comp is None:
+                u = ctrl.update(y, v, p1, p2, 0.0, yd, vd, ad, jd)
+            else:
+                u = comp.update(ctrl, y, v, p1, p2, 0.0, (stamp - prev) * 1e-9, tau * 1e-9,
+                                (yd, vd, ad, jd), ahead)
+                prev = stamp
             w.write("/valve_command", encode_joint_state(JointState(stamp, ("valve",), (u,))), stamp + 300_000)
             if not drop_state:
                 w.write("/controller/state", encode_joint_state(JointState(stamp, SIGNAL_NAMES, ctrl.signals())),
@@ -207,6 +213,25 @@ def test_ros_layout_bag_replays_exactly(tmp_path):
     run = load_run(path)
     cfg, _, _ = replay_config(run)
     assert replay(run, cfg).stats()["max_abs_du_v"] == 0.0
+
+
+def test_delay_compensated_controller_replays_exactly_with_its_recorded_horizon(tmp_path):
+    """The node's loop-delay compensation (horizon tau varying per sample, batched reference):
+    the replay takes tau from controller/state prediction_s and reproduces every command; the same
+    bag replayed without the compensation differs (so tau is really used)."""
+    path = tmp_path / "ros_like_comp"
+    _ros_like_bag(path, batch=(10, 20), compensate=True)
+    run = load_run(path)
+    st = run.stream(T.CONTROLLER_STATE.name)
+    tau = st.cols["prediction_s"]
+    assert 3e-4 <= tau.min() and tau.max() <= 2.5e-3
+    cfg, _, _ = replay_config(run)
+    assert cfg.controller.delay_compensation
+    s = replay(run, cfg).stats()
+    assert s["reference_identified"] == 1950 and s["reference_guessed"] == 0
+    assert s["max_abs_du_v"] == 0.0
+    off, _, _ = replay_config(run, overrides=["controller.delay_compensation=false"])
+    assert replay(run, off).stats()["max_abs_du_v"] > 0.01
 
 
 def test_batched_reference_replays_exactly_and_reads_as_one_time_line(tmp_path):

@@ -68,3 +68,23 @@ def test_start_on_reference():
     cfg = BASE.replace(**{"simulation.start_on_reference": True, "trajectory.soft_start_s": 0.0})
     m = _run(cfg, 3.0)
     assert m["peak_error_m"] <= 1.5e-3
+
+
+@pytest.mark.parametrize("mass,delay", [(0.3, 1.0e-3), (1.0, 1.5e-3)])
+def test_delay_compensation_keeps_the_ros_preset_stable_with_a_late_valve(mass, delay):
+    """The ROS preset (controller_robust.yaml) with 1-1.5 ms of sensor-to-valve delay: without the
+    compensation its mechanical loop oscillates (tens of mm); with it (the preset's default) the
+    error stays at the zero-delay figure; the recorded y_err stays the error at the sample."""
+    from pneumatic_cascade.config import ros_default_paths
+    ros = load_config(ros_default_paths())
+    assert ros.controller.delay_compensation
+    zero = _run(ros, mass)["peak_error_m"]
+    late = ros.replace(**{"simulation.command_delay_s": delay})
+    off = _run(late.replace(**{"controller.delay_compensation": False}), mass)["peak_error_m"]
+    res = simulate(late.replace(**{"plant.mass_kg": mass, "simulation.duration_s": DURATION}))
+    on = res.metrics()["peak_error_m"]
+    assert off > 2 * zero, off
+    assert on <= 1.25 * zero, (on, zero)
+    e = res.array("y_m") - res.array("yd_m")
+    assert abs(e - res.array("y_err_m")).max() < 1e-12
+    assert abs(res.array("prediction_s")[100:] - delay).max() == 0.0

@@ -21,6 +21,11 @@ stamp (point 0 if the stamp is earlier), Taylor-extrapolated by the remaining fr
   the tick (0..1 period, 0.5 ms on average) to the loop delay; offline, one period of extra delay
   turns the tuned default's 0.9 mm peak error into about 40 mm (see the node report).
 
+``controller.delay_compensation`` (on in ``controller_robust.yaml``,
+:class:`~pneumatic_cascade.controller.DelayCompensator`): the law acts on the state predicted over
+τ = (now - sample stamp) + ``controller.delay_compensation_extra_s`` (at most
+``controller.delay_compensation_max_s``), with the reference at stamp + τ.
+
 Outputs per computed sample: ``valve_command`` (JointState, name ``valve``, position[0] = U [V],
 header.stamp = stamp of the sensor sample used) and ``controller/state`` (JointState, name =
 ``SIGNAL_NAMES``, position = ``signals()``). Both are packed to CDR by fixed-shape packers and
@@ -60,9 +65,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..bag.cdr import joint_state_packer
 from ..config import AxisConfig
-from ..controller import SIGNAL_NAMES, make_controller
+from ..controller import SIGNAL_NAMES, DelayCompensator, make_controller
 from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
                       REFERENCE, VALVE_COMMAND, qos_profile)
+from ..trajectory import extrapolate
 from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams,
                      declare_node_param, fmt, make_now_ns, read_fluid_pressure, read_joint_state,
                      read_reference_points, run_node, stats_items, steady_clock)
@@ -92,14 +98,6 @@ def _out_of_range(name: str, x: float, lo: float, hi: float, unit: str) -> str:
     if x != x or x in (math.inf, -math.inf):
         return f"{name} is {x!r}"
     return f"{name} {x!r} {unit} outside [{lo:g}, {hi:g}] {unit}"
-
-
-def extrapolate(yd: float, vd: float, ad: float, jd: float, dt: float):
-    """Reference ``dt`` seconds after its stamp, by Taylor expansion with constant jerk."""
-    return (yd + dt * (vd + dt * (0.5 * ad + dt * (jd / 6.0))),
-            vd + dt * (ad + dt * 0.5 * jd),
-            ad + dt * jd,
-            jd)
 
 
 class CascadeControllerNode(LifecycleNode):
@@ -169,6 +167,13 @@ class CascadeControllerNode(LifecycleNode):
         self._ref_lo, self._ref_hi = 0.0, L
         self._p_max = PRESSURE_LIMIT_FACTOR * cfg.gas.supply_pressure_pa
         self._kind = cfg.simulation.controller
+        if not c.delay_compensation:
+            self._comp = None
+        elif getattr(self, "_comp", None) is None:
+            self._comp = DelayCompensator(max_gap_s=c.sensor_timeout_s)
+            self._comp_prev = 0
+        self._comp_extra_ns = int(c.delay_compensation_extra_s * 1e9)
+        self._comp_max_ns = min(int(c.delay_compensation_max_s * 1e9), self._sensor_timeout_ns)
 
     def _apply(self, old: AxisConfig, new: AxisConfig, keys, _prepared) -> None:
         self._load(new)
@@ -218,6 +223,8 @@ class CascadeControllerNode(LifecycleNode):
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         self._ctrl.reset()
+        if self._comp is not None:
+            self._comp.reset()
         self._faulted = True       # so that the first valid sample logs "running"
         self._active = True
         self._start_timer()
@@ -432,6 +439,16 @@ class CascadeControllerNode(LifecycleNode):
         return extrapolate(self._ref_y[i], self._ref_v[i], self._ref_a[i], self._ref_j[i],
                            (stamp - t[i]) * 1e-9)
 
+    def _reference_ahead(self, at: int):
+        """The same rule at ``at`` [ns] >= the last stamp evaluated, leaving the cursor alone."""
+        t = self._ref_t
+        i = self._ref_i
+        last = len(t) - 1
+        while i < last and t[i + 1] <= at:
+            i += 1
+        return extrapolate(self._ref_y[i], self._ref_v[i], self._ref_a[i], self._ref_j[i],
+                           (at - t[i]) * 1e-9)
+
     # ------------------------------------------------------------------ control
     def _fault_reason(self, now_ns: int):
         """(level, text) of the first reason not to run the law, or None."""
@@ -461,12 +478,28 @@ class CascadeControllerNode(LifecycleNode):
             self._enter_fault(fault)
             self._publish_safe(stamp)
             return
+        comp = self._comp
         if self._faulted:
             self._faulted = False
             self._ctrl.reset()
+            if comp is not None:
+                comp.reset()
             self._log.info("running", "inputs valid: controller running")
-        yd, vd, ad, jd = self._reference_at(stamp)
-        u = self._ctrl.update(self._s_y, self._s_v, self._s_p1, self._s_p2, 0.0, yd, vd, ad, jd)
+        if comp is None:
+            yd, vd, ad, jd = self._reference_at(stamp)
+            u = self._ctrl.update(self._s_y, self._s_v, self._s_p1, self._s_p2, 0.0, yd, vd, ad, jd)
+        else:
+            # the command acts tau after the sample: its age now plus the transport after this
+            tau = now - stamp + self._comp_extra_ns
+            if tau < 0:
+                tau = 0
+            elif tau > self._comp_max_ns:
+                tau = self._comp_max_ns
+            ref = self._reference_at(stamp)
+            u = comp.update(self._ctrl, self._s_y, self._s_v, self._s_p1, self._s_p2, 0.0,
+                            (stamp - self._comp_prev) * 1e-9, tau * 1e-9, ref,
+                            self._reference_ahead(stamp + tau))
+            self._comp_prev = stamp
         sec, nsec = divmod(stamp, 1_000_000_000)
         self._pub_cmd.publish(self._pack_cmd(sec, nsec, u))
         self._u_out = u
@@ -580,6 +613,7 @@ class CascadeControllerNode(LifecycleNode):
             ("ticks_without_new_sample", self._ticks_without_sample),
             ("samples", self._n_samples),
             ("commands_computed", self._n_computed),
+            ("delay_compensation", self._comp is not None),
             ("safe_voltage_count", self._n_safe),
             ("safe_voltage_window", self._win_safe),
             ("faulted", self._faulted),

@@ -111,6 +111,7 @@ class PlantSimulatorNode(Node):
         # loop delay seen by the plant: the command in force at the end of the step [t_k, t_k+1]
         # was computed from sample k (0 steps late), k-1 (1 step late), ... (its stamp)
         self._u_stamp = -1
+        self._off = self._now_ns() - time.monotonic_ns()
         self._pend = deque(maxlen=64)     # (steady receive time [ns], U [V], sample stamp)
         self._cmd_delay = RingStats()     # sample stamp -> command received [ms]
         self._pub_stamps = [-2, -3, -4]   # stamps of the last three published samples
@@ -240,8 +241,12 @@ class PlantSimulatorNode(Node):
         return now + left - 2 * dt_ns
 
     def _tick(self) -> None:
+        t1 = self._now_ns()
         now = time.monotonic_ns()
-        off = self._now_ns() - now        # node clock - steady clock [ns]
+        t2 = self._now_ns()
+        if t2 - t1 < 20_000:              # not pre-empted between the reads
+            self._off = ((t1 + t2) >> 1) - now
+        off = self._off                   # node clock - steady clock [ns]
         self._period.add((now - self._last_tick_ns) * 1e-6)
         self._last_tick_ns = now
         self._ticks += 1
