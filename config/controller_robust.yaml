@@ -19,6 +19,7 @@
   ros__parameters:
     controller:
       delay_compensation: true
+      max_following_error_m: 0.05   # latch the safe voltage beyond 50 mm (normal here: < 2 mm)
       kd_n_s_per_m: 200.0
       lambda_per_s: 250.0
       k_pa_per_s: 5.0e6

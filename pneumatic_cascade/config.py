@@ -133,6 +133,9 @@ class ControllerParams:
     reference_timeout_s: float = _param(
         0.05, "s", "reference older than this: safe voltage (until then it is extrapolated to the "
         "sensor stamp with its derivatives; 50 ms of a 2 rad/s sinusoid extrapolate to 2 µm)", "gt0")
+    max_following_error_m: float = _param(
+        0.0, "m", "ROS node: |y - y_d| beyond this latches the safe voltage until the controller is "
+        "re-activated (a servo drive's following-error trip); 0 = off", "ge0")
     delay_compensation: bool = _param(
         False, "-", "predict y and ẏ over the loop delay τ (finite-difference ÿ) and evaluate the "
         "reference at t + τ before the law runs (not in the paper); τ = the sample's age when the "

@@ -143,9 +143,12 @@ CONTROLLER_STATE = Topic(
     fields=(
         ("header.stamp", "stamp of the sensor sample used, as on valve_command"),
         ("name[i]", "signal names, see pneumatic_cascade.controller.SIGNAL_NAMES"),
-        ("position[i]", "signal values in SI units (m, m/s, N, Pa, Pa/s, V, 0/1 flags)"),
+        ("position[i]", "signal values in SI units (m, m/s, N, Pa, Pa/s, V, s, 0/1 flags); "
+                        "y_err_m and v_err_m_s are the errors at the sample, prediction_s the "
+                        "delay-compensation horizon"),
     ),
-    description="Controller internal signals per tick (tracking error, s, g_d, pΔd, p̃Δ, û, saturation).",
+    description="Controller internal signals per tick (tracking error, s, g_d, pΔd, p̃Δ, û, saturation, "
+                "prediction horizon τ).",
 )
 
 DIAGNOSTICS = Topic(

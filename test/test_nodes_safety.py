@@ -257,3 +257,45 @@ def test_stalled_simulator_catches_up_the_stalled_time(rig):
     v1, _ = lis.wait_diag("plant_simulator", timeout=10, since=t_cont + 0.1)
     assert int(v1["catchup_steps"]) - int(v0["catchup_steps"]) >= 30, (v0, v1)
     assert float(v1["sim_time_lost_s"]) == 0.0, v1
+
+
+def test_following_error_trip_latches_the_safe_voltage_until_reactivation(rig):
+    """|y - y_d| = 50 mm (FakeAxis) beyond controller.max_following_error_m = 30 mm: the valve
+    goes to the safe voltage and stays there although every input is valid, and a wider limit set
+    live does not clear it; deactivate + activate (lifecycle) does, the law runs again."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from rclpy.parameter import Parameter
+
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    lis.subscribe(T.VALVE_COMMAND)
+    lis.subscribe(T.CONTROLLER_STATE)
+    ctrl = rig.start("cascade_controller", {"controller.control_rate_hz": 100.0,
+                                            "controller.sensor_timeout_s": 0.5,
+                                            "controller.max_following_error_m": 0.03})
+    FakeAxis(lis)
+    vals, st = lis.wait_diag("cascade_controller",
+                             lambda v, s: "following error -50.0 mm" in v["following_error_trip"],
+                             timeout=30)
+    assert st.level == b"\x02" and "following error" in st.message
+    assert lis.since("controller/state", 0.0) == []        # the law's output never went out
+    client = lis.param_client("cascade_controller")
+    assert client.wait_for_services(timeout_sec=20.0)
+    res = lis.call(client.set_parameters([Parameter("controller.max_following_error_m",
+                                                    value=0.1)])).results[0]
+    assert res.successful, res.reason
+    t0 = time.monotonic()
+    lis.wait_for(lambda: len(lis.since("valve_command", t0)) >= 20, 10, "commands while tripped")
+    assert all(m.position[0] == NULL_V for m in lis.since("valve_command", t0))
+    assert lis.since("controller/state", 0.0) == []
+    change = lis.node.create_client(ChangeState, "cascade_controller/change_state")
+    assert change.wait_for_service(timeout_sec=20.0)
+    for tr in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE):
+        assert lis.call(change.call_async(ChangeState.Request(transition=Transition(id=tr)))).success
+    lis.wait_count("controller/state", 5, timeout=10)      # 50 mm < 100 mm: the law runs
+    lis.wait_for(lambda: abs(lis.latest("valve_command")[1].position[0] - NULL_V) > 0.5, 10,
+                 "a computed command after the reset")
+    vals, _ = lis.wait_diag("cascade_controller", timeout=5)
+    assert vals["following_error_trip"] == "-"
+    assert ctrl.alive()

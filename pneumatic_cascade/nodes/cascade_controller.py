@@ -26,6 +26,11 @@ stamp (point 0 if the stamp is earlier), Taylor-extrapolated by the remaining fr
 τ = (now - sample stamp) + ``controller.delay_compensation_extra_s`` (at most
 ``controller.delay_compensation_max_s``), with the reference at stamp + τ.
 
+Following-error trip (``controller.max_following_error_m`` > 0; 0.05 m in
+``controller_robust.yaml``): a sample with |y - y_d| beyond it latches the safe voltage, as a servo
+drive trips, until the node is deactivated and activated again (over a starved machine the loop
+otherwise drove the axis into its end stops, hundreds of mm off the reference).
+
 Outputs per computed sample: ``valve_command`` (JointState, name ``valve``, position[0] = U [V],
 header.stamp = stamp of the sensor sample used) and ``controller/state`` (JointState, name =
 ``SIGNAL_NAMES``, position = ``signals()``). Both are packed to CDR by fixed-shape packers and
@@ -123,6 +128,7 @@ class CascadeControllerNode(LifecycleNode):
         self._polled = []          # (PolledSubscription, handler) of the polled inputs
         self._state_label = "unconfigured"
         self._accel_note = ""
+        self._tripped = ""
         self._reset_inputs()
         self._reset_stats()
         self._load(self.params.cfg)
@@ -173,6 +179,7 @@ class CascadeControllerNode(LifecycleNode):
             self._comp = DelayCompensator(max_gap_s=c.sensor_timeout_s)
             self._comp_prev = 0
         self._comp_extra_ns = int(c.delay_compensation_extra_s * 1e9)
+        self._fe_limit = c.max_following_error_m
         self._comp_max_ns = min(int(c.delay_compensation_max_s * 1e9), self._sensor_timeout_ns)
 
     def _apply(self, old: AxisConfig, new: AxisConfig, keys, _prepared) -> None:
@@ -226,6 +233,7 @@ class CascadeControllerNode(LifecycleNode):
         if self._comp is not None:
             self._comp.reset()
         self._faulted = True       # so that the first valid sample logs "running"
+        self._tripped = ""         # a following-error trip is cleared by (re-)activation only
         self._active = True
         self._start_timer()
         self._state_label = "active"
@@ -452,6 +460,8 @@ class CascadeControllerNode(LifecycleNode):
     # ------------------------------------------------------------------ control
     def _fault_reason(self, now_ns: int):
         """(level, text) of the first reason not to run the law, or None."""
+        if self._tripped:
+            return _LEVEL_ERROR, self._tripped
         bad = self._bad
         for topic in ("joint_states", "chamber1/pressure", "chamber2/pressure", "reference"):
             why = bad[topic]
@@ -500,6 +510,14 @@ class CascadeControllerNode(LifecycleNode):
                             (stamp - self._comp_prev) * 1e-9, tau * 1e-9, ref,
                             self._reference_ahead(stamp + tau))
             self._comp_prev = stamp
+        lim = self._fe_limit
+        if lim > 0.0 and not -lim <= self._ctrl.y_err <= lim:
+            self._tripped = (f"following error {self._ctrl.y_err * 1e3:.1f} mm beyond "
+                             f"controller.max_following_error_m = {lim:g} m (latched: deactivate "
+                             "and activate the controller to reset)")
+            self._enter_fault((_LEVEL_ERROR, self._tripped))
+            self._publish_safe(stamp)
+            return
         sec, nsec = divmod(stamp, 1_000_000_000)
         self._pub_cmd.publish(self._pack_cmd(sec, nsec, u))
         self._u_out = u
@@ -617,6 +635,7 @@ class CascadeControllerNode(LifecycleNode):
             ("safe_voltage_count", self._n_safe),
             ("safe_voltage_window", self._win_safe),
             ("faulted", self._faulted),
+            ("following_error_trip", self._tripped or "-"),
             ("last_fault", self._last_fault or "-"),
             ("last_fault_age_s", (time.monotonic_ns() - self._last_fault_ns) * 1e-9
              if self._last_fault else float("nan")),
