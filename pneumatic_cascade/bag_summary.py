@@ -31,6 +31,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from . import topics as T
+from .metrics import state_covers
 
 #: Share of the expected control ticks that must have produced a command.
 TICKS_TARGET = 0.995
@@ -186,12 +187,19 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
     w0, w1 = steady_window(cfg)
     out["window_s"] = [w0, w1]
     e = t_rel = None
-    if t0_traj is not None and st_stamp:
+    # controller/state only where the controller computed (almost) every sample: a stretch of
+    # safe voltage (a fault, a following-error trip, a dead controller) has no y_err, and the
+    # axis' error there is what joint_states and the reference say
+    covered = True
+    if t0_traj is not None and st_stamp and js_stamp:
+        covered = state_covers(st_stamp, js_stamp, t0_traj + int(w0 * 1e9), t0_traj + int(w1 * 1e9))
+    if t0_traj is not None and st_stamp and covered:
         out["error_source"] = "controller/state y_err_m"
         t_rel = (np.asarray(st_stamp, dtype=np.int64) - t0_traj) / _NS
         e = np.asarray(st_err, dtype=float)
     elif t0_traj is not None and js_stamp and len(ref_stamp) > 1:
-        out["error_source"] = "joint_states position - reference position (interpolated at the stamp)"
+        out["error_source"] = "joint_states position - reference position (interpolated at the stamp)" + (
+            "" if covered else "; controller/state has a gap > 0.1 s in the window (safe voltage)")
         rs = np.asarray(ref_stamp, dtype=np.int64)
         ro = np.argsort(rs, kind="stable")
         js = np.asarray(js_stamp, dtype=np.int64)

@@ -59,3 +59,26 @@ def run_metrics(t, y, yd, voltage, saturated, p_err, window, null_v: float = 5.0
         "peak_pressure_error_pa": float(np.max(np.abs(p_err[m]))) if m.any() else math.nan,
         "rms_pressure_error_pa": float(np.sqrt(np.mean(p_err[m] ** 2))) if m.any() else math.nan,
     }
+
+
+#: A controller/state gap longer than this [ns] means the law did not run there (safe voltage).
+STATE_GAP_NS = 100_000_000
+
+
+def state_covers(state_stamps, sample_stamps, lo_ns: int, hi_ns: int,
+                 max_gap_ns: int = STATE_GAP_NS) -> bool:
+    """Whether the controller's ``controller/state`` stamps cover the sensor samples in
+    ``[lo_ns, hi_ns]``: no stretch longer than ``max_gap_ns`` with samples but no state, counting
+    the stretches before the first and after the last state. A controller at the safe voltage (a
+    fault, a following-error trip) or a dead one publishes no state, so there the axis' error must
+    come from ``joint_states`` and the reference instead."""
+    js = np.asarray(sample_stamps, dtype=np.int64)
+    js = js[(js >= lo_ns) & (js <= hi_ns)]
+    if js.size == 0:
+        return True
+    st = np.asarray(state_stamps, dtype=np.int64)
+    st = np.sort(st[(st >= lo_ns) & (st <= hi_ns)])
+    if st.size == 0:
+        return False
+    edges = np.concatenate(([js.min()], st, [js.max()]))
+    return bool(np.diff(edges).max() <= max_gap_ns)

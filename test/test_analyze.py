@@ -396,7 +396,11 @@ def test_ros_run_of_the_four_nodes(tmp_path):
     bag = tmp_path / "ros_run"
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_DOMAIN_ID=str(1 + (os.getpid() + 37) % 100))
-    r = _cli("up", "--duration", "6", "--bag", str(bag), "--quiet", env=env, timeout=240)
+    # the analysis and replay of a ROS run are under test, not the control: without the preset's
+    # following-error trip the law runs to the end even on a starved machine (40 % CPU steal
+    # tripped it here), so controller/state covers the run
+    r = _cli("up", "--duration", "6", "--bag", str(bag), "--quiet",
+             "--set", "controller.max_following_error_m=0", env=env, timeout=240)
     assert r.returncode in (0, 1), r.stderr[-3000:]
     assert bag.exists(), r.stdout + r.stderr[-3000:]
     r = _cli("analyze", str(bag), "--no-plots", "--json", str(tmp_path / "a.json"))
@@ -443,3 +447,19 @@ def test_batched_reference_fast_and_slow_paths_agree(tmp_path):
     assert len(rf) == 7 * 3 + 5 and np.all(np.diff(rf.stamp_ns) == 1_000_000)
     np.testing.assert_array_equal(rf.cols["point"], [0, 1, 2] * 7 + [0, 1, 2, 3, 4])
     assert rf.stamp_ns[0] == 5 * 10**9 + 17 and rf.cols["yd"][4] == pytest.approx(0.101)
+
+
+def test_error_source_falls_back_to_joint_states_where_the_controller_published_no_state():
+    """controller/state has no rows where the controller held the safe voltage (a fault, a
+    following-error trip, a dead controller): a gap > 0.1 s in it, or states ending early, sends
+    the tracking error to joint_states - reference; the jitter of a loaded machine does not."""
+    from pneumatic_cascade.metrics import state_covers
+    ms = 1_000_000
+    js = np.arange(0, 2000 * ms, ms)
+    assert state_covers(js, js, 0, 2000 * ms)
+    jittery = js[np.random.default_rng(1).random(js.size) > 0.3]      # 30 % of samples missed
+    assert state_covers(jittery, js, 0, 2000 * ms)
+    assert not state_covers(js[js < 1500 * ms], js, 0, 2000 * ms)      # tripped at 1.5 s
+    assert not state_covers(np.concatenate([js[js < 500 * ms], js[js > 700 * ms]]), js, 0, 2000 * ms)
+    assert state_covers(js[js < 1500 * ms], js, 0, 1450 * ms)          # outside the window: fine
+    assert not state_covers([], js, 0, 2000 * ms)

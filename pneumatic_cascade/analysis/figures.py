@@ -130,12 +130,18 @@ def error_series(run: RunData, t0_ns: int) -> Dict[str, Any]:
     value the controller used, at the sensor stamp), else ``y`` of ``joint_states`` minus the
     reference interpolated at the sensor stamps (only inside the reference's time span)."""
     st = run.stream(T.CONTROLLER_STATE.name)
+    js, ref = run.stream(T.JOINT_STATES.name), run.stream(T.REFERENCE.name)
+    note = ""
     if st is not None and "y_err_m" in st.cols and np.isfinite(st.cols["y_err_m"]).any():
         e = st.cols["y_err_m"]
         ok = np.isfinite(e)
-        return {"t": (st.stamp_ns[ok] - t0_ns) * _NS, "e": e[ok],
-                "source": "controller/state y_err_m (the controller's y - y_d at the sensor stamp)"}
-    js, ref = run.stream(T.JOINT_STATES.name), run.stream(T.REFERENCE.name)
+        # only where the controller computed (almost) every sample inside the reference's span:
+        # a stretch of safe voltage (fault, following-error trip, dead controller) has no y_err
+        if js is None or ref is None or M.state_covers(st.stamp_ns[ok], js.stamp_ns,
+                                                       ref.stamp_ns[0], ref.stamp_ns[-1]):
+            return {"t": (st.stamp_ns[ok] - t0_ns) * _NS, "e": e[ok],
+                    "source": "controller/state y_err_m (the controller's y - y_d at the sensor stamp)"}
+        note = "; controller/state has a gap > 0.1 s (safe voltage)"
     if js is None or ref is None:
         return {"t": np.zeros(0), "e": np.zeros(0),
                 "source": "none: the bag has neither controller/state nor joint_states + reference"}
@@ -144,13 +150,13 @@ def error_series(run: RunData, t0_ns: int) -> Dict[str, Any]:
     tr = (ref.stamp_ns - t0_ns) * _NS
     if ia.size >= 0.99 * js.stamp_ns.size and ia.size:
         return {"t": ts[ia], "e": js.cols["y"][ia] - ref.cols["yd"][ib],
-                "source": "joint_states y - reference y_d with the same stamp"}
+                "source": "joint_states y - reference y_d with the same stamp" + note}
     inside = (ts >= tr[0]) & (ts <= tr[-1])
     vr = ref.cols.get("vd")
     yd = _hermite(ts[inside], tr, ref.cols["yd"], vr)
     how = "cubic Hermite with v_d" if vr is not None and np.all(np.isfinite(vr)) else "linear"
     return {"t": ts[inside], "e": js.cols["y"][inside] - yd,
-            "source": "joint_states y - reference interpolated (%s) at the sensor stamps" % how}
+            "source": "joint_states y - reference interpolated (%s) at the sensor stamps%s" % (how, note)}
 
 
 def _pressure_error(run: RunData, t0_ns: int) -> Dict[str, Any]:
