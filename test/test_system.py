@@ -89,8 +89,8 @@ def test_paper_scenario_over_dds(tmp_path):
     """Four nodes over DDS for 10 s of the paper scenario track the reference like the offline loop.
 
     The issue's peak-error criterion (within 25 % of the offline run) with a looser tick bound
-    (95 %) that holds on this shared 2-core machine; measured: ROS 1.69-1.70 mm vs offline 1.68 mm
-    peak, 99.4-99.7 % of the ticks. The strict tick figure is test_acceptance_* below. A run on a
+    (95 %) that holds on this shared 2-core machine; measured: ROS 1.68-1.70 mm vs offline 1.68 mm
+    peak, 99.0-99.7 % of the ticks. The strict tick figure is test_acceptance_* below. A run on a
     machine busy enough to miss the bounds is repeated (up to 3 runs), and every run is printed."""
     texts = []
     for attempt in range(3):
@@ -104,8 +104,8 @@ def test_paper_scenario_over_dds(tmp_path):
 @pytest.mark.acceptance
 def test_acceptance_paper_scenario_matches_offline(tmp_path):
     """Issue 3 acceptance: >= 99.5 % of the ticks, peak error within 25 % of the offline run, in
-    one run. The peak holds with a wide margin (about +1 %); the tick fraction is 99.4-99.7 % here,
-    at the limit, so it is left out of `make test`: run with `pytest -m acceptance`."""
+    one run. The peak holds with a wide margin (+0-1 %); the tick fraction is 99.0-99.7 % here, at
+    the limit (4 of 5 runs passed), so it is left out of `make test`: `pytest -m acceptance`."""
     s, ros, off, text = _paper_run(tmp_path)
     assert s["ticks_fraction"] >= 0.995, text
     assert abs(ros - off) <= 0.25 * off, text

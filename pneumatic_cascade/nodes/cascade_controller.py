@@ -173,11 +173,9 @@ class CascadeControllerNode(LifecycleNode):
         self._ref_lo, self._ref_hi = 0.0, L
         self._p_max = PRESSURE_LIMIT_FACTOR * cfg.gas.supply_pressure_pa
         self._kind = cfg.simulation.controller
-        if not c.delay_compensation:
-            self._comp = None
-        elif getattr(self, "_comp", None) is None:
-            self._comp = DelayCompensator(max_gap_s=c.sensor_timeout_s)
-            self._comp_prev = 0
+        # (re)built on every parameter change: the first sample after it has no ÿ estimate
+        self._comp = DelayCompensator(max_gap_s=c.sensor_timeout_s) if c.delay_compensation else None
+        self._comp_prev = 0
         self._comp_extra_ns = int(c.delay_compensation_extra_s * 1e9)
         self._fe_limit = c.max_following_error_m
         self._comp_max_ns = min(int(c.delay_compensation_max_s * 1e9), self._sensor_timeout_ns)
