@@ -15,8 +15,6 @@ Per recorded ``valve_command`` (in the order it was published, i.e. by log time)
     else the newest reference recorded before the command is taken (counted as a guess);
 * with ``controller.delay_compensation`` the law acted on the state predicted over the horizon
   recorded in ``controller/state prediction_s`` (reference at stamp + τ by the same point rule);
-* several commands of one stamp pair with that stamp's states in order (the k-th command, in
-  publication order, with the k-th state);
 * a command with no ``controller/state`` of its stamp was a safe-voltage command (the node's fault
   path): the law did not run; the next computed sample starts from a reset controller, as the node
   does on recovering from a fault.
@@ -201,22 +199,11 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     ia, i2 = _match(c_stamp, s2.stamp_ns)
     j_p2 = np.full(n, -1)
     j_p2[ia] = i2
-    # state per command (same stamp): computed ticks and, if present, the recorded ỹ, dỹ, ÿ; the
-    # k-th command of a stamp (publication order) is matched with the k-th state of that stamp
+    # state per command (same stamp): computed ticks and, if present, the recorded ỹ, dỹ, ÿ
     j_st = np.full(n, -1)
     if st is not None:
-        rows = {}
-        seen: Dict[int, int] = {}
-        for r in np.argsort(st.log_ns, kind="stable").tolist():
-            stp = int(st.stamp_ns[r])
-            k = seen.get(stp, 0)
-            seen[stp] = k + 1
-            rows[(stp, k)] = r
-        seen = {}
-        for i, stp in enumerate(c_stamp.tolist()):
-            k = seen.get(stp, 0)
-            seen[stp] = k + 1
-            j_st[i] = rows.get((stp, k), -1)
+        ia, ist = _match(c_stamp, st.stamp_ns)
+        j_st[ia] = ist
         computed = j_st >= 0
     else:
         computed = np.ones(n, bool)
@@ -305,7 +292,6 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
                 res.skipped_no_reference += 1
                 continue
             yd, vd, ad, jd = r_vals[r]
-            kk = -1
         else:
             k = int(k_last[i])
             js_ = j_st_l[i]
