@@ -264,7 +264,8 @@ class DelayCompensator:
     *missing* sample (the valve holds the last command for two periods or more) is not
     compensated; with the delays and the 8.7 % missing samples of one loaded run here, an offline
     re-enactment gave 17.8 mm without compensation and 24.8 mm with it (recomputing such ticks
-    from the newest sample, predicted over its age, gave 3.6 mm there, but is not built).
+    from the newest sample, predicted over its age, gave 3.6 mm there; tried in the node, it fired
+    on 7 % of a quiet run's ticks and was taken out).
 
     The pressures are not predicted (the pressure loop's k/Φ = 200 1/s tolerates the delay).
     The recorded ``y_err_m`` and ``v_err_m_s`` stay the errors *at the sample* (what the axis did);
@@ -280,7 +281,6 @@ class DelayCompensator:
         self._v = 0.0
         self._have = False
         self.accel = 0.0
-        self.tau = 0.0
 
     def update(self, ctrl, y, v, p1, p2, a_meas, gap_s, tau_s, ref, ref_ahead) -> float:
         """The valve voltage [V] of ``ctrl`` for the sample (y [m], ẏ [m/s], p1, p2 [Pa], measured
@@ -293,7 +293,6 @@ class DelayCompensator:
             self.accel = 0.0
         self._v = v
         self._have = True
-        self.tau = tau_s
         a = self.accel
         u = ctrl.update(y + tau_s * (v + 0.5 * tau_s * a), v + tau_s * a, p1, p2, a_meas,
                         *ref_ahead)
