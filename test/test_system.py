@@ -9,8 +9,9 @@
 * Ctrl-C (SIGINT to the runner's process group, as a terminal sends it) ends ``up`` with exit code
   0, a closed bag and no process left; so does SIGKILL of the runner (its children get SIGTERM).
 
-These need CPU: on a loaded (or CPU-stolen) machine the 1 kHz loops miss ticks and the first test
-fails for that reason; its message shows the machine's steal time.
+These need CPU: on a loaded (or CPU-stolen) machine the 1 kHz loops miss ticks. The regression test
+measures the machine's steal time in every run and tells a stolen machine from a broken loop (see
+its docstring); the acceptance test does not.
 """
 from __future__ import annotations
 
@@ -57,9 +58,18 @@ def _steal() -> list:
 
 
 
+#: Machine CPU steal (share of all CPU time, /proc/stat) above which a run does not measure the
+#: loop: quiet runs here had 0-2.5 %; at 6 % the loop already missed 3 % of its ticks, at 20-56 % it
+#: lost 17-71 % of them and the controller (ROS preset) tripped on its following error.
+STEAL_LIMIT_PERCENT = 3.0
+#: Wall-clock budget of the regression test's repeats (each run takes 20-40 s).
+REPEAT_BUDGET_S = 600.0
+
+
 def _paper_run(tmp_path):
     """`pneumatic-cascade up --duration 10` (default ROS config), its bag summary, and the offline
-    simulation of the same config. Returns (summary, ros_peak, offline_peak, text)."""
+    simulation of the same config. Returns (summary, ros_peak, offline_peak, steal_percent, text).
+    Asserts what must hold on any machine: ``up`` exits 0 and leaves a complete bag."""
     from pneumatic_cascade.simulation import simulate, steady_window
 
     tmp_path.mkdir(parents=True, exist_ok=True)
@@ -77,28 +87,55 @@ def _paper_run(tmp_path):
     cfg = load_config(ros_default_paths())
     off = simulate(cfg).metrics(steady_window(cfg))["peak_error_m"]
     ros = s["peak_error_m"]
-    text = (format_summary(s) + f"\n(machine CPU steal during the run: {steal:.0f} %)"
+    text = (format_summary(s) + f"\n(machine CPU steal during the run: {steal:.1f} %)"
             f"\npeak error ROS {ros * 1e3:.3f} mm vs offline {off * 1e3:.3f} mm (same config)")
     print(text)
     assert s["bag_complete"], text
-    assert s["window_covered"], text
-    return s, ros, off, text
+    return s, ros, off, steal, text
+
+
+def _failed_safe(s) -> bool:
+    """A run that lost its tracking left the axis safe: its error stayed under the following-error
+    limit, or the controller latched the safe voltage for it (its last diagnostics say so)."""
+    limit = load_config(ros_default_paths()).controller.max_following_error_m
+    ctrl = next((d for name, d in s["diagnostics"].items() if "cascade_controller" in name), {})
+    tripped = ctrl.get("following_error_trip", "-") not in ("-", "")
+    return tripped or (limit > 0 and s["peak_error_m"] <= limit)
 
 
 def test_paper_scenario_over_dds(tmp_path):
     """Four nodes over DDS for 10 s of the paper scenario track the reference like the offline loop.
 
     The issue's peak-error criterion (within 25 % of the offline run) with a looser tick bound
-    (95 %) that holds on this shared 2-core machine; measured: ROS 1.68-1.70 mm vs offline 1.68 mm
-    peak, 99.0-99.7 % of the ticks. The strict tick figure is test_acceptance_* below. A run on a
-    machine busy enough to miss the bounds is repeated (up to 3 runs), and every run is printed."""
+    (95 %); measured on a quiet machine: ROS 1.68-1.70 mm vs offline 1.68 mm peak, 99.3-99.7 % of
+    the ticks. The strict tick figure is test_acceptance_* below.
+
+    This shared VM has periods of heavy CPU steal (host contention: 20-56 % measured), in which no
+    1 kHz loop keeps its ticks. So: a run that misses the bounds is repeated; up to 3 runs on a
+    quiet machine (steal <= STEAL_LIMIT_PERCENT) must give one within the bounds, else the test
+    fails. A run under steal is not a measurement of the loop, but it must still have failed *safe*
+    (:func:`_failed_safe`), else the test fails. If the repeat budget ends with no quiet run, the
+    test is skipped and says so with every run's figures: the tracking claim was not checked."""
     texts = []
-    for attempt in range(3):
-        s, ros, off, text = _paper_run(tmp_path / f"run{attempt}")
+    quiet_runs = 0
+    end = time.monotonic() + REPEAT_BUDGET_S
+    attempt = 0
+    while quiet_runs < 3 and (attempt == 0 or time.monotonic() < end):
+        s, ros, off, steal, text = _paper_run(tmp_path / f"run{attempt}")
+        attempt += 1
         texts.append(text)
-        if s["ticks_fraction"] >= 0.95 and abs(ros - off) <= 0.25 * off:
+        if s["window_covered"] and s["ticks_fraction"] >= 0.95 and abs(ros - off) <= 0.25 * off:
             return
-    pytest.fail("no run within the regression bounds:\n\n" + "\n\n".join(texts))
+        if steal <= STEAL_LIMIT_PERCENT:
+            quiet_runs += 1
+        else:
+            assert _failed_safe(s), "a run under CPU steal lost its tracking without the " \
+                                    "following-error trip:\n" + text
+    runs = "\n\n".join(texts)
+    if quiet_runs:
+        pytest.fail(f"no run within the regression bounds ({quiet_runs} on a quiet machine):\n\n" + runs)
+    pytest.skip(f"tracking not checked: CPU steal above {STEAL_LIMIT_PERCENT} % in all {attempt} "
+                f"runs (each failed safe):\n\n" + runs)
 
 
 @pytest.mark.acceptance
@@ -106,7 +143,8 @@ def test_acceptance_paper_scenario_matches_offline(tmp_path):
     """Issue 3 acceptance: >= 99.5 % of the ticks, peak error within 25 % of the offline run, in
     one run. The peak holds with a wide margin (+0-1 %); the tick fraction is 99.0-99.7 % here, at
     the limit (4 of 5 runs passed), so it is left out of `make test`: `pytest -m acceptance`."""
-    s, ros, off, text = _paper_run(tmp_path)
+    s, ros, off, _steal_percent, text = _paper_run(tmp_path)
+    assert s["window_covered"], text
     assert s["ticks_fraction"] >= 0.995, text
     assert abs(ros - off) <= 0.25 * off, text
 
