@@ -82,12 +82,14 @@ def _paper_run(tmp_path):
     s1 = _steal()
     d = [b - a for a, b in zip(s0, s1)]
     steal = 100.0 * d[7] / max(1, sum(d[:8]))
+    idle = 100.0 * d[3] / max(1, sum(d[:8]))
     assert p.returncode == 0, p.stdout + p.stderr
     s = summarize_run(bag)
     cfg = load_config(ros_default_paths())
     off = simulate(cfg).metrics(steady_window(cfg))["peak_error_m"]
     ros = s["peak_error_m"]
-    text = (format_summary(s) + f"\n(machine CPU steal during the run: {steal:.1f} %)"
+    text = (format_summary(s) + f"\n(machine CPU steal during the run: {steal:.1f} %, idle "
+                                f"{idle:.0f} %; the four nodes alone leave about 45 % idle)"
             f"\npeak error ROS {ros * 1e3:.3f} mm vs offline {off * 1e3:.3f} mm (same config)")
     print(text)
     assert s["bag_complete"], text
