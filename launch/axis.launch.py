@@ -9,6 +9,14 @@ Arguments:
     namespace   ROS namespace of the four nodes (default: none), e.g. ``namespace:=axis2``;
                 the topic names of the contract are relative, so a second axis runs beside the first.
     bag         the recorder's ``recorder.output_path`` (default: the value in config/axis.yaml).
+    realtime    ``true``: run the plant simulator, controller and trajectory under ``chrt -f`` with
+                the SCHED_FIFO priorities of ``up --realtime`` (REALTIME_PRIORITIES). Needs
+                CAP_SYS_NICE or an ``rtprio`` limit (as a ros2_control realtime setup does);
+                without it ``chrt`` fails and the node does not start (``up`` falls back to normal
+                scheduling instead and says so). Default ``false``.
+
+The recorder runs under ``nice -n RECORDER_NICE``, as ``up`` starts it: on a saturated machine the
+control loop gets the CPU first.
 
 Differences to ``up``: launch starts the nodes together (``up`` waits for the recorder's
 subscriptions first and stops the nodes in reverse order), and keeps DDS discovery as configured
@@ -28,6 +36,10 @@ from launch_ros.actions import Node
 PACKAGE = "pneumatic_cascade"
 CONFIG_FILES = ("axis.yaml", "controller.yaml", "controller_robust.yaml", "trajectory.yaml")
 EXECUTABLES = ("bag_recorder", "plant_simulator", "cascade_controller", "trajectory_generator")
+#: SCHED_FIFO priority per control-loop node with ``realtime:=true`` (= runner.REALTIME_PRIORITIES)
+REALTIME_PRIORITIES = {"plant_simulator": 60, "cascade_controller": 55, "trajectory_generator": 50}
+#: niceness of the recorder (= runner.RECORDER_NICE)
+RECORDER_NICE = 10
 
 
 def generate_launch_description():
@@ -36,19 +48,26 @@ def generate_launch_description():
     namespace = LaunchConfiguration("namespace")
     bag = LaunchConfiguration("bag")
     no_bag = PythonExpression(["'", bag, "' == ''"])
+    realtime = LaunchConfiguration("realtime")
+    recorder_prefix = f"nice -n {RECORDER_NICE}"
     actions = [
         DeclareLaunchArgument("namespace", default_value="",
                               description="namespace of the four nodes (empty: none)"),
         DeclareLaunchArgument("bag", default_value="",
                               description="bag path of the recorder (empty: recorder.output_path "
                                           "of config/axis.yaml)"),
+        DeclareLaunchArgument("realtime", default_value="false",
+                              description="true: SCHED_FIFO (chrt -f) for the control-loop nodes"),
         Node(package=PACKAGE, executable="bag_recorder", name="bag_recorder", namespace=namespace,
-             parameters=params, output="screen", condition=IfCondition(no_bag)),
+             parameters=params, output="screen", prefix=recorder_prefix,
+             condition=IfCondition(no_bag)),
         Node(package=PACKAGE, executable="bag_recorder", name="bag_recorder", namespace=namespace,
              parameters=params + [{"recorder.output_path": bag}], output="screen",
-             condition=UnlessCondition(no_bag)),
+             prefix=recorder_prefix, condition=UnlessCondition(no_bag)),
     ]
     for exe in EXECUTABLES[1:]:
+        prefix = PythonExpression([f"'chrt -f {REALTIME_PRIORITIES[exe]}' if '", realtime,
+                                   "'.lower() in ('true', '1') else ''"])
         actions.append(Node(package=PACKAGE, executable=exe, name=exe, namespace=namespace,
-                            parameters=params, output="screen"))
+                            parameters=params, output="screen", prefix=prefix))
     return LaunchDescription(actions)

@@ -139,3 +139,37 @@ def test_launch_file_is_installed():
     """setup.py installs launch/*.py into share/pneumatic_cascade/launch."""
     text = (REPO / "setup.py").read_text()
     assert 'glob("launch/*.py")' in text or "glob('launch/*.py')" in text
+
+
+def test_launch_scheduling_mirrors_up(launch_tree):
+    """``realtime:=true`` gives the control-loop nodes the SCHED_FIFO priorities of ``up
+    --realtime``; the recorder gets the niceness ``up`` gives it; every node has a prefix."""
+    from pneumatic_cascade import runner
+
+    consts = _module_constants(launch_tree)
+    assert consts["REALTIME_PRIORITIES"] == runner.REALTIME_PRIORITIES
+    assert set(consts["REALTIME_PRIORITIES"]) == set(runner.NODES) - {"bag_recorder"}
+    assert consts["RECORDER_NICE"] == runner.RECORDER_NICE
+    declared = [c.args[0].value for c in _calls(launch_tree, "DeclareLaunchArgument")
+                if c.args and isinstance(c.args[0], ast.Constant)]
+    assert "realtime" in declared
+    for call in _calls(launch_tree, "Node"):
+        assert _kwarg(call, "prefix") is not None, f"Node at line {call.lineno} has no prefix"
+
+
+def test_realtime_prefix_expression_evaluates_as_launch_would(launch_tree):
+    """The prefix PythonExpression, with the launch argument substituted as launch does (string
+    concatenation, then eval), gives ``chrt -f N`` for true and an empty prefix for false."""
+    exprs = [c for c in _calls(launch_tree, "PythonExpression")
+             if isinstance(c.args[0], ast.List) and len(c.args[0].elts) == 3]
+    prefix = [e for e in exprs if isinstance(e.args[0].elts[0], ast.JoinedStr)]
+    assert len(prefix) == 1, "one prefix expression, inside the loop over the control nodes"
+    first, _arg, last = prefix[0].args[0].elts
+    consts = _module_constants(launch_tree)
+    for exe, prio in consts["REALTIME_PRIORITIES"].items():
+        head = eval(compile(ast.Expression(first), "<launch>", "eval"),
+                    {"REALTIME_PRIORITIES": consts["REALTIME_PRIORITIES"], "exe": exe})
+        tail = ast.literal_eval(last)
+        assert eval(head + "true" + tail) == f"chrt -f {prio}"
+        assert eval(head + "True" + tail) == f"chrt -f {prio}"
+        assert eval(head + "false" + tail) == ""
