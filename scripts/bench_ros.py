@@ -24,16 +24,23 @@ SCHED_FIFO (priorities 60/55/50) where permitted, as ``up --realtime``; the ``sc
 says which. (Measured on this VM: no clear gain, the figures varied more between runs than between
 the two modes.)
 
+Load: ``--load N`` runs N busy-loop processes (normal scheduling, nice 0) from the warm-up to
+the end of the run, so a starved machine can be reproduced at will instead of waiting for the
+host's CPU steal; ``load_processes`` says how many ran. The figures of such a run measure the
+system under that load, not its goals.
+
 Goals (printed with ``ok``/``FAIL``): period p99 <= 1.25 ms, >= 99.9 % ticks, latency p99 <= 1 ms,
 controller compute p99 <= 10 % of the period, every node < 60 % of one core. A benchmark, not a
 test: the exit code is 0 unless the run itself failed.
 
     .venv/bin/python scripts/bench_ros.py [--duration 20] [--warmup 2] [--domain-id N] [--keep]
+                                          [--load N] [--set KEY=VALUE ...]
 """
 from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
 import sys
 import tempfile
 import threading
@@ -63,6 +70,42 @@ def _num(x, default=float("nan")):
         return default
 
 
+def _busy(end: float) -> None:
+    """A CPU hog until ``time.monotonic()`` passes ``end`` (a child process of ``--load``)."""
+    x = 0
+    while time.monotonic() < end:
+        for _ in range(10000):
+            x += 1
+
+
+def _start_load(n: int, seconds: float):
+    procs = [multiprocessing.Process(target=_busy, args=(time.monotonic() + seconds,), daemon=True)
+             for _ in range(n)]
+    for p in procs:
+        p.start()
+    return procs
+
+
+def _stop_load(procs) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        p.join(5)
+
+
+def _overrides(items) -> dict:
+    """``--set KEY=VALUE`` items as ``up`` takes them (checked against the schema: a bad key or
+    value ends the benchmark with the schema's one-line reason)."""
+    from pneumatic_cascade.config import ConfigError, coerce, load_config, parse_override
+
+    try:
+        out = dict(parse_override(text) for text in items)
+        load_config(ros_default_paths(), out)
+    except ConfigError as exc:
+        raise SystemExit(f"--set: {exc}") from None
+    return {k: coerce(k, v) for k, v in out.items()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=20.0, help="seconds of control (default 20)")
@@ -75,7 +118,13 @@ def main(argv=None) -> int:
                     help="niceness added to the recorder (default: the runner's, %d)" % RECORDER_NICE)
     ap.add_argument("--realtime", action="store_true",
                     help="SCHED_FIFO for the control-loop nodes where permitted (as `up --realtime`)")
+    ap.add_argument("--load", type=int, default=0,
+                    help="busy-loop processes to run during the measured interval (default 0)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="configuration override for every node, as `up --set`")
     a = ap.parse_args(argv)
+    if a.load < 0:
+        raise SystemExit(f"--load {a.load}: expected 0 or more processes")
 
     tmp = None
     if a.bag:
@@ -84,7 +133,7 @@ def main(argv=None) -> int:
         tmp = tempfile.mkdtemp(prefix="bench_ros_")
         bag = Path(tmp) / "bag"
     domain = a.domain_id if a.domain_id is not None else 101 + default_domain_id()
-    runner = Runner(ros_default_paths(), {}, bag, domain, output=sys.stderr if a.verbose else None,
+    runner = Runner(ros_default_paths(), _overrides(a.set), bag, domain, output=sys.stderr if a.verbose else None,
                     log=(lambda m: print(f"# {m}", file=sys.stderr, flush=True)),
                     recorder_nice=RECORDER_NICE if a.recorder_nice is None else a.recorder_nice,
                     realtime=a.realtime)
@@ -92,6 +141,7 @@ def main(argv=None) -> int:
     cpu0 = {}
     cpu1 = {}
     stat = {}
+    load = []
     ok = False
     try:
         if not runner.start(stop):
@@ -103,12 +153,15 @@ def main(argv=None) -> int:
                 stat["t0"], stat["s0"], stat["w0"] = time.monotonic(), _proc_stat(), time.time_ns()
                 for p in runner.procs:
                     cpu0[p.name] = p.cpu_seconds()
+                if a.load:
+                    load.extend(_start_load(a.load, a.duration + 5.0))
 
         ok = runner.run(a.duration + a.warmup, stop, on_poll=on_poll)
         stat["t1"], stat["s1"], stat["w1"] = time.monotonic(), _proc_stat(), time.time_ns()
         for p in runner.procs:
             cpu1[p.name] = p.cpu_seconds()
     finally:
+        _stop_load(load)
         codes = runner.stop()
     for name, rc in codes.items():
         if rc != 0:
@@ -132,6 +185,8 @@ def main(argv=None) -> int:
     rt = runner.realtime_applied
     out("scheduling", ("SCHED_FIFO " + ", ".join(f"{n} {p}" for n, p in rt.items())) if rt
         else "normal (SCHED_OTHER)", "{}")
+    out("load_processes", len(load), "{:d}")
+    out("overrides", ", ".join(a.set) or "-", "{}")
     cp = s["command_period_ms"]
     out("bag_command_period_p50_ms", cp["p50"])
     out("bag_command_period_p99_ms", cp["p99"], goal=("<= 1.25", cp["p99"] <= 1.25))
