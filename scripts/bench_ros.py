@@ -29,18 +29,25 @@ the end of the run, so a starved machine can be reproduced at will instead of wa
 host's CPU steal; ``load_processes`` says how many ran. The figures of such a run measure the
 system under that load, not its goals.
 
+Late reader: ``--late-reader T`` starts ``scripts/late_reader.py`` (a separate process that
+subscribes to every stream, as ``ros2 bag record`` or Foxglove started on a running system would)
+T seconds into the measured interval for 4 s; ``late_reader_max_command_gap_ms`` is the longest gap
+between ``valve_command`` messages at the recorder from its start until 1 s after it left, against
+``other_max_command_gap_ms`` in the rest of the measured interval.
+
 Goals (printed with ``ok``/``FAIL``): period p99 <= 1.25 ms, >= 99.9 % ticks, latency p99 <= 1 ms,
 controller compute p99 <= 10 % of the period, every node < 60 % of one core. A benchmark, not a
 test: the exit code is 0 unless the run itself failed.
 
     .venv/bin/python scripts/bench_ros.py [--duration 20] [--warmup 2] [--domain-id N] [--keep]
-                                          [--load N] [--set KEY=VALUE ...]
+                                          [--load N] [--set KEY=VALUE ...] [--late-reader T]
 """
 from __future__ import annotations
 
 import argparse
 import math
 import multiprocessing
+import subprocess
 import sys
 import tempfile
 import threading
@@ -106,6 +113,27 @@ def _overrides(items) -> dict:
     return {k: coerce(k, v) for k, v in out.items()}
 
 
+def _late_reader_figures(bag, reader_text: str, w0: int, w1: int):
+    """(name, value) lines for ``--late-reader``: the longest ``valve_command`` gap at the recorder
+    [ms] from the reader's start until 1 s after it left, and elsewhere in [w0, w1] (log times)."""
+    import re
+
+    from pneumatic_cascade.bag import open_bag
+
+    m = re.search(r"join_ns (\d+) left_ns (\d+) received (.*)", reader_text)
+    if not m:
+        return [("late_reader", "did not report: " + (reader_text.strip()[-300:] or "no output"))]
+    j0, j1 = int(m.group(1)), int(m.group(2)) + 1_000_000_000
+    b = open_bag(bag)
+    topics = {t for t in b.topics if t.rstrip("/").split("/")[-1] == "valve_command"}
+    t = [log for _n, log, _p, _d in b.iter_messages(topics=topics) if w0 <= log <= w1]
+    near = [(y - x) * 1e-6 for x, y in zip(t, t[1:]) if j0 <= y and x <= j1]
+    other = [(y - x) * 1e-6 for x, y in zip(t, t[1:]) if y < j0 or x > j1]
+    return [("late_reader_received", m.group(3).strip()),
+            ("late_reader_max_command_gap_ms", max(near) if near else float("nan")),
+            ("other_max_command_gap_ms", max(other) if other else float("nan"))]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=20.0, help="seconds of control (default 20)")
@@ -122,7 +150,11 @@ def main(argv=None) -> int:
                     help="busy-loop processes to run during the measured interval (default 0)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="configuration override for every node, as `up --set`")
+    ap.add_argument("--late-reader", type=float, default=None, metavar="T",
+                    help="start scripts/late_reader.py T s into the measured interval")
     a = ap.parse_args(argv)
+    if a.late_reader is not None and not 0 <= a.late_reader < a.duration:
+        raise SystemExit(f"--late-reader {a.late_reader:g}: must be in [0, --duration)")
     if a.load < 0:
         raise SystemExit(f"--load {a.load}: expected 0 or more processes")
 
@@ -142,6 +174,7 @@ def main(argv=None) -> int:
     cpu1 = {}
     stat = {}
     load = []
+    reader = []
     ok = False
     try:
         if not runner.start(stop):
@@ -155,6 +188,11 @@ def main(argv=None) -> int:
                     cpu0[p.name] = p.cpu_seconds()
                 if a.load:
                     load.extend(_start_load(a.load, a.duration + 5.0))
+            if (a.late_reader is not None and not reader and cpu0
+                    and elapsed >= a.warmup + a.late_reader):
+                reader.append(subprocess.Popen(
+                    [sys.executable, str(Path(__file__).resolve().parent / "late_reader.py")],
+                    env=runner.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
 
         ok = runner.run(a.duration + a.warmup, stop, on_poll=on_poll)
         stat["t1"], stat["s1"], stat["w1"] = time.monotonic(), _proc_stat(), time.time_ns()
@@ -162,6 +200,13 @@ def main(argv=None) -> int:
             cpu1[p.name] = p.cpu_seconds()
     finally:
         _stop_load(load)
+        reader_text = ""
+        for p in reader:
+            try:
+                reader_text = p.communicate(timeout=30)[0]
+            except subprocess.TimeoutExpired:
+                p.kill()
+                reader_text = p.communicate()[0]
         codes = runner.stop()
     for name, rc in codes.items():
         if rc != 0:
@@ -244,6 +289,9 @@ def main(argv=None) -> int:
     out("cpu_interval_s", dt, "{:.2f}")
     out("peak_error_mm", 1e3 * s["peak_error_m"])
     out("bag_messages", sum(s["message_counts"].values()), "{:d}")
+    if a.late_reader is not None:
+        for name, value in _late_reader_figures(bag, reader_text, stat["w0"], stat["w1"]):
+            out(name, value, "{}" if isinstance(value, str) else "{:.1f}")
     print("\n".join(lines), flush=True)
     if a.keep or a.bag:
         print(f"# bag: {bag}", file=sys.stderr)
