@@ -29,6 +29,7 @@ The :class:`Runner` class is the same machinery as an API (tests, ``scripts/benc
 """
 from __future__ import annotations
 
+import argparse
 import datetime
 import os
 import re
@@ -61,7 +62,9 @@ STREAMS_TIMEOUT_S = 60.0
 #: Niceness added to the recorder: on a saturated machine the 1 kHz loop gets the CPU first; the
 #: recorder's deep DDS queues (1000 messages per topic) absorb its lag.
 RECORDER_NICE = 10
-#: ``--realtime``: SCHED_FIFO priority of each node of the control loop (the sensor clock highest,
+#: ``--realtime`` (the default of ``up``; measured in issue 3's note: under two CPU hogs 99.7-99.9 %
+#: of the ticks and 1.68 mm instead of 89-92 % and 6-24 mm; on a quiet machine timer period p99
+#: 1.3-1.4 ms instead of 1.9 ms): SCHED_FIFO priority of each node of the control loop (the sensor clock highest,
 #: as ros2_control's controller manager runs its loop at SCHED_FIFO 50); the recorder keeps normal
 #: scheduling. Linux throttles real-time threads to 95 % of each second
 #: (``/proc/sys/kernel/sched_rt_runtime_us``), so a runaway node cannot lock the machine up.
@@ -641,8 +644,9 @@ def register(subparsers) -> None:
                    help="ROS_DOMAIN_ID (default $ROS_DOMAIN_ID, else 1 + pid %% 100)")
     p.add_argument("--summary", action="store_true", help="print the bag summary at the end")
     p.add_argument("--quiet", action="store_true", help="do not forward the nodes' output")
-    p.add_argument("--realtime", action="store_true",
+    p.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
                    help="run plant_simulator, cascade_controller and trajectory_generator with "
                         "SCHED_FIFO priorities 60/55/50 where permitted (CAP_SYS_NICE or an rtprio "
-                        "limit); otherwise normal scheduling, with a warning")
+                        "limit), as ros2_control's controller manager does; otherwise normal "
+                        "scheduling, with a warning (default: on; --no-realtime: normal scheduling)")
     p.set_defaults(func=cmd_up)

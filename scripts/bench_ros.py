@@ -19,10 +19,11 @@ as ``name: value``:
 * machine load: steal and idle share of all CPUs over the same interval (from ``/proc/stat``), so a
   noisy neighbour shows in the figures.
 
-Scheduling: normal by default; ``--realtime`` runs the plant, controller and trajectory nodes with
-SCHED_FIFO (priorities 60/55/50) where permitted, as ``up --realtime``; the ``scheduling`` line
-says which. (Measured on this VM: no clear gain, the figures varied more between runs than between
-the two modes.)
+Scheduling: as ``up``: the plant, controller and trajectory nodes run SCHED_FIFO (priorities
+60/55/50) where permitted; ``--no-realtime`` gives them normal scheduling; the ``scheduling`` line
+says which. (Measured on this VM, issue 3's note: SCHED_FIFO gave better timing on a quiet machine
+and kept the loop at 99.7-99.9 % of its ticks under ``--load 2``, where normal scheduling lost
+8-11 %.)
 
 Load: ``--load N`` runs N busy-loop processes (normal scheduling, nice 0) from the warm-up to
 the end of the run, so a starved machine can be reproduced at will instead of waiting for the
@@ -144,8 +145,9 @@ def main(argv=None) -> int:
     ap.add_argument("--verbose", action="store_true", help="forward the nodes' output")
     ap.add_argument("--recorder-nice", type=int, default=None,
                     help="niceness added to the recorder (default: the runner's, %d)" % RECORDER_NICE)
-    ap.add_argument("--realtime", action="store_true",
-                    help="SCHED_FIFO for the control-loop nodes where permitted (as `up --realtime`)")
+    ap.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
+                    help="SCHED_FIFO for the control-loop nodes where permitted, as `up` (default "
+                         "on; --no-realtime: normal scheduling)")
     ap.add_argument("--load", type=int, default=0,
                     help="busy-loop processes to run during the measured interval (default 0)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
