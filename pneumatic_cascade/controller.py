@@ -265,7 +265,11 @@ class DelayCompensator:
     compensated; with the delays and the 8.7 % missing samples of one loaded run here, an offline
     re-enactment gave 17.8 mm without compensation and 24.8 mm with it (recomputing such ticks
     from the newest sample, predicted over its age, gave 3.6 mm there; tried in the node, it fired
-    on 7 % of a quiet run's ticks and was taken out).
+    on 7 % of a quiet run's ticks and was taken out). Tried again, triggered by the sample
+    *arrival* gap (> 1.5 periods), under two busy loops beside the nodes: commands on 97-102 % of
+    the ticks instead of 92-94 %, but the peak was 1.68 mm with and 1.68-2.3 mm without it (3 runs
+    each), so it was not built: it would also give commands with repeated stamps that the replay
+    cannot pair.
 
     The pressures are not predicted (the pressure loop's k/Φ = 200 1/s tolerates the delay).
     The recorded ``y_err_m`` and ``v_err_m_s`` stay the errors *at the sample* (what the axis did);

@@ -109,8 +109,9 @@ def test_paper_scenario_over_dds(tmp_path):
     """Four nodes over DDS for 10 s of the paper scenario track the reference like the offline loop.
 
     The issue's peak-error criterion (within 25 % of the offline run) with a looser tick bound
-    (95 %); measured on a quiet machine: ROS 1.68-1.70 mm vs offline 1.68 mm peak, 99.3-99.7 % of
-    the ticks. The strict tick figure is test_acceptance_* below.
+    (95 %); measured on a quiet machine: ROS 1.68-1.70 mm vs offline 1.68 mm peak, 99.8-99.9 % of
+    the ticks with SCHED_FIFO (the default of `up`), 99.3-99.7 % without. The strict tick figure is
+    test_acceptance_* below.
 
     This shared VM has periods of heavy CPU steal (host contention: 20-56 % measured), in which no
     1 kHz loop keeps its ticks. So: a run that misses the bounds is repeated; up to 3 runs on a
@@ -143,8 +144,10 @@ def test_paper_scenario_over_dds(tmp_path):
 @pytest.mark.acceptance
 def test_acceptance_paper_scenario_matches_offline(tmp_path):
     """Issue 3 acceptance: >= 99.5 % of the ticks, peak error within 25 % of the offline run, in
-    one run. The peak holds with a wide margin (+0-1 %); the tick fraction is 99.0-99.7 % here, at
-    the limit (4 of 5 runs passed), so it is left out of `make test`: `pytest -m acceptance`."""
+    one run. Measured on a quiet machine with SCHED_FIFO (the default of `up`): 99.78-99.86 % of the
+    ticks and 1.681 mm vs 1.680 mm offline in 3 of 3 runs (99.3-99.7 %, 4 of 5, with normal
+    scheduling). One run, no repeat: the host's CPU steal fails it, so it is left out of `make
+    test`: `pytest -m acceptance`."""
     s, ros, off, _steal_percent, text = _paper_run(tmp_path)
     assert s["window_covered"], text
     assert s["ticks_fraction"] >= 0.995, text
