@@ -35,7 +35,8 @@ Parameters: the schema sections ``cylinder gas valve friction plant simulator``,
 run time: ``plant.mass_kg`` / ``plant.external_force_n`` act directly, other plant-model keys
 rebuild the model with the current state carried over, ``simulator.*`` take effect at once.
 Diagnostics (~1 Hz): tick period and step compute-time statistics, watchdog state,
-``valve_applied_v``, rejected commands, mass, state.
+``valve_applied_v`` (the voltage in force now: the newest command or null taken, also while the
+plant has not yet integrated past its time), rejected commands, mass, state.
 """
 from __future__ import annotations
 
@@ -368,7 +369,9 @@ class PlantSimulatorNode(Node):
             ("watchdog", wd),
             ("watchdog_trips", self._watchdog_trips),
             ("watchdog_trip_after_ms", self._trip_after_ms),
-            ("valve_applied_v", self._u),
+            # in force now: a queued command (or the watchdog's null) acts from its time, before
+            # the plant integrates the step that contains it
+            ("valve_applied_v", self._pend[-1][1] if self._pend else self._u),
             ("valve_command_last_v", self._u_cmd_last),
             ("commands_valid", self._n_cmd),
             ("commands_rejected", self._n_rejected),
