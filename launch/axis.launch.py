@@ -13,8 +13,8 @@ Arguments:
                 the SCHED_FIFO priorities of ``up --realtime`` (REALTIME_PRIORITIES). Needs
                 CAP_SYS_NICE or an ``rtprio`` limit (as a ros2_control realtime setup does);
                 without it ``chrt`` fails and the node does not start (``up`` falls back to normal
-                scheduling instead and says so; its default is on). Default ``false`` here, as ``chrt``
-                fails hard where it is not permitted.
+                scheduling instead and says so; its default is on). Default ``false`` here, as
+                ``chrt`` fails hard where it is not permitted.
 
 The recorder runs under ``nice -n RECORDER_NICE``, as ``up`` starts it: on a saturated machine the
 control loop gets the CPU first.

@@ -64,9 +64,9 @@ STREAMS_TIMEOUT_S = 60.0
 RECORDER_NICE = 10
 #: ``--realtime`` (the default of ``up``; measured in issue 3's note: under two CPU hogs 99.7-99.9 %
 #: of the ticks and 1.68 mm instead of 89-92 % and 6-24 mm; on a quiet machine timer period p99
-#: 1.3-1.4 ms instead of 1.9 ms): SCHED_FIFO priority of each node of the control loop (the sensor clock highest,
-#: as ros2_control's controller manager runs its loop at SCHED_FIFO 50); the recorder keeps normal
-#: scheduling. Linux throttles real-time threads to 95 % of each second
+#: 1.3-1.4 ms instead of 1.9 ms): SCHED_FIFO priority of each node of the control loop (the
+#: sensor clock highest, as ros2_control's controller manager runs its loop at SCHED_FIFO 50);
+#: the recorder keeps normal scheduling. Linux throttles real-time threads to 95 % of each second
 #: (``/proc/sys/kernel/sched_rt_runtime_us``), so a runaway node cannot lock the machine up.
 REALTIME_PRIORITIES = {"plant_simulator": 60, "cascade_controller": 55, "trajectory_generator": 50}
 #: Seconds to wait for SIGINT, then SIGTERM to end a node before the next escalation.

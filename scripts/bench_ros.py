@@ -167,7 +167,8 @@ def main(argv=None) -> int:
         tmp = tempfile.mkdtemp(prefix="bench_ros_")
         bag = Path(tmp) / "bag"
     domain = a.domain_id if a.domain_id is not None else 101 + default_domain_id()
-    runner = Runner(ros_default_paths(), _overrides(a.set), bag, domain, output=sys.stderr if a.verbose else None,
+    runner = Runner(ros_default_paths(), _overrides(a.set), bag, domain,
+                    output=sys.stderr if a.verbose else None,
                     log=(lambda m: print(f"# {m}", file=sys.stderr, flush=True)),
                     recorder_nice=RECORDER_NICE if a.recorder_nice is None else a.recorder_nice,
                     realtime=a.realtime)

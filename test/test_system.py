@@ -136,7 +136,8 @@ def test_paper_scenario_over_dds(tmp_path):
                                     "following-error trip:\n" + text
     runs = "\n\n".join(texts)
     if quiet_runs:
-        pytest.fail(f"no run within the regression bounds ({quiet_runs} on a quiet machine):\n\n" + runs)
+        pytest.fail(f"no run within the regression bounds ({quiet_runs} on a quiet machine):\n\n"
+                    + runs)
     pytest.skip(f"tracking not checked: CPU steal above {STEAL_LIMIT_PERCENT} % in all {attempt} "
                 f"runs (each failed safe):\n\n" + runs)
 
