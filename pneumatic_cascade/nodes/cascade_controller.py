@@ -431,9 +431,10 @@ class CascadeControllerNode(LifecycleNode):
         self._ref_end = t[-1]
         self._have_ref = True
 
-    def _reference_at(self, stamp: int):
+    def _reference_at(self, stamp: int, move: bool = True):
         """(y_d, v_d, a_d, j_d) at ``stamp`` [ns]: the newest batch's last point at or before it
-        (point 0 if none), extrapolated to the stamp."""
+        (point 0 if none), extrapolated to the stamp. ``move`` False leaves the cursor where it
+        is (the delay compensator's look-ahead at stamp + τ)."""
         t = self._ref_t
         i = self._ref_i
         if t[i] > stamp:
@@ -441,19 +442,10 @@ class CascadeControllerNode(LifecycleNode):
         last = len(t) - 1
         while i < last and t[i + 1] <= stamp:
             i += 1
-        self._ref_i = i
+        if move:
+            self._ref_i = i
         return extrapolate(self._ref_y[i], self._ref_v[i], self._ref_a[i], self._ref_j[i],
                            (stamp - t[i]) * 1e-9)
-
-    def _reference_ahead(self, at: int):
-        """The same rule at ``at`` [ns] >= the last stamp evaluated, leaving the cursor alone."""
-        t = self._ref_t
-        i = self._ref_i
-        last = len(t) - 1
-        while i < last and t[i + 1] <= at:
-            i += 1
-        return extrapolate(self._ref_y[i], self._ref_v[i], self._ref_a[i], self._ref_j[i],
-                           (at - t[i]) * 1e-9)
 
     # ------------------------------------------------------------------ control
     def _fault_reason(self, now_ns: int):
@@ -506,7 +498,7 @@ class CascadeControllerNode(LifecycleNode):
             ref = self._reference_at(stamp)
             u = comp.update(self._ctrl, self._s_y, self._s_v, self._s_p1, self._s_p2, 0.0,
                             (stamp - self._comp_prev) * 1e-9, tau * 1e-9, ref,
-                            self._reference_ahead(stamp + tau))
+                            self._reference_at(stamp + tau, False))
             self._comp_prev = stamp
         lim = self._fe_limit
         if lim > 0.0 and not -lim <= self._ctrl.y_err <= lim:
