@@ -1,0 +1,341 @@
+#!/usr/bin/env python3
+"""The rclpy floor of the axis' message pattern: the four nodes hollowed out, measured as bench_ros.
+
+Each hollow node keeps exactly what its real node does with ROS, and drops the physics, the
+control law, the trajectory evaluation and the MCAP writing:
+
+* plant: a 1 kHz steady timer; per tick it takes the queued ``valve_command`` messages (polled
+  subscription) and publishes ``joint_states`` + ``chamber1/pressure`` + ``chamber2/pressure`` as
+  CDR bytes from the real packers (constant values, the node clock's stamp);
+* controller: a raw ``joint_states`` callback (the one input that wakes it, as in
+  ``compute_on = sample``) that drains the polled pressures and reference, reads the stamp and
+  publishes ``valve_command`` and ``controller/state`` (all 11 signals) with that stamp; a 1 kHz
+  steady timer that only keeps period statistics, as the real node's tick does when the callback
+  has already computed;
+* trajectory: the real batch (``trajectory.publish_every_ticks`` = 10 periods,
+  ``trajectory.preview_points`` = 20 points, constant values) and its polled ``joint_states``;
+* recorder: rcl subscriptions to every contract topic (depth >= 1000), drained every 10 ms; the
+  messages are dropped instead of written.
+
+Names, types and QoS come from :mod:`pneumatic_cascade.topics`, the packers and polled
+subscriptions from the nodes' own modules, the executor and spin loop from ``nodes.common``; the
+1 Hz diagnostics of the real nodes are left out (about 5 messages/s in all). Scheduling as ``up``
+(SCHED_FIFO 60/55/50 where permitted, recorder nice 10).
+
+So the CPU it measures is what rclpy + Fast DDS cost for this contract at 1 kHz on this machine
+with no work at all: a lower bound for the real system (issue 3's CPU goal: all four under 60 %
+of one core). Variants, to price the alternatives before building them:
+
+* ``--sensor-messages 1``: one sensor message per sample (joint_states only) instead of three;
+* ``--no-state``: no ``controller/state`` stream;
+* ``--one-process``: the four hollow nodes in one process on one EventsExecutor (what a component
+  container would do), instead of four processes.
+
+Prints ``name: value`` lines: CPU of each process and in all [% of one core, schedstat],
+controller timer period p50/p99/max, command latency at the plant (DDS receive time - sample
+stamp) p50/p99, commands per sample, machine steal and idle.
+
+    .venv/bin/python scripts/bench_floor.py [--duration 10] [--sensor-messages 1|3] [--no-state]
+                                            [--one-process] [--no-realtime]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pneumatic_cascade.runner import (RECORDER_NICE, REALTIME_PRIORITIES,  # noqa: E402
+                                      default_domain_id, process_cpu_seconds)
+
+ROLES = ("plant_simulator", "cascade_controller", "trajectory_generator", "bag_recorder")
+RATE_HZ = 1000.0
+BATCH_TICKS = 10      # config/trajectory.yaml publish_every_ticks
+PREVIEW_POINTS = 20   # config/trajectory.yaml preview_points
+
+
+def _pct(vals, q):
+    if not vals:
+        return float("nan")
+    s = sorted(vals)
+    return s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]
+
+
+# ------------------------------------------------------------------------------ hollow nodes
+def _nodes(roles, sensor_messages: int, state: bool):
+    """The hollow nodes of ``roles`` (created in this process) and a function giving their
+    figures as a dict."""
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import FluidPressure, JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from pneumatic_cascade.bag.cdr import (fluid_pressure_packer, joint_state_packer,
+                                           joint_trajectory_point_packer)
+    from pneumatic_cascade.nodes.bag_recorder import MIN_DEPTH, POLL_PERIOD_S, message_class
+    from pneumatic_cascade.nodes.common import (PolledSubscription, read_joint_state,
+                                                rcl_subscription, steady_clock)
+    from pneumatic_cascade.controller import SIGNAL_NAMES
+    from pneumatic_cascade.topics import (ALL_TOPICS, AXIS_JOINT, CHAMBER1_PRESSURE,
+                                          CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
+                                          REFERENCE, VALVE_COMMAND, qos_profile)
+
+    period = 1.0 / RATE_HZ
+    figures = {}
+    nodes = []
+
+    if "plant_simulator" in roles:
+        n = Node("plant_simulator")
+        pack_js = joint_state_packer([AXIS_JOINT], 1, 1, 1)
+        pack_fp = fluid_pressure_packer()
+        pub_js = n.create_publisher(JointState, JOINT_STATES.name, qos_profile(JOINT_STATES))
+        pub_p1 = n.create_publisher(FluidPressure, CHAMBER1_PRESSURE.name,
+                                    qos_profile(CHAMBER1_PRESSURE))
+        pub_p2 = n.create_publisher(FluidPressure, CHAMBER2_PRESSURE.name,
+                                    qos_profile(CHAMBER2_PRESSURE))
+        cmd = PolledSubscription(n, JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND))
+        lat = figures.setdefault("latency_ms", [])
+        three = sensor_messages == 3
+
+        def plant_tick():
+            while True:
+                got = cmd.take_timed()
+                if got is None:
+                    break
+                stamp = read_joint_state(got[0])[0]
+                if len(lat) < 200_000:
+                    lat.append((got[1] - stamp) * 1e-6)
+            sec, nsec = divmod(time.time_ns(), 1_000_000_000)
+            if three:
+                pub_p1.publish(pack_fp(sec, nsec, 3e5, 0.0))
+                pub_p2.publish(pack_fp(sec, nsec, 3e5, 0.0))
+            pub_js.publish(pack_js(sec, nsec, 0.1, 0.0, 0.0))
+
+        n.create_timer(period, plant_tick, clock=steady_clock())
+        nodes.append(n)
+
+    if "cascade_controller" in roles:
+        n = Node("cascade_controller")
+        pack_cmd = joint_state_packer(["valve"], 1)
+        pack_state = joint_state_packer(SIGNAL_NAMES, len(SIGNAL_NAMES))
+        zeros = (0.0,) * len(SIGNAL_NAMES)
+        pub_cmd = n.create_publisher(JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND))
+        pub_state = n.create_publisher(JointState, CONTROLLER_STATE.name,
+                                       qos_profile(CONTROLLER_STATE))
+        polled = [PolledSubscription(n, JointTrajectory, REFERENCE.name, qos_profile(REFERENCE))]
+        if sensor_messages == 3:
+            polled += [PolledSubscription(n, FluidPressure, t.name, qos_profile(t))
+                       for t in (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE)]
+        takes = [p.take for p in polled]
+        per = figures.setdefault("period_ms", [])
+        counts = figures.setdefault("controller_counts", [0, 0])   # samples, ticks
+        last = [time.monotonic_ns()]
+
+        def on_joint_states(data):
+            for take in takes:
+                while take() is not None:
+                    pass
+            stamp = read_joint_state(data)[0]
+            sec, nsec = divmod(stamp, 1_000_000_000)
+            pub_cmd.publish(pack_cmd(sec, nsec, 5.0))
+            if state:
+                pub_state.publish(pack_state(sec, nsec, *zeros))
+            counts[0] += 1
+
+        def controller_tick():
+            t = time.monotonic_ns()
+            if len(per) < 200_000:
+                per.append((t - last[0]) * 1e-6)
+            last[0] = t
+            counts[1] += 1
+
+        n.create_subscription(JointState, JOINT_STATES.name, on_joint_states,
+                              qos_profile(JOINT_STATES), raw=True)
+        n.create_timer(period, controller_tick, clock=steady_clock())
+        nodes.append(n)
+
+    if "trajectory_generator" in roles:
+        n = Node("trajectory_generator")
+        pack = joint_trajectory_point_packer([AXIS_JOINT], 1, 1, 1, 1, n_points=PREVIEW_POINTS)
+        pub = n.create_publisher(JointTrajectory, REFERENCE.name, qos_profile(REFERENCE))
+        js = PolledSubscription(n, JointState, JOINT_STATES.name, qos_profile(JOINT_STATES))
+        figures["trajectory_polled"] = js.polled
+        args = []
+        for i in range(PREVIEW_POINTS):
+            args += [0.1, 0.0, 0.0, 0.0, 0, i * 1_000_000]
+
+        def trajectory_tick():
+            sec, nsec = divmod(time.time_ns(), 1_000_000_000)
+            pub.publish(pack(sec, nsec, *args))
+
+        n.create_timer(BATCH_TICKS * period, trajectory_tick, clock=steady_clock())
+        nodes.append(n)
+
+    if "bag_recorder" in roles:
+        n = Node("bag_recorder")
+        takers = []
+        for topic in ALL_TOPICS:
+            c = qos_profile(topic)
+            qos = QoSProfile(history=c.history, depth=max(topic.depth, MIN_DEPTH),
+                             reliability=c.reliability, durability=c.durability)
+            cls = message_class(topic.msg_type)
+            takers.append((rcl_subscription(n, cls, topic.name, qos).take_message, cls))
+        got_count = figures.setdefault("recorder_messages", [0])
+
+        def drain():
+            k = 0
+            for take, cls in takers:
+                while take(cls, True) is not None:
+                    k += 1
+            got_count[0] += k
+
+        n.create_timer(POLL_PERIOD_S, drain, clock=steady_clock())
+        nodes.append(n)
+
+    def report():
+        out = {}
+        if "period_ms" in figures:
+            per = figures["period_ms"][1000:]            # the first second: start-up
+            out.update(period_p50_ms=_pct(per, 0.5), period_p99_ms=_pct(per, 0.99),
+                       period_max_ms=max(per) if per else float("nan"),
+                       controller_samples=figures["controller_counts"][0],
+                       controller_ticks=figures["controller_counts"][1])
+        if "latency_ms" in figures:
+            lat = figures["latency_ms"][1000:]
+            out.update(latency_p50_ms=_pct(lat, 0.5), latency_p99_ms=_pct(lat, 0.99),
+                       commands=len(figures["latency_ms"]))
+        if "recorder_messages" in figures:
+            out["recorder_messages"] = figures["recorder_messages"][0]
+        return out
+
+    return nodes, report
+
+
+def _child(roles, sensor_messages: int, state: bool) -> int:
+    """Run the hollow ``roles`` until SIGTERM, then print their figures as one JSON line."""
+    import rclpy
+    from rclpy.experimental.events_executor import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.task import Future
+
+    stop = Future()
+    signal.signal(signal.SIGTERM, lambda *_: stop.done() or stop.set_result(True))
+    signal.signal(signal.SIGINT, lambda *_: stop.done() or stop.set_result(True))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    nodes, report = _nodes(roles, sensor_messages, state)
+    ex = EventsExecutor()
+    for n in nodes:
+        ex.add_node(n)
+    print("ready", flush=True)
+    while not stop.done() and rclpy.ok():
+        ex.spin_until_future_complete(stop, timeout_sec=3600.0)
+    print(json.dumps(report()), flush=True)
+    for n in nodes:
+        n.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def _preexec(nice: int, prio: int):
+    def f():
+        if nice:
+            os.nice(nice)
+        if prio:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            except OSError:
+                pass
+    return f
+
+
+def _proc_stat():
+    with open("/proc/stat") as f:
+        return [int(x) for x in f.readline().split()[1:]]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=10.0, help="measured seconds (default 10)")
+    ap.add_argument("--warmup", type=float, default=3.0, help="seconds before measuring (default 3)")
+    ap.add_argument("--sensor-messages", type=int, choices=(1, 3), default=3)
+    ap.add_argument("--state", action=argparse.BooleanOptionalAction, default=True,
+                    help="publish controller/state (default on)")
+    ap.add_argument("--one-process", action="store_true",
+                    help="all four hollow nodes in one process (one EventsExecutor)")
+    ap.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
+                    help="SCHED_FIFO 60/55/50 where permitted, as `up` (default on)")
+    ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--role", default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.role is not None:
+        return _child(a.role.split(","), a.sensor_messages, a.state)
+
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=str(a.domain_id if a.domain_id is not None
+                                 else 120 + default_domain_id() % 90))
+    groups = [ROLES] if a.one_process else [(r,) for r in ROLES]
+    procs = []
+    for g in groups:
+        prio = max(REALTIME_PRIORITIES.get(r, 0) for r in g) if a.realtime else 0
+        nice = RECORDER_NICE if g == ("bag_recorder",) else 0
+        cmd = [sys.executable, __file__, "--role", ",".join(g),
+               "--sensor-messages", str(a.sensor_messages), "--state" if a.state else "--no-state"]
+        procs.append((",".join(g), subprocess.Popen(
+            cmd, env=env, stdout=subprocess.PIPE, text=True, preexec_fn=_preexec(nice, prio))))
+    try:
+        for name, p in procs:
+            if p.stdout.readline().strip() != "ready":
+                print(f"# {name} did not start", file=sys.stderr)
+                return 1
+        time.sleep(a.warmup)
+        t0, s0 = time.monotonic(), _proc_stat()
+        c0 = {name: process_cpu_seconds(p.pid) for name, p in procs}
+        time.sleep(a.duration)
+        t1, s1 = time.monotonic(), _proc_stat()
+        c1 = {name: process_cpu_seconds(p.pid) for name, p in procs}
+        rt = [name for name, p in procs if os.sched_getscheduler(p.pid) == os.SCHED_FIFO]
+    finally:
+        for _name, p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+    figures = {}
+    for name, p in procs:
+        try:
+            out, _ = p.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            out, _ = p.communicate()
+        lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+        if lines:
+            figures.update(json.loads(lines[-1]))
+    dt = t1 - t0
+    print(f"variant: {'one process' if a.one_process else 'four processes'}, "
+          f"{a.sensor_messages} sensor message(s) per sample, "
+          f"controller/state {'on' if a.state else 'off'}")
+    print("scheduling: " + ("SCHED_FIFO " + ", ".join(rt) if rt else "normal (SCHED_OTHER)"))
+    total = 0.0
+    for name, _p in procs:
+        if c0[name] is None or c1[name] is None:
+            print(f"cpu_{name}_percent: n/a (exited)")
+            continue
+        pct = 100.0 * (c1[name] - c0[name]) / dt
+        total += pct
+        print(f"cpu_{name.replace(',', '+')}_percent: {pct:.1f}")
+    print(f"cpu_total_percent: {total:.1f}  (real system's goal: < 60 of one core)")
+    for k, v in figures.items():
+        print(f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}")
+    d = [y - x for x, y in zip(s0, s1)]
+    ticks = sum(d[:8]) or 1
+    print(f"machine_steal_percent: {100.0 * d[7] / ticks:.1f}")
+    print(f"machine_idle_percent: {100.0 * (d[3] + d[4]) / ticks:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
