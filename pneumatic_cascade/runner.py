@@ -45,10 +45,13 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, TextI
 
 #: Node modules in start order (stopped in reverse order).
 NODES = ("bag_recorder", "plant_simulator", "cascade_controller", "trajectory_generator")
+#: The one process of ``up --composed``: the four nodes on one executor (nodes/axis_container.py).
+CONTAINER = "axis_container"
 #: Log line (regular expression) a node prints when it is ready: the recorder's subscriptions
 #: exist / the controller has valid inputs and computes.
 READY_MARKERS = {"bag_recorder": r"\]: recording \d+ topics into ",
-                 "cascade_controller": r"controller running"}
+                 "cascade_controller": r"controller running",
+                 CONTAINER: r"controller running"}
 #: Streams (contract names) each node publishes; before the last node (the trajectory) starts,
 #: the runner waits until the recorder has received the streams of the nodes started before it,
 #: so that the bag holds the loop from the trajectory's t = 0 on (DDS discovery between two
@@ -69,6 +72,8 @@ RECORDER_NICE = 10
 #: the recorder keeps normal scheduling. Linux throttles real-time threads to 95 % of each second
 #: (``/proc/sys/kernel/sched_rt_runtime_us``), so a runaway node cannot lock the machine up.
 REALTIME_PRIORITIES = {"plant_simulator": 60, "cascade_controller": 55, "trajectory_generator": 50}
+#: SCHED_FIFO priority of the composed process (it runs the plant's tick).
+CONTAINER_PRIORITY = max(REALTIME_PRIORITIES.values())
 #: Seconds to wait for SIGINT, then SIGTERM to end a node before the next escalation.
 SIGINT_WAIT_S = 5.0
 SIGTERM_WAIT_S = 3.0
@@ -235,19 +240,23 @@ class Runner:
         :data:`REALTIME_PRIORITIES` (needs CAP_SYS_NICE or an ``rtprio`` limit; where it is not
         permitted the nodes run with normal scheduling and one log line says so).
         :attr:`realtime_applied` lists the nodes that got it.
+    :param composed: run the four nodes in one process (:data:`CONTAINER`, ``up --composed``)
+        instead of ``nodes``; it gets the overrides, the recorder's output path and, with
+        ``realtime``, :data:`CONTAINER_PRIORITY`.
     """
 
     def __init__(self, config_files: Sequence[os.PathLike], overrides: Mapping[str, Any],
                  bag_path: os.PathLike, domain_id: int, output: Optional[TextIO] = sys.stderr,
                  nodes: Sequence[str] = NODES, extra_ros_args: Sequence[str] = (),
                  log: Optional[Callable[[str], None]] = None, recorder_nice: int = RECORDER_NICE,
-                 realtime: bool = False):
+                 realtime: bool = False, composed: bool = False):
         self.config_files = [str(Path(p).resolve()) for p in config_files]
         self.overrides = dict(overrides)
         self.bag_path = Path(bag_path).resolve()
         self.domain_id = int(domain_id)
         self.output = output
-        self.node_names = tuple(nodes)
+        self.composed = bool(composed)
+        self.node_names = (CONTAINER,) if self.composed else tuple(nodes)
         self.extra_ros_args = list(extra_ros_args)
         self._log = log or (lambda msg: print(f"pneumatic-cascade up: {msg}", file=sys.stderr, flush=True))
         self.procs: List[NodeProcess] = []
@@ -275,7 +284,7 @@ class Runner:
     def argv(self, name: str) -> List[str]:
         args = [sys.executable, "-m", f"pneumatic_cascade.nodes.{name}", "--ros-args"]
         values = dict(self.overrides)
-        if name == "bag_recorder":
+        if name in ("bag_recorder", CONTAINER):
             values["recorder.output_path"] = str(self.bag_path)
         files = list(self.config_files)
         if values:
@@ -311,7 +320,8 @@ class Runner:
     def _spawn(self, name: str) -> NodeProcess:
         argv = self.argv(name)
         nice = self.recorder_nice if name == "bag_recorder" else 0
-        prio = REALTIME_PRIORITIES.get(name, 0) if self.realtime else 0
+        prio = (CONTAINER_PRIORITY if name == CONTAINER else REALTIME_PRIORITIES.get(name, 0)) \
+            if self.realtime else 0
         key = (nice, prio)
         if key not in self._preexec:
             self._preexec[key] = _preexec(nice, prio)
@@ -404,7 +414,7 @@ class Runner:
                     return False
             if self.failed():
                 return False
-        ctrl = next((p for p in self.procs if p.name == "cascade_controller"), None)
+        ctrl = next((p for p in self.procs if p.name in ("cascade_controller", CONTAINER)), None)
         if ctrl is not None and not self._wait_ready(ctrl, running_timeout, stop):
             if (stop is not None and stop.is_set()) or self.failed():
                 return False
@@ -570,7 +580,7 @@ def cmd_up(args) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     runner = Runner(files, overrides, bag, domain_id, output=None if args.quiet else sys.stderr,
-                    realtime=args.realtime)
+                    realtime=args.realtime, composed=args.composed)
     log = runner._log
     log(f"ROS_DOMAIN_ID={domain_id}, bag {runner.bag_path}, config {', '.join(map(str, files))}"
         + (f", overrides {overrides}" if overrides else ""))
@@ -649,4 +659,8 @@ def register(subparsers) -> None:
                         "SCHED_FIFO priorities 60/55/50 where permitted (CAP_SYS_NICE or an rtprio "
                         "limit), as ros2_control's controller manager does; otherwise normal "
                         "scheduling, with a warning (default: on; --no-realtime: normal scheduling)")
+    p.add_argument("--composed", action="store_true",
+                   help="run the four nodes in one process (axis_container, one executor) instead "
+                        "of four: about a third of the CPU, but one crash ends all four (see "
+                        "pneumatic_cascade/nodes/axis_container.py)")
     p.set_defaults(func=cmd_up)

@@ -59,10 +59,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pneumatic_cascade.bag_summary import summarize_run  # noqa: E402
 from pneumatic_cascade.config import ros_default_paths  # noqa: E402
-from pneumatic_cascade.runner import (NODES, RECORDER_NICE, Runner, default_domain_id,  # noqa: E402
+from pneumatic_cascade.runner import (RECORDER_NICE, Runner, default_domain_id,  # noqa: E402
                                       signal_name)
 
-CONTROL_NODES = ("plant_simulator", "cascade_controller", "trajectory_generator", "bag_recorder")
 
 
 def _proc_stat():
@@ -148,6 +147,8 @@ def main(argv=None) -> int:
     ap.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
                     help="SCHED_FIFO for the control-loop nodes where permitted, as `up` (default "
                          "on; --no-realtime: normal scheduling)")
+    ap.add_argument("--composed", action="store_true",
+                    help="the four nodes in one process (axis_container), as `up --composed`")
     ap.add_argument("--load", type=int, default=0,
                     help="busy-loop processes to run during the measured interval (default 0)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -171,7 +172,7 @@ def main(argv=None) -> int:
                     output=sys.stderr if a.verbose else None,
                     log=(lambda m: print(f"# {m}", file=sys.stderr, flush=True)),
                     recorder_nice=RECORDER_NICE if a.recorder_nice is None else a.recorder_nice,
-                    realtime=a.realtime)
+                    realtime=a.realtime, composed=a.composed)
     stop = threading.Event()
     cpu0 = {}
     cpu1 = {}
@@ -273,20 +274,21 @@ def main(argv=None) -> int:
     out("latency_p99.9_ms", lat["p99.9"])
     out("latency_max_ms", lat["max"])
     total = 0.0
-    for name in NODES:
+    all4 = 0.0
+    for name in runner.node_names:
         c0, c1 = cpu0.get(name), cpu1.get(name)
         if c0 is None or c1 is None:
             out(f"cpu_{name}_percent", "n/a", "{}")
+            all4 = float("nan")
             continue
         pct = 100.0 * (c1 - c0) / dt
         if name != "bag_recorder":
             total += pct
+        all4 += pct
         out(f"cpu_{name}_percent", pct, "{:.1f}")
-    out("cpu_control_nodes_total_percent", total, "{:.1f}")
-    rec = cpu1.get("bag_recorder"), cpu0.get("bag_recorder")
-    if None not in rec:
-        all4 = total + 100.0 * (rec[0] - rec[1]) / dt
-        out("cpu_all_four_nodes_total_percent", all4, "{:.1f}", goal=("< 60 (of one core)", all4 < 60.0))
+    if not a.composed:
+        out("cpu_control_nodes_total_percent", total, "{:.1f}")
+    out("cpu_all_four_nodes_total_percent", all4, "{:.1f}", goal=("< 60 (of one core)", all4 < 60.0))
     out("machine_steal_percent", 100.0 * d[7] / total_ticks, "{:.1f}")
     out("machine_idle_percent", 100.0 * (d[3] + d[4]) / total_ticks, "{:.1f}")
     out("cpu_interval_s", dt, "{:.2f}")

@@ -232,6 +232,11 @@ class BagRecorderNode(Node):
                 write(name, data, rt, st)
         return len(batch)
 
+    @property
+    def received_topics(self):
+        """The (resolved) topics a first message has been recorded on."""
+        return frozenset(self._seen)
+
     def _first_message(self, topic: str) -> None:
         self._seen.add(topic)
         self.get_logger().info(f"{FIRST_MESSAGE_MARKER} {topic} "

@@ -16,13 +16,14 @@ Loop statistics
     percentiles are computed only when diagnostics are published (about 1 Hz).
 
 Executor and main()
-    :func:`spin` runs the node on the ``EventsExecutor``. On this machine (rclpy 7.1.6 wheels)
-    ``EventsExecutor.spin()`` without a timeout dispatched no timer callback at all, held the GIL
-    and ignored SIGINT/SIGTERM; ``spin_until_future_complete(future, timeout_sec=...)`` works, so
-    :func:`spin` loops on that until a stop Future completes. :func:`run_node` is the ``main()``
-    boilerplate of ros2/demos: init, node, spin, KeyboardInterrupt / ExternalShutdownException,
-    destroy_node, try_shutdown; SIGINT and SIGTERM stop the node with exit code 0; a configuration
-    error is logged as one line naming key and value and gives exit code 2.
+    :func:`run_node` is the ``main()`` boilerplate of ros2/demos: init, node, spin,
+    KeyboardInterrupt / ExternalShutdownException, destroy_node, try_shutdown; SIGINT and SIGTERM
+    stop the node with exit code 0; a configuration error is logged as one line naming key and
+    value and gives exit code 2. :func:`run_nodes` is the same for several nodes in one process
+    (the ``axis_container``). The node(s) spin on the ``EventsExecutor``. On this machine (rclpy
+    7.1.6 wheels) ``EventsExecutor.spin()`` without a timeout dispatched no timer callback at all,
+    held the GIL and ignored SIGINT/SIGTERM; ``spin_until_future_complete(future,
+    timeout_sec=...)`` works, so the loop is on that until a stop Future completes.
 """
 from __future__ import annotations
 
@@ -591,24 +592,6 @@ def steady_clock():
 
 
 # -------------------------------------------------------------------------------- spin and main
-def spin(node, stop=None, executor=None) -> None:
-    """Spin ``node`` on the EventsExecutor until ``stop`` (a Future) is done or rclpy shuts down.
-
-    A loop on ``spin_until_future_complete`` (see the module doc for why not ``spin()``).
-    """
-    import rclpy
-    from rclpy.task import Future
-
-    if executor is None:
-        from rclpy.experimental.events_executor import EventsExecutor
-
-        executor = EventsExecutor()
-    executor.add_node(node)
-    stop = Future() if stop is None else stop
-    while not stop.done() and rclpy.ok(context=node.context):
-        executor.spin_until_future_complete(stop, timeout_sec=3600.0)
-
-
 def install_stop_handlers():
     """SIGINT and SIGTERM complete the returned Future (no exception inside a callback)."""
     import signal
@@ -634,9 +617,23 @@ def run_node(factory: Callable[[], Any], name: str, args=None) -> int:
     completes a Future, the spin loop returns, ``node.stop()`` (if any) still has a valid
     context, and the node is destroyed.
     """
+    return run_nodes([factory], name, args)
+
+
+def run_nodes(factories: Sequence[Callable[[], Any]], name: str, args=None,
+              before_last: Optional[Callable[[List[Any], Any, Any], None]] = None) -> int:
+    """``main()`` of a process of one or more nodes on one EventsExecutor (:func:`run_node` for
+    one; the ``axis_container`` for several, as ros2/examples' ``composed.py``).
+
+    The nodes are made in order (``node.start()`` called if it has one, then added to the
+    executor); ``before_last(nodes, executor, stop)``, if given, runs before the last factory (it
+    may spin the executor). On the way out the nodes are stopped (``node.stop()``) and destroyed
+    in reverse order. Exit codes as :func:`run_node`.
+    """
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental.events_executor import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
     stop = install_stop_handlers()
@@ -646,14 +643,23 @@ def run_node(factory: Callable[[], Any], name: str, args=None) -> int:
         print(f"[ERROR] [{name}]: cannot start: {exc}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     logger = rclpy.logging.get_logger(name)
-    node = None
+    nodes: List[Any] = []
     rc = 0
     try:
-        node = factory()
-        start = getattr(node, "start", None)
-        if start is not None:
-            start()
-        spin(node, stop)
+        executor = EventsExecutor()
+        for i, factory in enumerate(factories):
+            if i == len(factories) - 1 and before_last is not None and i > 0:
+                before_last(nodes, executor, stop)
+                if stop.done() or not rclpy.ok():
+                    break
+            node = factory()
+            nodes.append(node)
+            start = getattr(node, "start", None)
+            if start is not None:
+                start()
+            executor.add_node(node)
+        while not stop.done() and rclpy.ok():
+            executor.spin_until_future_complete(stop, timeout_sec=3600.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ConfigError, ParameterException) as exc:
@@ -666,7 +672,7 @@ def run_node(factory: Callable[[], Any], name: str, args=None) -> int:
         else:
             raise
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             stop_node = getattr(node, "stop", None)
             if stop_node is not None:
                 try:

@@ -1,0 +1,71 @@
+"""axis_container: the four nodes of one axis in one process, on one EventsExecutor.
+
+Manual composition, as ``composed.py`` of ros2/examples (``examples_rclpy_executors``): the same
+node classes as the four executables, made in one process with the same ``--ros-args`` (params
+files, ``-p``, remapping, namespace) and spun by one EventsExecutor. The topic contract, the
+parameters, the diagnostics and the bag are the same as with four processes; only the process
+boundary goes. ``pneumatic-cascade up --composed`` runs this instead of the four processes.
+
+Why: rclpy and Fast DDS cost per process and wake-up, not per unit of work. Measured with
+``scripts/bench_floor.py`` (the four nodes' message pattern with no work in them), four processes
+took 59-68 % of one core, one process 20-30 % (issue 3's note); so the goal "all four under 60 % of
+one core" is out of reach with four rclpy processes whatever the nodes compute.
+
+What it costs: one Python thread runs every callback, so a long callback of one node (a bag
+chunk write, a trajectory restart) delays the others; a crash of one node ends all four (a
+``kill -9`` leaves the valve to the driver's or simulator's own watchdog, which here is gone too:
+use the four processes where the simulator stands in for hardware in fault tests); and a
+controller parameter change is served by the same thread as the loop, as in its own process.
+
+Order: recorder, plant simulator, controller; then, before the trajectory, it spins until the
+recorder has received the simulator's and the controller's streams (at most
+:data:`STREAMS_WAIT_S`), so the bag holds the loop from the trajectory's t = 0 on (what
+``up`` waits for between processes). Stopped (SIGINT/SIGTERM) in reverse order: the controller
+leaves the safe voltage, the recorder closes the bag last.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+from . import bag_recorder, cascade_controller, plant_simulator, trajectory_generator
+from .common import run_nodes
+
+NODE_NAME = "axis_container"
+#: Seconds to wait for the recorder to receive the loop's streams before the trajectory starts.
+STREAMS_WAIT_S = 10.0
+#: Streams the recorder must have received before the trajectory starts (contract names).
+LOOP_STREAMS = ("joint_states", "chamber1/pressure", "chamber2/pressure", "valve_command")
+
+
+def _missing_streams(recorder):
+    seen = recorder.received_topics
+    return [t for t in LOOP_STREAMS if not any(s.endswith("/" + t) for s in seen)]
+
+
+def _wait_for_loop_streams(nodes, executor, stop) -> None:
+    import rclpy
+
+    recorder = nodes[0]
+    end = time.monotonic() + STREAMS_WAIT_S
+    while _missing_streams(recorder) and time.monotonic() < end:
+        if stop.done() or not rclpy.ok():
+            return
+        executor.spin_until_future_complete(stop, timeout_sec=0.05)
+    missing = _missing_streams(recorder)
+    if missing:
+        recorder.get_logger().warning(
+            f"no {', '.join(missing)} recorded within {STREAMS_WAIT_S:g} s; starting the "
+            "trajectory anyway")
+
+
+FACTORIES = (bag_recorder.make_node, plant_simulator.make_node, cascade_controller.make_node,
+             trajectory_generator.make_node)
+
+
+def main(args=None) -> int:
+    return run_nodes(FACTORIES, NODE_NAME, args, before_last=_wait_for_loop_streams)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
