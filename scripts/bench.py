@@ -12,8 +12,10 @@ Offline part (issue 2):
   loosest tolerance that is at least as accurate as ours; ``lsoda_over_ours_speed_ratio`` is the
   ratio of their CPU times in this run (goal ≥ 5).
 
-Then the bag-reading benchmark, the publish-cost micro-benchmark and the ROS benchmark
-(``scripts/bench_bag.py``, ``bench_publish_cost.py``, ``bench_ros.py``), when present.
+Then the bag-reading benchmark, the publish-cost micro-benchmark, the ROS benchmark as four
+processes and as one (``--composed``), and the rclpy floor of the message pattern
+(``scripts/bench_bag.py``, ``bench_publish_cost.py``, ``bench_ros.py``, ``bench_floor.py``), when
+present. Each ROS run prints its own ``scheduling`` / ``variant`` line first.
 """
 from __future__ import annotations
 
@@ -107,10 +109,13 @@ def offline() -> None:
 def main() -> int:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     offline()
-    for script in ("scripts/bench_bag.py", "scripts/bench_publish_cost.py", "scripts/bench_ros.py"):
+    for script, *args in (("scripts/bench_bag.py",), ("scripts/bench_publish_cost.py",),
+                          ("scripts/bench_ros.py",), ("scripts/bench_ros.py", "--composed"),
+                          ("scripts/bench_floor.py",)):
         path = ROOT / script
         if path.exists():
-            rc = subprocess.call([sys.executable, str(path)], env=env, cwd=ROOT)
+            print(f"# {script} {' '.join(args)}".rstrip(), flush=True)
+            rc = subprocess.call([sys.executable, str(path), *args], env=env, cwd=ROOT)
             if rc != 0:
                 print(f"{script}: exited with {rc}", file=sys.stderr)
                 return rc

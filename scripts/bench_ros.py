@@ -19,6 +19,9 @@ as ``name: value``:
 * machine load: steal and idle share of all CPUs over the same interval (from ``/proc/stat``), so a
   noisy neighbour shows in the figures.
 
+Processes: the four nodes as four processes (as ``up``), or with ``--composed`` as one
+(``axis_container``, as ``up --composed``; CPU is then that one process's).
+
 Scheduling: as ``up``: the plant, controller and trajectory nodes run SCHED_FIFO (priorities
 60/55/50) where permitted; ``--no-realtime`` gives them normal scheduling; the ``scheduling`` line
 says which. (Measured on this VM, issue 3's note: SCHED_FIFO gave better timing on a quiet machine
@@ -41,7 +44,7 @@ controller compute p99 <= 10 % of the period, every node < 60 % of one core. A b
 test: the exit code is 0 unless the run itself failed.
 
     .venv/bin/python scripts/bench_ros.py [--duration 20] [--warmup 2] [--domain-id N] [--keep]
-                                          [--load N] [--set KEY=VALUE ...] [--late-reader T]
+                                          [--composed] [--load N] [--set KEY=VALUE ...] [--late-reader T]
 """
 from __future__ import annotations
 
@@ -231,6 +234,8 @@ def main(argv=None) -> int:
             text += "  (goal %s: %s)" % (goal[0], "ok" if goal[1] else "FAIL")
         lines.append(f"{name}: {text}")
 
+    out("processes", "one (axis_container, --composed)" if a.composed else
+        "four (" + ", ".join(runner.node_names) + ")", "{}")
     rt = runner.realtime_applied
     out("scheduling", ("SCHED_FIFO " + ", ".join(f"{n} {p}" for n, p in rt.items())) if rt
         else "normal (SCHED_OTHER)", "{}")

@@ -173,3 +173,50 @@ def test_realtime_prefix_expression_evaluates_as_launch_would(launch_tree):
         assert eval(head + "true" + tail) == f"chrt -f {prio}"
         assert eval(head + "True" + tail) == f"chrt -f {prio}"
         assert eval(head + "false" + tail) == ""
+
+
+# ------------------------------------------------------------------ launch/axis_composed.launch.py
+COMPOSED = REPO / "launch" / "axis_composed.launch.py"
+
+
+@pytest.fixture(scope="module")
+def composed_tree():
+    return ast.parse(COMPOSED.read_text(), filename=str(COMPOSED))
+
+
+def test_composed_launch_mirrors_up_composed(composed_tree):
+    """The one executable of ``up --composed`` (a console script whose module exists), the same
+    params files as axis.launch.py and ``up``, a namespace and a realtime prefix on every Node,
+    and the container's SCHED_FIFO priority."""
+    from pneumatic_cascade import runner
+    from pneumatic_cascade.config import ROS_FILES
+
+    consts = _module_constants(composed_tree)
+    assert consts["EXECUTABLE"] == runner.CONTAINER
+    scripts = console_scripts()
+    assert runner.CONTAINER in scripts
+    module = scripts[runner.CONTAINER].split(":")[0]
+    assert (REPO / (module.replace(".", "/") + ".py")).is_file()
+    assert tuple(consts["CONFIG_FILES"]) == tuple(ROS_FILES)
+    assert consts["CONTAINER_PRIORITY"] == runner.CONTAINER_PRIORITY
+    nodes = list(_calls(composed_tree, "Node"))
+    assert len(nodes) == 2, "one Node per bag case (default path / bag:=...)"
+    for call in nodes:
+        exe = _kwarg(call, "executable")
+        assert isinstance(exe, ast.Name) and exe.id == "EXECUTABLE"
+        for kw in ("namespace", "prefix", "parameters", "condition"):
+            assert _kwarg(call, kw) is not None, f"Node at line {call.lineno} has no {kw}"
+    declared = [c.args[0].value for c in _calls(composed_tree, "DeclareLaunchArgument")]
+    assert declared == ["namespace", "bag", "realtime"]
+
+
+def test_composed_realtime_prefix_evaluates_as_launch_would(composed_tree):
+    expr = [c for c in _calls(composed_tree, "PythonExpression")
+            if isinstance(c.args[0], ast.List) and isinstance(c.args[0].elts[0], ast.JoinedStr)]
+    assert len(expr) == 1
+    first, _arg, last = expr[0].args[0].elts
+    consts = _module_constants(composed_tree)
+    head = eval(compile(ast.Expression(first), "<launch>", "eval"), consts)
+    tail = ast.literal_eval(last)
+    assert eval(head + "true" + tail) == f"chrt -f {consts['CONTAINER_PRIORITY']}"
+    assert eval(head + "false" + tail) == ""

@@ -1,6 +1,7 @@
 """The whole system: the four nodes as separate processes over DDS (localhost, a private domain).
 
-* 10 s of the paper scenario (the default configuration) through ``pneumatic-cascade up``: at
+* 10 s of the paper scenario (the default configuration) through ``pneumatic-cascade up`` (and
+  ``up --composed``, the four nodes in one process): at
   least 99.5 % of the control ticks produced a command, and the steady-state peak tracking error
   (controller/state y_err in t in [2 s, 2 s + 2 periods] of trajectory time) is within 25 % of the
   offline simulation of the same configuration (same window).
@@ -66,9 +67,9 @@ STEAL_LIMIT_PERCENT = 3.0
 REPEAT_BUDGET_S = 600.0
 
 
-def _paper_run(tmp_path):
-    """`pneumatic-cascade up --duration 10` (default ROS config), its bag summary, and the offline
-    simulation of the same config. Returns (summary, ros_peak, offline_peak, steal_percent, text).
+def _paper_run(tmp_path, extra=()):
+    """`pneumatic-cascade up --duration 10 [extra]` (default ROS config), its bag summary, and the
+    offline simulation of the same config. Returns (summary, ros_peak, offline_peak, steal_percent, text).
     Asserts what must hold on any machine: ``up`` exits 0 and leaves a complete bag."""
     from pneumatic_cascade.simulation import simulate, steady_window
 
@@ -77,7 +78,7 @@ def _paper_run(tmp_path):
     dom = domain_id()
     s0 = _steal()
     p = subprocess.run([sys.executable, "-m", "pneumatic_cascade.cli", "up", "--duration", "10",
-                        "--bag", str(bag), "--domain-id", str(dom), "--quiet"],
+                        "--bag", str(bag), "--domain-id", str(dom), "--quiet", *extra],
                        cwd=str(REPO), env=env(dom), capture_output=True, text=True, timeout=300)
     s1 = _steal()
     d = [b - a for a, b in zip(s0, s1)]
@@ -105,8 +106,10 @@ def _failed_safe(s) -> bool:
     return tripped or (limit > 0 and s["peak_error_m"] <= limit)
 
 
-def test_paper_scenario_over_dds(tmp_path):
-    """Four nodes over DDS for 10 s of the paper scenario track the reference like the offline loop.
+@pytest.mark.parametrize("extra", [(), ("--composed",)], ids=["four_processes", "composed"])
+def test_paper_scenario_over_dds(tmp_path, extra):
+    """Four nodes over DDS for 10 s of the paper scenario track the reference like the offline loop,
+    as four processes and as one (``up --composed``: the same nodes on one executor).
 
     The issue's peak-error criterion (within 25 % of the offline run) with a looser tick bound
     (95 %); measured on a quiet machine: ROS 1.68-1.70 mm vs offline 1.68 mm peak, 99.8-99.9 % of
@@ -124,7 +127,7 @@ def test_paper_scenario_over_dds(tmp_path):
     end = time.monotonic() + REPEAT_BUDGET_S
     attempt = 0
     while quiet_runs < 3 and (attempt == 0 or time.monotonic() < end):
-        s, ros, off, steal, text = _paper_run(tmp_path / f"run{attempt}")
+        s, ros, off, steal, text = _paper_run(tmp_path / f"run{attempt}", extra)
         attempt += 1
         texts.append(text)
         if s["window_covered"] and s["ticks_fraction"] >= 0.95 and abs(ros - off) <= 0.25 * off:

@@ -163,6 +163,74 @@ def test_short_run(tmp_path):
     assert float(diags["plant_simulator"]["mass_kg"]) == 3.0
 
 
+@pytest.mark.ros
+@pytest.mark.slow
+def test_composed_run_is_one_process_with_the_same_contract(tmp_path):
+    """``up --composed``: one process (axis_container) runs the four nodes with the overrides; it
+    exits 0 after SIGINT, the bag is closed and holds every node's diagnostics, every contract
+    stream and a reference that started after the loop's streams were recorded."""
+    bag = tmp_path / "bag"
+    dom = 229 + (os.getpid() + 1) % 2    # the range of test_short_run (that run has ended)
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(dom))
+    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--composed", "--duration", "3",
+           "--bag", str(bag), "--mass", "3", "--set", "controller.kd_n_s_per_m=2000", "--quiet"]
+    p = subprocess.run(cmd, cwd=str(REPO), env=env, capture_output=True, text=True, timeout=240)
+    out = p.stdout + p.stderr
+    assert p.returncode == 0, out
+    pids = {m.group(1): int(m.group(2)) for m in re.finditer(r"started (\w+) \(pid (\d+)\)", out)}
+    assert list(pids) == [runner.CONTAINER], out
+    assert re.search(r"axis_container: exit code 0 \(after SIGINT\)", out), out
+    time.sleep(0.2)
+    assert not _alive(pids[runner.CONTAINER]) and not _group_alive(pids[runner.CONTAINER])
+
+    from pneumatic_cascade.bag import open_bag
+    from pneumatic_cascade.topics import ALL_TOPICS
+
+    b = open_bag(bag)
+    assert b.has_summary and not b.truncated
+    cfg = b.metadata_values("pneumatic_cascade")
+    assert cfg["plant.mass_kg"] == 3.0 and cfg["controller.kd_n_s_per_m"] == 2000.0
+    counts = b.message_counts
+    for t in ALL_TOPICS:
+        assert counts.get("/" + t.name.lstrip("/"), 0) > 0, (t.name, counts)
+    assert counts["/valve_command"] > 1000
+    first = {}
+    for topic, log_ns, _p, _d in b.iter_messages():
+        first.setdefault(topic, log_ns)
+    assert first["/reference"] > max(first["/joint_states"], first["/valve_command"]), \
+        "the trajectory starts after the loop's streams are recorded"
+    diags = {}
+    for _t, _l, _p, msg in b.iter_messages(topics=["/diagnostics"], decode=True):
+        for st in msg.status:
+            diags[st.name] = {kv.key: kv.value for kv in st.values}
+    assert set(diags) >= set(runner.NODES), "every node published diagnostics"
+    assert float(diags["plant_simulator"]["mass_kg"]) == 3.0
+
+
+@pytest.mark.ros
+def test_composed_config_error_is_one_line_and_closes_the_bag(tmp_path):
+    """A bad value given to the container ends it with exit code 2 and one line naming the key and
+    the value (no traceback); the recorder, made before the node that refused, closes its bag."""
+    from pneumatic_cascade.bag import open_bag
+    from pneumatic_cascade.config import ros_default_paths
+
+    bag = tmp_path / "bag"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=str(229 + (os.getpid() + 1) % 2))
+    cmd = [sys.executable, "-m", "pneumatic_cascade.nodes.axis_container", "--ros-args"]
+    for f in ros_default_paths():
+        cmd += ["--params-file", str(f)]
+    cmd += ["-p", "plant.mass_kg:=-1.0", "-p", f"recorder.output_path:={bag}"]
+    p = subprocess.run(cmd, cwd=str(REPO), env=env, capture_output=True, text=True, timeout=60)
+    out = p.stdout + p.stderr
+    assert p.returncode == 2, out
+    assert "Traceback" not in out, out
+    errors = [ln for ln in out.splitlines() if "ERROR" in ln]
+    assert len(errors) == 1 and "plant.mass_kg" in errors[0] and "-1" in errors[0], out
+    b = open_bag(bag)
+    assert b.has_summary and not b.truncated
+
+
 # --------------------------------------------------------------------------- bag summary (ROS-free)
 @pytest.fixture(scope="module")
 def offline_bag(tmp_path_factory):

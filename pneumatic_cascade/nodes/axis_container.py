@@ -34,6 +34,10 @@ from .common import run_nodes
 NODE_NAME = "axis_container"
 #: Seconds to wait for the recorder to receive the loop's streams before the trajectory starts.
 STREAMS_WAIT_S = 10.0
+#: The recorder's poll period here [s]: its drain runs on the loop's thread, and one drain of 10 ms
+#: of traffic (about 60 messages, 0.6 ms) delayed the next tick (bench_ros --composed: command
+#: period p99 1.58 ms at 10 ms, 1.30-1.36 ms at 2 ms; CPU unchanged).
+RECORDER_POLL_PERIOD_S = 0.002
 #: Streams the recorder must have received before the trajectory starts (contract names).
 LOOP_STREAMS = ("joint_states", "chamber1/pressure", "chamber2/pressure", "valve_command")
 
@@ -59,7 +63,11 @@ def _wait_for_loop_streams(nodes, executor, stop) -> None:
             "trajectory anyway")
 
 
-FACTORIES = (bag_recorder.make_node, plant_simulator.make_node, cascade_controller.make_node,
+def _recorder():
+    return bag_recorder.BagRecorderNode(poll_period_s=RECORDER_POLL_PERIOD_S)
+
+
+FACTORIES = (_recorder, plant_simulator.make_node, cascade_controller.make_node,
              trajectory_generator.make_node)
 
 

@@ -118,7 +118,9 @@ def config_record(given: Dict[str, Any]) -> Dict[str, Any]:
 
 
 class BagRecorderNode(Node):
-    def __init__(self):
+    def __init__(self, poll_period_s: float = POLL_PERIOD_S):
+        """``poll_period_s``: poll mode's period [s] (the ``axis_container`` takes a shorter one:
+        there one long drain delays the control loop's callbacks)."""
         super().__init__(NODE_NAME)
         from ..bag import BagError, BagWriter
 
@@ -149,7 +151,7 @@ class BagRecorderNode(Node):
 
         self.receive_mode = declare_node_param(
             self, "receive_mode", "poll", "poll: take the messages of all subscriptions every "
-            f"{POLL_PERIOD_S * 1e3:g} ms with their DDS timestamps; callback: one executor callback "
+            f"{poll_period_s * 1e3:g} ms with their DDS timestamps; callback: one executor callback "
             "per message (receive time = callback time)", read_only=True, choices=("poll", "callback"))
         self._topics: List[str] = []
         self._counts: Dict[str, List[int]] = {}
@@ -190,7 +192,7 @@ class BagRecorderNode(Node):
         self._seen = set()
         self._t_start = time.monotonic()
         if self._takers:
-            self.create_timer(POLL_PERIOD_S, self.drain, clock=self._steady)
+            self.create_timer(poll_period_s, self.drain, clock=self._steady)
         self.create_timer(1.0, self._on_timer, clock=self._steady)
         self.get_logger().info(
             f"{READY_MARKER} {len(self._topics)} topics into {path} "
