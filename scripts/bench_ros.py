@@ -7,7 +7,9 @@ as ``name: value``:
 
 * control period p50/p99/p99.9/max and missed ticks: from the bag, the DDS reception times of
   ``valve_command`` at the recorder, and from the controller's own diagnostics (timer period,
-  missed ticks, compute time per sample as a fraction of the period): the worst of its ~1 s
+  missed ticks, compute time per sample as a fraction of the period: the whole computation, against
+  the goal, and, as information, its part until the command is published and the law alone
+  without any publish): the worst of its ~1 s
   windows inside the measured interval, counters as differences over it;
 * command ticks: valve_command messages vs the expected count (span x rate), in the measured
   interval (``--warmup`` s after the controller runs until the stop);
@@ -273,6 +275,11 @@ def main(argv=None) -> int:
     out("controller_computed", delta("commands_computed"), "{:.0f}")
     frac = worst("compute_fraction_of_period_p99")
     out("controller_compute_p99_fraction_of_period", frac, goal=("<= 0.10", frac <= 0.10))
+    # where the computation's time goes (no goal): until the command is out, and the law alone
+    out("controller_compute_to_command_p99_fraction_of_period",
+        worst("compute_to_command_fraction_of_period_p99"))
+    out("controller_compute_law_p50_fraction_of_period", worst("compute_law_fraction_of_period_p50"))
+    out("controller_compute_law_p99_fraction_of_period", worst("compute_law_fraction_of_period_p99"))
     lat = s["latency_ms"]
     out("latency_p50_ms", lat["p50"])
     out("latency_p99_ms", lat["p99"], goal=("<= 1.0", lat["p99"] <= 1.0))

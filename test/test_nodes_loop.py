@@ -112,6 +112,12 @@ def test_closed_loop_tracks_the_sinusoid(rig):
     assert max(ys) - min(ys) > 0.5 * (max(yds) - min(yds)), (min(ys), max(ys))
     assert _correlation(ys, yds) > 0.8
     assert rms < TRACKING_LIMIT_M, f"rms tracking error {rms * 1e3:.1f} mm"
+    # the compute-time split: per sample law <= until the command is out <= the whole, so the
+    # same order holds for every percentile of the three series
+    law, to_cmd, whole = (float(ctrl[k]) for k in (
+        "compute_law_fraction_of_period_p99", "compute_to_command_fraction_of_period_p99",
+        "compute_fraction_of_period_p99"))
+    assert 0.0 < law <= to_cmd <= whole, (law, to_cmd, whole)
     assert all(p.alive() for p in procs)
     for p in procs:
         assert p.stop(signal.SIGTERM) == 0

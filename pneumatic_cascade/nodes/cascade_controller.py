@@ -508,12 +508,16 @@ class CascadeControllerNode(LifecycleNode):
             self._enter_fault((_LEVEL_ERROR, self._tripped))
             self._publish_safe(stamp)
             return
+        t_law = time.perf_counter_ns()
         sec, nsec = divmod(stamp, 1_000_000_000)
         self._pub_cmd.publish(self._pack_cmd(sec, nsec, u))
+        t_cmd = time.perf_counter_ns()
         self._u_out = u
         self._latency_ms.add((self._now_ns() - stamp) * 1e-6)   # sensor stamp -> command out
         self._pub_state.publish(self._pack_state(sec, nsec, *self._ctrl.signals()))
         self._n_computed += 1
+        self._law_ms.add((t_law - t0) * 1e-6)
+        self._to_cmd_ms.add((t_cmd - t0) * 1e-6)
         self._compute_ms.add((time.perf_counter_ns() - t0) * 1e-6)
 
     def _enter_fault(self, fault) -> None:
@@ -578,7 +582,9 @@ class CascadeControllerNode(LifecycleNode):
     # ------------------------------------------------------------------ diagnostics
     def _reset_stats(self) -> None:
         self._period = RingStats()
-        self._compute_ms = RingStats()
+        self._compute_ms = RingStats()    # whole computation: law + command + state publish
+        self._to_cmd_ms = RingStats()     # until the command is published
+        self._law_ms = RingStats()        # input checks, law, compensator (no publish)
         self._latency_ms = RingStats()
         self._sample_period = RingStats()
         self._ticks = 0
@@ -598,6 +604,8 @@ class CascadeControllerNode(LifecycleNode):
     def _publish_diagnostics(self) -> None:
         per = self._period.summary()
         comp = self._compute_ms.summary()
+        to_cmd = self._to_cmd_ms.summary()
+        law = self._law_ms.summary()
         lat = self._latency_ms.summary()
         smp = self._sample_period.summary()
         if not self._active:
@@ -632,6 +640,9 @@ class CascadeControllerNode(LifecycleNode):
             ("invalid_input_messages", self._n_bad),
             ("compute_fraction_of_period_p50", comp["p50"] / self._period_ms),
             ("compute_fraction_of_period_p99", comp["p99"] / self._period_ms),
+            ("compute_to_command_fraction_of_period_p99", to_cmd["p99"] / self._period_ms),
+            ("compute_law_fraction_of_period_p50", law["p50"] / self._period_ms),
+            ("compute_law_fraction_of_period_p99", law["p99"] / self._period_ms),
             ("valve_command_v", self._u_out if self._pubs else float("nan")),
         ]
         if self._ctrl is not None:
