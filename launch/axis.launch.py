@@ -38,7 +38,7 @@ PACKAGE = "pneumatic_cascade"
 CONFIG_FILES = ("axis.yaml", "controller.yaml", "controller_robust.yaml", "trajectory.yaml")
 EXECUTABLES = ("bag_recorder", "plant_simulator", "cascade_controller", "trajectory_generator")
 #: SCHED_FIFO priority per control-loop node with ``realtime:=true`` (= runner.REALTIME_PRIORITIES)
-REALTIME_PRIORITIES = {"plant_simulator": 60, "cascade_controller": 55, "trajectory_generator": 50}
+REALTIME_PRIORITIES = {"plant_simulator": 55, "cascade_controller": 60, "trajectory_generator": 50}
 #: niceness of the recorder (= runner.RECORDER_NICE)
 RECORDER_NICE = 10
 

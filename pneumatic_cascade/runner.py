@@ -67,12 +67,15 @@ STREAMS_TIMEOUT_S = 60.0
 RECORDER_NICE = 10
 #: ``--realtime`` (the default of ``up``; measured in issue 3's note: under two CPU hogs 99.7-99.9 %
 #: of the ticks and 1.68 mm instead of 89-92 % and 6-24 mm; on a quiet machine timer period p99
-#: 1.3-1.4 ms instead of 1.9 ms): SCHED_FIFO priority of each node of the control loop (the
-#: sensor clock highest, as ros2_control's controller manager runs its loop at SCHED_FIFO 50);
-#: the recorder keeps normal scheduling. Linux throttles real-time threads to 95 % of each second
+#: 1.3-1.4 ms instead of 1.9 ms): SCHED_FIFO priority of each node of the control loop (as
+#: ros2_control's controller manager runs its loop at SCHED_FIFO 50); the recorder keeps normal
+#: scheduling. The controller is above the simulator: with the simulator above it, the simulator's
+#: DDS receive thread, woken by the command publish, pre-empted the controller in the middle of
+#: its computation (compute p99 0.40-0.51 of the period, 0.15 with the controller above; issue 3's
+#: note, session 6). Linux throttles real-time threads to 95 % of each second
 #: (``/proc/sys/kernel/sched_rt_runtime_us``), so a runaway node cannot lock the machine up.
-REALTIME_PRIORITIES = {"plant_simulator": 60, "cascade_controller": 55, "trajectory_generator": 50}
-#: SCHED_FIFO priority of the composed process (it runs the plant's tick).
+REALTIME_PRIORITIES = {"plant_simulator": 55, "cascade_controller": 60, "trajectory_generator": 50}
+#: SCHED_FIFO priority of the composed process (it runs the control loop).
 CONTAINER_PRIORITY = max(REALTIME_PRIORITIES.values())
 #: Seconds to wait for SIGINT, then SIGTERM to end a node before the next escalation.
 SIGINT_WAIT_S = 5.0
@@ -656,7 +659,7 @@ def register(subparsers) -> None:
     p.add_argument("--quiet", action="store_true", help="do not forward the nodes' output")
     p.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
                    help="run plant_simulator, cascade_controller and trajectory_generator with "
-                        "SCHED_FIFO priorities 60/55/50 where permitted (CAP_SYS_NICE or an rtprio "
+                        "SCHED_FIFO priorities 55/60/50 where permitted (CAP_SYS_NICE or an rtprio "
                         "limit), as ros2_control's controller manager does; otherwise normal "
                         "scheduling, with a warning (default: on; --no-realtime: normal scheduling)")
     p.add_argument("--composed", action="store_true",

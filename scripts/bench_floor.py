@@ -20,7 +20,7 @@ control law, the trajectory evaluation and the MCAP writing:
 Names, types and QoS come from :mod:`pneumatic_cascade.topics`, the packers and polled
 subscriptions from the nodes' own modules, the executor and spin loop from ``nodes.common``; the
 1 Hz diagnostics of the real nodes are left out (about 5 messages/s in all). Scheduling as ``up``
-(SCHED_FIFO 60/55/50 where permitted, recorder nice 10).
+(SCHED_FIFO at runner.REALTIME_PRIORITIES where permitted, recorder nice 10).
 
 So the CPU it measures is what rclpy + Fast DDS cost for this contract at 1 kHz on this machine
 with no work at all: a lower bound for the real system (issue 3's CPU goal: all four under 60 %
@@ -269,7 +269,7 @@ def main(argv=None) -> int:
     ap.add_argument("--one-process", action="store_true",
                     help="all four hollow nodes in one process (one EventsExecutor)")
     ap.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
-                    help="SCHED_FIFO 60/55/50 where permitted, as `up` (default on)")
+                    help="SCHED_FIFO as `up` where permitted (default on)")
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--role", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)

@@ -25,7 +25,7 @@ Processes: the four nodes as four processes (as ``up``), or with ``--composed`` 
 (``axis_container``, as ``up --composed``; CPU is then that one process's).
 
 Scheduling: as ``up``: the plant, controller and trajectory nodes run SCHED_FIFO (priorities
-60/55/50) where permitted; ``--no-realtime`` gives them normal scheduling; the ``scheduling`` line
+55/60/50, runner.REALTIME_PRIORITIES) where permitted; ``--no-realtime`` gives them normal scheduling; the ``scheduling`` line
 says which. (Measured on this VM, issue 3's note: SCHED_FIFO gave better timing on a quiet machine
 and kept the loop at 99.7-99.9 % of its ticks under ``--load 2``, where normal scheduling lost
 8-11 %.)

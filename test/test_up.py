@@ -316,12 +316,21 @@ def test_realtime_gives_the_child_sched_fifo_or_says_why(tmp_path):
             permitted = False
         if permitted:
             assert os.sched_getscheduler(child.pid) == os.SCHED_FIFO
-            assert r.realtime_applied == {"cascade_controller": 55} and not logs
+            assert r.realtime_applied == {
+                "cascade_controller": runner.REALTIME_PRIORITIES["cascade_controller"]} and not logs
         else:
             assert r.realtime_applied == {} and "not permitted" in logs[0]
     finally:
         child.kill()
         child.wait()
+
+
+def test_controller_runs_above_the_simulator_and_the_trajectory():
+    """The measured order (runner.REALTIME_PRIORITIES): a simulator (or valve driver) above the
+    controller pre-empted it mid-computation through its DDS receive thread."""
+    p = runner.REALTIME_PRIORITIES
+    assert p["cascade_controller"] > p["plant_simulator"] > p["trajectory_generator"] > 0
+    assert runner.CONTAINER_PRIORITY == p["cascade_controller"]
 
 
 def test_up_asks_for_realtime_scheduling_by_default():
