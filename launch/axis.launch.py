@@ -1,8 +1,8 @@
 """One servo-pneumatic axis on a ROS 2 install: ``ros2 launch pneumatic_cascade axis.launch.py``.
 
 A plain mirror of ``pneumatic-cascade up`` (pneumatic_cascade/runner.py): the same four
-executables of package ``pneumatic_cascade`` (bag_recorder, plant_simulator, cascade_controller,
-trajectory_generator), each with the same three params files from the package's share directory
+executables of package ``pneumatic_cascade`` (bag_recorder, plant_simulator, trajectory_generator,
+cascade_controller), each with the same three params files from the package's share directory
 (config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml), in one namespace.
 
 Arguments:
@@ -20,8 +20,12 @@ The recorder runs under ``nice -n RECORDER_NICE``, as ``up`` starts it: on a sat
 control loop gets the CPU first.
 
 Differences to ``up``: launch starts the nodes together (``up`` waits for the recorder's
-subscriptions first and stops the nodes in reverse order), and keeps DDS discovery as configured
-in the environment (``up`` forces ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
+subscriptions first, starts the controller last and stops the nodes in reverse order), and keeps
+DDS discovery as configured in the environment (``up`` forces ROS_AUTOMATIC_DISCOVERY_RANGE=
+LOCALHOST). A participant that joins while the loop runs (here: a node started late, or any new
+publisher on the axis' topics) can stall the nodes whose readers it matches for about 0.34 s
+(Fast DDS shared-memory port opening; see runner.NODES); the trajectory does not start before the
+controller is matched, so such a stall at start-up happens before the motion.
 This file needs the ``launch`` and ``launch_ros`` packages; it is not run on the development
 machines (they have no ROS install); test/test_launch.py checks it statically.
 """
@@ -36,7 +40,7 @@ from launch_ros.actions import Node
 
 PACKAGE = "pneumatic_cascade"
 CONFIG_FILES = ("axis.yaml", "controller.yaml", "controller_robust.yaml", "trajectory.yaml")
-EXECUTABLES = ("bag_recorder", "plant_simulator", "cascade_controller", "trajectory_generator")
+EXECUTABLES = ("bag_recorder", "plant_simulator", "trajectory_generator", "cascade_controller")
 #: SCHED_FIFO priority per control-loop node with ``realtime:=true`` (= runner.REALTIME_PRIORITIES)
 REALTIME_PRIORITIES = {"plant_simulator": 55, "cascade_controller": 60, "trajectory_generator": 50}
 #: niceness of the recorder (= runner.RECORDER_NICE)

@@ -9,9 +9,13 @@ What ``up`` does, in order:
 2. Starts ``bag_recorder`` (``sys.executable -m pneumatic_cascade.nodes.bag_recorder --ros-args
    --params-file F ... -p key:=value ...``) and waits for its start-up line ("recording <n> topics
    into ..."), i.e. until its subscriptions exist; then ``plant_simulator`` and
-   ``cascade_controller`` the same way; waits until the recorder has received their streams
-   (its "first message on <topic>" lines: DDS discovery took up to 2.5 s here), and only then
-   starts ``trajectory_generator``, so the bag holds the loop from the trajectory's t = 0 on. Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=
+   ``trajectory_generator`` (which streams nothing until a controller is matched); waits until the
+   recorder has received the simulator's streams (its "first message on <topic>" lines: DDS
+   discovery took up to 2.5 s here), and starts ``cascade_controller`` last. The controller last:
+   a new participant whose writers match a running node's readers stalls that node for about
+   0.34 s here (Fast DDS opens the newcomer's shared-memory port and waits on its interprocess
+   mutex while holding the reader's lock, in about half of the joins: see :data:`NODES`); with the
+   controller last, no participant joins while the loop runs. Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=
    LOCALHOST`` and one ``ROS_DOMAIN_ID`` (``--domain-id``, else ``$ROS_DOMAIN_ID``, else ``1 + pid %
    100``). Their output is forwarded line by line, prefixed ``[name]``.
 3. Waits until the controller reports "controller running" (all inputs valid), then runs for
@@ -43,8 +47,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, TextIO
 
-#: Node modules in start order (stopped in reverse order).
-NODES = ("bag_recorder", "plant_simulator", "cascade_controller", "trajectory_generator")
+#: Node modules in start order (stopped in reverse order). The controller is started last: when a
+#: new participant's writers matched the readers of a running node, that node's thread stalled for
+#: 130-340 ms here (a reliable reader's first ACKNACK to the newcomer opens its shared-memory port,
+#: which waits on the port's interprocess mutex, under the reader's lock; stack sampled in issue
+#: 3's note, session 6). With the trajectory started after the controller (the old order), the
+#: commands stopped for 132-339 ms after the first command in 5 of 5 runs; with the controller
+#: last, the longest command gap was 3.7-13 ms in 5 of 5.
+NODES = ("bag_recorder", "plant_simulator", "trajectory_generator", "cascade_controller")
 #: The one process of ``up --composed``: the four nodes on one executor (nodes/axis_container.py).
 CONTAINER = "axis_container"
 #: Log line (regular expression) a node prints when it is ready: the recorder's subscriptions
@@ -402,8 +412,12 @@ class Runner:
         streams or the controller it carries on (True) with a warning."""
 
         for name in self.node_names:
-            if name == "trajectory_generator":
-                self._wait_streams([p.name for p in self.procs if p.name != "bag_recorder"], stop)
+            if name == "cascade_controller":
+                # the bag holds the loop from its start: the simulator's streams are recorded
+                # (the trajectory streams once the controller is matched, see trajectory.
+                # wait_for_controller)
+                self._wait_streams([p.name for p in self.procs
+                                    if p.name not in ("bag_recorder", "trajectory_generator")], stop)
             if stop is not None and stop.is_set():
                 return False
             proc = self._spawn(name)
@@ -637,7 +651,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "up", help="run the four ROS nodes (recorder, plant simulator, controller, trajectory) "
                    "as separate processes and record a bag",
-        description="Start bag_recorder, plant_simulator, cascade_controller and trajectory_generator "
+        description="Start bag_recorder, plant_simulator, trajectory_generator and cascade_controller "
                     "as separate processes (DDS on localhost only), run for --duration seconds or "
                     "until Ctrl-C, stop them in reverse order and leave a bag.")
     p.add_argument("--config", action="append", metavar="FILE",

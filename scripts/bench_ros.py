@@ -160,6 +160,8 @@ def main(argv=None) -> int:
                     help="configuration override for every node, as `up --set`")
     ap.add_argument("--late-reader", type=float, default=None, metavar="T",
                     help="start scripts/late_reader.py T s into the measured interval")
+    ap.add_argument("--late-writers", action="store_true",
+                    help="with --late-reader: it creates publishers instead (late_reader.py --writers)")
     a = ap.parse_args(argv)
     if a.late_reader is not None and not 0 <= a.late_reader < a.duration:
         raise SystemExit(f"--late-reader {a.late_reader:g}: must be in [0, --duration)")
@@ -200,7 +202,8 @@ def main(argv=None) -> int:
             if (a.late_reader is not None and not reader and cpu0
                     and elapsed >= a.warmup + a.late_reader):
                 reader.append(subprocess.Popen(
-                    [sys.executable, str(Path(__file__).resolve().parent / "late_reader.py")],
+                    [sys.executable, str(Path(__file__).resolve().parent / "late_reader.py")]
+                    + (["--writers"] if a.late_writers else []),
                     env=runner.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
 
         ok = runner.run(a.duration + a.warmup, stop, on_poll=on_poll)

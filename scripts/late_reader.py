@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """A late reader: a separate process that joins a running axis, subscribes to every stream of the
 topic contract (as ``ros2 bag record`` or Foxglove would when started on a running system), stays
-``--seconds``, and leaves. It prints one line, ``join_ns <system time [ns] it started> left_ns <..>
+``--seconds``, and leaves. With ``--writers`` it instead creates a publisher on every stream and
+publishes nothing (a late *writer*, as a second trajectory source or ``ros2 topic pub`` would be
+before its first message). It prints one line, ``join_ns <system time [ns] it started> left_ns <..>
 received <messages per topic>``; ``scripts/bench_ros.py --late-reader T`` starts it and measures
 what its joining and leaving did to the control loop.
 
@@ -24,6 +26,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=4.0, help="how long to stay (default 4)")
     ap.add_argument("--namespace", default="", help="namespace of the axis (default: none)")
+    ap.add_argument("--writers", action="store_true",
+                    help="publishers (that publish nothing) instead of subscriptions")
     a = ap.parse_args(argv)
     if not a.seconds > 0:
         raise SystemExit(f"--seconds {a.seconds:g}: must be > 0")
@@ -38,7 +42,10 @@ def main(argv=None) -> int:
 
         def count(_data, name=t.name):
             got[name] += 1
-        node.create_subscription(cls, t.name, count, qos_profile(t), raw=True)
+        if a.writers:
+            node.create_publisher(cls, t.name, qos_profile(t))
+        else:
+            node.create_subscription(cls, t.name, count, qos_profile(t), raw=True)
     end = time.monotonic() + a.seconds
     try:
         while time.monotonic() < end:

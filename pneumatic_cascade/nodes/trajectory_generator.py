@@ -7,7 +7,8 @@ and publishes ``valve_command`` is in the ROS graph and every ``reference`` subs
 shows is matched, for :data:`START_SETTLE_S` in a row. (Without that wait a controller whose
 reader matched late got the reference seconds after it started, and found it far from the axis:
 40 mm at its first tick in one run here; the controller's commands also stopped for 0.34 s
-right when its reader matched in one run, so the start waits that out too.) Then it starts the
+right when its reader matched in one run, so the start waits that out too: a joining participant
+stalled the nodes whose readers matched its writers for 130-340 ms from the matching on.) Then it starts the
 configured trajectory (``trajectory.*``) from the axis' current position with the soft start
 (:func:`pneumatic_cascade.simulation.build_trajectory` with ``start_position_m = y``) and publishes
 the ``reference`` in batches: every ``trajectory.publish_every_ticks`` control periods (K,
@@ -54,8 +55,11 @@ EXTRA_KEYS = ("cylinder.stroke_m", "controller.control_rate_hz")
 RETRY_S = 1.0
 #: Period of looking for the first ``joint_states`` sample before the trajectory starts [s].
 START_POLL_S = 0.01
-#: How long the controller must have been matched before the trajectory starts [s].
-START_SETTLE_S = 0.3
+#: How long the controller must have been matched before the trajectory starts [s]: longer than
+#: the stall a joining participant causes in the nodes whose readers match its writers (130-340 ms
+#: from the matching on, Fast DDS shared-memory port opening; issue 3's note, session 6), so that
+#: it is over before the motion starts.
+START_SETTLE_S = 0.5
 #: Keys that change how the reference is streamed, not the trajectory (no restart).
 STREAM_KEYS = frozenset({"trajectory.publish_every_ticks", "trajectory.preview_points",
                          "trajectory.wait_for_controller", "controller.control_rate_hz"})
