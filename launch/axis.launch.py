@@ -20,9 +20,9 @@ The recorder runs under ``nice -n RECORDER_NICE``, as ``up`` starts it: on a sat
 control loop gets the CPU first.
 
 Differences to ``up``: launch starts the nodes together (``up`` waits for the recorder's
-subscriptions first, starts the controller last and stops the nodes in reverse order), and keeps
-DDS discovery as configured in the environment (``up`` forces ROS_AUTOMATIC_DISCOVERY_RANGE=
-LOCALHOST). A participant that joins while the loop runs (here: a node started late, or any new
+subscriptions first, starts the controller last, and stops the trajectory first and the recorder
+last), and keeps DDS discovery as configured in the environment (``up`` forces
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST). A participant that joins while the loop runs (here: a node started late, or any new
 publisher on the axis' topics) can stall the nodes whose readers it matches for about 0.34 s
 (Fast DDS shared-memory port opening; see runner.NODES); the trajectory does not start before the
 controller is matched, so such a stall at start-up happens before the motion.

@@ -20,7 +20,8 @@ What ``up`` does, in order:
    100``). Their output is forwarded line by line, prefixed ``[name]``.
 3. Waits until the controller reports "controller running" (all inputs valid), then runs for
    ``--duration`` seconds (or until Ctrl-C / SIGTERM / SIGHUP, or until a node exits by itself).
-4. Stops the nodes in reverse order, one by one: SIGINT, wait; SIGTERM, wait; SIGKILL as a last
+4. Stops the nodes in :data:`STOP_ORDER` (the reference source first, the recorder last), one by
+   one: SIGINT, wait; SIGTERM, wait; SIGKILL as a last
    resort; reports each exit code, and checks that no process of the run is left (all children are
    in one process group of their own, so a Ctrl-C in the terminal reaches only the runner, which
    stops them in order; if the runner itself is killed, each child gets SIGTERM through
@@ -47,7 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, TextIO
 
-#: Node modules in start order (stopped in reverse order). The controller is started last: when a
+#: Node modules in start order (stopped in :data:`STOP_ORDER`). The controller is started last: when a
 #: new participant's writers matched the readers of a running node, that node's thread stalled for
 #: 130-340 ms here (a reliable reader's first ACKNACK to the newcomer opens its shared-memory port,
 #: which waits on the port's interprocess mutex, under the reader's lock; stack sampled in issue
@@ -55,6 +56,11 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, TextI
 #: commands stopped for 132-339 ms after the first command in 5 of 5 runs; with the controller
 #: last, the longest command gap was 3.7-13 ms in 5 of 5.
 NODES = ("bag_recorder", "plant_simulator", "trajectory_generator", "cascade_controller")
+#: Stop order: the reference ends first (the controller then sees it run out and commands the
+#: safe voltage), then the controller, the simulator, and the recorder last, so the bag holds
+#: every node's last messages and the run ends where the reference ends. Nodes not named here
+#: (the composed container) are stopped first, in reverse start order.
+STOP_ORDER = ("trajectory_generator", "cascade_controller", "plant_simulator", "bag_recorder")
 #: The one process of ``up --composed``: the four nodes on one executor (nodes/axis_container.py).
 CONTAINER = "axis_container"
 #: Log line (regular expression) a node prints when it is ready: the recorder's subscriptions
@@ -498,8 +504,11 @@ class Runner:
             return False
 
     def stop(self, sigint_wait: float = SIGINT_WAIT_S, sigterm_wait: float = SIGTERM_WAIT_S) -> Dict[str, int]:
-        """Stop the nodes in reverse start order (SIGINT, SIGTERM, SIGKILL); return exit codes."""
-        for proc in reversed(self.procs):
+        """Stop the nodes in :data:`STOP_ORDER` (SIGINT, SIGTERM, SIGKILL); return exit codes."""
+        def rank(proc):
+            return STOP_ORDER.index(proc.name) if proc.name in STOP_ORDER else -1
+
+        for proc in sorted(reversed(self.procs), key=rank):
             if proc.returncode is not None:
                 continue
             self._log(f"stopping {proc.name}")
@@ -653,7 +662,7 @@ def register(subparsers) -> None:
                    "as separate processes and record a bag",
         description="Start bag_recorder, plant_simulator, trajectory_generator and cascade_controller "
                     "as separate processes (DDS on localhost only), run for --duration seconds or "
-                    "until Ctrl-C, stop them in reverse order and leave a bag.")
+                    "until Ctrl-C, stop them (trajectory first, recorder last) and leave a bag.")
     p.add_argument("--config", action="append", metavar="FILE",
                    help="ROS params file for every node (repeatable, in order; default "
                         "config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml)")

@@ -139,7 +139,7 @@ def test_short_run(tmp_path):
     for name in runner.NODES:
         assert re.search(rf"{name}: exit code 0 \(after SIGINT\)", out), out
     stopped = [m.group(1) for m in re.finditer(r"up: stopping (\w+)", out)]
-    assert stopped == list(reversed(runner.NODES)), "stopped in reverse start order"
+    assert stopped == list(runner.STOP_ORDER), "the reference source first, the recorder last"
     assert f"bag: {bag.resolve()}" in out
     time.sleep(0.2)
     assert not any(_alive(pid) for pid in pids.values())
