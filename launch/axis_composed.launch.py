@@ -4,7 +4,7 @@ The mirror of ``pneumatic-cascade up --composed``: executable ``axis_container``
 ``pneumatic_cascade`` (the four nodes of axis.launch.py on one EventsExecutor, see
 pneumatic_cascade/nodes/axis_container.py) with the same params files (config/axis.yaml,
 controller.yaml, controller_robust.yaml, trajectory.yaml). Same topics, parameters, node names and
-bag as axis.launch.py; about a third of its CPU; one crash ends all four nodes.
+bag as axis.launch.py; about half its CPU; one crash ends all four nodes.
 
 Arguments:
     namespace   ROS namespace of the four nodes (default: none), e.g. ``namespace:=axis2``.

@@ -68,10 +68,9 @@ CONTAINER = "axis_container"
 READY_MARKERS = {"bag_recorder": r"\]: recording \d+ topics into ",
                  "cascade_controller": r"controller running",
                  CONTAINER: r"controller running"}
-#: Streams (contract names) each node publishes; before the last node (the trajectory) starts,
-#: the runner waits until the recorder has received the streams of the nodes started before it,
-#: so that the bag holds the loop from the trajectory's t = 0 on (DDS discovery between two
-#: processes took up to 2.5 s here).
+#: Streams (contract names) each node publishes; before the controller (the last node) starts,
+#: the runner waits until the recorder has received the simulator's streams, so that the bag holds
+#: the loop from its first command on (DDS discovery between two processes took up to 2.5 s here).
 STREAMS = {"plant_simulator": ("joint_states", "chamber1/pressure", "chamber2/pressure"),
            "cascade_controller": ("valve_command",),
            "trajectory_generator": ("reference",)}
@@ -687,6 +686,6 @@ def register(subparsers) -> None:
                         "scheduling, with a warning (default: on; --no-realtime: normal scheduling)")
     p.add_argument("--composed", action="store_true",
                    help="run the four nodes in one process (axis_container, one executor) instead "
-                        "of four: about a third of the CPU, but one crash ends all four (see "
+                        "of four: about half the CPU, but one crash ends all four (see "
                         "pneumatic_cascade/nodes/axis_container.py)")
     p.set_defaults(func=cmd_up)

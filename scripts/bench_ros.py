@@ -25,8 +25,8 @@ Processes: the four nodes as four processes (as ``up``), or with ``--composed`` 
 (``axis_container``, as ``up --composed``; CPU is then that one process's).
 
 Scheduling: as ``up``: the plant, controller and trajectory nodes run SCHED_FIFO (priorities
-55/60/50, runner.REALTIME_PRIORITIES) where permitted; ``--no-realtime`` gives them normal scheduling; the ``scheduling`` line
-says which. (Measured on this VM, issue 3's note: SCHED_FIFO gave better timing on a quiet machine
+55/60/50, runner.REALTIME_PRIORITIES) where permitted; ``--no-realtime`` gives them normal
+scheduling; the ``scheduling`` line says which. (Measured on this VM, issue 3's note: SCHED_FIFO gave better timing on a quiet machine
 and kept the loop at 99.7-99.9 % of its ticks under ``--load 2``, where normal scheduling lost
 8-11 %.)
 
@@ -39,14 +39,18 @@ Late reader: ``--late-reader T`` starts ``scripts/late_reader.py`` (a separate p
 subscribes to every stream, as ``ros2 bag record`` or Foxglove started on a running system would)
 T seconds into the measured interval for 4 s; ``late_reader_max_command_gap_ms`` is the longest gap
 between ``valve_command`` messages at the recorder from its start until 1 s after it left, against
-``other_max_command_gap_ms`` in the rest of the measured interval.
+``other_max_command_gap_ms`` in the rest of the measured interval. With ``--late-writers`` it
+creates a publisher on every stream instead (and publishes nothing): measured here, such a join
+stopped the commands for 263-337 ms in 6 of 10 runs (Fast DDS shared-memory port opening under a
+reader's lock; see runner.NODES), a late reader did not.
 
 Goals (printed with ``ok``/``FAIL``): period p99 <= 1.25 ms, >= 99.9 % ticks, latency p99 <= 1 ms,
 controller compute p99 <= 10 % of the period, every node < 60 % of one core. A benchmark, not a
 test: the exit code is 0 unless the run itself failed.
 
     .venv/bin/python scripts/bench_ros.py [--duration 20] [--warmup 2] [--domain-id N] [--keep]
-                                          [--composed] [--load N] [--set KEY=VALUE ...] [--late-reader T]
+                                          [--composed] [--load N] [--set KEY=VALUE ...]
+                                          [--late-reader T [--late-writers]]
 """
 from __future__ import annotations
 
@@ -66,7 +70,6 @@ from pneumatic_cascade.bag_summary import summarize_run  # noqa: E402
 from pneumatic_cascade.config import ros_default_paths  # noqa: E402
 from pneumatic_cascade.runner import (RECORDER_NICE, Runner, default_domain_id,  # noqa: E402
                                       signal_name)
-
 
 
 def _proc_stat():
