@@ -52,7 +52,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pneumatic_cascade.runner import (RECORDER_NICE, REALTIME_PRIORITIES,  # noqa: E402
-                                      default_domain_id, process_cpu_seconds)
+                                      _preexec, default_domain_id, process_cpu_seconds)
 
 ROLES = ("plant_simulator", "cascade_controller", "trajectory_generator", "bag_recorder")
 RATE_HZ = 1000.0
@@ -240,18 +240,6 @@ def _child(roles, sensor_messages: int, state: bool) -> int:
         n.destroy_node()
     rclpy.try_shutdown()
     return 0
-
-
-def _preexec(nice: int, prio: int):
-    def f():
-        if nice:
-            os.nice(nice)
-        if prio:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-            except OSError:
-                pass
-    return f
 
 
 def _proc_stat():

@@ -120,6 +120,15 @@ def test_help_lists_the_options(capsys):
 
 
 
+def _last_diagnostics(bag) -> dict:
+    """``{node: {key: value}}`` of the last DiagnosticStatus of every node in ``bag``."""
+    diags = {}
+    for _t, _l, _p, msg in bag.iter_messages(topics=["/diagnostics"], decode=True):
+        for st in msg.status:
+            diags[st.name] = {kv.key: kv.value for kv in st.values}
+    return diags
+
+
 @pytest.mark.ros
 @pytest.mark.slow
 def test_short_run(tmp_path):
@@ -155,10 +164,7 @@ def test_short_run(tmp_path):
     counts = b.message_counts
     # plumbing, not timing (the reference is one batch per 10 control periods)
     assert counts["/valve_command"] > 100 and counts["/reference"] > 10
-    diags = {}
-    for _t, _l, _p, msg in b.iter_messages(topics=["/diagnostics"], decode=True):
-        for st in msg.status:
-            diags[st.name] = {kv.key: kv.value for kv in st.values}
+    diags = _last_diagnostics(b)
     assert set(diags) >= set(runner.NODES), "every node published diagnostics"
     assert float(diags["plant_simulator"]["mass_kg"]) == 3.0
 
@@ -199,10 +205,7 @@ def test_composed_run_is_one_process_with_the_same_contract(tmp_path):
         first.setdefault(topic, log_ns)
     assert first["/reference"] > max(first["/joint_states"], first["/valve_command"]), \
         "the trajectory starts after the loop's streams are recorded"
-    diags = {}
-    for _t, _l, _p, msg in b.iter_messages(topics=["/diagnostics"], decode=True):
-        for st in msg.status:
-            diags[st.name] = {kv.key: kv.value for kv in st.values}
+    diags = _last_diagnostics(b)
     assert set(diags) >= set(runner.NODES), "every node published diagnostics"
     assert float(diags["plant_simulator"]["mass_kg"]) == 3.0
 
