@@ -12,8 +12,9 @@ control law, the trajectory evaluation and the MCAP writing:
   publishes ``valve_command`` and ``controller/state`` (all 11 signals) with that stamp; a 1 kHz
   steady timer that only keeps period statistics, as the real node's tick does when the callback
   has already computed;
-* trajectory: the real batch (``trajectory.publish_every_ticks`` = 10 periods,
-  ``trajectory.preview_points`` = 20 points, constant values) and its polled ``joint_states``;
+* trajectory: the real batch (``trajectory.publish_every_ticks`` periods,
+  ``trajectory.preview_points`` points, constant values; the rates and sizes are read from
+  config/*.yaml) and its polled ``joint_states``;
 * recorder: rcl subscriptions to every contract topic (depth >= 1000), drained every 10 ms; the
   messages are dropped instead of written.
 
@@ -55,9 +56,16 @@ from pneumatic_cascade.runner import (RECORDER_NICE, REALTIME_PRIORITIES,  # noq
                                       _preexec, default_domain_id, process_cpu_seconds)
 
 ROLES = ("plant_simulator", "cascade_controller", "trajectory_generator", "bag_recorder")
-RATE_HZ = 1000.0
-BATCH_TICKS = 10      # config/trajectory.yaml publish_every_ticks
-PREVIEW_POINTS = 20   # config/trajectory.yaml preview_points
+
+
+def _rates():
+    """(control rate [Hz], reference batch every K ticks, N points per batch) of the project's
+    ROS configuration (config/*.yaml), so the hollow pattern follows it."""
+    from pneumatic_cascade.config import load_config, ros_default_paths
+
+    cfg = load_config(ros_default_paths())
+    return (cfg.controller.control_rate_hz, cfg.trajectory.publish_every_ticks,
+            cfg.trajectory.preview_points)
 
 
 def _pct(vals, q):
@@ -86,7 +94,9 @@ def _nodes(roles, sensor_messages: int, state: bool):
                                           CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
                                           REFERENCE, VALVE_COMMAND, qos_profile)
 
-    period = 1.0 / RATE_HZ
+    rate_hz, batch_ticks, preview_points = _rates()
+    period = 1.0 / rate_hz
+    period_ns = int(round(1e9 / rate_hz))
     figures = {}
     nodes = []
 
@@ -162,19 +172,19 @@ def _nodes(roles, sensor_messages: int, state: bool):
 
     if "trajectory_generator" in roles:
         n = Node("trajectory_generator")
-        pack = joint_trajectory_point_packer([AXIS_JOINT], 1, 1, 1, 1, n_points=PREVIEW_POINTS)
+        pack = joint_trajectory_point_packer([AXIS_JOINT], 1, 1, 1, 1, n_points=preview_points)
         pub = n.create_publisher(JointTrajectory, REFERENCE.name, qos_profile(REFERENCE))
         js = PolledSubscription(n, JointState, JOINT_STATES.name, qos_profile(JOINT_STATES))
         figures["trajectory_polled"] = js.polled
         args = []
-        for i in range(PREVIEW_POINTS):
-            args += [0.1, 0.0, 0.0, 0.0, 0, i * 1_000_000]
+        for i in range(preview_points):
+            args += [0.1, 0.0, 0.0, 0.0, *divmod(i * period_ns, 1_000_000_000)]
 
         def trajectory_tick():
             sec, nsec = divmod(time.time_ns(), 1_000_000_000)
             pub.publish(pack(sec, nsec, *args))
 
-        n.create_timer(BATCH_TICKS * period, trajectory_tick, clock=steady_clock())
+        n.create_timer(batch_ticks * period, trajectory_tick, clock=steady_clock())
         nodes.append(n)
 
     if "bag_recorder" in roles:
