@@ -133,6 +133,45 @@ def test_simulator_mass_and_force_live(rig):
                   since=time.monotonic())
 
 
+def test_simulator_publish_rate_live(rig):
+    """A new ``simulator.publish_rate_hz`` restarts the sample clock (its own thread) at once:
+    the samples' stamps are then one new period apart, and the node keeps serving."""
+    from pneumatic_cascade.nodes.common import read_joint_state
+
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    lis.subscribe(T.JOINT_STATES, parse=read_joint_state)
+    rig.start("plant_simulator")
+    lis.wait_count("joint_states", 100, timeout=30)
+    client = lis.param_client("plant_simulator")
+    assert client.wait_for_services(timeout_sec=20.0)
+
+    def periods_ms(since):
+        st = [m[0] for m in lis.since("joint_states", since)]
+        return [(b - a) * 1e-6 for a, b in zip(st, st[1:])]
+
+    assert sorted(periods_ms(0.0))[len(periods_ms(0.0)) // 2] == pytest.approx(1.0, abs=0.01)
+    r = _set(lis, client, "simulator.publish_rate_hz", 250.0)
+    assert r.successful, r.reason
+    t = time.monotonic()
+    lis.wait_diag("plant_simulator", lambda v, s: float(v["publish_rate_hz"]) == 250.0,
+                  timeout=10, since=t)
+    t = time.monotonic()
+    lis.wait_for(lambda: len(lis.since("joint_states", t)) >= 100, timeout=30,
+                 what="100 samples at 250 Hz")
+    per = periods_ms(t)
+    # on the 4 ms grid: a late tick catches up whole steps and publishes the newest sample only
+    assert all(abs(p / 4.0 - round(p / 4.0)) < 0.02 and p > 3.9 for p in per), per[:20]
+    assert sorted(per)[len(per) // 2] == pytest.approx(4.0, abs=0.01)
+    # one clock ticks: a tick of the old 1 kHz loop, had it survived, would find no whole
+    # 4 ms step due on most of its ticks (idle ticks: ticks 5x the steps)
+    v1, _ = lis.wait_diag("plant_simulator", timeout=10, since=time.monotonic())
+    v2, _ = lis.wait_diag("plant_simulator", timeout=10, since=time.monotonic())
+    ticks = int(v2["ticks"]) - int(v1["ticks"])
+    steps = int(v2["steps"]) - int(v1["steps"])
+    assert steps > 100 and ticks <= 1.05 * steps + 5, (ticks, steps)
+
+
 def test_simulator_sensor_noise_quantisation_delay(rig):
     from pneumatic_cascade.nodes.common import read_joint_state
 

@@ -107,6 +107,110 @@ def test_ring_stats_window_and_wrap():
     assert r.total == 253
 
 
+class _FakeClock:
+    """Steady clock [ns] for SteadyLoop: sleeping advances it exactly to the deadline."""
+
+    def __init__(self, t0: int = 7_000_000_123):
+        self.t = t0
+
+    def now(self) -> int:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += int(round(s * 1e9))
+
+
+def _run_loop(fn_of, period_s=1e-3, clock=None):
+    import threading
+
+    from pneumatic_cascade.nodes.common import SteadyLoop
+
+    clock = clock or _FakeClock()
+    errors = []
+    box = {}
+    # the loop thread starts in the constructor: the first call waits until ``box`` holds it
+    gate = threading.Event()
+
+    def fn():
+        gate.wait()
+        fn_of(box["loop"], clock)
+
+    box["loop"] = loop = SteadyLoop(period_s, fn, threading.Lock(), on_error=errors.append,
+                                    clock_ns=clock.now, sleep=clock.sleep)
+    gate.set()
+    loop._thread.join(timeout=5.0)          # the loop ends itself (cancel or exception)
+    assert not loop._thread.is_alive()
+    return clock, errors
+
+
+def test_steady_loop_calls_on_the_deadline_grid_and_reports_the_next_one():
+    t0 = 7_000_000_123
+    calls, left = [], []
+
+    def fn(loop, clock):
+        calls.append(clock.now() - t0)
+        left.append(loop.time_until_next_call())
+        clock.t += 150_000                      # 0.15 ms of work
+        if len(calls) == 5:
+            loop.cancel()
+
+    _clock, errors = _run_loop(fn)
+    assert not errors
+    assert calls == [1_000_000, 2_000_000, 3_000_000, 4_000_000, 5_000_000]
+    assert left == [1_000_000] * 5              # as an rclpy timer inside its callback
+
+
+def test_steady_loop_skips_missed_deadlines_instead_of_queueing_them():
+    t0 = 7_000_000_123
+    calls = []
+
+    def fn(loop, clock):
+        calls.append(clock.now() - t0)
+        if len(calls) == 2:
+            clock.t += 3_500_000                # a 3.5-period stall
+        if len(calls) == 4:
+            loop.cancel()
+
+    _run_loop(fn)
+    # after the stall the next call is on the next grid point, not three catch-up calls
+    assert calls == [1_000_000, 2_000_000, 6_000_000, 7_000_000]
+
+
+def test_steady_loop_hands_an_exception_to_on_error_and_stops():
+    n = []
+
+    def fn(loop, clock):
+        n.append(1)
+        if len(n) == 3:
+            raise ZeroDivisionError("in the tick")
+
+    _clock, errors = _run_loop(fn)
+    assert len(n) == 3
+    assert len(errors) == 1 and isinstance(errors[0], ZeroDivisionError)
+
+
+def test_steady_loop_cancel_with_the_lock_held_means_no_further_call():
+    import threading
+
+    from pneumatic_cascade.nodes.common import SteadyLoop
+
+    lock = threading.Lock()
+    calls = []
+    first = threading.Event()
+
+    def fn():
+        calls.append(1)
+        first.set()
+
+    loop = SteadyLoop(1e-3, fn, lock)
+    assert first.wait(5.0)
+    with lock:                 # as a parameter callback that retires the loop
+        loop.cancel()
+        n = len(calls)
+    loop.join(timeout=5.0)
+    assert len(calls) == n
+
+
 def test_out_of_range_texts():
     assert _out_of_range("position", 0.5, 0.0, 1.0, "m") == ""
     assert _out_of_range("position", math.nan, 0.0, 1.0, "m") == "position is nan"

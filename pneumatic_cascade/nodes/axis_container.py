@@ -67,8 +67,11 @@ def _recorder():
     return bag_recorder.BagRecorderNode(poll_period_s=RECORDER_POLL_PERIOD_S)
 
 
-FACTORIES = (_recorder, plant_simulator.make_node, cascade_controller.make_node,
-             trajectory_generator.make_node)
+def _plant():
+    return plant_simulator.PlantSimulatorNode(loop_thread=False)
+
+
+FACTORIES = (_recorder, _plant, cascade_controller.make_node, trajectory_generator.make_node)
 
 
 def main(args=None) -> int:

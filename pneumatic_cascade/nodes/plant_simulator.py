@@ -1,6 +1,8 @@
 """plant_simulator: the servo-pneumatic axis in real time, as a ROS node.
 
-A steady-clock timer at ``simulator.publish_rate_hz`` advances
+A sample clock at ``simulator.publish_rate_hz`` (its own thread on absolute steady-clock
+deadlines, :class:`~.common.SteadyLoop`, as a hardware sampler; an rclpy timer in the one-process
+``axis_container``) advances
 :class:`~pneumatic_cascade.plant.PneumaticAxis` by the elapsed steady time in whole steps of
 ``1/publish_rate_hz`` on the timer's grid (the first tick aligns the plant's time to the timer's
 schedule, so a tick that runs late within a period still advances one step; a late tick catches up
@@ -32,7 +34,7 @@ command counts from the tick it is taken at): no valid command for ``simulator.c
 Diagnostics ``command_delay_*``: sample stamp -> command received [ms], the loop delay.
 
 Parameters: the schema sections ``cylinder gas valve friction plant simulator``, all settable at
-run time: ``plant.mass_kg`` / ``plant.external_force_n`` act directly, other plant-model keys
+run time (applied under the sample clock's lock, between two ticks): ``plant.mass_kg`` / ``plant.external_force_n`` act directly, other plant-model keys
 rebuild the model with the current state carried over, ``simulator.*`` take effect at once.
 Diagnostics (~1 Hz): tick period and step compute-time statistics, watchdog state,
 ``valve_applied_v`` (the voltage in force now: the newest command or null taken, also while the
@@ -43,6 +45,7 @@ from __future__ import annotations
 import random
 import struct
 import sys
+import threading
 import time
 from collections import deque
 
@@ -54,8 +57,9 @@ from ..config import AxisConfig
 from ..plant import PneumaticAxis, hold_interval
 from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES, VALVE_COMMAND, AXIS_JOINT,
                       qos_profile)
-from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams, fmt,
-                     make_now_ns, read_joint_state, run_node, stats_items, steady_clock)
+from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams,
+                     SteadyLoop, fmt, make_now_ns, read_joint_state, run_node, stats_items,
+                     steady_clock)
 
 NODE_NAME = "plant_simulator"
 SECTIONS = ("cylinder", "gas", "valve", "friction", "plant", "simulator")
@@ -67,8 +71,16 @@ _MODEL_SECTIONS = ("cylinder", "gas", "valve", "friction", "plant")
 
 
 class PlantSimulatorNode(Node):
-    def __init__(self):
+    """The simulator node. ``loop_thread`` (default): the sample clock is its own thread on
+    absolute steady-clock deadlines (:class:`~.common.SteadyLoop`), as a hardware sampler; False:
+    an rclpy timer of the executor (the one-process ``axis_container``, where a second Python
+    thread contends for the GIL with the other nodes' callbacks and measured worse)."""
+
+    def __init__(self, loop_thread: bool = True):
         super().__init__(NODE_NAME)
+        self._loop_thread = loop_thread
+        self._lock = threading.Lock()
+        self._retired = []                # cancelled loop threads, joined in destroy_node
         self.params = SchemaParams(self, SECTIONS, apply=self._apply)
         cfg = self.params.cfg
         self.plant = PneumaticAxis(cfg)
@@ -157,7 +169,11 @@ class PlantSimulatorNode(Node):
 
     def _start_timer(self, cfg: AxisConfig) -> None:
         if self._timer is not None:
-            self.destroy_timer(self._timer)
+            if isinstance(self._timer, SteadyLoop):
+                self._timer.cancel()
+                self._retired.append(self._timer)
+            else:
+                self.destroy_timer(self._timer)
         rate = cfg.simulator.publish_rate_hz
         self._dt = 1.0 / rate
         self._dt_ns = int(round(1e9 / rate))
@@ -165,9 +181,16 @@ class PlantSimulatorNode(Node):
         now = time.monotonic_ns()
         self._plant_ns = -1         # steady time the plant state corresponds to (set at 1st tick)
         self._last_tick_ns = now
-        self._timer = self.create_timer(self._dt, self._tick, clock=self._steady)
+        if self._loop_thread:
+            self._timer = SteadyLoop(self._dt, self._tick, self._lock, name="plant_loop")
+        else:
+            self._timer = self.create_timer(self._dt, self._tick, clock=self._steady)
 
     def _apply(self, old: AxisConfig, new: AxisConfig, keys, _prepared) -> None:
+        with self._lock:
+            self._apply_locked(keys, new)
+
+    def _apply_locked(self, keys, new: AxisConfig) -> None:
         model_keys = {k for k in keys if k.split(".", 1)[0] in _MODEL_SECTIONS}
         if model_keys - _LIVE_PLANT_KEYS:
             self._rebuild_plant(new)
@@ -344,6 +367,12 @@ class PlantSimulatorNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
+        # the snapshot under the loop lock, the message built and published outside it
+        with self._lock:
+            snapshot = self._diagnostics_snapshot()
+        self._diag.publish(*snapshot)
+
+    def _diagnostics_snapshot(self):
         now = time.monotonic_ns()
         wall = (now - self._diag_t0_ns) * 1e-9
         steps = self._steps - self._diag_steps0
@@ -396,7 +425,17 @@ class PlantSimulatorNode(Node):
         items += stats_items("tick_compute", comp)
         items += stats_items("command_delay", self._cmd_delay.summary())
         self._win_rejected = 0
-        self._diag.publish(level, msg, items)
+        return level, msg, items
+
+
+    def destroy_node(self):
+        """Stops the sample clock thread (and waits for it) before the node's entities go."""
+        if isinstance(self._timer, SteadyLoop):
+            self._retired.append(self._timer)
+        for loop in self._retired:
+            loop.join()
+        self._retired = []
+        return super().destroy_node()
 
 
 def make_node():
