@@ -16,9 +16,15 @@ system test need. Definitions:
   time_from_start`` of the first ``reference`` message (the instant the trajectory started). If the
   bag has no ``controller/state``, ``joint_states`` position minus the reference position linearly
   interpolated at the sample stamp is used instead (``error_source`` says which).
-* **command period**: differences of consecutive ``valve_command`` receive times (p50/p99/p99.9/max).
+* **command period**: differences of consecutive ``valve_command`` receive times (p50/p99/p99.9/max),
+  as seen by the recorder; ``command_period_sent_ms``: the same from the bag's ``publish_time``
+  (the DDS *source* timestamp the controller's writer put on each command when it sent it), the
+  controller's own output period without the recorder's receive jitter.
 * **latency**: ``valve_command`` receive time − its ``header.stamp`` (the stamp of the sensor sample
-  it was computed from): sensor sample to command, as seen by the recorder.
+  it was computed from): sensor sample to command, as seen by the recorder; ``latency_sent_ms``:
+  ``publish_time`` − stamp, sensor sample to command sent. The ``*_sent_ms`` figures are None
+  where the bag's publish times are its log times (a recorder without source timestamps, or the
+  offline simulation).
 * **counts**: messages per topic; the configuration comes from the bag's ``pneumatic_cascade``
   metadata record (schema defaults if there is none).
 """
@@ -105,6 +111,7 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
                                            topic[T.DIAGNOSTICS.name])
     wanted = {t for t in (t_cmd, t_state, t_ref, t_js, t_diag) if t}
     cmd_log: List[int] = []
+    cmd_pub: List[int] = []
     cmd_stamp: List[int] = []
     st_stamp: List[int] = []
     st_err: List[float] = []
@@ -118,9 +125,10 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
     err_names: Optional[Tuple[str, ...]] = None
     diags: Dict[str, Dict[str, str]] = {}
     series: Dict[str, List[Tuple[int, Dict[str, str]]]] = {}
-    for name, log_ns, _pub_ns, msg in bag.iter_messages(topics=wanted, decode=True):
+    for name, log_ns, pub_ns, msg in bag.iter_messages(topics=wanted, decode=True):
         if name == t_cmd:
             cmd_log.append(log_ns)
+            cmd_pub.append(pub_ns)
             cmd_stamp.append(msg.stamp)
         elif name == t_state:
             if msg.name is not err_names:
@@ -161,12 +169,14 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
 
     # control ticks, command period, latency
     cl = np.asarray(cmd_log, dtype=np.int64)
+    cp = np.asarray(cmd_pub, dtype=np.int64)
     cs = np.asarray(cmd_stamp, dtype=np.int64)
     order = np.argsort(cl, kind="stable")
-    cl, cs = cl[order], cs[order]
+    cl, cp, cs = cl[order], cp[order], cs[order]
     if log_window is not None:
         keep = (cl >= log_window[0]) & (cl <= log_window[1])
-        cl, cs = cl[keep], cs[keep]
+        cl, cp, cs = cl[keep], cp[keep], cs[keep]
+    sent = bool(cl.size > 1 and np.any(cp != cl))     # source timestamps in the bag
     n_cmd = int(cl.size)
     span = (cl[-1] - cl[0]) / _NS if n_cmd > 1 else 0.0
     expected = span * rate + 1.0 if n_cmd else 0.0
@@ -180,6 +190,8 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
         "missed_ticks": _missed(np.sort(cs), period_ms),
         "command_period_ms": _percentiles(periods),
         "latency_ms": _percentiles((cl - cs) / 1e6),
+        "command_period_sent_ms": _percentiles(np.diff(np.sort(cp)) / 1e6) if sent else None,
+        "latency_sent_ms": _percentiles((cp - cs) / 1e6) if sent else None,
     })
     out["ticks_ok"] = bool(out["ticks_fraction"] >= TICKS_TARGET)
 
@@ -245,8 +257,16 @@ def format_summary(s: Dict[str, Any]) -> str:
         f"t = [{s['window_s'][0]:g}, {s['window_s'][1]:.2f}] s"
         + ("" if s["window_covered"] else " (window NOT fully covered)")
         + f"; from {s['error_source']}",
-        f"command period   {_ms(s['command_period_ms'])}",
+        f"command period   {_ms(s['command_period_ms'])} (received by the recorder)",
         f"latency          {_ms(s['latency_ms'])} (sensor stamp -> command received)",
+    ]
+    if s.get("command_period_sent_ms"):
+        lines += [
+            f"  as sent        period {_ms(s['command_period_sent_ms'])}",
+            f"                 latency {_ms(s['latency_sent_ms'])} (sensor stamp -> command sent, "
+            "DDS source timestamp)",
+        ]
+    lines += [
         "messages         " + ", ".join(f"{k} {v}" for k, v in s["message_counts"].items()),
     ]
     return "\n".join(lines)

@@ -5,15 +5,18 @@ Runs ``pneumatic-cascade up``'s machinery (:class:`pneumatic_cascade.runner.Runn
 ``--duration`` seconds (default 20) of the default configuration, then prints one line per figure
 as ``name: value``:
 
-* control period p50/p99/p99.9/max and missed ticks: from the bag, the DDS reception times of
-  ``valve_command`` at the recorder, and from the controller's own diagnostics (timer period,
+* control period p50/p99/p99.9/max and missed ticks: from the bag, the times the controller sent
+  each ``valve_command`` (the bag's ``publish_time``: the DDS source timestamp of its writer;
+  against the goal), as information the reception times at the recorder (they add the recorder's
+  own receive jitter, 0.07 ms p50 / 0.3 ms p99 here), and from the controller's own diagnostics (timer period,
   missed ticks, compute time per sample as a fraction of the period: the whole computation, against
   the goal, and, as information, its part until the command is published and the law alone
   without any publish): the worst of its ~1 s
   windows inside the measured interval, counters as differences over it;
 * command ticks: valve_command messages vs the expected count (span x rate), in the measured
   interval (``--warmup`` s after the controller runs until the stop);
-* sensor-to-command latency p50/p99: valve_command receive time - its header.stamp;
+* sensor-to-command latency p50/p99: valve_command sent (publish_time) - its header.stamp, the
+  sample's time (against the goal); as information received at the recorder - header.stamp;
 * CPU of each node and of the four control nodes together, as % of one core, from
   ``/proc/<pid>/task/*/schedstat`` (exact run time; ``top`` and ``/proc/<pid>/stat`` are
   tick-sampled and misreport 1 kHz loads) between ``--warmup`` seconds after the controller runs
@@ -249,11 +252,14 @@ def main(argv=None) -> int:
         else "normal (SCHED_OTHER)", "{}")
     out("load_processes", len(load), "{:d}")
     out("overrides", ", ".join(a.set) or "-", "{}")
-    cp = s["command_period_ms"]
+    # the goals on the commands as the controller sent them (source timestamps); the same at the
+    # recorder's reception as information (None: the bag has no source timestamps)
+    cp, cr = s["command_period_sent_ms"] or s["command_period_ms"], s["command_period_ms"]
     out("bag_command_period_p50_ms", cp["p50"])
     out("bag_command_period_p99_ms", cp["p99"], goal=("<= 1.25", cp["p99"] <= 1.25))
     out("bag_command_period_p99.9_ms", cp["p99.9"])
     out("bag_command_period_max_ms", cp["max"])
+    out("bag_command_period_received_p99_ms", cr["p99"])
     out("bag_command_missed_ticks", s["missed_ticks"], "{:d}")
     out("bag_command_ticks_percent", 100 * s["ticks_fraction"], "{:.2f}",
         goal=(">= 99.9", s["ticks_fraction"] >= 0.999))
@@ -286,11 +292,15 @@ def main(argv=None) -> int:
         worst("compute_to_command_fraction_of_period_p99"))
     out("controller_compute_law_p50_fraction_of_period", worst("compute_law_fraction_of_period_p50"))
     out("controller_compute_law_p99_fraction_of_period", worst("compute_law_fraction_of_period_p99"))
-    lat = s["latency_ms"]
+    lat, lr = s["latency_sent_ms"] or s["latency_ms"], s["latency_ms"]
     out("latency_p50_ms", lat["p50"])
     out("latency_p99_ms", lat["p99"], goal=("<= 1.0", lat["p99"] <= 1.0))
     out("latency_p99.9_ms", lat["p99.9"])
     out("latency_max_ms", lat["max"])
+    out("latency_received_p50_ms", lr["p50"])
+    out("latency_received_p99_ms", lr["p99"])
+    out("latency_source", "command sent (DDS source timestamp)" if s["latency_sent_ms"]
+        else "command received by the recorder (no source timestamps in the bag)", "{}")
     total = 0.0
     all4 = 0.0
     for name in runner.node_names:

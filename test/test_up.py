@@ -250,6 +250,34 @@ def offline_bag(tmp_path_factory):
     return path, res
 
 
+def test_summary_separates_sent_from_received_commands(tmp_path):
+    """A bag with source timestamps: the as-sent period and latency come from ``publish_time``
+    (when the controller sent each command), the received ones from ``log_time`` (the recorder's
+    reception, with its own jitter); the two are not mixed up."""
+    from pneumatic_cascade import topics as T
+    from pneumatic_cascade.bag import BagWriter
+    from pneumatic_cascade.bag.cdr import JointState, encode_joint_state
+    from pneumatic_cascade.bag_summary import format_summary, summarize_run
+
+    p = tmp_path / "sent.mcap"
+    t0 = 1_800_000_000 * 10**9
+    with BagWriter(p) as w:
+        w.add_topic("/valve_command", T.VALVE_COMMAND.msg_type)
+        for k in range(1000):
+            stamp = t0 + k * 10**6                      # the sample's time, 1 ms grid
+            sent = stamp + 300_000                      # sent 0.3 ms after the sample, always
+            rx = sent + (900_000 if k % 10 == 5 else 50_000)   # the recorder late on 1 in 10
+            m = JointState(stamp, ("valve",), (5.0,), (), (), "")
+            w.write("/valve_command", encode_joint_state(m), rx, publish_time_ns=sent)
+    s = summarize_run(p)
+    assert s["command_period_sent_ms"]["max"] == pytest.approx(1.0, abs=1e-9)
+    assert s["latency_sent_ms"]["p50"] == pytest.approx(0.3, abs=1e-9)
+    assert s["latency_sent_ms"]["max"] == pytest.approx(0.3, abs=1e-9)
+    assert s["latency_ms"]["max"] == pytest.approx(1.2, abs=1e-9)
+    assert s["command_period_ms"]["max"] == pytest.approx(1.85, abs=1e-9)
+    assert "as sent" in format_summary(s)
+
+
 def test_summary_of_an_offline_run_matches_the_simulation(offline_bag):
     from pneumatic_cascade.bag_summary import format_summary, summarize_run
 
@@ -264,6 +292,7 @@ def test_summary_of_an_offline_run_matches_the_simulation(offline_bag):
     assert s["rms_error_m"] == pytest.approx(m["rms_error_m"], rel=1e-12)
     assert s["command_period_ms"]["p99"] == pytest.approx(1.0, abs=1e-6)
     assert s["latency_ms"]["max"] == 0.0            # offline: command stamp = log time
+    assert s["latency_sent_ms"] is None              # and no source timestamps
     assert s["error_source"].startswith("controller/state")
     assert s["config_source"] == "pneumatic_cascade" and s["mass_kg"] == 1.0
     text = format_summary(s)
