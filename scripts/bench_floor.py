@@ -4,9 +4,11 @@
 Each hollow node keeps exactly what its real node does with ROS, and drops the physics, the
 control law, the trajectory evaluation and the MCAP writing:
 
-* plant: a 1 kHz steady timer; per tick it takes the queued ``valve_command`` messages (polled
-  subscription) and publishes ``joint_states`` + ``chamber1/pressure`` + ``chamber2/pressure`` as
-  CDR bytes from the real packers (constant values, the node clock's stamp);
+* plant: a 1 kHz sample clock as the real node's (its own thread, ``SteadyLoop``, in its own
+  process; an rclpy steady timer in the one-process variant); per tick it takes the queued
+  ``valve_command`` messages (polled subscription) and publishes ``joint_states`` +
+  ``chamber1/pressure`` + ``chamber2/pressure`` as CDR bytes from the real packers (constant
+  values, the node clock's stamp);
 * controller: a raw ``joint_states`` callback (the one input that wakes it, as in
   ``compute_on = sample``) that drains the polled pressures and reference, reads the stamp and
   publishes ``valve_command`` and ``controller/state`` (all 11 signals) with that stamp; a 1 kHz
@@ -34,7 +36,9 @@ of one core). Variants, to price the alternatives before building them:
 
 Prints ``name: value`` lines: CPU of each process and in all [% of one core, schedstat],
 controller timer period p50/p99/max, command latency at the plant (DDS receive time - sample
-stamp) p50/p99, commands per sample, machine steal and idle.
+stamp) p50/p99, the command period as the plant receives the commands p50/p99 (the floor of the
+real system's command-period jitter: in sample mode it is the sample period plus the change of the
+loop delay), commands per sample, machine steal and idle, the machine's Python speed index.
 
     .venv/bin/python scripts/bench_floor.py [--duration 10] [--sensor-messages 1|3] [--no-state]
                                             [--one-process] [--no-realtime]
@@ -52,6 +56,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from pneumatic_cascade.machine_speed import SpeedSampler  # noqa: E402
 from pneumatic_cascade.runner import (RECORDER_NICE, REALTIME_PRIORITIES,  # noqa: E402
                                       _preexec, default_domain_id, process_cpu_seconds)
 
@@ -87,7 +92,7 @@ def _nodes(roles, sensor_messages: int, state: bool):
     from pneumatic_cascade.bag.cdr import (fluid_pressure_packer, joint_state_packer,
                                            joint_trajectory_point_packer)
     from pneumatic_cascade.nodes.bag_recorder import MIN_DEPTH, POLL_PERIOD_S, message_class
-    from pneumatic_cascade.nodes.common import (PolledSubscription, read_joint_state,
+    from pneumatic_cascade.nodes.common import (PolledSubscription, SteadyLoop, read_joint_state,
                                                 rcl_subscription, steady_clock)
     from pneumatic_cascade.controller import SIGNAL_NAMES
     from pneumatic_cascade.topics import (ALL_TOPICS, AXIS_JOINT, CHAMBER1_PRESSURE,
@@ -111,6 +116,7 @@ def _nodes(roles, sensor_messages: int, state: bool):
                                     qos_profile(CHAMBER2_PRESSURE))
         cmd = PolledSubscription(n, JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND))
         lat = figures.setdefault("latency_ms", [])
+        rx = figures.setdefault("command_rx_ns", [])
         three = sensor_messages == 3
 
         def plant_tick():
@@ -121,13 +127,19 @@ def _nodes(roles, sensor_messages: int, state: bool):
                 stamp = read_joint_state(got[0])[0]
                 if len(lat) < 200_000:
                     lat.append((got[1] - stamp) * 1e-6)
+                    rx.append(got[1])
             sec, nsec = divmod(time.time_ns(), 1_000_000_000)
             if three:
                 pub_p1.publish(pack_fp(sec, nsec, 3e5, 0.0))
                 pub_p2.publish(pack_fp(sec, nsec, 3e5, 0.0))
             pub_js.publish(pack_js(sec, nsec, 0.1, 0.0, 0.0))
 
-        n.create_timer(period, plant_tick, clock=steady_clock())
+        if len(roles) == 1:          # its own process: the sample clock thread, as the node
+            import threading
+
+            n.sample_clock = SteadyLoop(period, plant_tick, threading.Lock(), name="plant_loop")
+        else:                        # the container keeps the rclpy timer, as the node there
+            n.create_timer(period, plant_tick, clock=steady_clock())
         nodes.append(n)
 
     if "cascade_controller" in roles:
@@ -220,6 +232,11 @@ def _nodes(roles, sensor_messages: int, state: bool):
             lat = figures["latency_ms"][1000:]
             out.update(latency_p50_ms=_pct(lat, 0.5), latency_p99_ms=_pct(lat, 0.99),
                        commands=len(figures["latency_ms"]))
+            # the command period as the (hollow) plant receives the commands: DDS reception
+            # times, so the floor of the real system's command-period jitter
+            r = sorted(figures["command_rx_ns"][1000:])
+            cper = [(b - a) * 1e-6 for a, b in zip(r, r[1:])]
+            out.update(command_period_p50_ms=_pct(cper, 0.5), command_period_p99_ms=_pct(cper, 0.99))
         if "recorder_messages" in figures:
             out["recorder_messages"] = figures["recorder_messages"][0]
         return out
@@ -232,11 +249,9 @@ def _child(roles, sensor_messages: int, state: bool) -> int:
     import rclpy
     from rclpy.experimental.events_executor import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
-    from rclpy.task import Future
+    from pneumatic_cascade.nodes.common import install_stop_handlers
 
-    stop = Future()
-    signal.signal(signal.SIGTERM, lambda *_: stop.done() or stop.set_result(True))
-    signal.signal(signal.SIGINT, lambda *_: stop.done() or stop.set_result(True))
+    stop = install_stop_handlers()       # as the real nodes' main()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     nodes, report = _nodes(roles, sensor_messages, state)
     ex = EventsExecutor()
@@ -245,6 +260,10 @@ def _child(roles, sensor_messages: int, state: bool) -> int:
     print("ready", flush=True)
     while not stop.done() and rclpy.ok():
         ex.spin_until_future_complete(stop, timeout_sec=3600.0)
+    for n in nodes:
+        loop = getattr(n, "sample_clock", None)
+        if loop is not None:
+            loop.join()
     print(json.dumps(report()), flush=True)
     for n in nodes:
         n.destroy_node()
@@ -293,9 +312,11 @@ def main(argv=None) -> int:
                 return 1
         time.sleep(a.warmup)
         t0, s0 = time.monotonic(), _proc_stat()
+        speed = SpeedSampler().start()
         c0 = {name: process_cpu_seconds(p.pid) for name, p in procs}
         time.sleep(a.duration)
         t1, s1 = time.monotonic(), _proc_stat()
+        sp = speed.stop()
         c1 = {name: process_cpu_seconds(p.pid) for name, p in procs}
         rt = [name for name, p in procs if os.sched_getscheduler(p.pid) == os.SCHED_FIFO]
     finally:
@@ -332,6 +353,7 @@ def main(argv=None) -> int:
     ticks = sum(d[:8]) or 1
     print(f"machine_steal_percent: {100.0 * d[7] / ticks:.1f}")
     print(f"machine_idle_percent: {100.0 * (d[3] + d[4]) / ticks:.1f}")
+    print(f"machine_python_mops_p10_p50_p90: {sp['p10']:.1f} / {sp['p50']:.1f} / {sp['p90']:.1f}")
     return 0
 
 

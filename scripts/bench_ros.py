@@ -22,7 +22,9 @@ as ``name: value``:
   tick-sampled and misreport 1 kHz loads) between ``--warmup`` seconds after the controller runs
   and the end of the run (start-up and imports excluded);
 * machine load: steal and idle share of all CPUs over the same interval (from ``/proc/stat``), so a
-  noisy neighbour shows in the figures.
+  noisy neighbour shows in the figures, and the machine's Python speed index over it
+  (:mod:`pneumatic_cascade.machine_speed`: this VM's CPU speed changes by up to 1.5x within a
+  minute with no steal reported; compare CPU figures only at a similar index).
 
 Processes: the four nodes as four processes (as ``up``), or with ``--composed`` as one
 (``axis_container``, as ``up --composed``; CPU is then that one process's).
@@ -71,6 +73,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pneumatic_cascade.bag_summary import summarize_run  # noqa: E402
 from pneumatic_cascade.config import ros_default_paths  # noqa: E402
+from pneumatic_cascade.machine_speed import SpeedSampler  # noqa: E402
 from pneumatic_cascade.runner import (RECORDER_NICE, Runner, default_domain_id,  # noqa: E402
                                       signal_name)
 
@@ -192,6 +195,7 @@ def main(argv=None) -> int:
     stat = {}
     load = []
     reader = []
+    speed = []
     ok = False
     try:
         if not runner.start(stop):
@@ -201,6 +205,7 @@ def main(argv=None) -> int:
         def on_poll(elapsed):
             if not cpu0 and elapsed >= a.warmup:
                 stat["t0"], stat["s0"], stat["w0"] = time.monotonic(), _proc_stat(), time.time_ns()
+                speed.append(SpeedSampler().start())
                 for p in runner.procs:
                     cpu0[p.name] = p.cpu_seconds()
                 if a.load:
@@ -214,6 +219,8 @@ def main(argv=None) -> int:
 
         ok = runner.run(a.duration + a.warmup, stop, on_poll=on_poll)
         stat["t1"], stat["s1"], stat["w1"] = time.monotonic(), _proc_stat(), time.time_ns()
+        if speed:
+            stat["speed"] = speed[0].stop()
         for p in runner.procs:
             cpu1[p.name] = p.cpu_seconds()
     finally:
@@ -319,6 +326,9 @@ def main(argv=None) -> int:
     out("cpu_all_four_nodes_total_percent", all4, "{:.1f}", goal=("< 60 (of one core)", all4 < 60.0))
     out("machine_steal_percent", 100.0 * d[7] / total_ticks, "{:.1f}")
     out("machine_idle_percent", 100.0 * (d[3] + d[4]) / total_ticks, "{:.1f}")
+    sp = stat.get("speed") or {"p10": float("nan"), "p50": float("nan"), "p90": float("nan")}
+    out("machine_python_mops_p10_p50_p90", f"{sp['p10']:.1f} / {sp['p50']:.1f} / {sp['p90']:.1f}",
+        "{}")
     out("cpu_interval_s", dt, "{:.2f}")
     out("peak_error_mm", 1e3 * s["peak_error_m"])
     out("bag_messages", sum(s["message_counts"].values()), "{:d}")

@@ -682,19 +682,56 @@ def fail_process(exc: BaseException) -> None:
 
 # -------------------------------------------------------------------------------- spin and main
 def install_stop_handlers():
-    """SIGINT and SIGTERM complete the returned Future (no exception inside a callback)."""
+    """SIGINT and SIGTERM complete the returned Future (no exception inside a callback).
+
+    A Python signal handler runs only when the main thread executes Python, and the main thread
+    of a node spins in the EventsExecutor's C++ loop until a callback is due: with the periodic
+    work in a :class:`SteadyLoop` thread that can be a second (the 1 Hz diagnostics). So the
+    signal also goes through ``signal.set_wakeup_fd`` to a small thread that completes the
+    Future at once (completing it from another thread wakes the executor here: 0.000 s); the
+    handler stays for the same effect where that thread cannot be started.
+    """
+    import os
     import signal
+    import threading
 
     from rclpy.task import Future
 
     stop = Future()
+    lock = threading.Lock()
+
+    def complete(signum) -> None:
+        with lock:
+            if not stop.done():
+                stop.set_result(signum)
 
     def handler(signum, _frame):
-        if not stop.done():
-            stop.set_result(signum)
+        complete(signum)
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+    if threading.current_thread() is threading.main_thread():
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        try:
+            signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        except (ValueError, OSError):
+            os.close(r)
+            os.close(w)
+        else:
+            def watch() -> None:
+                while True:
+                    try:
+                        got = os.read(r, 16)
+                    except OSError:
+                        return
+                    if not got:
+                        return
+                    for signum in got:
+                        if signum in (signal.SIGINT, signal.SIGTERM):
+                            complete(signum)
+
+            threading.Thread(target=watch, name="stop_signals", daemon=True).start()
     return stop
 
 
