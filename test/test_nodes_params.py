@@ -270,3 +270,41 @@ def test_signals_stop_cleanly(rig, sig):
     for p in procs:
         assert p.stop(sig) == 0, p.output()
         assert "Traceback" not in p.output()
+
+
+_QUIET_NODE = """
+import sys
+from pneumatic_cascade.nodes.common import run_node
+from rclpy.node import Node
+
+def make():
+    node = Node("quiet_node")        # no timer, no subscription: no callback ever runs
+    print("made", flush=True)
+    return node
+
+sys.exit(run_node(make, "quiet_node"))
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_stops_a_process_whose_executor_never_calls_back(sig):
+    """run_node's stop reaches the spin loop through the signal wakeup fd: a node whose main
+    thread never runs Python again (all periodic work in a SteadyLoop thread, say) still stops
+    on SIGINT/SIGTERM with exit code 0, instead of waiting for a callback that never comes."""
+    import subprocess
+    import sys
+
+    from ros_helpers import ros_env
+
+    p = subprocess.Popen([sys.executable, "-c", _QUIET_NODE], env=ros_env(new_domain_id()),
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert p.stdout.readline().strip() == "made"
+        time.sleep(0.5)                       # into the spin loop
+        p.send_signal(sig)
+        rc = p.wait(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert rc == 0, p.stdout.read()
