@@ -8,8 +8,9 @@ boundary goes. ``pneumatic-cascade up --composed`` runs this instead of the four
 
 Why: rclpy and Fast DDS cost per process and wake-up, not per unit of work. Measured with
 ``scripts/bench_floor.py`` (the four nodes' message pattern with no work in them), four processes
-took 59-68 % of one core, one process 20-30 % (issue 3's note); so the goal "all four under 60 % of
-one core" is out of reach with four rclpy processes whatever the nodes compute.
+took 59-68 % of one core, one process 20-30 % (issue 3's note; 51-82 % and 33-35 % in session 7,
+as this VM's speed changed): so the goal "all four under 60 % of one core" holds with four rclpy
+processes only on the VM's fast minutes, whatever the nodes compute.
 
 What it costs: one Python thread runs every callback, so a long callback of one node (a bag
 chunk write, a trajectory restart) delays the others; a crash of one node ends all four (a
