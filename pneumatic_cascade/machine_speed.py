@@ -8,8 +8,8 @@ measured at the same speed; the benchmarks print this index beside their figures
 
 :func:`python_mops` runs a fixed float loop and returns million loop iterations per second of
 *thread CPU time* (``time.thread_time_ns``: time the thread was preempted does not count, so it
-measures the speed of the CPU it got, not the load). :class:`SpeedSampler` runs it for
-``burst_s`` every ``period_s`` in a background thread (about 1 % of one core at the defaults) and
+measures the speed of the CPU it got, not the load). :class:`SpeedSampler` runs it (about
+10 ms) every ``period_s`` in a background thread (about 1 % of one core at the default 1 s) and
 summarises the samples.
 """
 from __future__ import annotations
@@ -63,6 +63,7 @@ class SpeedSampler:
         if not v:
             nan = float("nan")
             return {"n": 0, "p10": nan, "p50": nan, "p90": nan}
+
         def q(p):
             return v[min(len(v) - 1, int(p * len(v)))]
         return {"n": len(v), "p10": q(0.1), "p50": q(0.5), "p90": q(0.9)}

@@ -306,7 +306,7 @@ def main(argv=None) -> int:
     out("latency_max_ms", lat["max"])
     out("latency_received_p50_ms", lr["p50"])
     out("latency_received_p99_ms", lr["p99"])
-    out("latency_source", "command sent (DDS source timestamp)" if s["latency_sent_ms"]
+    out("period_latency_source", "command sent (DDS source timestamp)" if s["latency_sent_ms"]
         else "command received by the recorder (no source timestamps in the bag)", "{}")
     total = 0.0
     all4 = 0.0

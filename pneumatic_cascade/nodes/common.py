@@ -719,20 +719,30 @@ def install_stop_handlers():
             os.close(r)
             os.close(w)
         else:
+            for fd in _WAKEUP_WRITE_FD:    # a previous call's pipe: its watcher sees EOF, ends
+                os.close(fd)
+            _WAKEUP_WRITE_FD[:] = [w]
+
             def watch() -> None:
-                while True:
-                    try:
+                try:
+                    while True:
                         got = os.read(r, 16)
-                    except OSError:
-                        return
-                    if not got:
-                        return
-                    for signum in got:
-                        if signum in (signal.SIGINT, signal.SIGTERM):
-                            complete(signum)
+                        if not got:
+                            return
+                        for signum in got:
+                            if signum in (signal.SIGINT, signal.SIGTERM):
+                                complete(signum)
+                except OSError:
+                    return
+                finally:
+                    os.close(r)
 
             threading.Thread(target=watch, name="stop_signals", daemon=True).start()
     return stop
+
+
+#: The write end of the signal wakeup pipe of the last :func:`install_stop_handlers` call.
+_WAKEUP_WRITE_FD: List[int] = []
 
 
 def run_node(factory: Callable[[], Any], name: str, args=None) -> int:

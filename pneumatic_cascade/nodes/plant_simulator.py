@@ -34,8 +34,9 @@ command counts from the tick it is taken at): no valid command for ``simulator.c
 Diagnostics ``command_delay_*``: sample stamp -> command received [ms], the loop delay.
 
 Parameters: the schema sections ``cylinder gas valve friction plant simulator``, all settable at
-run time (applied under the sample clock's lock, between two ticks): ``plant.mass_kg`` / ``plant.external_force_n`` act directly, other plant-model keys
-rebuild the model with the current state carried over, ``simulator.*`` take effect at once.
+run time, applied between two ticks (under the sample clock's lock): ``plant.mass_kg`` /
+``plant.external_force_n`` act directly, other plant-model keys rebuild the model with the
+current state carried over, ``simulator.*`` take effect at once.
 Diagnostics (~1 Hz): tick period and step compute-time statistics, watchdog state,
 ``valve_applied_v`` (the voltage in force now: the newest command or null taken, also while the
 plant has not yet integrated past its time), rejected commands, mass, state.
