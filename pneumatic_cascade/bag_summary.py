@@ -16,8 +16,9 @@ system test need. Definitions:
   time_from_start`` of the first ``reference`` message (the instant the trajectory started). If the
   bag has no ``controller/state``, ``joint_states`` position minus the reference position linearly
   interpolated at the sample stamp is used instead (``error_source`` says which).
-* **command period**: differences of consecutive ``valve_command`` receive times (p50/p99/p99.9/max),
-  as seen by the recorder; ``command_period_sent_ms``: the same from the bag's ``publish_time``
+* **command period**: differences of consecutive ``valve_command`` receive times (p50, p99,
+  p99.9, max), as seen by the recorder; ``command_period_sent_ms``: the same from the bag's
+  ``publish_time``
   (the DDS *source* timestamp the controller's writer put on each command when it sent it), the
   controller's own output period without the recorder's receive jitter.
 * **latency**: ``valve_command`` receive time − its ``header.stamp`` (the stamp of the sensor sample

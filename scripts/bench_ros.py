@@ -8,11 +8,11 @@ as ``name: value``:
 * control period p50/p99/p99.9/max and missed ticks: from the bag, the times the controller sent
   each ``valve_command`` (the bag's ``publish_time``: the DDS source timestamp of its writer;
   against the goal), as information the reception times at the recorder (they add the recorder's
-  own receive jitter, 0.07 ms p50 / 0.3 ms p99 here), and from the controller's own diagnostics (timer period,
-  missed ticks, compute time per sample as a fraction of the period: the whole computation, against
-  the goal, and, as information, its part until the command is published and the law alone
-  without any publish): the worst of its ~1 s
-  windows inside the measured interval, counters as differences over it;
+  own receive jitter, 0.07 ms p50 / 0.3 ms p99 here), and from the controller's own diagnostics
+  (timer period, missed ticks, compute time per sample as a fraction of the period: the whole
+  computation, against the goal, and, as information, its part until the command is published
+  and the law alone without any publish): the worst of its ~1 s windows inside the measured
+  interval, counters as differences over it;
 * command ticks: valve_command messages vs the expected count (span x rate), in the measured
   interval (``--warmup`` s after the controller runs until the stop);
 * sensor-to-command latency p50/p99: valve_command sent (publish_time) - its header.stamp, the

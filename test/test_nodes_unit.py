@@ -120,12 +120,12 @@ class _FakeClock:
         self.t += int(round(s * 1e9))
 
 
-def _run_loop(fn_of, period_s=1e-3, clock=None):
+def _run_loop(fn_of, period_s=1e-3):
     import threading
 
     from pneumatic_cascade.nodes.common import SteadyLoop
 
-    clock = clock or _FakeClock()
+    clock = _FakeClock()
     errors = []
     box = {}
     # the loop thread starts in the constructor: the first call waits until ``box`` holds it
