@@ -18,9 +18,8 @@ system test need. Definitions:
   interpolated at the sample stamp is used instead (``error_source`` says which).
 * **command period**: differences of consecutive ``valve_command`` receive times (p50, p99,
   p99.9, max), as seen by the recorder; ``command_period_sent_ms``: the same from the bag's
-  ``publish_time``
-  (the DDS *source* timestamp the controller's writer put on each command when it sent it), the
-  controller's own output period without the recorder's receive jitter.
+  ``publish_time`` (the DDS *source* timestamp the controller's writer put on each command when
+  it sent it), the controller's own output period without the recorder's receive jitter.
 * **latency**: ``valve_command`` receive time − its ``header.stamp`` (the stamp of the sensor sample
   it was computed from): sensor sample to command, as seen by the recorder; ``latency_sent_ms``:
   ``publish_time`` − stamp, sensor sample to command sent. The ``*_sent_ms`` figures are None
