@@ -319,8 +319,10 @@ def test_kill9_loses_only_the_open_chunk(procs, tmp_path):
     js = [msg.position[0] for topic, _l, _p, msg in bag.iter_messages(decode=True) if topic == "/joint_states"]
     report = bag.report
     assert report.bad_chunks == 0 and report.chunks >= 1
-    # exactly what the recorder had on disk, and a contiguous prefix of what it received
-    assert report.messages == on_disk, (report, on_disk)
+    # at least what the recorder had on disk when it said so (its 1 Hz timer may write the open
+    # chunk between that report and the kill: seen once in CI on a slow minute, 3002 vs 2717),
+    # and a contiguous prefix of what it received
+    assert report.messages >= on_disk, (report, on_disk)
     assert js == [float(i) for i in range(len(js))]
     # the loss is the open chunk: less than one chunk of messages
     from pneumatic_cascade.config import load_config
@@ -329,4 +331,4 @@ def test_kill9_loses_only_the_open_chunk(procs, tmp_path):
 
     chunk = load_config(PARAMS).recorder.chunk_size_bytes
     record = 31 + len(encode_joint_state(JointState(0, ("axis",), (0.0,), (0.0,), (0.0,), "")))
-    assert 0 < n - len(js) <= chunk // record + 1, (n, len(js), chunk // record)
+    assert 0 <= n - len(js) <= chunk // record + 1, (n, len(js), chunk // record)
