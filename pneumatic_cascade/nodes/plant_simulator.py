@@ -81,7 +81,6 @@ class PlantSimulatorNode(Node):
         super().__init__(NODE_NAME)
         self._loop_thread = loop_thread
         self._lock = threading.Lock()
-        self._retired = []                # cancelled loop threads, joined in destroy_node
         self.params = SchemaParams(self, SECTIONS, apply=self._apply)
         cfg = self.params.cfg
         self.plant = PneumaticAxis(cfg)
@@ -171,8 +170,7 @@ class PlantSimulatorNode(Node):
     def _start_timer(self, cfg: AxisConfig) -> None:
         if self._timer is not None:
             if isinstance(self._timer, SteadyLoop):
-                self._timer.cancel()
-                self._retired.append(self._timer)
+                self._timer.cancel()      # under the lock: it never calls _tick again, and ends
             else:
                 self.destroy_timer(self._timer)
         rate = cfg.simulator.publish_rate_hz
@@ -428,14 +426,10 @@ class PlantSimulatorNode(Node):
         self._win_rejected = 0
         return level, msg, items
 
-
     def destroy_node(self):
         """Stops the sample clock thread (and waits for it) before the node's entities go."""
         if isinstance(self._timer, SteadyLoop):
-            self._retired.append(self._timer)
-        for loop in self._retired:
-            loop.join()
-        self._retired = []
+            self._timer.join()
         return super().destroy_node()
 
 
