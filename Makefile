@@ -1,7 +1,8 @@
 # pneumatic_cascade: two commands for a fresh machine.
 #   make demo   set everything up, run the main job
 #   make test   set everything up, run the whole test suite
-# (make bench: benchmarks; make venv: only the set-up)
+# (make bench: benchmarks; make soak: 30 min of the ROS system, SOAK_ARGS="--minutes N --no-composed";
+#  make venv: only the set-up)
 SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -11,7 +12,7 @@ STAMP := $(VENV)/.installed-$(shell cat requirements.txt setup.py | md5sum | cut
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo test bench soak clean
 
 $(STAMP): requirements.txt setup.py
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else "ROS 2 Jazzy wheels need CPython 3.11, found " + sys.version)'
@@ -32,6 +33,9 @@ test: venv
 
 bench: venv
 	$(PY) scripts/bench.py
+
+soak: venv
+	$(PY) scripts/soak.py $(SOAK_ARGS)
 
 clean:
 	rm -rf build install log out runs .pytest_cache

@@ -27,6 +27,8 @@ system test need. Definitions:
   offline simulation).
 * **counts**: messages per topic; the configuration comes from the bag's ``pneumatic_cascade``
   metadata record (schema defaults if there is none).
+* **faults**: following-error trips and safe-voltage spans, ``tripped`` when the run ended latched
+  (:func:`pneumatic_cascade.analysis.faults.find_faults`, the same as ``analyze``).
 """
 from __future__ import annotations
 
@@ -37,6 +39,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from . import topics as T
+from .analysis.faults import find_faults, format_faults
 from .metrics import state_covers
 
 #: Share of the expected control ticks that must have produced a command.
@@ -113,6 +116,9 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
     cmd_log: List[int] = []
     cmd_pub: List[int] = []
     cmd_stamp: List[int] = []
+    cmd_u: List[float] = []
+    state_stamps: List[int] = []
+    diag_msgs: List[Any] = []
     st_stamp: List[int] = []
     st_err: List[float] = []
     ref_stamp: List[int] = []
@@ -130,7 +136,9 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
             cmd_log.append(log_ns)
             cmd_pub.append(pub_ns)
             cmd_stamp.append(msg.stamp)
+            cmd_u.append(msg.position[0] if msg.position else math.nan)
         elif name == t_state:
+            state_stamps.append(msg.stamp)
             if msg.name is not err_names:
                 err_names = msg.name
                 err_index = msg.name.index("y_err_m") if "y_err_m" in msg.name else None
@@ -150,6 +158,7 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
                 js_stamp.append(msg.stamp)
                 js_pos.append(msg.position[0])
         elif name == t_diag:
+            diag_msgs.append(msg)
             for st in msg.status:
                 values = diags[st.name] = {kv.key: kv.value for kv in st.values}
                 series.setdefault(st.name, []).append((log_ns, values))
@@ -233,6 +242,9 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
                    rms_error_m=float("nan"), trajectory_time_s=float("nan"))
     out["diagnostics"] = diags
     out["diagnostics_series"] = series
+    out["faults"] = find_faults(cmd_stamp, cmd_log, cmd_u, state_stamps if t_state else None, diag_msgs,
+                                t0_ns=t0_traj, last_reference_ns=max(ref_stamp) if ref_stamp else None,
+                                safe_voltage_v=cfg.controller.safe_voltage_v)
     return out
 
 
@@ -269,6 +281,10 @@ def format_summary(s: Dict[str, Any]) -> str:
     lines += [
         "messages         " + ", ".join(f"{k} {v}" for k, v in s["message_counts"].items()),
     ]
+    faults = format_faults(s["faults"]) if s.get("faults") else []
+    lines += [("faults           " if i == 0 else "                 ") + f for i, f in enumerate(faults)]
+    if s.get("faults") and not faults:
+        lines.append("faults           none (no trip, no safe-voltage span while the law ran)")
     return "\n".join(lines)
 
 

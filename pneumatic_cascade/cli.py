@@ -18,7 +18,7 @@ COMMAND_MODULES = (
     "pneumatic_cascade.commands_sim",   # simulate, sweep
     "pneumatic_cascade.runner",         # up
     "pneumatic_cascade.commands_demo",  # demo
-    "pneumatic_cascade.commands_bag",   # analyze, replay, play
+    "pneumatic_cascade.commands_bag",   # analyze, replay, play, bag
 )
 
 

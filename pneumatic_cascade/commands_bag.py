@@ -6,6 +6,8 @@
 * ``replay BAG``: re-run the controller offline on the recorded samples and compare its commands
   with the recorded ones (``--check`` for a regression check, ``--set``/``--params-file`` for
   other gains); see :mod:`pneumatic_cascade.replay`. ROS-free.
+* ``bag repair BAG`` (alias ``bag reindex``): rewrite a bag cut by a killed recorder as a complete
+  MCAP with metadata.yaml; see :mod:`pneumatic_cascade.bag.repair`. ROS-free.
 * ``play BAG``: republish the bag's messages (raw CDR) on their topics with the recorded timing,
   since ``ros2 bag play`` is not available everywhere. Needs rclpy.
 """
@@ -358,6 +360,33 @@ def _play(args, bag, decomp) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- bag repair
+def cmd_bag_repair(args) -> int:
+    from .bag.repair import repair_bag
+
+    for line in repair_bag(args.bag, out=args.out).lines():
+        print(line)
+    return 0
+
+
+def _register_bag(sub) -> None:
+    p = sub.add_parser("bag", help="bag maintenance: repair (reindex) a bag cut by a killed recorder",
+                       description="Bag maintenance commands.")
+    bsub = p.add_subparsers(dest="bag_command", metavar="SUBCOMMAND")
+    bsub.required = True
+    r = bsub.add_parser("repair", aliases=["reindex"],
+                        help="rewrite a cut bag as a complete MCAP (summary, footer, metadata.yaml)",
+                        description="Rewrite a bag whose recorder was killed (no summary/footer, no "
+                                    "metadata.yaml) as a complete MCAP with every recoverable message, "
+                                    "readable by rosbags and ros2 bag. In place by default: the "
+                                    "original is kept as <file>.orig. A complete bag is left untouched.")
+    r.add_argument("bag", metavar="BAG", help="bag directory (one .mcap file) or .mcap file")
+    r.add_argument("--out", metavar="OUT",
+                   help="write the repaired bag here instead (OUT.mcap: a bare file, else a bag "
+                        "directory with metadata.yaml); the input is left alone")
+    r.set_defaults(func=cmd_bag_repair)
+
+
 # ----------------------------------------------------------------------------- register
 def register(sub) -> None:
     p = sub.add_parser("analyze", help="figures, plots and a report of recorded runs (MCAP bags)",
@@ -420,3 +449,5 @@ def register(sub) -> None:
     p.add_argument("--delay", type=_nonneg, default=0.0, metavar="S", help="sleep S seconds before playing")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     p.set_defaults(func=cmd_play)
+
+    _register_bag(sub)

@@ -49,7 +49,89 @@ def sat(x: float) -> float:
     return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
 
 
-class CascadeController:
+class GainRamp:
+    """Bumpless live gain change (not in the paper): the gain attributes ``names`` of a controller
+    move linearly from the values in force to new targets, ``1/n`` of the way per sample, so that
+    a gain step cannot step the pressure demand ``pΔd`` (a step beyond Φ saturates the switching
+    term, and the valve, for that sample). ``left`` = samples still to go (0: not ramping)."""
+
+    __slots__ = ("names", "left", "_n", "_moves")
+
+    def __init__(self, names: tuple):
+        self.names = names
+        self.left = 0
+        self._n = 0
+        self._moves: tuple = ()
+
+    def start(self, owner, targets: tuple, n: int) -> None:
+        """Ramp ``owner``'s gains from their values now to ``targets`` over ``n`` samples (0: at
+        once). A start during a ramp starts from the intermediate values (no jump)."""
+        self._moves = tuple((name, getattr(owner, name, b), b) for name, b in zip(self.names, targets))
+        if all(a == b for _name, a, b in self._moves):
+            n = 0
+        self._n = self.left = max(0, n)
+        if n <= 0:
+            self.finish(owner)
+
+    def finish(self, owner) -> None:
+        """The targets at once."""
+        for name, _a, b in self._moves:
+            setattr(owner, name, b)
+        self.left = 0
+
+    def step(self, owner) -> None:
+        """One sample of the ramp (called before the law runs); the last lands on the targets."""
+        left = self.left - 1
+        if left <= 0:
+            self.finish(owner)
+            return
+        self.left = left
+        f = (self._n - left) / self._n
+        for name, a, b in self._moves:
+            setattr(owner, name, a + f * (b - a))
+
+
+class _LiveConfig:
+    """Configuration hand-over shared by the controllers: :meth:`configure` only stages the new
+    AxisConfig (one reference store); :meth:`update` takes it at its start, between two samples
+    and never inside one, also when ``configure`` runs in another thread; the gains then ramp over
+    ``controller.gain_ramp_s`` (:class:`GainRamp`), everything else applies at once. ``reset``
+    takes a staged configuration and ends a ramp at once (the law restarts anyway). A controller
+    names its ramped attributes in ``GAINS`` and defines ``_load(cfg)`` (everything else) and
+    ``_gains(cfg)`` (the targets of ``GAINS``, same order)."""
+
+    GAINS: tuple = ()
+
+    def _init_config(self, cfg: AxisConfig) -> None:
+        self.ramp = GainRamp(self.GAINS)
+        self._staged = cfg
+        self._take(cfg, ramp=False)
+
+    def configure(self, cfg: AxisConfig) -> None:
+        """Stage ``cfg``: taken at the start of the next :meth:`update` (keeps the filter state)."""
+        self._staged = cfg
+
+    def _take(self, cfg: AxisConfig, ramp: bool) -> None:
+        self.cfg = self._taken = cfg
+        self._load(cfg)
+        k = cfg.controller
+        n = int(round(k.gain_ramp_s * k.control_rate_hz)) if ramp else 0
+        self.ramp.start(self, self._gains(cfg), n)
+
+    def _sync(self) -> None:
+        """Start of a sample: take a staged configuration, advance a gain ramp."""
+        if self._staged is not self._taken:
+            self._take(self._staged, ramp=True)
+        if self.ramp.left:
+            self.ramp.step(self)
+
+    def _sync_reset(self) -> None:
+        if self._staged is not self._taken:
+            self._take(self._staged, ramp=False)
+        self.ramp.finish(self)
+
+
+class CascadeController(_LiveConfig):
     """Cascade law with a fixed sample time ``1/control_rate_hz``.
 
     Call :meth:`update` once per sample with the measurement and the reference; it returns the
@@ -57,15 +139,19 @@ class CascadeController:
     attributes (and :meth:`signals`).
     """
 
+    #: Ramped on a live change (:class:`GainRamp`): M̂, K_D, λ, k, Φ, kp.
+    GAINS = ("m_hat", "kd", "lam", "k", "phi", "kp")
+
     def __init__(self, cfg: AxisConfig):
-        self.cfg = cfg
-        self.valve = ValveModel(cfg)
-        self.configure(cfg)
+        self._init_config(cfg)
         self.reset()
 
-    def configure(self, cfg: AxisConfig) -> None:
-        """Take gains and model parameters from ``cfg`` (keeps the filter state)."""
-        self.cfg = cfg
+    def _gains(self, cfg: AxisConfig) -> tuple:
+        k = cfg.controller
+        return (k.mass_estimate_kg, k.kd_n_s_per_m, k.lambda_per_s, k.k_pa_per_s,
+                k.boundary_layer_pa, k.kp_pressure_per_s)
+
+    def _load(self, cfg: AxisConfig) -> None:
         c, g, k = cfg.cylinder, cfg.gas, cfg.controller
         self.valve = ValveModel(cfg)
         self.A = c.area_m2
@@ -74,12 +160,6 @@ class CascadeController:
         self.V20 = c.dead_volume_2_m3
         self.r = g.heat_ratio
         self.dt = 1.0 / k.control_rate_hz
-        self.m_hat = k.mass_estimate_kg
-        self.kd = k.kd_n_s_per_m
-        self.lam = k.lambda_per_s
-        self.k = k.k_pa_per_s
-        self.phi = k.boundary_layer_pa
-        self.kp = k.kp_pressure_per_s
         self.coupling = k.coupling_term
         self.accel_source = k.acceleration_source
         self._uses_meas = k.acceleration_source == "measured"
@@ -91,6 +171,7 @@ class CascadeController:
         self.safe_voltage = k.safe_voltage_v
 
     def reset(self) -> None:
+        self._sync_reset()
         self.y_err = self.v_err = self.s = self.g_d = 0.0
         self.p_delta_d = self.p_delta_dot_d = self.p_delta_err = 0.0
         self.h_hat = self.u_hat = self.accel_used = self.opening = 0.0
@@ -126,6 +207,8 @@ class CascadeController:
 
         Any NaN/inf input gives the safe (null) voltage and sets :attr:`fault` (the ROS node reports
         it); the internal state is left as it was so that valid data resumes cleanly."""
+        if self.ramp.left or self._staged is not self._taken:
+            self._sync()
         if not math.isfinite(y + v + p1 + p2 + yd + vd + ad + jd + (a_meas if self._uses_meas else 0.0)):
             self.fault = True
             self.saturated = False
@@ -184,7 +267,7 @@ class CascadeController:
         return 0.5 * mass_kg * self.s ** 2 + 0.5 * P * self.y_err ** 2 + 0.5 * self.p_delta_err ** 2
 
 
-class PidController:
+class PidController(_LiveConfig):
     """Baseline: PID on the position error straight to the valve voltage, optional pressure feedforward.
 
     ``u = -(kp·ỹ + ki·∫ỹ + kd·dỹ)`` [V about the null voltage]; with ``pressure_feedforward`` a
@@ -192,24 +275,29 @@ class PidController:
     :class:`CascadeController`; signals that do not exist for a PID are reported as 0.
     """
 
+    #: Ramped on a live change (:class:`GainRamp`).
+    GAINS = ("kp", "ki", "kd", "kpp")
+
     def __init__(self, cfg: AxisConfig):
-        self.valve = ValveModel(cfg)
-        self.configure(cfg)
+        self._init_config(cfg)
         self.reset()
 
-    def configure(self, cfg: AxisConfig) -> None:
-        self.cfg = cfg
+    def _gains(self, cfg: AxisConfig) -> tuple:
         p = cfg.pid
+        return p.kp_v_per_m, p.ki_v_per_m_s, p.kd_v_s_per_m, p.kp_pressure_v_per_pa
+
+    def _load(self, cfg: AxisConfig) -> None:
+        p = cfg.pid
+        self.valve = ValveModel(cfg)
         self.dt = 1.0 / cfg.controller.control_rate_hz
-        self.kp, self.ki, self.kd = p.kp_v_per_m, p.ki_v_per_m_s, p.kd_v_s_per_m
         self.i_lim = p.integral_limit_v
         self.ff = p.pressure_feedforward
-        self.kpp = p.kp_pressure_v_per_pa
         self.A = cfg.cylinder.area_m2
         self.m_hat = cfg.controller.mass_estimate_kg
         self.safe_voltage = cfg.controller.safe_voltage_v
 
     def reset(self) -> None:
+        self._sync_reset()
         self.integral = 0.0
         self.y_err = self.v_err = self.p_delta_d = self.p_delta_err = 0.0
         self.opening = 0.0
@@ -219,6 +307,8 @@ class PidController:
         self.prediction_s = 0.0
 
     def update(self, y, v, p1, p2, a_meas, yd, vd, ad, jd) -> float:
+        if self.ramp.left or self._staged is not self._taken:
+            self._sync()
         if not math.isfinite(y + v + p1 + p2 + yd + vd + ad + jd):
             self.fault, self.saturated, self.voltage = True, False, self.safe_voltage
             return self.safe_voltage

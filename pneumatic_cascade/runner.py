@@ -1,4 +1,9 @@
-"""``pneumatic-cascade up``: the four ROS nodes of one axis as separate OS processes, and a bag.
+"""``pneumatic-cascade up``: the four ROS nodes of one axis, and a bag.
+
+By default the four nodes run in one process (``nodes/axis_container.py``): the loop's messages
+then never cross a process boundary, and a participant joining the domain (any ROS tool) cannot
+stall it (``docs/decisions/composed-default.md``). ``--no-composed`` runs them as four OS
+processes, as described below step by step (the one process follows the same steps).
 
 What ``up`` does, in order:
 
@@ -11,11 +16,8 @@ What ``up`` does, in order:
    into ..."), i.e. until its subscriptions exist; then ``plant_simulator`` and
    ``trajectory_generator`` (which streams nothing until a controller is matched); waits until the
    recorder has received the simulator's streams (its "first message on <topic>" lines: DDS
-   discovery took up to 2.5 s here), and starts ``cascade_controller`` last. The controller last:
-   a new participant whose writers match a running node's readers stalls that node for about
-   0.34 s here (Fast DDS opens the newcomer's shared-memory port and waits on its interprocess
-   mutex while holding the reader's lock, in about half of the joins: see :data:`NODES`); with the
-   controller last, no participant joins while the loop runs. Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=
+   discovery took up to 2.5 s), and starts ``cascade_controller`` last, so that no participant
+   joins while the loop runs (see :data:`NODES`). Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=
    LOCALHOST`` and one ``ROS_DOMAIN_ID`` (``--domain-id``, else ``$ROS_DOMAIN_ID``, else ``1 + pid %
    100``). Their output is forwarded line by line, prefixed ``[name]``.
 3. Waits until the controller reports "controller running" (all inputs valid), then runs for
@@ -27,9 +29,14 @@ What ``up`` does, in order:
    stops them in order; if the runner itself is killed, each child gets SIGTERM through
    ``PR_SET_PDEATHSIG``).
 5. Prints where the bag is (``--bag``, default ``runs/<timestamp>``; with ``--summary`` also
-   :func:`pneumatic_cascade.bag_summary.format_summary` of it).
+   :func:`pneumatic_cascade.bag_summary.format_summary` of it) and, read from the bag (so the same
+   with ``--composed``), every following-error trip and safe-voltage span while the law ran
+   (:func:`pneumatic_cascade.analysis.faults.find_faults`): "tripped at t = ... s: <reason>".
 
-Exit code: 0 when every node exited with 0 and the bag was closed, 1 otherwise, 2 for a user error.
+Exit code: 0 when every node exited with 0 and the bag was closed, 1 otherwise, 2 for a user error,
+:data:`EXIT_TRIPPED` (3) for a clean run whose axis ended latched (the controller's following-error
+trip, or the simulator's refusal of a foreign commander); a transient safe-voltage span is
+reported but keeps 0.
 The :class:`Runner` class is the same machinery as an API (tests, ``scripts/bench_ros.py``).
 """
 from __future__ import annotations
@@ -48,13 +55,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, TextIO
 
-#: Node modules in start order (stopped in :data:`STOP_ORDER`). The controller is started last: when a
-#: new participant's writers matched the readers of a running node, that node's thread stalled for
-#: 130-340 ms here (a reliable reader's first ACKNACK to the newcomer opens its shared-memory port,
-#: which waits on the port's interprocess mutex, under the reader's lock; stack sampled in issue
-#: 3's note, session 6). With the trajectory started after the controller (the old order), the
-#: commands stopped for 132-339 ms after the first command in 5 of 5 runs; with the controller
-#: last, the longest command gap was 3.7-13 ms in 5 of 5.
+#: Node modules in start order (stopped in :data:`STOP_ORDER`), for ``--no-composed``. The
+#: controller is started last, so that no participant joins while the loop runs: a joining
+#: participant can block every send of a running process for a third of a second (Fast DDS opens
+#: its shared-memory port under the participant's send lock; docs/decisions/composed-default.md).
 NODES = ("bag_recorder", "plant_simulator", "trajectory_generator", "cascade_controller")
 #: Stop order: the reference ends first (the controller then sees it run out and commands the
 #: safe voltage), then the controller, the simulator, and the recorder last, so the bag holds
@@ -100,6 +104,8 @@ RECORDER_READY_TIMEOUT_S = 60.0
 RUNNING_TIMEOUT_S = 60.0
 
 _PR_SET_PDEATHSIG = 1
+#: Exit code of ``up`` when the run was clean but the axis ended tripped (latched safe voltage).
+EXIT_TRIPPED = 3
 
 
 def default_domain_id() -> int:
@@ -643,16 +649,30 @@ def cmd_up(args) -> int:
     else:
         print("no bag was written", flush=True)
         clean = False
-    if args.summary and runner.bag_path.exists():
+    faults = None
+    if runner.bag_path.exists():
+        from .analysis.faults import faults_of_bag, format_faults
         from .bag import BagError
         from .bag_summary import format_summary, summarize_run
 
         try:
-            print(format_summary(summarize_run(runner.bag_path)), flush=True)
+            if args.summary:
+                s = summarize_run(runner.bag_path)
+                faults = s["faults"]
+                print(format_summary(s), flush=True)
+            else:
+                faults = faults_of_bag(runner.bag_path)
+                for line in format_faults(faults):
+                    print(line, flush=True)
         except (BagError, ValueError, OSError) as exc:
             log(f"cannot summarize the bag: {exc}")
             clean = False
-    return 0 if clean else 1
+    if not clean:
+        return 1
+    if faults is not None and (faults["tripped"] or faults.get("command_fault")):
+        log(f"the axis ended tripped: exit code {EXIT_TRIPPED}")
+        return EXIT_TRIPPED
+    return 0
 
 
 def register(subparsers) -> None:
@@ -661,7 +681,9 @@ def register(subparsers) -> None:
                    "as separate processes and record a bag",
         description="Start bag_recorder, plant_simulator, trajectory_generator and cascade_controller "
                     "as separate processes (DDS on localhost only), run for --duration seconds or "
-                    "until Ctrl-C, stop them (trajectory first, recorder last) and leave a bag.")
+                    "until Ctrl-C, stop them (trajectory first, recorder last) and leave a bag. "
+                    f"Exit code {EXIT_TRIPPED} when the axis ended tripped (latched safe voltage; "
+                    "1: a node failed, 2: a user error).")
     p.add_argument("--config", action="append", metavar="FILE",
                    help="ROS params file for every node (repeatable, in order; default "
                         "config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml)")
@@ -684,8 +706,10 @@ def register(subparsers) -> None:
                         "SCHED_FIFO priorities 55/60/50 where permitted (CAP_SYS_NICE or an rtprio "
                         "limit), as ros2_control's controller manager does; otherwise normal "
                         "scheduling, with a warning (default: on; --no-realtime: normal scheduling)")
-    p.add_argument("--composed", action="store_true",
-                   help="run the four nodes in one process (axis_container, one executor) instead "
-                        "of four: about half the CPU, but one crash ends all four (see "
-                        "pneumatic_cascade/nodes/axis_container.py)")
+    p.add_argument("--composed", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the four nodes in one process (axis_container, one executor): the "
+                        "loop's messages never cross a process, so a ROS tool that joins the "
+                        "domain cannot stall it (default; --no-composed: four processes, each "
+                        "node isolated, but a joining participant can stall the loop for about "
+                        "a third of a second, docs/decisions/composed-default.md)")
     p.set_defaults(func=cmd_up)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -463,3 +464,195 @@ def test_error_source_falls_back_to_joint_states_where_the_controller_published_
     assert not state_covers(np.concatenate([js[js < 500 * ms], js[js > 700 * ms]]), js, 0, 2000 * ms)
     assert state_covers(js[js < 1500 * ms], js, 0, 1450 * ms)          # outside the window: fine
     assert not state_covers([], js, 0, 2000 * ms)
+
+
+# ----------------------------------------------------------------------------- trips, safe voltage
+_MS = 1_000_000
+_T0 = 1_800_000_000 * 10**9            # trajectory start (stamp of the first reference)
+_STALE = "no new sensor sample for 12.0 ms (> controller.sensor_timeout_s)"
+_TRIP = ("following error 0.2 mm beyond controller.max_following_error_m = 0.0001 m (latched: "
+         "deactivate and activate the controller to reset)")
+
+
+def _write_fault_bag(path, variant: str = "latched"):
+    """3 s of a controller's bag with the keys its /diagnostics publishes: safe voltage before
+    the first reference (start-up), a 20 ms stale-sample span at t = 1 s, 5 ms of stale samples
+    right before a following-error trip at t = 2 s, the trip latched to the end ("latched") or
+    reset by re-activation at 2.5 s ("reset"), then 50 ms of safe voltage after the trajectory
+    stopped (the end of the run). "first_sample": the trip at the first computed sample (t = 0),
+    no command of the law ever. Returns the number of /diagnostics messages."""
+    from pneumatic_cascade.bag import BagWriter
+    from pneumatic_cascade.bag.cdr import (DiagnosticArray, DiagnosticStatus, JointState,
+                                           JointTrajectory, JointTrajectoryPoint, KeyValue,
+                                           encode_diagnostic_array, encode_joint_state,
+                                           encode_joint_trajectory)
+    from pneumatic_cascade.controller import SIGNAL_NAMES
+
+    safe_v = 5.0
+    k_trip = 0 if variant == "first_sample" else 2000
+    k_reset = 2500 if variant == "reset" else 10**9
+    n_diag = 0
+
+    def law(k):
+        if variant == "first_sample":
+            return False
+        return (0 <= k < 3000 and not 1000 <= k < 1020 and not 1995 <= k < k_reset)
+
+    with BagWriter(path) as w:
+        w.write_metadata({"controller.safe_voltage_v": safe_v, "controller.control_rate_hz": 1000.0,
+                          "plant.mass_kg": 1.0, "simulation.controller": "cascade",
+                          "trajectory.type": "sinusoid"})
+        for t in (T.VALVE_COMMAND, T.CONTROLLER_STATE, T.REFERENCE, T.DIAGNOSTICS):
+            w.add_topic("/" + t.name.lstrip("/"), t.msg_type)
+
+        def diag(stamp, level, msg, **kv):
+            nonlocal n_diag
+            ctrl = DiagnosticStatus(level, "cascade_controller", msg, "pneumatic_axis",
+                                    tuple(KeyValue(k, str(v)) for k, v in kv.items()))
+            sim = DiagnosticStatus(0, "plant_simulator", "ok", "pneumatic_axis",
+                                   (KeyValue("watchdog", "ok"),))
+            w.write("/diagnostics", encode_diagnostic_array(DiagnosticArray(stamp, (ctrl, sim))),
+                    stamp + 100_000)
+            n_diag += 1
+
+        def window(last, n, *entries):
+            kv = dict(state="active", safe_voltage_window=n, following_error_trip="-",
+                      following_error_trip_stamp_ns="-", last_fault=last,
+                      fault_entries_window=len(entries))
+            for i, (k, text) in enumerate(entries):
+                kv[f"fault_{i}_stamp_ns"], kv[f"fault_{i}"] = _T0 + k * _MS, text
+            return kv
+
+        trip = dict(window(_TRIP, 400), following_error_trip=_TRIP,
+                    following_error_trip_stamp_ns=_T0 + k_trip * _MS)
+        # the start-up wait is no fault entry (the controller starts faulted)
+        diag(_T0 - 400 * _MS, 1, "safe voltage on 300 sample(s) (now): reference: none received yet",
+             **window("reference: none received yet", 300))
+        for k in range(-300, 3050):                     # 1 kHz commands, t = -0.3 .. 3.05 s
+            stamp = _T0 + k * _MS
+            u = 5.0 + 0.5 * math.sin(k * 1e-3) + 0.1 if law(k) else safe_v
+            w.write("/valve_command", encode_joint_state(JointState(stamp, ("valve",), (u,), (), (), "")),
+                    stamp + 300_000)
+            if law(k):
+                sig = tuple(float(i) for i in range(len(SIGNAL_NAMES)))
+                w.write("/controller/state", encode_joint_state(
+                    JointState(stamp, tuple(SIGNAL_NAMES), sig, (), (), "")), stamp + 350_000)
+            if 0 <= k < 3000 and k % 10 == 0:
+                pt = JointTrajectoryPoint((0.5,), (0.0,), (0.0,), (0.0,), k * _MS)
+                w.write("/reference", encode_joint_trajectory(JointTrajectory(stamp, ("axis",), (pt,))),
+                        stamp + 200_000)
+            if k == k_trip:                             # published at once when it trips
+                stale = [(1995, _STALE)] if k_trip == 2000 else []
+                diag(stamp + 50_000, 2, "tripped: " + _TRIP,
+                     **dict(window(_TRIP, 6, *stale), following_error_trip=_TRIP,
+                            following_error_trip_stamp_ns=stamp))
+            elif k == 500 and k_trip > k:
+                diag(stamp, 0, "running", **window("-", 0))
+            elif k == 1500 and k_trip > k:
+                diag(stamp, 1, "safe voltage on 20 sample(s) (recovered): " + _STALE,
+                     **window(_STALE, 20, (1000, _STALE)))
+            elif k in (500, 1500, 2400) or (k == 3040 and k_reset > 3000):
+                diag(stamp, 2, "tripped: " + _TRIP, **trip)
+            elif k == 3040:                             # after the reset and the trajectory's end
+                diag(stamp, 1, "safe voltage on 40 sample(s) (now): reference ran out",
+                     **window("reference ran out", 40, (3000, "reference ran out")))
+    return n_diag
+
+
+def test_diagnostics_are_counted_like_every_stream(tmp_path):
+    """run.message_counts['/diagnostics'] is the number of diagnostics messages in the bag (the
+    decoded messages are kept whole, but the stream counts them like every other stream)."""
+    p = tmp_path / "d.mcap"
+    n = _write_fault_bag(p, "latched")
+    rec = compute_metrics(load_run(p))
+    assert n == 6
+    assert rec["run"]["message_counts"][T.DIAGNOSTICS.name] == n
+    assert rec["run"]["bag_topics"]["/diagnostics"]["messages"] == n
+    assert rec["diagnostics"]["messages"] == n
+
+
+def test_analyze_reports_a_latched_trip_and_a_transient_span(tmp_path):
+    """JSON and text: the stale-sample spans (start, end, duration, reason) and the trip at 2 s,
+    latched to the end, a span of its own although stale samples came just before it; neither the
+    start-up wait for the reference nor the safe voltage after the trajectory stopped counts.
+    bag_summary (`up`'s summary) says the same."""
+    from pneumatic_cascade.bag_summary import format_summary, summarize_run
+
+    bag = tmp_path / "trip.mcap"
+    _write_fault_bag(bag, "latched")
+    out = tmp_path / "a.json"
+    r = _cli("analyze", str(bag), "--no-plots", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    f = json.loads(out.read_text())[0]["faults"]
+    assert f["tripped"] and f["trip"]["t_s"] == pytest.approx(2.0, abs=1e-9)
+    assert f["trip"]["reason"] == _TRIP
+    assert f["safe_voltage_spans"] == 3 and f["trips"] == 1
+    stale, stale2, trip = f["spans"]
+    assert stale["start_s"] == pytest.approx(1.0, abs=1e-9)
+    assert stale["end_s"] == pytest.approx(1.02, abs=1e-9)
+    assert stale["duration_s"] == pytest.approx(0.02, abs=1e-9) and stale["commands"] == 20
+    assert stale["reason"] == _STALE and not stale["trip"] and not stale["until_end"]
+    assert stale["diagnostics_level"] == 1
+    assert stale2["start_s"] == pytest.approx(1.995, abs=1e-9)
+    assert stale2["end_s"] == pytest.approx(2.0, abs=1e-9)
+    assert stale2["commands"] == 5 and stale2["reason"] == _STALE and not stale2["trip"]
+    assert trip["start_s"] == pytest.approx(2.0, abs=1e-9) and trip["until_end"] and trip["trip"]
+    assert trip["end_s"] == pytest.approx(3.049, abs=1e-9) and trip["reason"] == _TRIP
+    assert trip["diagnostics_level"] == 2
+    text = r.stdout
+    assert re.search(r"tripped \(latched at the end\)\s+yes, t = 2\.000 s", text), text
+    assert re.search(r"safe-voltage spans / time \[s\]\s+3 / 1\.074", text), text
+    assert "note: tripped at t = 2.000 s: " + _TRIP in text
+    assert "note: safe voltage t = 1.000 s .. 1.020 s (0.020 s, 20 commands): " + _STALE in text
+    s = summarize_run(bag)
+    assert s["faults"] == f
+    assert "faults           tripped at t = 2.000 s: " + _TRIP in format_summary(s)
+
+
+def test_a_trip_reset_during_the_run_is_reported_but_not_latched(tmp_path):
+    from pneumatic_cascade.analysis.faults import faults_of_bag
+    from pneumatic_cascade.analysis.report import format_table
+
+    bag = tmp_path / "reset.mcap"
+    _write_fault_bag(bag, "reset")
+    f = faults_of_bag(bag)
+    assert not f["tripped"] and f["trip"] is None and f["trips"] == 1
+    assert [(round(s["start_s"], 6), round(s["end_s"], 6), s["trip"]) for s in f["spans"]] == [
+        (1.0, 1.02, False), (1.995, 2.0, False), (2.0, 2.5, True)]
+    assert "no (1 trip(s), reset)" in format_table([compute_metrics(load_run(bag))])
+
+
+def test_a_trip_at_the_first_computed_sample_is_a_span(tmp_path):
+    """The law never published a command (the first sample it computed tripped, e.g. after the
+    reference ran ahead of a controller without samples): the trip still starts a span."""
+    from pneumatic_cascade.analysis.faults import faults_of_bag
+
+    bag = tmp_path / "first.mcap"
+    _write_fault_bag(bag, "first_sample")
+    f = faults_of_bag(bag)
+    assert f["tripped"] and f["trip"]["t_s"] == 0.0
+    assert [(s["start_s"], s["trip"], s["until_end"], s["reason"]) for s in f["spans"]] == [
+        (0.0, True, True, _TRIP)]
+
+
+def test_a_latched_command_source_fault_is_reported():
+    """The simulator's refusal of a foreign commander (latched) is a fault of the run: ``up``
+    exits non-zero on it, ``analyze`` names it; a later accepting status clears it."""
+    from pneumatic_cascade.analysis.faults import find_faults, format_faults
+    from pneumatic_cascade.bag.cdr import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    def sim(stamp, source, message):
+        return DiagnosticArray(stamp=stamp, status=(DiagnosticStatus(
+            level=2 if source == "fault" else 0, name="plant_simulator", message=message,
+            hardware_id="pneumatic_axis", values=(KeyValue(key="command_source", value=source),)),),
+            frame_id="")
+
+    cmd = [i * 1_000_000 for i in range(5)]
+    args = dict(t0_ns=0, last_reference_ns=None, safe_voltage_v=5.0)
+    f = find_faults(cmd, cmd, [6.0] * 5, cmd, [sim(1, "accepting", "ok"),
+                                               sim(2, "fault", "foreign writer /rogue")], **args)
+    assert f["command_fault"] == {"node": "plant_simulator", "reason": "foreign writer /rogue"}
+    assert any("refused (latched) by plant_simulator" in line for line in format_faults(f))
+    f = find_faults(cmd, cmd, [6.0] * 5, cmd, [sim(2, "fault", "x"), sim(3, "accepting", "ok")],
+                    **args)
+    assert f["command_fault"] is None

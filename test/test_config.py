@@ -1,10 +1,12 @@
 """Configuration schema: defaults = shipped files, validation names the key and the value."""
 import dataclasses
+import math
 
 import pytest
 
-from pneumatic_cascade.config import (AxisConfig, ConfigError, config_dir, default_paths, load_config,
-                                      parse_override, read_params_file, schema)
+from pneumatic_cascade.config import (DEFAULT_FILES, ROS_FILES, AxisConfig, ConfigError, coerce,
+                                      config_dir, default_paths, load_config, parse_override,
+                                      read_params_file, schema)
 
 
 def test_shipped_files_equal_the_schema_defaults():
@@ -28,10 +30,10 @@ def test_every_parameter_documents_its_unit():
 
 
 @pytest.mark.parametrize("key,value,words", [
-    ("plant.mass_kg", 0.0, "must be > 0"),
-    ("plant.mass_kg", -1.0, "must be > 0"),
-    ("cylinder.dead_volume_1_m3", 0.0, "must be > 0"),
-    ("cylinder.stroke_m", 0.0, "must be > 0"),
+    ("plant.mass_kg", 0.0, "must be >= 1e-3 kg"),
+    ("plant.mass_kg", -1.0, "must be >= 1e-3 kg"),
+    ("cylinder.dead_volume_1_m3", 0.0, "must be >= 1e-9 m^3"),
+    ("cylinder.stroke_m", 0.0, "must be >= 1e-3 m"),
     ("gas.supply_pressure_pa", 9.0e4, "supply must be above the atmosphere"),
     ("controller.kd_n_s_per_m", 0.0, "must be > 0"),
     ("controller.lambda_per_s", -5.0, "must be > 0"),
@@ -103,3 +105,84 @@ def test_params_yaml_round_trip(tmp_path):
     f.write_text(cfg.to_params_yaml())
     assert load_config([f]) == cfg
     assert dataclasses.asdict(cfg)["plant"]["mass_kg"] == 10.0
+
+
+# ------------------------------------------------------------------------------------- bounds
+_NUMBERS = [k for k, f in schema().items()
+            if type(f.default) in (int, float) and not f.metadata["choices"]]
+
+
+def test_every_number_has_a_bounded_interval_with_a_reason():
+    """A number without an upper bound (or without the reason for it) fails here: a new field
+    must say where its values stop being physical."""
+    assert "controller.kd_n_s_per_m" in _NUMBERS and "trajectory.preview_points" in _NUMBERS
+    missing = [k for k in _NUMBERS
+               if schema()[k].metadata["bounds"] is None
+               or not math.isfinite(schema()[k].metadata["bounds"].hi)
+               or not schema()[k].metadata["why"]]
+    assert missing == []
+
+
+@pytest.mark.parametrize("key", _NUMBERS)
+def test_each_bound_is_enforced_where_it_is_written(key):
+    """Just beyond either end: refused, naming key, value, the interval and its reason; at a
+    closed end: accepted; an open end itself: refused."""
+    f = schema()[key]
+    b, unit = f.metadata["bounds"], f.metadata["unit"]
+    is_int = type(f.default) is int
+    for end, is_open, outward in ((b.lo, b.lo_open, -math.inf), (b.hi, b.hi_open, math.inf)):
+        beyond = end + (1 if outward > 0 else -1) if is_int else math.nextafter(end, outward)
+        bad = [beyond] + ([end] if is_open else [])
+        for value in bad:
+            with pytest.raises(ConfigError) as err:
+                coerce(key, value)
+            msg = str(err.value)
+            assert f"'{key}'" in msg and repr(value) in msg, msg
+            assert b.text in msg and b.why in msg, msg
+        if not is_open:
+            assert coerce(key, end) == end
+
+
+@pytest.mark.parametrize("key,bound", [("controller.kd_n_s_per_m", "<= 1e7 N s/m"),
+                                       ("controller.lambda_per_s", "<= 1e4 1/s")])
+def test_absurd_gain_is_refused_naming_key_value_and_bound(key, bound):
+    with pytest.raises(ConfigError) as err:
+        load_config(default_paths(), {key: 1e30})
+    msg = str(err.value)
+    assert f"config key '{key}' = 1e+30: must be {bound}" in msg, msg
+    assert schema()[key].metadata["why"] in msg, msg
+
+
+@pytest.mark.parametrize("files", [
+    DEFAULT_FILES, ROS_FILES,
+    *[DEFAULT_FILES + (p.name,) for p in sorted(config_dir().glob("controller_*.yaml"))],
+    *[(p.name,) for p in sorted(config_dir().glob("*.yaml"))],
+], ids=lambda files: "+".join(files))
+def test_every_shipped_config_file_loads(files):
+    cfg = load_config([config_dir() / n for n in files])
+    assert cfg.controller.kd_n_s_per_m > 0
+
+
+@pytest.mark.parametrize("overrides,words", [
+    ({"controller.kd_n_s_per_m": 40000.0}, "K_D·T_s/M̂ = 133.3"),          # 40000 * 1e-3 / 0.3
+    ({"controller.control_rate_hz": 10.0}, "K_D·T_s/M̂ = 500"),            # the same gain, slower
+    ({"controller.lambda_per_s": 2000.0}, "λ·T_s = 2"),
+    ({"controller.kp_pressure_per_s": 2500.0}, "kp·T_s = 2.5"),
+    ({"controller.sensor_timeout_s": 5e-4}, "one control period T_s = 0.001 s"),
+    ({"controller.reference_timeout_s": 5e-4}, "one control period T_s = 0.001 s"),
+    ({"simulator.command_timeout_s": 5e-4}, "one control period T_s = 0.001 s"),
+    ({"valve.null_voltage_v": 0.0}, "strictly inside"),
+    ({"valve.null_voltage_v": 10.0}, "strictly inside"),
+])
+def test_sampled_loop_and_valve_cross_rules(overrides, words):
+    with pytest.raises(ConfigError) as err:
+        load_config(default_paths(), overrides)
+    key, value = next(iter(overrides.items()))
+    msg = str(err.value)
+    assert words in msg and (key in msg or "controller.kd_n_s_per_m" in msg), msg
+    assert repr(value) in msg, msg
+    # at the limit itself: accepted
+    if key == "controller.kd_n_s_per_m":
+        assert load_config(default_paths(), {key: 30000.0}).controller.kd_n_s_per_m == 30000.0
+    if key == "controller.lambda_per_s":
+        assert load_config(default_paths(), {key: 1000.0}).controller.lambda_per_s == 1000.0

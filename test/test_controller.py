@@ -125,3 +125,75 @@ def test_acceleration_sources():
                   "differentiator": 1.0}[src]
         assert c.accel_used == pytest.approx(expect)
         assert math.isfinite(c.voltage)
+
+
+# ------------------------------------------------------------------ live gain change (GainRamp)
+_SAMPLE = (0.49, 0.02, 4.2e5, 3.9e5, 0.0, 0.50, 0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("cls,key,attr", [(CascadeController, "controller.kd_n_s_per_m", "kd"),
+                                          (CascadeController, "controller.lambda_per_s", "lam"),
+                                          (PidController, "pid.kp_v_per_m", "kp")])
+def test_configure_takes_effect_between_samples_and_ramps(cls, key, attr):
+    """configure() only stages: the controller's state is untouched (so a configure that runs
+    while update() runs cannot change anything that update reads); the next update takes it at
+    its start and the gain moves 1/n of the way per sample, n = gain_ramp_s / T_s."""
+    c = cls(CFG)
+    c.update(*_SAMPLE)
+    old = getattr(c, attr)
+    new_cfg = CFG.replace(**{key: 2.0 * old, "controller.gain_ramp_s": 0.01})    # 10 samples
+    before = {k: v for k, v in vars(c).items() if k != "_staged"}
+    c.configure(new_cfg)
+    assert {k: v for k, v in vars(c).items() if k != "_staged"} == before
+    seen = []
+    for _ in range(12):
+        c.update(*_SAMPLE)
+        seen.append(getattr(c, attr))
+    assert seen[:10] == pytest.approx([old * (1.0 + i / 10.0) for i in range(1, 11)])
+    assert seen[9:] == [2.0 * old] * 3 and c.cfg is new_cfg
+
+
+def test_change_during_a_ramp_continues_from_where_it_is_and_reset_ends_it():
+    c = CascadeController(CFG)
+    ramp = {"controller.gain_ramp_s": 0.01}
+    c.configure(CFG.replace(**{"controller.kd_n_s_per_m": 2500.0, **ramp}))
+    for _ in range(5):
+        c.update(*_SAMPLE)
+    assert c.kd == pytest.approx(2000.0)
+    c.configure(CFG.replace(**{"controller.kd_n_s_per_m": 1000.0, **ramp}))
+    c.update(*_SAMPLE)
+    assert c.kd == pytest.approx(2000.0 - 100.0)                  # from 2000, not from 2500
+    c.reset()                                                     # the law restarts: no ramp
+    assert c.kd == 1000.0 and c.ramp.left == 0
+
+
+def test_gain_ramp_keeps_the_valve_from_kicking():
+    """A live K_D step in the closed loop (3 kg, tuned 1 kHz gains, mid-motion): applied in one
+    sample it steps pΔd by ΔK_D·s/A, far beyond Φ, and the switching term drives the valve;
+    ramped over controller.gain_ramp_s the pressure error stays within a few Φ."""
+    import numpy as np
+
+    from pneumatic_cascade.config import default_paths, load_config
+    from pneumatic_cascade.simulation import simulate
+
+    base = load_config(default_paths(), {"plant.mass_kg": 3.0, "simulation.duration_s": 3.1})
+    t_set = 3.0
+
+    def worst_after_set(ramp_s):
+        new = base.replace(**{"controller.kd_n_s_per_m": 800.0, "controller.gain_ramp_s": ramp_s})
+        set_at = []
+
+        def on_tick(t, _plant, ctrl, _ref):
+            if not set_at and t >= t_set - 1e-9:
+                set_at.append(t)
+                ctrl.configure(new)
+        res = simulate(base, on_tick=on_tick)
+        t, pe, u = res.array("t_s"), res.array("p_delta_err_pa"), res.array("voltage_v")
+        i = int(np.searchsorted(t, t_set))
+        return np.abs(pe[i:]).max(), np.abs(np.diff(u[i - 1:])).max()
+
+    phi = base.controller.boundary_layer_pa
+    p_step, du_step = worst_after_set(0.0)
+    p_ramp, du_ramp = worst_after_set(base.controller.gain_ramp_s)
+    assert p_step > 10.0 * phi                  # the kick the ramp is for
+    assert p_ramp < 0.5 * phi and du_ramp < 0.25 * du_step, (p_ramp, du_ramp, du_step)

@@ -16,7 +16,7 @@ import signal
 import time
 
 import pytest
-from ros_helpers import Rig, message_class
+from ros_helpers import message_class
 
 from pneumatic_cascade import topics as T
 from pneumatic_cascade.controller import SIGNAL_NAMES
@@ -29,20 +29,14 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 TRACKING_LIMIT_M = 0.2
 
 
-@pytest.fixture
-def rig():
-    r = Rig()
-    yield r
-    r.close()
-
-
 @pytest.mark.parametrize("voltage,sign", [(6.5, +1), (3.5, -1)])
 def test_open_loop_sign_conventions(rig, voltage, sign):
     lis = rig.listener
     lis.subscribe(T.JOINT_STATES)
     lis.subscribe(T.CHAMBER1_PRESSURE, parse=read_fluid_pressure)
     lis.subscribe(T.CHAMBER2_PRESSURE, parse=read_fluid_pressure)
-    rig.start("plant_simulator", {"simulator.command_timeout_s": 5.0})
+    rig.start("plant_simulator", {"simulator.command_timeout_s": 5.0,
+                                   "simulator.commander_node": "test_listener"})
     JointState = message_class(T.VALVE_COMMAND)
     pub = lis.node.create_publisher(JointState, T.VALVE_COMMAND.name,
                                     T.qos_profile(T.VALVE_COMMAND))

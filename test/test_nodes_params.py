@@ -11,20 +11,13 @@ import signal
 import time
 
 import pytest
-from ros_helpers import CONFIG, DEFAULT_PARAM_FILES, NodeProcess, Rig, message_class, new_domain_id
+from ros_helpers import CONFIG, DEFAULT_PARAM_FILES, NodeProcess, message_class, new_domain_id
 
 from pneumatic_cascade import topics as T
 
 
 NODES = ("plant_simulator", "cascade_controller", "trajectory_generator")
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def rig():
-    r = Rig()
-    yield r
-    r.close()
 
 
 def _param(name, value):
@@ -83,6 +76,43 @@ def test_controller_rejects_bad_gain_and_applies_good_one(rig):
     # read-only node parameter
     r = _set(lis, client, "autostart", False)
     assert not r.successful
+
+
+def test_controller_refuses_absurd_gain_with_the_schema_bound_and_describes_it(rig):
+    """controller.kd_n_s_per_m = 1e30 over the set_parameters service (another process): refused
+    with the schema's bound and reason, the old gain stays; ``describe`` shows the interval and
+    reason, a closed interval also as floating_point_range, which rclpy checks before our callback:
+    a value beyond it still gets the schema's reason, not rclpy's "out of range"."""
+    from pneumatic_cascade.config import schema
+
+    lis = rig.listener
+    rig.start("cascade_controller")
+    client = lis.param_client("cascade_controller")
+    assert client.wait_for_services(timeout_sec=20.0)
+    kd, phi = "controller.kd_n_s_per_m", "controller.boundary_layer_pa"
+    for key, bound in ((kd, "must be <= 1e7 N s/m"), ("controller.lambda_per_s", "must be <= 1e4")):
+        r = _set(lis, client, key, 1e30)
+        assert not r.successful
+        assert f"'{key}' = 1e+30: {bound}" in r.reason and schema()[key].metadata["why"] in r.reason
+    r = _set(lis, client, phi, 3.0e6)                     # beyond a closed range [0, 2e6]
+    assert not r.successful and "out of range" not in r.reason
+    assert f"'{phi}' = 3000000.0: must be <= 2e6 Pa" in r.reason, r.reason
+    r = _set(lis, client, kd, 40000.0)                    # a cross rule with the control period
+    assert not r.successful and "K_D·T_s/M̂" in r.reason, r.reason
+    assert _get(lis, client, kd, phi, "controller.lambda_per_s") == [1500.0, 5000.0, 60.0]
+
+    res = lis.call(client.describe_parameters([kd, phi]))
+    d_kd, d_phi = res.descriptors
+    assert d_kd.additional_constraints.startswith("(0, 1e7] N s/m: ")
+    assert schema()[kd].metadata["why"] in d_kd.additional_constraints
+    assert "valid: (0, 1e7]" in d_kd.description
+    assert list(d_kd.floating_point_range) == []          # > 0 is no closed range (would admit 0)
+    assert d_phi.additional_constraints.startswith("[0, 2e6] Pa: ")
+    (rng,) = d_phi.floating_point_range
+    assert (rng.from_value, rng.to_value, rng.step) == (0.0, 2.0e6, 0.0)
+    r = _set(lis, client, phi, 2.0e6)                     # the closed end itself: accepted
+    assert r.successful, r.reason
+    assert _get(lis, client, phi) == [2.0e6]
 
 
 def test_trajectory_rejects_infeasible_and_restarts_on_feasible(rig):
@@ -308,3 +338,38 @@ def test_signal_stops_a_process_whose_executor_never_calls_back(sig):
             p.kill()
             p.wait()
     assert rc == 0, p.stdout.read()
+
+
+def test_trajectory_waits_for_a_controller_that_computes_on_current_samples(rig):
+    """A controller in the graph whose commands carry no sample's stamp (its sensor readers have
+    not all matched yet: safe commands on its own clock) does not start the reference; commands
+    on the samples' stamps do."""
+    from builtin_interfaces.msg import Time
+
+    lis = rig.listener
+    lis.subscribe(T.REFERENCE)            # with the command publisher below: a controller
+    lis.subscribe(T.DIAGNOSTICS)
+    rig.start("trajectory_generator")
+    JointState = message_class(T.JOINT_STATES)
+    js = lis.node.create_publisher(JointState, T.JOINT_STATES.name, T.qos_profile(T.JOINT_STATES))
+    cmd = lis.node.create_publisher(JointState, T.VALVE_COMMAND.name,
+                                    T.qos_profile(T.VALVE_COMMAND))
+    current = []
+
+    def tick():                  # a sample on a 1 ms grid and a command on another stamp or on it
+        ns = lis.node.get_clock().now().nanoseconds // 1_000_000 * 1_000_000
+        sample = JointState(name=["axis"], position=[0.4], velocity=[0.0], effort=[0.0])
+        sample.header.stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
+        js.publish(sample)
+        c = JointState(name=["valve"], position=[5.0])
+        off = ns if current else ns + 123_457
+        c.header.stamp = Time(sec=off // 10**9, nanosec=off % 10**9)
+        cmd.publish(c)
+    lis.node.create_timer(0.01, tick)
+    lis.wait_diag("trajectory_generator",
+                  lambda v, s: "computed from a complete sample" in s.message, timeout=30)
+    lis.wait_diag("trajectory_generator",                # a second window: still waiting
+                  lambda v, s: "computed from a complete sample" in s.message, timeout=30)
+    assert lis.counts["reference"] == 0
+    current.append(True)
+    lis.wait_count("reference", 1, timeout=20)

@@ -15,19 +15,12 @@ import signal
 import time
 
 import pytest
-from ros_helpers import Rig, message_class
+from ros_helpers import message_class
 
 from pneumatic_cascade import topics as T
 
 NULL_V = 5.0
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def rig():
-    r = Rig()
-    yield r
-    r.close()
 
 
 # ------------------------------------------------------------------------------------------ (a)
@@ -77,7 +70,8 @@ def test_simulator_rejects_invalid_commands(rig):
     lis = rig.listener
     lis.subscribe(T.DIAGNOSTICS)
     lis.subscribe(T.JOINT_STATES)
-    sim = rig.start("plant_simulator", {"simulator.command_timeout_s": 2.0})
+    sim = rig.start("plant_simulator", {"simulator.command_timeout_s": 2.0,
+                                        "simulator.commander_node": "test_listener"})
     JointState = message_class(T.VALVE_COMMAND)
     pub = lis.node.create_publisher(JointState, T.VALVE_COMMAND.name,
                                     T.qos_profile(T.VALVE_COMMAND))
@@ -128,7 +122,7 @@ BAD_INPUTS = {
 class FakeAxis:
     """The test acting as the plant simulator and the trajectory generator (one sample per tick)."""
 
-    def __init__(self, lis):
+    def __init__(self, lis, yd: float = 0.55):
         node = lis.node
         self.node = node
         self.JointState = message_class(T.JOINT_STATES)
@@ -146,12 +140,13 @@ class FakeAxis:
         self.pub_ref = node.create_publisher(self.JointTrajectory, T.REFERENCE.name, q(T.REFERENCE))
         self.bad = None            # (topic, field, value)
         self.silent = set()        # topics not published
+        self.yd = yd               # reference position [m] (y = 0.5 m)
         node.create_timer(0.005, self.publish)
 
     def publish(self):
         stamp = self.node.get_clock().now().to_msg()
         y, v, p1, p2 = 0.5, 0.0, 4.0e5, 4.0e5
-        yd, vd = 0.55, 0.0           # 50 mm away: the law's command is far from the null voltage
+        yd, vd = self.yd, 0.0        # 0.55: 50 mm away, the law's command is far from the null voltage
         bad = self.bad
         if bad:
             topic, field, value = bad
@@ -274,12 +269,24 @@ def test_following_error_trip_latches_the_safe_voltage_until_reactivation(rig):
     ctrl = rig.start("cascade_controller", {"controller.control_rate_hz": 100.0,
                                             "controller.sensor_timeout_s": 0.5,
                                             "controller.max_following_error_m": 0.03})
-    FakeAxis(lis)
+    fake = FakeAxis(lis)
     vals, st = lis.wait_diag("cascade_controller",
                              lambda v, s: "following error -50.0 mm" in v["following_error_trip"],
                              timeout=30)
     assert st.level == b"\x02" and "following error" in st.message
     assert lis.since("controller/state", 0.0) == []        # the law's output never went out
+    assert int(vals["following_error_trip_stamp_ns"]) > 0
+    lis.wait_for(lambda: _error_lines(ctrl), 10, "the trip's log line")
+    errors = _error_lines(ctrl)
+    assert len(errors) == 1 and "following error -50.0 mm" in errors[0], ctrl.output()
+    # still ERROR, naming the trip, while no sample comes (the stale input does not mask it)
+    fake.silent.update(("joint_states", "chamber1/pressure", "chamber2/pressure"))
+    t_silent = time.monotonic()
+    lis.wait_diag("cascade_controller", lambda v, s: "no new sensor sample" in v["last_fault"],
+                  timeout=10, since=t_silent)
+    vals, st = lis.wait_diag("cascade_controller", timeout=5, since=time.monotonic())
+    assert st.level == b"\x02" and "following error -50.0 mm" in st.message, (st.message, vals)
+    fake.silent.clear()
     client = lis.param_client("cascade_controller")
     assert client.wait_for_services(timeout_sec=20.0)
     res = lis.call(client.set_parameters([Parameter("controller.max_following_error_m",
@@ -296,6 +303,35 @@ def test_following_error_trip_latches_the_safe_voltage_until_reactivation(rig):
     lis.wait_count("controller/state", 5, timeout=10)      # 50 mm < 100 mm: the law runs
     lis.wait_for(lambda: abs(lis.latest("valve_command")[1].position[0] - NULL_V) > 0.5, 10,
                  "a computed command after the reset")
-    vals, _ = lis.wait_diag("cascade_controller", timeout=5)
-    assert vals["following_error_trip"] == "-"
+    vals, st = lis.wait_diag("cascade_controller", timeout=5)
+    assert vals["following_error_trip"] == "-" and st.level == b"\x00", (st.message, vals)
+    assert ctrl.alive()
+    assert len(_error_lines(ctrl)) == 1, ctrl.output()
+
+
+def _error_lines(proc):
+    return [ln for ln in proc.output().splitlines() if "ERROR" in ln]
+
+
+def test_a_trip_right_after_a_throttled_warning_is_logged(rig):
+    """A stale-sample WARN line, then within its 1 s throttle a following-error trip: the trip is
+    still logged, once, at ERROR (a latched fault is never throttled away)."""
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    lis.subscribe(T.CONTROLLER_STATE)
+    ctrl = rig.start("cascade_controller", {"controller.control_rate_hz": 100.0,
+                                            "controller.sensor_timeout_s": 0.2,
+                                            "controller.max_following_error_m": 0.03})
+    fake = FakeAxis(lis, yd=0.5)                           # no following error yet
+    lis.wait_count("controller/state", 20, timeout=30)     # the law runs
+    fake.silent.add("joint_states")
+    lis.wait_for(lambda: "no new sensor sample" in ctrl.output(), 10, "the stale-sample WARN line")
+    fake.yd = 0.55
+    fake.silent.clear()
+    t0 = time.monotonic()
+    lis.wait_diag("cascade_controller", lambda v, s: "following error" in v["following_error_trip"],
+                  timeout=10, since=t0)
+    lis.wait_for(lambda: _error_lines(ctrl), 10, "the trip's ERROR line")
+    errors = _error_lines(ctrl)
+    assert len(errors) == 1 and "following error -50.0 mm" in errors[0], ctrl.output()
     assert ctrl.alive()

@@ -234,7 +234,7 @@ def test_schema_keys_and_descriptors():
     d = descriptor("controller.kd_n_s_per_m")
     f = schema()["controller.kd_n_s_per_m"]
     assert f.metadata["doc"] in d.description and "[N s/m]" in d.description
-    assert d.additional_constraints == "> 0" and d.dynamic_typing
+    assert d.additional_constraints.startswith(f.metadata["check"]) and d.dynamic_typing
     assert "one of" in descriptor("controller.acceleration_source").additional_constraints
     with pytest.raises(KeyError):
         schema_keys((), ("controller.nope",))

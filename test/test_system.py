@@ -70,7 +70,8 @@ REPEAT_BUDGET_S = 600.0
 def _paper_run(tmp_path, extra=()):
     """`pneumatic-cascade up --duration 10 [extra]` (default ROS config), its bag summary, and the
     offline simulation of the same config. Returns (summary, ros_peak, offline_peak, steal_percent, text).
-    Asserts what must hold on any machine: ``up`` exits 0 and leaves a complete bag."""
+    Asserts what must hold on any machine: ``up`` exits 0 (3 over a tripped axis) and leaves a
+    complete bag."""
     from pneumatic_cascade.simulation import simulate, steady_window
 
     tmp_path.mkdir(parents=True, exist_ok=True)
@@ -84,8 +85,10 @@ def _paper_run(tmp_path, extra=()):
     d = [b - a for a, b in zip(s0, s1)]
     steal = 100.0 * d[7] / max(1, sum(d[:8]))
     idle = 100.0 * d[3] / max(1, sum(d[:8]))
-    assert p.returncode == 0, p.stdout + p.stderr
+    assert p.returncode in (0, 3), p.stdout + p.stderr
     s = summarize_run(bag)
+    # exit 3 (runner.EXIT_TRIPPED) only for an axis that ended tripped: it failed safe
+    assert p.returncode == (3 if s["faults"]["tripped"] else 0), p.stdout + p.stderr
     cfg = load_config(ros_default_paths())
     off = simulate(cfg).metrics(steady_window(cfg))["peak_error_m"]
     ros = s["peak_error_m"]
@@ -106,7 +109,7 @@ def _failed_safe(s) -> bool:
     return tripped or (limit > 0 and s["peak_error_m"] <= limit)
 
 
-@pytest.mark.parametrize("extra", [(), ("--composed",)], ids=["four_processes", "composed"])
+@pytest.mark.parametrize("extra", [("--no-composed",), ()], ids=["four_processes", "composed"])
 def test_paper_scenario_over_dds(tmp_path, extra):
     """Four nodes over DDS for 10 s of the paper scenario track the reference like the offline loop,
     as four processes and as one (``up --composed``: the same nodes on one executor).
@@ -201,7 +204,8 @@ def _start_up(tmp_path, extra=()):
     dom = domain_id()
     log = open(tmp_path / "up.log", "w+")
     p = subprocess.Popen([sys.executable, "-m", "pneumatic_cascade.cli", "up", "--bag", str(bag),
-                          "--domain-id", str(dom), *extra], cwd=str(REPO), env=env(dom), stdout=log,
+                          "--domain-id", str(dom), "--no-composed", *extra], cwd=str(REPO),
+                         env=env(dom), stdout=log,
                          stderr=subprocess.STDOUT, start_new_session=True)
     end = time.monotonic() + 120
     text = ""

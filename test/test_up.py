@@ -136,9 +136,11 @@ def test_short_run(tmp_path):
     bag = tmp_path / "bag"
     dom = 229 + os.getpid() % 2          # 229..230: apart from the other test files' domains
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(dom))
-    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--duration", "3", "--bag", str(bag),
-           "--mass", "3", "--set", "controller.kd_n_s_per_m=2000", "--set", "trajectory.type=sinusoid",
-           "--quiet"]
+    # plumbing, not control: an integer for a float gain, and the trip off (exit 3 on a tripped
+    # axis is test_a_tripped_axis_fails_the_run's; a starved machine could trip this run)
+    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--no-composed", "--duration", "3",
+           "--bag", str(bag), "--mass", "3", "--set", "controller.kd_n_s_per_m=250", "--set",
+           "trajectory.type=sinusoid", "--set", "controller.max_following_error_m=0", "--quiet"]
     p = subprocess.run(cmd, cwd=str(REPO), env=env, capture_output=True, text=True, timeout=240)
     out = p.stdout + p.stderr
     assert p.returncode == 0, out
@@ -159,7 +161,7 @@ def test_short_run(tmp_path):
     b = open_bag(bag)
     assert b.has_summary and not b.truncated
     cfg = b.metadata_values("pneumatic_cascade")
-    assert cfg["plant.mass_kg"] == 3.0 and cfg["controller.kd_n_s_per_m"] == 2000.0
+    assert cfg["plant.mass_kg"] == 3.0 and cfg["controller.kd_n_s_per_m"] == 250.0
     assert cfg["ros_domain_id"] == dom
     counts = b.message_counts
     # plumbing, not timing (the reference is one batch per 10 control periods)
@@ -179,7 +181,8 @@ def test_composed_run_is_one_process_with_the_same_contract(tmp_path):
     dom = 229 + (os.getpid() + 1) % 2    # the range of test_short_run (that run has ended)
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(dom))
     cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--composed", "--duration", "3",
-           "--bag", str(bag), "--mass", "3", "--set", "controller.kd_n_s_per_m=2000", "--quiet"]
+           "--bag", str(bag), "--mass", "3", "--set", "controller.kd_n_s_per_m=250", "--set",
+           "controller.max_following_error_m=0", "--quiet"]       # the trip off: as test_short_run
     p = subprocess.run(cmd, cwd=str(REPO), env=env, capture_output=True, text=True, timeout=240)
     out = p.stdout + p.stderr
     assert p.returncode == 0, out
@@ -195,7 +198,7 @@ def test_composed_run_is_one_process_with_the_same_contract(tmp_path):
     b = open_bag(bag)
     assert b.has_summary and not b.truncated
     cfg = b.metadata_values("pneumatic_cascade")
-    assert cfg["plant.mass_kg"] == 3.0 and cfg["controller.kd_n_s_per_m"] == 2000.0
+    assert cfg["plant.mass_kg"] == 3.0 and cfg["controller.kd_n_s_per_m"] == 250.0
     counts = b.message_counts
     for t in ALL_TOPICS:
         assert counts.get("/" + t.name.lstrip("/"), 0) > 0, (t.name, counts)
@@ -374,3 +377,92 @@ def test_up_asks_for_realtime_scheduling_by_default():
     assert p.parse_args(["up"]).realtime is True
     assert p.parse_args(["up", "--realtime"]).realtime is True
     assert p.parse_args(["up", "--no-realtime"]).realtime is False
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["--composed", "--no-composed"])
+def test_a_tripped_axis_fails_the_run(tmp_path, mode):
+    """A following-error limit of 0.1 mm trips during the soft start: ``up`` exits with
+    runner.EXIT_TRIPPED, prints "tripped at t = ... s: <reason>" (read from the bag, one process
+    or four), the controller logged the trip once at ERROR, and ``analyze`` reads the same trip."""
+    import json
+
+    from ros_helpers import new_domain_id, ros_env
+
+    bag = tmp_path / "bag"
+    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", mode, "--duration", "3", "--bag",
+           str(bag), "--set", "controller.max_following_error_m=0.0001"]
+    p = subprocess.run(cmd, cwd=str(REPO), env=ros_env(new_domain_id()), capture_output=True,
+                       text=True, timeout=240)
+    out = p.stdout + p.stderr
+    assert p.returncode == runner.EXIT_TRIPPED, out
+    m = re.search(r"^tripped at t = (\d+\.\d+) s: following error (-?\d+\.\d) mm beyond "
+                  r"controller\.max_following_error_m = 0\.0001 m", p.stdout, re.M)
+    assert m, out
+    t_trip = float(m.group(1))
+    assert 0.0 < t_trip < 10.0 and abs(float(m.group(2))) >= 0.1, out
+    errors = [ln for ln in p.stderr.splitlines() if "ERROR" in ln and "[cascade_controller]" in ln]
+    assert len(errors) == 1 and "following error" in errors[0], out
+    assert f"bag: {bag.resolve()}" in out
+    r = subprocess.run([sys.executable, "-m", "pneumatic_cascade.cli", "analyze", str(bag),
+                        "--no-plots", "--json", str(tmp_path / "a.json")], cwd=str(REPO),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    f = json.loads((tmp_path / "a.json").read_text())[0]["faults"]
+    assert f["tripped"] and f"{f['trip']['t_s']:.3f}" == m.group(1), f
+    assert f["spans"][-1]["trip"] and f["spans"][-1]["until_end"], f
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_transient_safe_voltage_span_is_reported_and_the_run_succeeds(tmp_path):
+    """The plant simulator stalls (SIGSTOP) for 60 ms while the axis runs: the controller holds
+    the safe voltage on its stale samples and runs again after them. The trip is off, so the axis
+    does not end latched: ``up`` exits 0 and prints the span with its reason."""
+    import queue
+    import signal
+    import threading
+
+    from ros_helpers import new_domain_id, ros_env
+
+    bag = tmp_path / "bag"
+    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--no-composed", "--duration", "3",
+           "--bag", str(bag), "--quiet", "--set", "controller.max_following_error_m=0"]
+    p = subprocess.Popen(cmd, cwd=str(REPO), env=ros_env(new_domain_id()), stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    lines: "queue.Queue[str]" = queue.Queue()
+    out: list = []
+
+    def pump():
+        for ln in p.stdout:
+            out.append(ln)
+            lines.put(ln)
+
+    threading.Thread(target=pump, daemon=True).start()
+    try:
+        sim_pid, deadline = None, time.monotonic() + 180
+        while True:
+            ln = lines.get(timeout=max(0.1, deadline - time.monotonic()))
+            m = re.search(r"started plant_simulator \(pid (\d+)\)", ln)
+            if m:
+                sim_pid = int(m.group(1))
+            if "running for 3 s" in ln:
+                break
+        assert sim_pid is not None, "".join(out)
+        os.kill(sim_pid, signal.SIGSTOP)
+        time.sleep(0.06)                 # the stall injected, not a wait for a condition
+        os.kill(sim_pid, signal.SIGCONT)
+        rc = p.wait(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    time.sleep(0.1)                      # let the pump thread take the last lines
+    text = "".join(out)
+    assert rc == 0, text
+    assert "tripped at" not in text, text
+    from pneumatic_cascade.analysis.faults import faults_of_bag
+
+    assert re.search(r"^safe voltage t = \d+\.\d{3} s \.\. \d+\.\d{3} s \(\d+\.\d{3} s, \d+ commands\): "
+                     r".*sensor sample", text, re.M), (text, faults_of_bag(bag))

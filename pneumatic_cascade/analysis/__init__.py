@@ -5,6 +5,7 @@
 * :mod:`.figures` :func:`compute_metrics`: tracking, pressure, valve/chattering, timing, metadata
 * :mod:`.plots`   :func:`plot_runs`: paper Fig. 4/5, pressures, valve voltage, control periods (PNG)
 * :mod:`.report`  :func:`format_table`, :func:`write_json`, :func:`write_report` (HTML / Markdown)
+* :mod:`.faults`  :func:`find_faults`: following-error trips and safe-voltage spans (also ``up``'s)
 
 A caller such as ``pneumatic_cascade.bag_summary`` can use ``load_run`` + ``compute_metrics`` alone:
 neither imports matplotlib nor rclpy::

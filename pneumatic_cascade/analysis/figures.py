@@ -15,6 +15,7 @@ All times below are seconds on that axis, computed from the messages' ``header.s
 * timing: command periods from the log times, missed ticks against the control rate, commands per
   sensor sample, sensor-to-command latency = log time − ``header.stamp`` of ``valve_command``.
 * run: config, mass, gains, where/how recorded, message counts, what a damaged file lost.
+* faults: following-error trips and safe-voltage spans (:mod:`.faults`; each also a note).
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ import numpy as np
 
 from .. import metrics as M
 from .. import topics as T
+from .faults import format_faults, run_faults
 from .reading import RunData
 
 __all__ = ["compute_metrics", "steady_window", "time_origin_ns", "error_series", "GAIN_KEYS"]
@@ -316,7 +318,7 @@ def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = Non
 
     Sections: ``run`` (label, path, recording, config summary, message counts, ``read`` = what was
     lost), ``window_s``/``window_source``/``time_origin``, ``tracking``, ``pressure``, ``valve``,
-    ``timing``, ``diagnostics``, ``notes``. The window options are those of :func:`steady_window`;
+    ``timing``, ``diagnostics``, ``faults``, ``notes``. The window options are those of :func:`steady_window`;
     ``cutoff_hz`` is the chattering cut-off, ``flip_threshold_v`` that of the sign-flip count."""
     notes: List[str] = list(run.notes)
     cfg = run.config
@@ -352,6 +354,7 @@ def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = Non
     if t0 is None:
         out.update(window_s=[_nan(), _nan()], window_source="no data", time_origin=None,
                    tracking={}, pressure={}, valve={}, timing=_timing(run, None, ""), diagnostics={},
+                   faults=run_faults(run, None),
                    notes=notes + ["the bag holds none of the contract's data streams"])
         return out
     (w0, w1), wsrc = steady_window(run, t_end, window=window, start_s=window_start_s,
@@ -432,6 +435,10 @@ def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = Non
             non_ok += s.level != 0
     out["diagnostics"] = {"messages": len(run.diagnostics), "non_ok_statuses": non_ok,
                           "worst_level": worst}
+
+    # following-error trips and safe-voltage spans
+    out["faults"] = f = run_faults(run, t0)
+    notes += format_faults(f)
     if run.report is not None and not out["run"]["read"]["complete"]:
         r = out["run"]["read"]
         lost = r.get("messages_lost")

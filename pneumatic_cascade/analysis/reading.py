@@ -257,7 +257,8 @@ class Stream:
     ``cols``: value columns in SI units; for ``joint_states`` ``y`` [m], ``v`` [m/s], ``f`` [N];
     pressures ``p`` [Pa]; ``reference`` ``yd`` [m], ``vd`` [m/s], ``ad`` [m/s²], ``jd`` [m/s³],
     ``tfs`` [s] (time_from_start); ``valve_command`` ``u`` [V]; ``controller/state`` one column per
-    signal name (:data:`pneumatic_cascade.controller.SIGNAL_NAMES`). Missing values are NaN."""
+    signal name (:data:`pneumatic_cascade.controller.SIGNAL_NAMES`); ``/diagnostics`` none (the
+    decoded messages are :attr:`RunData.diagnostics`). Missing values are NaN."""
 
     key: str
     topic: str
@@ -400,7 +401,12 @@ class _Builder:
                     self.decode_error = "%s at log time %d: %s" % (self.topic, lt, exc)
                 continue
             if self.kind == "diagnostics":
+                # kept whole (strings), and as a row without value columns: the stream's length
+                # is its message count like every other stream's
                 self.diag.append((lt, d))
+                stamps.append(d.stamp)
+                logs.append(lt)
+                rows.append({})
                 continue
             if self.kind == "reference":
                 for k, (stamp, row) in enumerate(_reference_rows(d)):

@@ -52,6 +52,15 @@ def _src(text: Optional[str]) -> str:
     return "none" if t.startswith("none") else t[:24]
 
 
+def _trip_cell(f: Optional[Dict[str, Any]]) -> str:
+    """'no', or 'yes, t = 1.234 s' (the reason and every span are in the notes and the JSON)."""
+    if not f:
+        return "-"
+    if not f.get("tripped"):
+        return "no" + (" (%d trip(s), reset)" % f["trips"] if f.get("trips") else "")
+    return "yes, t = %s s" % _f(f["trip"]["t_s"])
+
+
 def table_rows(records: Sequence[Dict[str, Any]]) -> List[List[str]]:
     """Rows ``[name, value per run...]`` of the summary table (the first row: the labels)."""
     def g(m, *path):
@@ -88,6 +97,9 @@ def table_rows(records: Sequence[Dict[str, Any]]) -> List[List[str]]:
         ("latency p50/p99/max [ms]", lambda m: "/".join(_f(g(m, "timing", "latency_s", k), 1e3)
                                                         for k in ("p50", "p99", "max"))),
         ("samples without command", lambda m: _f(g(m, "timing", "sensor_samples_without_command"), fmt="%d")),
+        ("tripped (latched at the end)", lambda m: _trip_cell(g(m, "faults"))),
+        ("safe-voltage spans / time [s]", lambda m: "%d / %s" % (
+            g(m, "faults", "safe_voltage_spans"), _f(g(m, "faults", "safe_voltage_s")))),
     ]
     rows = [["run"] + [m.get("label", "") for m in records]]
     for name, fn in spec:

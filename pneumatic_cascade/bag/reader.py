@@ -36,6 +36,9 @@ __all__ = ["open_bag", "Bag", "TopicInfo", "ReadReport", "FileReport", "BagError
 _MSG_HDR = M.MSG_HDR.unpack_from
 _REC_HDR = M.REC_HDR.unpack_from
 _LOG_TIME = itemgetter(1)
+#: ``decode`` mode of the pass :mod:`.repair` copies from: raw data plus each record's sequence, and
+#: the complete messages of an uncompressed chunk cut at the end of a file.
+_SALVAGE = "salvage"
 
 
 @dataclass
@@ -80,6 +83,10 @@ class FileReport:
     truncated: bool = False
     error: Optional[str] = None
     has_summary: bool = False
+    #: compression of the chunks read ('' none), None if there was no chunk
+    compression: Optional[str] = None
+    #: messages recovered from a chunk cut at the end of the file (repair pass only)
+    salvaged: int = 0
 
 
 @dataclass
@@ -430,6 +437,12 @@ class Bag:
         wanted = None if topics is None else set([topics] if isinstance(topics, str) else topics)
         return self._batches(wanted, decode, order == "log_time", False)
 
+    def _salvage_batches(self) -> Iterator[List[Tuple[str, int, int, bytes, int]]]:
+        """Lists of ``(topic, log_time, publish_time, data, sequence)`` in file order, one per
+        chunk, including the complete messages of an uncompressed chunk cut at the end of a file
+        (what :mod:`.repair` copies; :meth:`iter_messages` skips a cut chunk)."""
+        return self._batches(None, _SALVAGE, False, False)
+
     def _iterate(self, wanted, decode, order, _count_only=False):
         for batch in self._batches(wanted, decode, order == "log_time", _count_only):
             yield from batch
@@ -540,6 +553,9 @@ class _Pass:
         #: per-channel counts are needed only where the file has no (usable) summary
         self.count_channels = count_only or not st.summary_ok
         self.seen = 0
+        self.compression: Optional[str] = None
+        #: offset in the last chunk body after its last complete record
+        self.chunk_pos = 0
         for cid, rest in st.channels.items():
             self.add_channel(cid, rest)
 
@@ -550,7 +566,9 @@ class _Pass:
             self.sel.pop(cid, None)
             return
         dec = None
-        if self.decode and enc == "cdr":
+        if self.decode is _SALVAGE:
+            dec = _SALVAGE
+        elif self.decode and enc == "cdr":
             msg_type = self.schemas.get(sid, ("",))[0]
             if msg_type in DECODERS:
                 dec = make_decoder(msg_type)  # one per channel: its own shape memory
@@ -602,6 +620,14 @@ def _iter_file(st: _FileState, frep: FileReport, report: ReadReport, wanted, dec
                 frep.truncated = True
                 frep.error = ("%s record at byte %d needs %d bytes, only %d left (file cut)"
                               % (M.OP_NAMES.get(op, "op 0x%02x" % op), pos, length, size - pos - 9))
+                if op == M.OP_CHUNK and decode is _SALVAGE:
+                    out = []
+                    ps.chunk_pos = 0
+                    _read_chunk(read(size - pos - 9), ps, out, cut=True)
+                    frep.salvaged = len(out)
+                    if out:
+                        yield out
+                        pos += 9 + ps.chunk_pos
                 break
             if op == M.OP_CHUNK:
                 out: List[tuple] = []
@@ -621,7 +647,7 @@ def _iter_file(st: _FileState, frep: FileReport, report: ReadReport, wanted, dec
                 if length < 22:
                     frep.error = frep.error or "short Message record at byte %d" % pos
                 else:
-                    cid, _seq, lt, pt = M.MSG_BODY.unpack_from(body, 0)
+                    cid, seq, lt, pt = M.MSG_BODY.unpack_from(body, 0)
                     ps.seen += 1
                     ps.counts[cid] = ps.counts.get(cid, 0) + 1
                     ps.note_time(lt, lt)
@@ -630,6 +656,8 @@ def _iter_file(st: _FileState, frep: FileReport, report: ReadReport, wanted, dec
                         topic, dec = target
                         if dec is None:
                             yield [(topic, lt, pt, body[22:])]
+                        elif dec is _SALVAGE:
+                            yield [(topic, lt, pt, body[22:], seq)]
                         else:
                             try:
                                 yield [(topic, lt, pt, dec(memoryview(body)[22:]))]
@@ -674,6 +702,7 @@ def _iter_file(st: _FileState, frep: FileReport, report: ReadReport, wanted, dec
 
 def _finish(st: _FileState, frep: FileReport, ps: _Pass) -> None:
     frep.messages = ps.seen
+    frep.compression = ps.compression
     if st.summary_ok:
         return
     # no summary: keep what the complete pass found
@@ -682,8 +711,11 @@ def _finish(st: _FileState, frep: FileReport, ps: _Pass) -> None:
     st.scanned = True
 
 
-def _read_chunk(body, ps: _Pass, out: list) -> Optional[str]:
-    """Parse one Chunk record body; message tuples go to ``out``; returns an error or None."""
+def _read_chunk(body, ps: _Pass, out: list, cut: bool = False) -> Optional[str]:
+    """Parse one Chunk record body; message tuples go to ``out``; returns an error or None.
+
+    ``cut``: ``body`` is what a cut file holds of the chunk; an uncompressed one gives the
+    messages of its complete records (no CRC to check them by)."""
     try:
         start, end, usize, crc = M.CHUNK_HDR.unpack_from(body, 0)
         comp, o = M.read_str(body, 28)
@@ -691,6 +723,12 @@ def _read_chunk(body, ps: _Pass, out: list) -> Optional[str]:
         o += 8
     except (ValueError, struct.error, UnicodeDecodeError) as exc:
         return "bad chunk header: %s" % exc
+    ps.compression = comp
+    if cut:
+        if comp:
+            return "a cut %s chunk cannot be decompressed" % comp
+        clen = usize = min(clen, len(body) - o)
+        crc = 0
     if o + clen > len(body):
         return "chunk data (%d bytes) exceeds the record" % clen
     dec = ps.decompressors.get(comp)
@@ -718,7 +756,7 @@ def _read_chunk(body, ps: _Pass, out: list) -> Optional[str]:
     try:
         while p < n:
             try:
-                op, length, cid, _seq, lt, pt = _MSG_HDR(raw, p)
+                op, length, cid, seq, lt, pt = _MSG_HDR(raw, p)
             except struct.error:  # fewer than 31 bytes left: not a message record
                 op, length = _REC_HDR(raw, p)
             e = p + 9 + length
@@ -735,6 +773,8 @@ def _read_chunk(body, ps: _Pass, out: list) -> Optional[str]:
                     topic, dec = target
                     if dec is None:
                         append((topic, lt, pt, raw[p + 31:e]))
+                    elif dec is _SALVAGE:
+                        append((topic, lt, pt, raw[p + 31:e], seq))
                     else:
                         try:
                             append((topic, lt, pt, dec(buf[p + 31:e])))
@@ -750,6 +790,7 @@ def _read_chunk(body, ps: _Pass, out: list) -> Optional[str]:
     except (ValueError, struct.error, UnicodeDecodeError) as exc:
         return "bad record in chunk at offset %d: %s" % (p, exc)
     finally:
+        ps.chunk_pos = o + p
         if seen:
             ps.note_time(start, end)
             ps.seen += seen

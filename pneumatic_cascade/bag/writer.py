@@ -32,7 +32,7 @@ from . import qos as _qos
 from . import schemas
 from .errors import BagError
 
-__all__ = ["BagWriter", "LIBRARY", "BAG_METADATA_VERSION"]
+__all__ = ["BagWriter", "LIBRARY", "BAG_METADATA_VERSION", "write_metadata_yaml"]
 
 #: Header ``library`` string.
 LIBRARY = "pneumatic_cascade.bag/%s" % _PKG_VERSION
@@ -42,6 +42,15 @@ BAG_METADATA_VERSION = 9
 
 _MSG_HDR = M.MSG_HDR.pack
 _COMPRESSIONS = {"none": "", "": "", None: "", "zstd": "zstd", "lz4": "lz4"}
+
+
+def write_metadata_yaml(path: Union[str, os.PathLike], info: Mapping[str, Any]) -> None:
+    """Write ``metadata.yaml`` holding ``info`` (``rosbag2_bagfile_information``) by rename."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        yaml.safe_dump({"rosbag2_bagfile_information": dict(info)}, f, sort_keys=False)
+    os.replace(tmp, path)
 
 
 class _Channel:
@@ -277,6 +286,11 @@ class BagWriter:
         return self._flushed
 
     @property
+    def bag_info(self) -> Dict[str, Any]:
+        """The rosbag2 metadata (metadata.yaml) of the messages in the file so far."""
+        return self._bag_info()
+
+    @property
     def chunk_count(self) -> int:
         return self._chunk_count
 
@@ -414,10 +428,7 @@ class BagWriter:
             self._by_topic = {}
             self._f.close()
         if self.metadata_path is not None:
-            tmp = self.metadata_path.with_name("metadata.yaml.tmp")
-            with open(tmp, "w", encoding="utf-8") as f:
-                yaml.safe_dump({"rosbag2_bagfile_information": info}, f, sort_keys=False)
-            os.replace(tmp, self.metadata_path)
+            write_metadata_yaml(self.metadata_path, info)
 
     def _write_summary(self) -> None:
         summary_start = self._offset

@@ -45,7 +45,11 @@ than ``controller.reference_timeout_s`` (beyond the batch it is extrapolated fro
 or no reference yet. ``/diagnostics`` (about
 1 Hz) names the input and the reason, with loop statistics: timer period p50/p99/p99.9/max, missed
 ticks (period > 1.5x nominal), compute time per sample p50/p99 and as a fraction of the period,
-sensor-stamp-to-command latency, safe-voltage count, last fault.
+sensor-stamp-to-command latency, safe-voltage count, last fault, and each fault the window
+entered (``fault_<i>``, ``fault_<i>_stamp_ns`` = stamp of its first safe-voltage command).
+A trip is ERROR there until the reset (with the tripping sample's stamp), published at once when it
+trips, and logged once at ERROR (never throttled); repeating transient faults log at most once per
+second and key.
 
 ``controller.acceleration_source = measured`` is not available over the topic contract (JointState
 carries no acceleration): the node runs the ``differentiator`` source instead, says so once at
@@ -94,6 +98,9 @@ _ALL = _JS | _P1 | _P2
 _DONE = 8
 
 _LEVEL_WARN, _LEVEL_ERROR = 1, 2
+#: Transitions into a fault per diagnostics window published with their stamp and reason
+#: (``fault_<i>_stamp_ns``, ``fault_<i>``): the stamp is that of the first safe-voltage command.
+FAULT_ENTRIES = 8
 
 
 def _out_of_range(name: str, x: float, lo: float, hi: float, unit: str) -> str:
@@ -129,6 +136,7 @@ class CascadeControllerNode(LifecycleNode):
         self._state_label = "unconfigured"
         self._accel_note = ""
         self._tripped = ""
+        self._trip_stamp_ns = -1   # stamp [ns] of the sample that tripped
         self._reset_inputs()
         self._reset_stats()
         self._load(self.params.cfg)
@@ -232,6 +240,10 @@ class CascadeControllerNode(LifecycleNode):
             self._comp.reset()
         self._faulted = True       # so that the first valid sample logs "running"
         self._tripped = ""         # a following-error trip is cleared by (re-)activation only
+        self._trip_stamp_ns = -1
+        self._win_safe = 0         # the diagnostics window restarts with the reset
+        self._win_level = 0
+        self._win_entries = 0
         self._active = True
         self._start_timer()
         self._state_label = "active"
@@ -311,8 +323,9 @@ class CascadeControllerNode(LifecycleNode):
         self._bad[topic] = why
         self._n_bad += 1
         if self._active and first:
-            self._enter_fault((_LEVEL_ERROR, f"{topic}: {why}"))
-            self._publish_safe(self._now_ns())
+            now = self._now_ns()
+            self._enter_fault((_LEVEL_ERROR, f"{topic}: {why}"), now)
+            self._publish_safe(now)
 
     def _slot(self, stamp: int) -> int:
         st = self._pend_stamp
@@ -475,7 +488,7 @@ class CascadeControllerNode(LifecycleNode):
         stamp = self._s_stamp
         fault = self._fault_reason(now)
         if fault is not None:
-            self._enter_fault(fault)
+            self._enter_fault(fault, stamp)
             self._publish_safe(stamp)
             return
         comp = self._comp
@@ -502,11 +515,7 @@ class CascadeControllerNode(LifecycleNode):
             self._comp_prev = stamp
         lim = self._fe_limit
         if lim > 0.0 and not -lim <= self._ctrl.y_err <= lim:
-            self._tripped = (f"following error {self._ctrl.y_err * 1e3:.1f} mm beyond "
-                             f"controller.max_following_error_m = {lim:g} m (latched: deactivate "
-                             "and activate the controller to reset)")
-            self._enter_fault((_LEVEL_ERROR, self._tripped))
-            self._publish_safe(stamp)
+            self._trip(stamp, lim)
             return
         t_law = time.perf_counter_ns()
         sec, nsec = divmod(stamp, 1_000_000_000)
@@ -520,7 +529,24 @@ class CascadeControllerNode(LifecycleNode):
         self._to_cmd_ms.add((t_cmd - t0) * 1e-6)
         self._compute_ms.add((time.perf_counter_ns() - t0) * 1e-6)
 
-    def _enter_fault(self, fault) -> None:
+    def _trip(self, stamp: int, lim: float) -> None:
+        """Latch the safe voltage (following-error trip): the valve first, then one ERROR line
+        whatever was logged before (not throttled: it happens once until reset) and a
+        /diagnostics status at once (a trip in the run's last second is in the bag too)."""
+        self._tripped = (f"following error {self._ctrl.y_err * 1e3:.1f} mm beyond "
+                         f"controller.max_following_error_m = {lim:g} m (latched: deactivate "
+                         "and activate the controller to reset)")
+        self._trip_stamp_ns = stamp
+        self._faulted = True           # the trip's own line below, not the throttled fault line
+        self._enter_fault((_LEVEL_ERROR, self._tripped), stamp)
+        self._publish_safe(stamp)
+        self._log.latched(f"safe voltage {self._safe_u:g} V: {self._tripped}")
+        self._publish_diagnostics()
+
+    def _enter_fault(self, fault, stamp: int) -> None:
+        """Count a safe-voltage command (``stamp``: the one it is published with); on the
+        transition into the fault, log it (throttled) and keep its stamp and reason for the
+        diagnostics (the first :data:`FAULT_ENTRIES` of the window, in preallocated slots)."""
         level, text = fault
         self._n_safe += 1
         self._win_safe += 1
@@ -530,7 +556,17 @@ class CascadeControllerNode(LifecycleNode):
         self._last_fault_ns = time.monotonic_ns()
         if not self._faulted:
             self._faulted = True
-            self._log.warn("fault", f"safe voltage {self._safe_u:g} V: {text}")
+            n = self._win_entries
+            if n < FAULT_ENTRIES:
+                self._win_entry_stamp[n] = stamp
+                self._win_entry_text[n] = text
+            self._win_entries = n + 1
+            # throttled per key (a fault may flap at the control rate); an invalid input (ERROR)
+            # has its own key, so a stale-sample warning just before it cannot hide it
+            if level == _LEVEL_ERROR:
+                self._log.error("input", f"safe voltage {self._safe_u:g} V: {text}")
+            else:
+                self._log.warn("fault", f"safe voltage {self._safe_u:g} V: {text}")
 
     def _publish_safe(self, stamp: int) -> None:
         if not self._pubs:
@@ -575,8 +611,9 @@ class CascadeControllerNode(LifecycleNode):
                              f"{(t - self._s_arrival_ns) * 1e-6:.1f} ms "
                              "(> controller.sensor_timeout_s)")
             if fault is not None:
-                self._enter_fault(fault)
-                self._publish_safe(self._now_ns())
+                now = self._now_ns()
+                self._enter_fault(fault, now)
+                self._publish_safe(now)
         self._last_seen_arrival_ns = self._s_arrival_ns
 
     # ------------------------------------------------------------------ diagnostics
@@ -598,6 +635,9 @@ class CascadeControllerNode(LifecycleNode):
         self._n_safe = 0
         self._win_safe = 0
         self._win_level = 0
+        self._win_entries = 0             # transitions into a fault in this window
+        self._win_entry_stamp = [0] * FAULT_ENTRIES
+        self._win_entry_text = [""] * FAULT_ENTRIES
         self._last_fault = ""
         self._last_fault_ns = 0
 
@@ -611,6 +651,9 @@ class CascadeControllerNode(LifecycleNode):
         if not self._active:
             level = 0
             msg = f"{self._state_label}: not computing (valve left to the simulator watchdog)"
+        elif self._tripped:        # ERROR until reset, whether samples still come or not
+            level = _LEVEL_ERROR
+            msg = f"tripped: {self._tripped}"
         elif self._win_safe:
             level = self._win_level
             current = "now" if self._faulted else "recovered"
@@ -634,7 +677,9 @@ class CascadeControllerNode(LifecycleNode):
             ("safe_voltage_window", self._win_safe),
             ("faulted", self._faulted),
             ("following_error_trip", self._tripped or "-"),
+            ("following_error_trip_stamp_ns", self._trip_stamp_ns if self._tripped else "-"),
             ("last_fault", self._last_fault or "-"),
+            ("fault_entries_window", self._win_entries),
             ("last_fault_age_s", (time.monotonic_ns() - self._last_fault_ns) * 1e-9
              if self._last_fault else float("nan")),
             ("invalid_input_messages", self._n_bad),
@@ -652,8 +697,12 @@ class CascadeControllerNode(LifecycleNode):
         items += stats_items("compute", comp)
         items += stats_items("latency_stamp_to_command", lat)
         items += stats_items("sample_period", smp)
+        for i in range(min(self._win_entries, FAULT_ENTRIES)):
+            items.append((f"fault_{i}_stamp_ns", self._win_entry_stamp[i]))
+            items.append((f"fault_{i}", self._win_entry_text[i]))
         self._win_safe = 0
         self._win_level = 0
+        self._win_entries = 0
         self._diag.publish(level, msg, items)
 
 

@@ -27,6 +27,7 @@ Executor and main()
 """
 from __future__ import annotations
 
+import gc
 import math
 import struct
 import sys
@@ -55,26 +56,50 @@ def schema_keys(sections: Iterable[str], extra_keys: Iterable[str] = ()) -> List
     return keys
 
 
-def _rule_text(meta: Dict[str, Any]) -> str:
-    rule = meta.get("check")
-    parts = {"gt0": "> 0", "ge0": ">= 0", "ratio": "0 < x < 1", "finite": "finite"}.get(rule, "")
+def _valid_text(meta: Dict[str, Any]) -> str:
+    """The valid values of a schema field: its interval with the unit, or its choices."""
     choices = meta.get("choices") or ()
     if choices:
-        parts = "one of " + ", ".join(map(str, choices))
-    return parts
+        return "one of " + ", ".join(map(str, choices))
+    bounds = meta.get("bounds")
+    if bounds is not None:
+        unit = meta.get("unit", "-")
+        return bounds.text + ("" if unit == "-" else " " + unit)
+    return {"node_name": "a ROS node name, relative or absolute"}.get(meta.get("check"), "")
+
+
+def _rule_text(meta: Dict[str, Any]) -> str:
+    """The valid values and why they end there, as ``ros2 param describe`` shows them."""
+    valid, bounds = _valid_text(meta), meta.get("bounds")
+    return f"{valid}: {bounds.why}" if bounds is not None else valid
 
 
 def descriptor(key: str):
-    """The ParameterDescriptor of schema key ``key`` (doc + unit, rule as constraint)."""
-    from rcl_interfaces.msg import ParameterDescriptor
+    """The ParameterDescriptor of schema key ``key``: doc, unit, default and the valid values in
+    the description; the rule with its reason as ``additional_constraints``; a closed interval also
+    as ``floating_point_range`` / ``integer_range`` (an open bound such as ``> 0`` has no range
+    form, and a closed range would admit the bound itself)."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
     f = _SCHEMA[key]
     meta = f.metadata
     unit = meta.get("unit", "-")
+    valid = _valid_text(meta)
+    ranges = {}
+    bounds = meta.get("bounds")
+    if bounds is not None and bounds.closed:
+        if type(f.default) is float:
+            ranges["floating_point_range"] = [FloatingPointRange(
+                from_value=float(bounds.lo), to_value=float(bounds.hi), step=0.0)]
+        elif type(f.default) is int:
+            ranges["integer_range"] = [IntegerRange(
+                from_value=int(bounds.lo), to_value=int(bounds.hi), step=0)]
     return ParameterDescriptor(
-        description=f"{meta.get('doc', '')} [{unit}] (default {f.default!r})",
+        description=f"{meta.get('doc', '')} [{unit}] (default {f.default!r})"
+                    + (f"; valid: {valid}" if valid else ""),
         additional_constraints=_rule_text(meta),
         dynamic_typing=True,
+        **ranges,
     )
 
 
@@ -110,6 +135,7 @@ class SchemaParams:
         self._validate = validate
         self._apply = apply
         self._pending: Optional[Tuple[AxisConfig, frozenset, Any]] = None
+        self._refused: Optional[Tuple[Any, str]] = None   # (swapped Parameter, reason): _pre_set
         check_unknown_overrides(node, sections)
         overrides = parameter_overrides(node)
         values = {}
@@ -129,22 +155,41 @@ class SchemaParams:
 
     # rclpy callbacks ---------------------------------------------------------------------
     def _pre_set(self, params):
-        """Integers for float keys become floats (``ros2 param set ... 2000`` is an integer)."""
+        """Integers for float keys become floats (``ros2 param set ... 2000`` is an integer), and
+        integral floats for integer keys integers. A value the schema refuses is swapped for the
+        value in force: rclpy checks a descriptor's range *before* the on-set callbacks and would
+        refuse with its own "out of range" text; swapped, the set reaches :meth:`_on_set`, which
+        refuses it with the schema's reason (key, value, bound and why)."""
         from rclpy.parameter import Parameter
 
+        self._refused = None
         out = []
         for p in params:
-            if p.name in self.keyset and type(_SCHEMA[p.name].default) is float \
-                    and isinstance(p.value, int) and not isinstance(p.value, bool):
-                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            if p.name in self.keyset:
+                kind, value = type(_SCHEMA[p.name].default), p.value
+                if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                    p = Parameter(p.name, Parameter.Type.DOUBLE, float(value))
+                elif kind is int and isinstance(value, float) and value.is_integer() \
+                        and abs(value) < 2.0 ** 63:
+                    p = Parameter(p.name, Parameter.Type.INTEGER, int(value))
+                try:
+                    coerce(p.name, p.value)
+                except ConfigError as exc:
+                    cur = self.node.get_parameter(p.name)
+                    p = Parameter(p.name, cur.type_, cur.value)     # a fresh object, see _on_set
+                    if self._refused is None:
+                        self._refused = (p, str(exc))
             out.append(p)
         return out
 
     def _on_set(self, params):
         from rcl_interfaces.msg import SetParametersResult
 
-        changes = {p.name: p.value for p in params if p.name in self.keyset}
+        refused, self._refused = self._refused, None
         self._pending = None
+        if refused is not None and any(p is refused[0] for p in params):
+            return SetParametersResult(successful=False, reason=refused[1])
+        changes = {p.name: p.value for p in params if p.name in self.keyset}
         if not changes:
             return SetParametersResult(successful=True)
         try:
@@ -501,6 +546,24 @@ class PolledSubscription:
         q = self._queue
         return q.popleft() if q else None
 
+    def take_sequenced(self):
+        """``(CDR bytes, received_ns, publication sequence number or None)`` of the oldest queued
+        message, or None (the number lets :class:`~pneumatic_cascade.commander.CommandGate` see a
+        second writer; None on the fallback subscription)."""
+        if self._raw is not None:
+            got = self._take_message(self._cls, True)
+            if got is None:
+                return None
+            info = got[1]
+            return got[0], info["received_timestamp"], info.get("publication_sequence_number")
+        q = self._queue
+        return q.popleft() + (None,) if q else None
+
+    @property
+    def handle(self):
+        """The rcl subscription (for event handlers, ``get_publisher_count``, ``get_topic_name``)."""
+        return self._raw if self._raw is not None else self._sub.handle
+
     def destroy(self) -> None:
         if self._raw is not None:
             self._raw.destroy_when_not_in_use()
@@ -513,7 +576,8 @@ class PolledSubscription:
 class LogThrottle:
     """At most one line per ``period_s`` and key; the decision is made before rclpy's logger is
     called (rclpy's ``throttle_duration_sec`` inspects the caller's frame and source file on every
-    call, about 0.3 ms here, too slow for a condition that may flap at 1 kHz)."""
+    call, too slow for a condition that may flap at 1 kHz). Throttling is for repeating transient
+    conditions; a latched fault (once until reset) goes through :meth:`latched`, never dropped."""
 
     def __init__(self, logger, period_s: float = 1.0):
         self.logger = logger
@@ -539,6 +603,11 @@ class LogThrottle:
     def error(self, key: str, text: str) -> None:
         if self._due(key):
             self.logger.error(text)
+
+    def latched(self, text: str) -> None:
+        """ERROR, unthrottled, keyed by nothing: the caller logs a latched fault once when it
+        latches (not per tick), whatever other lines were throttled just before."""
+        self.logger.error(text)
 
 
 # ----------------------------------------------------------------------------------- diagnostics
@@ -796,6 +865,10 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str, args=None,
             if start is not None:
                 start()
             executor.add_node(node)
+        # The start-up objects (rclpy, message modules, numpy) never become garbage: frozen, a
+        # cyclic collection in the loop traverses only what was allocated since.
+        gc.collect()
+        gc.freeze()
         while not stop.done() and rclpy.ok():
             executor.spin_until_future_complete(stop, timeout_sec=3600.0)
         if _FATAL:

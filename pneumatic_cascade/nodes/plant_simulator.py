@@ -33,6 +33,14 @@ command counts from the tick it is taken at): no valid command for ``simulator.c
 -> valve at null from that tick, WARN in diagnostics, one log line per transition.
 Diagnostics ``command_delay_*``: sample stamp -> command received [ms], the loop delay.
 
+Command source: only the node ``simulator.commander_node`` may command the valve
+(:mod:`pneumatic_cascade.commander`: the decision, its states and why a foreign writer latches).
+The graph check runs in the executor, never per tick: when the reader's matched-writer count
+changes or the gate wants one (polled at 10 Hz), at the 1 Hz diagnostics and on a change of the
+parameter; the tick reads only the gate's flag and each message's publication sequence number. A refused message or a
+closed gate puts the valve at null from that moment; a foreign writer is ERROR in diagnostics
+(``foreign_writers``: fully qualified node names). Setting the parameter hands over / resets.
+
 Parameters: the schema sections ``cylinder gas valve friction plant simulator``, all settable at
 run time, applied between two ticks (under the sample clock's lock): ``plant.mass_kg`` /
 ``plant.external_force_n`` act directly, other plant-model keys rebuild the model with the
@@ -54,7 +62,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 
 from ..bag.cdr import fluid_pressure_packer, joint_state_packer
-from ..config import AxisConfig
+from ..commander import FAULT, IDENTIFYING, CommandGate, resolve_node_name
+from ..config import AxisConfig, ConfigError
 from ..plant import PneumaticAxis, hold_interval
 from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES, VALVE_COMMAND, AXIS_JOINT,
                       qos_profile)
@@ -69,6 +78,9 @@ MAX_CATCHUP_S = 0.1
 #: Keys that act on the running model without rebuilding it.
 _LIVE_PLANT_KEYS = frozenset({"plant.mass_kg", "plant.external_force_n"})
 _MODEL_SECTIONS = ("cylinder", "gas", "valve", "friction", "plant")
+#: Period of the graph re-check while the command gate asks for one [s] (executor, not the tick).
+RECHECK_PERIOD_S = 0.1
+_COMMANDER_KEY = "simulator.commander_node"
 
 
 class PlantSimulatorNode(Node):
@@ -81,7 +93,7 @@ class PlantSimulatorNode(Node):
         super().__init__(NODE_NAME)
         self._loop_thread = loop_thread
         self._lock = threading.Lock()
-        self.params = SchemaParams(self, SECTIONS, apply=self._apply)
+        self.params = SchemaParams(self, SECTIONS, validate=self._validate, apply=self._apply)
         cfg = self.params.cfg
         self.plant = PneumaticAxis(cfg)
         self._steady = steady_clock()
@@ -100,6 +112,12 @@ class PlantSimulatorNode(Node):
         # from that tick), so taking it at the tick changes nothing (CDR reader of .common)
         self._cmd_sub = PolledSubscription(self, JointState, VALVE_COMMAND.name,
                                            qos_profile(VALVE_COMMAND))
+        # who may command (pneumatic_cascade.commander); the tick reads only self._gate.open
+        self._gate = CommandGate(resolve_node_name(cfg.simulator.commander_node,
+                                                   self.get_namespace()))
+        self._cmd_topic = self._cmd_sub.handle.get_topic_name()
+        self._refusing = False            # the valve is at null for a closed gate
+        self._matched = 0                 # the reader's matched writers at the last check
         self._diag = Diagnostics(self)
         # valve command state
         self._u_null = cfg.valve.null_voltage_v
@@ -137,6 +155,7 @@ class PlantSimulatorNode(Node):
         self._load_simulator_settings(cfg)
         self._start_timer(cfg)
         self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+        self.create_timer(RECHECK_PERIOD_S, self._recheck_writers, clock=self._steady)
         self.get_logger().info(
             f"plant simulator at {cfg.simulator.publish_rate_hz:g} Hz, "
             f"mass {cfg.plant.mass_kg:g} kg, "
@@ -185,9 +204,24 @@ class PlantSimulatorNode(Node):
         else:
             self._timer = self.create_timer(self._dt, self._tick, clock=self._steady)
 
-    def _apply(self, old: AxisConfig, new: AxisConfig, keys, _prepared) -> None:
+    def _validate(self, new: AxisConfig, keys):
+        """A handover (``simulator.commander_node`` set) is refused while another node writes."""
+        if _COMMANDER_KEY not in keys:
+            return None
+        name = new.simulator.commander_node
+        fq = resolve_node_name(name, self.get_namespace())
+        why = self._gate.refusal(fq, *self._command_writers())
+        if why:
+            raise ConfigError(f"config key '{_COMMANDER_KEY}' = {name!r}: {why}")
+        return fq
+
+    def _apply(self, old: AxisConfig, new: AxisConfig, keys, commander) -> None:
         with self._lock:
+            if commander is not None:
+                self._gate.hand_over(commander)
             self._apply_locked(keys, new)
+        if commander is not None:
+            self._check_writers()
 
     def _apply_locked(self, keys, new: AxisConfig) -> None:
         model_keys = {k for k in keys if k.split(".", 1)[0] in _MODEL_SECTIONS}
@@ -212,11 +246,44 @@ class PlantSimulatorNode(Node):
         new.t = old.t
         self.plant = new
 
+    # ------------------------------------------------------------------ command source
+    def _command_writers(self):
+        """(graph ``(node_name, node_namespace)`` of each valve_command writer, matched count)."""
+        matched = self._matched = self._cmd_sub.handle.get_publisher_count()
+        infos = self.get_publishers_info_by_topic(self._cmd_topic)
+        return [(i.node_name, i.node_namespace) for i in infos], matched
+
+    def _check_writers(self) -> None:
+        """The gate's graph check (executor thread, never per tick)."""
+        gate = self._gate
+        breaks = gate.breaks              # before the graph: a break meanwhile keeps it shut
+        writers, matched = self._command_writers()
+        with self._lock:
+            event = gate.assess(writers, matched, time.monotonic(), breaks)
+        if event is not None:
+            if event[0] == FAULT:
+                self.get_logger().error(event[1])
+            else:
+                self.get_logger().info(event[1])
+
+    def _recheck_writers(self) -> None:
+        # polled, not a matched-event waitable: on the EventsExecutor that stalled the whole
+        # executor now and then (docs/decisions/composed-default.md)
+        if self._gate.recheck or self._cmd_sub.handle.get_publisher_count() != self._matched:
+            self._check_writers()
+
     # ------------------------------------------------------------------ valve command
-    def _on_command(self, data: bytes, received_ns: int, at_ns: int, now_ns: int) -> None:
+    def _on_command(self, data: bytes, received_ns: int, at_ns: int, now_ns: int, seq) -> None:
         """One ``valve_command`` message, received at steady time ``at_ns`` and taken at the tick
-        of steady time ``now_ns``; ``received_ns`` is its receive time on the node clock. It acts
-        on the plant from ``at_ns`` (queued in ``self._pend``)."""
+        of steady time ``now_ns``; ``received_ns`` is its receive time on the node clock, ``seq``
+        its publication sequence number. It acts on the plant from ``at_ns`` (queued in
+        ``self._pend``); a message the gate refuses puts the valve at null from then."""
+        if not self._gate.admit(seq):
+            if not self._refusing:
+                self._refusing = True
+                self._pend.append((at_ns, self._u_null, -1))
+            return
+        self._refusing = False
         try:
             stamp, npos, u, _nv, _v = read_joint_state(data)
         except struct.error:
@@ -273,13 +340,16 @@ class PlantSimulatorNode(Node):
         self._period.add((now - self._last_tick_ns) * 1e-6)
         self._last_tick_ns = now
         self._ticks += 1
-        take = self._cmd_sub.take_timed
+        take = self._cmd_sub.take_sequenced
         got = take()
         while got is not None:            # oldest first: each acts from its receive time
             rx = got[1]
             at = rx - off
-            self._on_command(got[0], rx, at if at < now else now, now)
+            self._on_command(got[0], rx, at if at < now else now, now, got[2])
             got = take()
+        if not self._refusing and not self._gate.open:   # closed off the tick: null from now
+            self._refusing = True
+            self._pend.append((now, self._u_null, -1))
         if not self._watchdog_tripped and now - self._cmd_ns > self._timeout_ns:
             self._watchdog_tripped = True
             self._watchdog_trips += 1
@@ -366,6 +436,7 @@ class PlantSimulatorNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
+        self._check_writers()
         # the snapshot under the loop lock, the message built and published outside it
         with self._lock:
             snapshot = self._diagnostics_snapshot()
@@ -393,6 +464,11 @@ class PlantSimulatorNode(Node):
             level = max(level, Diagnostics.WARN)
             msg = (f"{self._win_rejected} valve command(s) rejected ({self._last_rejected}): "
                    "valve at null; " + msg)
+        g = self._gate
+        if g.state == FAULT:
+            level, msg = Diagnostics.ERROR, g.message() + "; " + msg
+        elif g.state == IDENTIFYING:
+            level, msg = max(level, Diagnostics.WARN), g.message() + "; " + msg
         items = [
             ("watchdog", wd),
             ("watchdog_trips", self._watchdog_trips),
@@ -405,6 +481,12 @@ class PlantSimulatorNode(Node):
             ("commands_rejected", self._n_rejected),
             ("commands_rejected_window", self._win_rejected),
             ("last_rejected", self._last_rejected or "-"),
+            ("commander", g.commander),
+            ("command_source", g.state),
+            ("valve_command_writers", ", ".join(g.writers) or "-"),
+            ("foreign_writers", ", ".join(g.foreign) or "-"),
+            ("commands_refused", g.refused),
+            ("command_sequence_breaks", g.breaks),
             ("mass_kg", p.mass),
             ("external_force_n", p.external_force),
             ("y_m", p.y), ("v_m_s", p.v), ("p1_pa", p.p1), ("p2_pa", p.p2),

@@ -3,13 +3,12 @@
 Waits for the first valid ``joint_states`` message (a polled subscription, read every 10 ms until
 then and again whenever a trajectory is rebuilt: no callback per 1 kHz sample) and, with
 ``trajectory.wait_for_controller`` (default), for a controller: a node that subscribes ``reference``
-and publishes ``valve_command`` is in the ROS graph and every ``reference`` subscription the graph
-shows is matched, for :data:`START_SETTLE_S` in a row. (Without that wait a controller whose
-reader matched late got the reference seconds after it started, and found it far from the axis:
-40 mm at its first tick in one run here; the controller's commands also stopped for 0.34 s
-right when its reader matched in one run, so the start waits that out too: a joining participant
-stalled the nodes whose readers matched its writers for 130-340 ms from the matching on.) Then it starts the
-configured trajectory (``trajectory.*``) from the axis' current position with the soft start
+and publishes ``valve_command`` is in the ROS graph, every ``reference`` subscription the graph
+shows is matched, and a ``valve_command`` has arrived that was computed from a complete sample (it
+carries the stamp of a ``joint_states`` sample seen here), then for
+:data:`START_SETTLE_S` in a row. (A controller whose readers matched late would otherwise get a
+reference that started seconds before, far from the axis, and trip at its first sample.) Then it
+starts the configured trajectory (``trajectory.*``) from the axis' current position with the soft start
 (:func:`pneumatic_cascade.simulation.build_trajectory` with ``start_position_m = y``) and publishes
 the ``reference`` in batches: every ``trajectory.publish_every_ticks`` control periods (K,
 ``controller.control_rate_hz``, steady-clock timer) one trajectory_msgs/JointTrajectory with
@@ -35,6 +34,7 @@ from __future__ import annotations
 import struct
 import sys
 import time
+from collections import deque
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -101,6 +101,13 @@ class TrajectoryGeneratorNode(Node):
         # no callback per 1 kHz sample (the start poll timer runs until the first sample)
         self._js = PolledSubscription(self, JointState, JOINT_STATES.name,
                                       qos_profile(JOINT_STATES))
+        # until the start: the controller's commands, to see that it computes on current samples
+        # (graph matching alone let the reference start seconds before the controller's sensor
+        # readers matched on a loaded machine, so its first sample tripped)
+        self._cmd = PolledSubscription(self, JointState, VALVE_COMMAND.name,
+                                       qos_profile(VALVE_COMMAND))
+        self._js_stamps = deque(maxlen=64)  # stamps of the latest samples seen [ns]
+        self._commanding = False
         self._wait_timer = self.create_timer(START_POLL_S, self._wait_for_position,
                                              clock=self._steady)
         self._diag = Diagnostics(self)
@@ -159,11 +166,13 @@ class TrajectoryGeneratorNode(Node):
             if data is None:
                 return got
             try:
-                _stamp, npos, y, _nv, _v = read_joint_state(data)
+                stamp, npos, y, _nv, _v = read_joint_state(data)
             except struct.error:
                 continue
             if npos < 1 or y - y != 0.0:
                 continue
+            if self._cmd is not None:
+                self._js_stamps.append(stamp)
             self._y = y
             self._n_js += 1
             got = True
@@ -185,10 +194,29 @@ class TrajectoryGeneratorNode(Node):
             self._waiting = "waiting for every reference subscription to match"
             self._ready_ns = 0
             return False
+        if not self._controller_commanding():
+            self._waiting = "waiting for a valve_command computed from a complete sample"
+            self._ready_ns = 0
+            return False
         if not self._ready_ns:
             self._ready_ns = now_ns
         self._waiting = "controller matched, settling"
         return now_ns - self._ready_ns >= int(START_SETTLE_S * 1e9)
+
+    def _controller_commanding(self) -> bool:
+        """True once a ``valve_command`` carries the stamp of a sample seen here: the controller
+        computes on complete samples (its safe commands without one carry its own clock's time)."""
+        take = self._cmd.take if self._cmd is not None else None
+        seen = set(self._js_stamps)
+        while take is not None and not self._commanding:
+            data = take()
+            if data is None:
+                break
+            try:
+                self._commanding = read_joint_state(data)[0] in seen
+            except struct.error:
+                continue
+        return self._commanding
 
     def _wait_for_position(self) -> None:
         """Start poll (every START_POLL_S until the trajectory runs)."""
@@ -207,6 +235,9 @@ class TrajectoryGeneratorNode(Node):
             return
         self.destroy_timer(self._wait_timer)
         self._wait_timer = None
+        if self._cmd is not None:          # not needed any more: no delivery per command
+            self._cmd.destroy()
+            self._cmd = None
 
     # ------------------------------------------------------------------ streaming
     def _start_timer(self, cfg: AxisConfig) -> None:
