@@ -2,12 +2,13 @@
 
 The sampling side (plant simulator, later a valve driver) applies ``valve_command`` only from the
 node ``simulator.commander_node`` (default ``cascade_controller``, resolved in the sampler's own
-namespace). DDS gives no access control here (no DDS Security in these wheels) and a received
+namespace). DDS gives no access control (no DDS Security in the Jazzy wheels) and a received
 message does not name its writer (rclpy's message info has sequence numbers and timestamps, no
 publisher GID), so two detectors decide, and both treat "not known to be the commander" as
 "not the commander":
 
-* graph (not per tick: on the reader's matched event, at the diagnostics rate and when asked):
+* graph (not per tick: when the reader's matched-writer count changes, at the diagnostics rate
+  and when asked):
   the writers the ROS graph lists on the topic with their node names, and the reader's own
   matched-writer count (current before any data of a new writer is accepted). A matched writer
   whose node the graph does not name yet is unidentified.

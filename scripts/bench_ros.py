@@ -26,8 +26,8 @@ as ``name: value``:
   (:mod:`pneumatic_cascade.machine_speed`: this VM's CPU speed changes by up to 1.5x within a
   minute with no steal reported; compare CPU figures only at a similar index).
 
-Processes: the four nodes as four processes (as ``up``), or with ``--composed`` as one
-(``axis_container``, as ``up --composed``; CPU is then that one process's).
+Processes: the four nodes as four processes (as ``up --no-composed``), or with ``--composed`` as
+one (``axis_container``, as ``up``, its default; CPU is then that one process's).
 
 Scheduling: as ``up``: the plant, controller and trajectory nodes run SCHED_FIFO (priorities
 55/60/50, runner.REALTIME_PRIORITIES) where permitted; ``--no-realtime`` gives them normal
@@ -162,7 +162,7 @@ def main(argv=None) -> int:
                     help="SCHED_FIFO for the control-loop nodes where permitted, as `up` (default "
                          "on; --no-realtime: normal scheduling)")
     ap.add_argument("--composed", action="store_true",
-                    help="the four nodes in one process (axis_container), as `up --composed`")
+                    help="the four nodes in one process (axis_container), as `up` (its default)")
     ap.add_argument("--load", type=int, default=0,
                     help="busy-loop processes to run during the measured interval (default 0)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

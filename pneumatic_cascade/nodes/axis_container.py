@@ -4,13 +4,12 @@ Manual composition, as ``composed.py`` of ros2/examples (``examples_rclpy_execut
 node classes as the four executables, made in one process with the same ``--ros-args`` (params
 files, ``-p``, remapping, namespace) and spun by one EventsExecutor. The topic contract, the
 parameters, the diagnostics and the bag are the same as with four processes; only the process
-boundary goes. ``pneumatic-cascade up --composed`` runs this instead of the four processes.
+boundary goes. ``pneumatic-cascade up`` runs this by default (``--no-composed``: four processes):
+the loop's messages then stay in the process, so a participant joining the ROS domain cannot
+stall them (docs/decisions/composed-default.md).
 
-Why: rclpy and Fast DDS cost per process and wake-up, not per unit of work. Measured with
-``scripts/bench_floor.py`` (the four nodes' message pattern with no work in them), four processes
-took 59-68 % of one core, one process 20-30 % (issue 3's note; 51-82 % and 33-35 % in session 7,
-as this VM's speed changed): so the goal "all four under 60 % of one core" holds with four rclpy
-processes only on the VM's fast minutes, whatever the nodes compute.
+Also: rclpy and Fast DDS cost per process and wake-up, not per unit of work, so one process
+takes a fraction of the CPU of four (``scripts/bench_floor.py`` measures both).
 
 What it costs: one Python thread runs every callback, so a long callback of one node (a bag
 chunk write, a trajectory restart) delays the others; a crash of one node ends all four (a
