@@ -1,6 +1,6 @@
 """``pneumatic-cascade demo``: what ``make demo`` runs.
 
-The offline payload-mass sweep (paper Fig. 4/5), then the paper scenario as four ROS 2 processes for
+The offline payload-mass sweep (paper Fig. 4/5), then the paper scenario on the four ROS 2 nodes for
 about 10 s (``pneumatic-cascade up``) with the tracking error and loop timing measured from the bag,
 then the analysis report of that bag (``pneumatic-cascade analyze --report``).
 """
@@ -21,7 +21,7 @@ def cmd_demo(args) -> int:
     if importlib.util.find_spec("pneumatic_cascade.runner") is None:
         print("(the ROS 2 run is not available in this build)")
         return 0
-    print("\n== ROS 2: four nodes as separate processes, 10 s (pneumatic-cascade up) ==", flush=True)
+    print("\n== ROS 2: the four nodes, 10 s (pneumatic-cascade up) ==", flush=True)
     rc = cli_main(["up", "--duration", str(args.duration), "--bag", args.bag, "--summary", "--overwrite",
                    "--quiet"])
     if rc:
