@@ -1,8 +1,8 @@
 # One servo-pneumatic axis: cylinder, air, valve, plant (load, friction, end stops), ROS simulator.
 # ROS 2 params-file format: `--ros-args --params-file config/axis.yaml` for every node, and
 # `pneumatic-cascade simulate --config config/axis.yaml ...` offline. SI units, absolute pressures.
-# Values: shared/design/physics.md §6.1 (paper) and §4.2 (friction working set; sigma1 lowered to the
-# dissipativity bound sigma2*F_C/(F_S-F_C) = 180 N s/m, physics.md §8.4).
+# Values: the paper's simulation and the friction working set of docs/MODEL.md (sigma1 lowered to the
+# dissipativity bound sigma2*F_C/(F_S-F_C) = 180 N s/m).
 /**:
   ros__parameters:
     cylinder:

@@ -16,8 +16,8 @@ validity rule (a valid interval, e.g. ``(0, 1e7]``, with the reason it ends ther
 and nothing else in the project re-states them. Rules between keys (the sampled loop's limits
 against the control period, the valve's voltage range) are in :func:`_cross_checks`.
 
-Defaults reproduce the seed paper's simulation (shared/design/physics.md §6.1) with the friction
-working set of §4.2 (σ1 lowered to the dissipativity bound, §8.4), and the *tuned* 1 kHz controller
+Defaults reproduce the seed paper's simulation with the friction working set of docs/MODEL.md
+(σ1 lowered to the dissipativity bound), and the *tuned* 1 kHz controller
 (config/controller.yaml documents the difference to the paper-faithful preset).
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The variable-structure cascade controller (paper eqs. 12-21) and the valve-map inversion.
 
-Per sample (shared/design/physics.md §2.8), with ỹ = y - y_d (measured minus desired):
+Per sample (docs/MODEL.md), with ỹ = y - y_d (measured minus desired):
 
 1. ``s = dỹ + λ·ỹ``, ``ÿ_r = ÿ_d - λ·dỹ``                                    (17)
 2. ``g_d = M̂·ÿ_r - K_D·s``, ``pΔd = g_d/A``                                (16), (12)

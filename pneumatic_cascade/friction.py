@@ -8,8 +8,9 @@
 
 The bristle state is stiff while sliding (rate a = σ0|v|/g(v), 3e4 s⁻¹ at 0.9 m/s with σ0 = 1e6,
 3e5 s⁻¹ with σ0 = 1e7), so the plant advances ``z`` with the exact solution for a frozen velocity
-(:meth:`LuGre.advance_z`) instead of an explicit Runge-Kutta stage (shared/design/ros-on-this-machine.md,
-"Numerics"). Plant only: the controller knows nothing of friction, as in the paper.
+(:meth:`LuGre.advance_z`) instead of an explicit Runge-Kutta stage, which that rate would force to
+microsecond sub-steps while sliding. Plant only: the controller knows nothing of friction, as in
+the paper.
 """
 from __future__ import annotations
 

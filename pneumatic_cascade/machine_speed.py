@@ -1,9 +1,8 @@
 """How fast this machine runs Python right now: a speed index for benchmark figures.
 
 On the shared KVM guests this package is measured on, the CPU time a fixed piece of Python takes
-changes by up to 1.5x within a minute, with no CPU steal reported (session 7: 11-17 Mops/s within
-40 s), and the CPU figures of the ROS benchmarks change with it (all four nodes: 55 % and 100 % of
-one core within ten minutes, same code). A CPU percentage is therefore only comparable with one
+changes by up to 1.5x within a minute, with no CPU steal reported, and the CPU figures of the ROS
+benchmarks change with it. A CPU percentage is therefore only comparable with one
 measured at the same speed; the benchmarks print this index beside their figures.
 
 :func:`python_mops` runs a fixed float loop and returns million loop iterations per second of

@@ -1,7 +1,7 @@
 """The servo-pneumatic axis: chamber pressures, piston, LuGre friction, end stops, valve.
 
 State ``(p1, p2, y, v, z)`` plus, with ``valve.spool_dynamics``, the spool opening and its rate.
-Equations (shared/design/physics.md §2; paper numbering):
+Equations (paper numbering; docs/MODEL.md):
 
 * (2) ``dp1/dt = (-r·A·v·p1 + r·R·T·q_m1)/V1``,  ``V1 = V10 + A·y``
 * (3) ``dp2/dt = (+r·A·v·p2 - r·R·T·q_m2)/V2``,  ``V2 = V20 + A·(L - y)``

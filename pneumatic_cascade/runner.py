@@ -84,14 +84,12 @@ STREAMS_TIMEOUT_S = 60.0
 #: Niceness added to the recorder: on a saturated machine the 1 kHz loop gets the CPU first; the
 #: recorder's deep DDS queues (1000 messages per topic) absorb its lag.
 RECORDER_NICE = 10
-#: ``--realtime`` (the default of ``up``; measured in issue 3's note: under two CPU hogs 99.7-99.9 %
-#: of the ticks and 1.68 mm instead of 89-92 % and 6-24 mm; on a quiet machine timer period p99
-#: 1.3-1.4 ms instead of 1.9 ms): SCHED_FIFO priority of each node of the control loop (as
+#: ``--realtime`` (the default of ``up``; it keeps the loop's ticks under CPU load, see
+#: docs/performance.md): SCHED_FIFO priority of each node of the control loop (as
 #: ros2_control's controller manager runs its loop at SCHED_FIFO 50); the recorder keeps normal
 #: scheduling. The controller is above the simulator: with the simulator above it, the simulator's
 #: DDS receive thread, woken by the command publish, pre-empted the controller in the middle of
-#: its computation (compute p99 0.40-0.51 of the period, 0.15 with the controller above; issue 3's
-#: note, session 6). Linux throttles real-time threads to 95 % of each second
+#: its computation (docs/performance.md). Linux throttles real-time threads to 95 % of each second
 #: (``/proc/sys/kernel/sched_rt_runtime_us``), so a runaway node cannot lock the machine up.
 REALTIME_PRIORITIES = {"plant_simulator": 55, "cascade_controller": 60, "trajectory_generator": 50}
 #: SCHED_FIFO priority of the composed process (it runs the control loop).

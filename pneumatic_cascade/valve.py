@@ -1,6 +1,6 @@
 """5/3 proportional valve: ISO 6358 mass flow per metering edge, and the inversion û -> U.
 
-Conventions (shared/design/physics.md §1.5, §1.7, §3):
+Conventions (docs/MODEL.md):
 
 * ``U`` is the absolute valve voltage [V]; ``u = polarity·(U - U0)`` the centred command.
   ``u > 0`` connects supply -> chamber 1 and chamber 2 -> exhaust.

@@ -9,7 +9,7 @@ with that of plain interpreter work.
 
 On this project's 2-core KVM guest (December 2026): about 3 us hot and 30-40 us cold per publish,
 7.6 vs 16 us for the Python loop. A 1 kHz node wakes up cold every tick, so the number of
-messages and wake-ups per millisecond sets its CPU, not the arithmetic (issue 3's note).
+messages and wake-ups per millisecond sets its CPU, not the arithmetic.
 
     .venv/bin/python scripts/bench_publish_cost.py [--n 3000]
 """

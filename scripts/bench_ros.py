@@ -23,7 +23,7 @@ as ``name: value``:
   and the end of the run (start-up and imports excluded);
 * machine load: steal and idle share of all CPUs over the same interval (from ``/proc/stat``), so a
   noisy neighbour shows in the figures, and the machine's Python speed index over it
-  (:mod:`pneumatic_cascade.machine_speed`: this VM's CPU speed changes by up to 1.5x within a
+  (:mod:`pneumatic_cascade.machine_speed`: a shared machine's CPU speed can change by up to 1.5x within a
   minute with no steal reported; compare CPU figures only at a similar index).
 
 Processes: the four nodes as four processes (as ``up --no-composed``), or with ``--composed`` as
@@ -31,7 +31,7 @@ one (``axis_container``, as ``up``, its default; CPU is then that one process's)
 
 Scheduling: as ``up``: the plant, controller and trajectory nodes run SCHED_FIFO (priorities
 55/60/50, runner.REALTIME_PRIORITIES) where permitted; ``--no-realtime`` gives them normal
-scheduling; the ``scheduling`` line says which. (Measured on this VM, issue 3's note: SCHED_FIFO gave better timing on a quiet machine
+scheduling; the ``scheduling`` line says which. (Measured, docs/performance.md: SCHED_FIFO gave better timing on a quiet machine
 and kept the loop at 99.7-99.9 % of its ticks under ``--load 2``, where normal scheduling lost
 8-11 %.)
 

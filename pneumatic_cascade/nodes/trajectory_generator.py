@@ -57,7 +57,7 @@ RETRY_S = 1.0
 START_POLL_S = 0.01
 #: How long the controller must have been matched before the trajectory starts [s]: longer than
 #: the stall a joining participant causes in the nodes whose readers match its writers (130-340 ms
-#: from the matching on, Fast DDS shared-memory port opening; issue 3's note, session 6), so that
+#: from the matching on, Fast DDS shared-memory port opening; docs/decisions/composed-default.md), so that
 #: it is over before the motion starts.
 START_SETTLE_S = 0.5
 #: Keys that change how the reference is streamed, not the trajectory (no restart).
