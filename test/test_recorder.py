@@ -109,10 +109,11 @@ def start_recorder(procs, domain, out, extra=()):
 
 
 #: The test's publisher: ``all N`` publishes N messages on every contract topic (payload index i
-#: in a float field, stamp = time.time_ns() at publishing); ``burst N`` publishes N joint_states,
-#: at about 5 kHz, then waits for the recorder's diagnostics to show all N received but not all on
-#: disk and prints ``READY on_disk=<n> total=<m>`` (the recorder also writes a chunk that stayed
-#: open for a whole 1 Hz timer period, so the burst must fill chunks faster than that).
+#: in a float field, stamp = time.time_ns() at publishing); ``stream N`` publishes joint_states
+#: (payload i) at a few kHz, several chunks a second, and reads the recorder's diagnostics while it
+#: does; once they show at least N received and an open chunk (not all on disk) it stops and prints
+#: ``READY on_disk=<n> total=<m> published=<k>``. Streaming until then means the recorder's idle
+#: flush (a chunk that stayed open a whole 1 Hz period) cannot have emptied the open chunk.
 PUBLISHER = r'''
 import sys, time
 import rclpy
@@ -129,7 +130,7 @@ rclpy.init()
 node = Node("test_publisher")
 ex = SingleThreadedExecutor(); ex.add_node(node)
 pubs = {t.name: node.create_publisher(message_class(t.msg_type), t.name, T.qos_profile(t)) for t in T.ALL_TOPICS}
-if mode == "burst":   # fast (several chunks a second), with a deep publisher queue: nothing dropped
+if mode == "stream":   # deep publisher queue: nothing dropped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     pubs = {T.JOINT_STATES.name: node.create_publisher(
         JointState, T.JOINT_STATES.name, QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))}
@@ -156,31 +157,38 @@ def make(name, i):
     stamp(m)
     return m
 
-for i in range(n):
-    for name, p in pubs.items():
-        p.publish(make(name, i))
-    time.sleep(0.001 if mode == "all" else 0.0002)
-print("published", n, flush=True)
-if mode == "burst":
+if mode == "all":
+    for i in range(n):
+        for name, p in pubs.items():
+            p.publish(make(name, i))
+        time.sleep(0.001)
+    print("published", n, flush=True)
+    time.sleep(1.0)
+else:
     seen = {}
     def on_diag(msg):
         for st in msg.status:
             if st.name.endswith("bag_recorder"):
                 seen.update({kv.key: kv.value for kv in st.values})
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, T.qos_profile(T.DIAGNOSTICS))
-    end = time.time() + 30
+    p = pubs[T.JOINT_STATES.name]
+    i, end = 0, time.time() + 90
     while time.time() < end:
-        ex.spin_once(timeout_sec=0.01)
-        if seen and int(seen.get("count:/joint_states", 0)) == n and \
-                int(seen["messages_on_disk"]) < int(seen["messages"]):
-            print("READY on_disk=%s total=%s" % (seen["messages_on_disk"], seen["messages"]), flush=True)
+        p.publish(make(T.JOINT_STATES.name, i))
+        i += 1
+        time.sleep(0.0002)
+        if i % 10 == 0:
             seen.clear()
-            break
+            ex.spin_once(timeout_sec=0.0)
+            if seen and int(seen["count:/joint_states"]) >= n and \
+                    int(seen["messages_on_disk"]) < int(seen["messages"]):
+                print("READY on_disk=%s total=%s joint_states=%s published=%d"
+                      % (seen["messages_on_disk"], seen["messages"], seen["count:/joint_states"], i),
+                      flush=True)
+                break
     else:
         print("never ready; last diagnostics:", seen, flush=True)
     time.sleep(20)
-else:
-    time.sleep(1.0)
 '''
 
 
@@ -306,12 +314,11 @@ def test_kill9_loses_only_the_open_chunk(procs, tmp_path):
     dom = domain_id()
     out = tmp_path / "bag"
     rec = start_recorder(procs, dom, out)
-    n = 3000
-    pub = run_publisher(procs, dom, "burst", n)
-    m = pub.wait_for(r"READY on_disk=(\d+) total=(\d+)", timeout=120)
+    pub = run_publisher(procs, dom, "stream", 1500)
+    m = pub.wait_for(r"READY on_disk=(\d+) total=(\d+) joint_states=(\d+) published=(\d+)", timeout=150)
     rec.kill()                                          # SIGKILL, no chance to finish the file
-    on_disk, total = int(m.group(1)), int(m.group(2))
-    assert on_disk < total
+    on_disk, total, received, published = (int(g) for g in m.groups())
+    assert on_disk < total and received <= published
 
     assert not (out / "metadata.yaml").exists()
     bag = open_bag(out)                                 # a bag directory without metadata.yaml
@@ -319,16 +326,17 @@ def test_kill9_loses_only_the_open_chunk(procs, tmp_path):
     js = [msg.position[0] for topic, _l, _p, msg in bag.iter_messages(decode=True) if topic == "/joint_states"]
     report = bag.report
     assert report.bad_chunks == 0 and report.chunks >= 1
-    # at least what the recorder had on disk when it said so (its 1 Hz timer may write the open
-    # chunk between that report and the kill: seen once in CI on a slow minute, 3002 vs 2717),
-    # and a contiguous prefix of what it received
+    # at least what the recorder had on disk when it said so, and a contiguous prefix of what it
+    # received (its 1 Hz timer may write the open chunk between that report and the kill)
     assert report.messages >= on_disk, (report, on_disk)
     assert js == [float(i) for i in range(len(js))]
-    # the loss is the open chunk: less than one chunk of messages
+    # the loss is at most the open chunk: of the `total` messages (all topics) received when it
+    # reported, all but less than one chunk's worth are on disk after the kill (a joint_states
+    # record is the smallest, so it bounds the messages in a chunk)
     from pneumatic_cascade.config import load_config
 
     from pneumatic_cascade.bag.cdr import JointState, encode_joint_state
 
     chunk = load_config(PARAMS).recorder.chunk_size_bytes
     record = 31 + len(encode_joint_state(JointState(0, ("axis",), (0.0,), (0.0,), (0.0,), "")))
-    assert 0 <= n - len(js) <= chunk // record + 1, (n, len(js), chunk // record)
+    assert total - report.messages <= chunk // record + 1, (total, report.messages, chunk // record)
