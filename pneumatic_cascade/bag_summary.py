@@ -16,17 +16,18 @@ system test need. Definitions:
   time_from_start`` of the first ``reference`` message (the instant the trajectory started). If the
   bag has no ``controller/state``, ``joint_states`` position minus the reference position linearly
   interpolated at the sample stamp is used instead (``error_source`` says which).
-* **command period**: differences of consecutive ``valve_command`` receive times (p50, p99,
-  p99.9, max), as seen by the recorder; ``command_period_sent_ms``: the same from the bag's
-  ``publish_time`` (the DDS *source* timestamp the controller's writer put on each command when
-  it sent it), the controller's own output period without the recorder's receive jitter.
-* **latency**: ``valve_command`` receive time − its ``header.stamp`` (the stamp of the sensor sample
-  it was computed from): sensor sample to command, as seen by the recorder; ``latency_sent_ms``:
-  ``publish_time`` − stamp, sensor sample to command sent. The ``*_sent_ms`` figures are None
-  where the bag's publish times are its log times (a recorder without source timestamps, or the
-  offline simulation).
-* **counts**: messages per topic; the configuration comes from the bag's ``pneumatic_cascade``
-  metadata record (schema defaults if there is none).
+* **command period** and **latency**: :func:`pneumatic_cascade.analysis.figures.command_timing`,
+  the definition ``analyze`` and the benchmarks use: as sent (``publish_time``, the DDS source
+  timestamp of each command; latency = that − ``header.stamp``, the sensor sample it was computed
+  from) in ``command_period_sent_ms`` / ``latency_sent_ms``, and as received by the recorder (log
+  time) in ``command_period_ms`` / ``latency_ms``. The ``*_sent_ms`` figures are None where the
+  bag's publish times are its log times (a recorder without source timestamps, or the offline
+  simulation): the received ones are then the figures. Statistics by
+  :func:`~pneumatic_cascade.analysis.figures.percentiles`.
+* **counts**: messages per topic; topics found by
+  :func:`pneumatic_cascade.analysis.reading.resolve_topics` (root or one namespace); the
+  configuration from the bag's metadata by :func:`pneumatic_cascade.analysis.reading.find_config`
+  (schema defaults if there is none).
 * **faults**: following-error trips and safe-voltage spans, ``tripped`` when the run ended latched
   (:func:`pneumatic_cascade.analysis.faults.find_faults`, the same as ``analyze``).
 """
@@ -40,6 +41,8 @@ import numpy as np
 
 from . import topics as T
 from .analysis.faults import find_faults, format_faults
+from .analysis.figures import command_timing
+from .analysis.reading import find_config, resolve_topics
 from .metrics import state_covers
 
 #: Share of the expected control ticks that must have produced a command.
@@ -47,39 +50,12 @@ TICKS_TARGET = 0.995
 _NS = 1e9
 
 
-def _resolve(bag_topics, name: str) -> Optional[str]:
-    """The bag's topic for contract topic ``name``: ``/name``, ``name`` or a unique ``/ns/name``."""
-    if name.startswith("/"):
-        return name if name in bag_topics else None
-    for cand in ("/" + name, name):
-        if cand in bag_topics:
-            return cand
-    found = [t for t in bag_topics if t.endswith("/" + name)]
-    return found[0] if len(found) == 1 else None
-
-
 def _config(bag):
-    from .config import AxisConfig, ConfigError, from_flat, schema
+    """(AxisConfig, record name): the recorded configuration, else schema defaults and None."""
+    from .config import AxisConfig
 
-    keys = set(schema())
-    for rec_name in ("pneumatic_cascade",):
-        values = bag.metadata_values(rec_name)
-        flat = {k: v for k, v in values.items() if k in keys}
-        if flat:
-            try:
-                return from_flat(flat), rec_name
-            except ConfigError:
-                pass
-    return AxisConfig(), None
-
-
-def _percentiles(x: np.ndarray) -> Dict[str, float]:
-    if x.size == 0:
-        nan = float("nan")
-        return {"p50": nan, "p99": nan, "p99.9": nan, "max": nan, "n": 0}
-    p50, p99, p999 = np.percentile(x, [50.0, 99.0, 99.9])
-    return {"p50": float(p50), "p99": float(p99), "p99.9": float(p999), "max": float(x.max()),
-            "n": int(x.size)}
+    cfg, _flat, name, _info, _notes = find_config(bag.metadata_records)
+    return (cfg, name) if cfg is not None else (AxisConfig(), None)
 
 
 def _missed(stamps: np.ndarray, period_ms: float) -> int:
@@ -107,8 +83,8 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
 
     bag = open_bag(bag_path)
     cfg, cfg_source = _config(bag)
-    names = list(bag.topics)
-    topic = {t.name: _resolve(names, t.name) for t in T.ALL_TOPICS}
+    topic, _notes = resolve_topics(bag.topics)
+    topic = {t.name: topic.get(t.name) for t in T.ALL_TOPICS}
     t_cmd, t_state, t_ref, t_js, t_diag = (topic[T.VALVE_COMMAND.name], topic[T.CONTROLLER_STATE.name],
                                            topic[T.REFERENCE.name], topic[T.JOINT_STATES.name],
                                            topic[T.DIAGNOSTICS.name])
@@ -125,6 +101,7 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
     ref_pos: List[float] = []
     js_stamp: List[int] = []
     js_pos: List[float] = []
+    sample_stamps: List[int] = []
     t0_traj: Optional[int] = None
     first_ref_log: Optional[int] = None
     err_index: Optional[int] = None
@@ -154,6 +131,7 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
                 ref_stamp.append(msg.stamp)
                 ref_pos.append(pt.positions[0])
         elif name == t_js:
+            sample_stamps.append(msg.stamp)
             if msg.position:
                 js_stamp.append(msg.stamp)
                 js_pos.append(msg.position[0])
@@ -185,11 +163,10 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
     if log_window is not None:
         keep = (cl >= log_window[0]) & (cl <= log_window[1])
         cl, cp, cs = cl[keep], cp[keep], cs[keep]
-    sent = bool(cl.size > 1 and np.any(cp != cl))     # source timestamps in the bag
+    ct = command_timing(cs, cl, cp, sample_stamps if t_js else None, scale=1e-6)
     n_cmd = int(cl.size)
     span = (cl[-1] - cl[0]) / _NS if n_cmd > 1 else 0.0
     expected = span * rate + 1.0 if n_cmd else 0.0
-    periods = np.diff(cl) / 1e6 if n_cmd > 1 else np.empty(0)
     out.update({
         "commands": n_cmd,
         "command_span_s": span,
@@ -197,10 +174,12 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
         "ticks_fraction": n_cmd / expected if expected > 0 else float("nan"),
         "ticks_target": TICKS_TARGET,
         "missed_ticks": _missed(np.sort(cs), period_ms),
-        "command_period_ms": _percentiles(periods),
-        "latency_ms": _percentiles((cl - cs) / 1e6),
-        "command_period_sent_ms": _percentiles(np.diff(np.sort(cp)) / 1e6) if sent else None,
-        "latency_sent_ms": _percentiles((cp - cs) / 1e6) if sent else None,
+        "command_period_ms": ct["period_received"],
+        "latency_ms": ct["latency_received"],
+        "command_period_sent_ms": ct["period"] if ct["sent"] else None,
+        "latency_sent_ms": ct["latency"] if ct["sent"] else None,
+        "period_latency_basis": ct["basis"],
+        "latency_basis": ct["latency_basis"],
     })
     out["ticks_ok"] = bool(out["ticks_fraction"] >= TICKS_TARGET)
 
@@ -269,14 +248,19 @@ def format_summary(s: Dict[str, Any]) -> str:
         f"t = [{s['window_s'][0]:g}, {s['window_s'][1]:.2f}] s"
         + ("" if s["window_covered"] else " (window NOT fully covered)")
         + f"; from {s['error_source']}",
-        f"command period   {_ms(s['command_period_ms'])} (received by the recorder)",
-        f"latency          {_ms(s['latency_ms'])} (sensor stamp -> command received)",
     ]
     if s.get("command_period_sent_ms"):
         lines += [
-            f"  as sent        period {_ms(s['command_period_sent_ms'])}",
-            f"                 latency {_ms(s['latency_sent_ms'])} (sensor stamp -> command sent, "
-            "DDS source timestamp)",
+            f"command period   {_ms(s['command_period_sent_ms'])} (as sent: DDS source timestamp)",
+            f"latency          {_ms(s['latency_sent_ms'])} (sensor stamp -> command sent)",
+            f"  as received    period {_ms(s['command_period_ms'])}",
+            f"                 latency {_ms(s['latency_ms'])} (sensor stamp -> command received)",
+        ]
+    else:
+        lines += [
+            f"command period   {_ms(s['command_period_ms'])} (received by the recorder: the bag "
+            "has no source timestamps)",
+            f"latency          {_ms(s['latency_ms'])} (sensor stamp -> command received)",
         ]
     lines += [
         "messages         " + ", ".join(f"{k} {v}" for k, v in s["message_counts"].items()),

@@ -346,12 +346,12 @@ def _play(args, bag, decomp) -> int:
     wall = time.perf_counter() - t_wall0
     total = sum(published.values())
     if not args.quiet:
-        import numpy as np
+        from .analysis.figures import percentiles
 
-        lat = np.array(late) if late else np.zeros(1)
+        lag = percentiles(late if late else [0.0], 1e3)
         print(f"played {total} messages on {len(published)} topics in {wall:.2f} s (rate x{args.rate:g}); "
-              f"{len(late)} published behind schedule, lag p99 {np.percentile(lat, 99) * 1e3:.2f} ms, "
-              f"max {lat.max() * 1e3:.2f} ms", file=sys.stderr)
+              f"{len(late)} published behind schedule, lag p99 {lag['p99']:.2f} ms, "
+              f"max {lag['max']:.2f} ms", file=sys.stderr)
         rep = bag.report
         if not rep.ok:
             print(f"note: bag damaged or cut: {rep}", file=sys.stderr)

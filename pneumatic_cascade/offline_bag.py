@@ -5,7 +5,9 @@ The offline run publishes what the ROS system would: per control tick the sensor
 ``valve_command`` (stamped with the sensor sample it was computed from) and ``controller/state``,
 so that one analysis serves both. Stamps and log times are simulated time offset by the wall-clock
 start of the run; offline there is no transport latency, so a command's log time equals its stamp.
-The run's configuration is stored as an MCAP metadata record ``pneumatic_cascade``.
+Topic names are absolute (``/joint_states``, ``/valve_command``, ...), as the live recorder
+stores them for an axis in the root namespace. The run's configuration is stored as an MCAP
+metadata record ``pneumatic_cascade``.
 """
 from __future__ import annotations
 
@@ -21,6 +23,11 @@ from .controller import SIGNAL_NAMES
 _NS = 1_000_000_000
 
 
+def _absolute(topic: topics.Topic) -> str:
+    """The topic's fully qualified name in the root namespace (what ``ros2 bag record`` stores)."""
+    return "/" + topic.name.lstrip("/")
+
+
 class OfflineBagWriter:
     """Collects one :func:`~pneumatic_cascade.simulation.simulate` run into a bag directory.
 
@@ -34,28 +41,31 @@ class OfflineBagWriter:
                                 bag_dir=not str(path).endswith(".mcap"), overwrite=True)
         for t in topics.ALL_TOPICS:
             if t is not topics.DIAGNOSTICS:
-                self.writer.add_topic(t.name, t.msg_type, topics.offered_qos_yaml(t))
+                self.writer.add_topic(_absolute(t), t.msg_type, topics.offered_qos_yaml(t))
         self.writer.write_metadata({"source": "pneumatic-cascade simulate", **cfg.to_flat()})
         self.t0 = time.time_ns() if start_ns is None else start_ns
         self.A = cfg.cylinder.area_m2
         self.names = tuple(SIGNAL_NAMES)
+        self.js, self.p1, self.p2, self.ref, self.cmd, self.state = (_absolute(t) for t in (
+            topics.JOINT_STATES, topics.CHAMBER1_PRESSURE, topics.CHAMBER2_PRESSURE,
+            topics.REFERENCE, topics.VALVE_COMMAND, topics.CONTROLLER_STATE))
 
     def on_tick(self, t, plant, ctrl, ref) -> None:
         """Write one control tick: the sample the controller used, its reference and its output."""
         stamp = self.t0 + int(round(t * _NS))
         w = self.writer.write
-        w(topics.JOINT_STATES.name, encode_joint_state(JointState(
+        w(self.js, encode_joint_state(JointState(
             stamp, (topics.AXIS_JOINT,), (plant.y,), (plant.v,), (self.A * (plant.p1 - plant.p2),), "")),
           stamp)
-        w(topics.CHAMBER1_PRESSURE.name, encode_fluid_pressure(FluidPressure(stamp, plant.p1, 0.0, "")), stamp)
-        w(topics.CHAMBER2_PRESSURE.name, encode_fluid_pressure(FluidPressure(stamp, plant.p2, 0.0, "")), stamp)
+        w(self.p1, encode_fluid_pressure(FluidPressure(stamp, plant.p1, 0.0, "")), stamp)
+        w(self.p2, encode_fluid_pressure(FluidPressure(stamp, plant.p2, 0.0, "")), stamp)
         yd, vd, ad, jd = ref
-        w(topics.REFERENCE.name, encode_joint_trajectory(JointTrajectory(
+        w(self.ref, encode_joint_trajectory(JointTrajectory(
             stamp, (topics.AXIS_JOINT,),
             (JointTrajectoryPoint((yd,), (vd,), (ad,), (jd,), int(round(t * _NS))),), "")), stamp)
-        w(topics.VALVE_COMMAND.name, encode_joint_state(JointState(
+        w(self.cmd, encode_joint_state(JointState(
             stamp, ("valve",), (ctrl.voltage,), (), (), "")), stamp)
-        w(topics.CONTROLLER_STATE.name, encode_joint_state(JointState(
+        w(self.state, encode_joint_state(JointState(
             stamp, self.names, ctrl.signals(), (), (), "")), stamp)
 
     def close(self) -> None:

@@ -41,7 +41,7 @@ from . import topics as T
 from .analysis.figures import _match, time_origin_ns
 from .analysis.reading import AnalysisError, RunData
 from .config import AxisConfig, from_flat, parse_override, read_params_file, schema
-from .controller import DelayCompensator, make_controller
+from .control_loop import ControlLoop, point_index
 from .trajectory import extrapolate
 
 __all__ = ["ReplayResult", "replay", "replay_config", "extrapolate", "reference_mode_of"]
@@ -173,16 +173,16 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     notes: List[str] = []
     offline = reference_mode_of(run) == "stamp"
     st = run.stream(T.CONTROLLER_STATE.name)
-    eff = cfg
-    if cfg.controller.acceleration_source == "measured" and not offline:
-        eff = cfg.replace(**{"controller.acceleration_source": "differentiator"})
+    # the node's control step: the same law, reset rule, compensator and reference point rule
+    loop = ControlLoop(cfg, topic_contract=not offline)
+    eff = loop.cfg
+    if loop.note:
         notes.append("acceleration_source measured -> differentiator, as the ROS node does")
     use_meas = eff.controller.acceleration_source == "measured"
     if use_meas and (st is None or "accel_used_m_s2" not in st.cols):
         notes.append("acceleration_source measured but no controller/state accel_used_m_s2: ÿ = NaN "
                      "(the law then outputs the safe voltage)")
-    ctrl = make_controller(eff)
-    safe_u = eff.controller.safe_voltage_v
+    safe_u = loop.safe_u
 
     order = np.argsort(cmd.log_ns, kind="stable")
     c_stamp = cmd.stamp_ns[order]
@@ -215,13 +215,11 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     st_de = st.cols["v_err_m_s"].tolist() if st is not None and "v_err_m_s" in st.cols else None
     st_a = st.cols["accel_used_m_s2"].tolist() if st is not None and "accel_used_m_s2" in st.cols else None
     # loop-delay compensation: the horizon tau the node used is recorded per sample
-    comp = DelayCompensator(max_gap_s=eff.controller.sensor_timeout_s) \
-        if eff.controller.delay_compensation else None
+    comp = loop.comp
     st_tau = st.cols["prediction_s"].tolist() if st is not None and "prediction_s" in st.cols else None
     if comp is not None and st_tau is None:
         notes.append("delay_compensation on but no controller/state prediction_s: tau = %g s "
                      "(simulation.command_delay_s)" % eff.simulation.command_delay_s)
-    prev_stamp = 0
     if mode == "stamp":
         ia, ir = _match(c_stamp, ref.stamp_ns)
         j_ref = np.full(n, -1)
@@ -245,38 +243,33 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
         nref = len(msgs)
 
         def at(m: int, stamp: int):
-            """The controller's rule: the message's last point at or before the stamp (else its
-            point 0), extrapolated to the stamp."""
+            """The node's reference rule (:func:`point_index`) on message ``m``."""
             lo, hi = msgs[m]
-            i = lo
-            while i + 1 < hi and p_t[i + 1] <= stamp:
-                i += 1
+            i = point_index(p_t, lo, stamp, lo, hi)
             return extrapolate(*p_vals[i], (stamp - p_t[i]) * 1e-9)
     u_new = np.full(n, np.nan)
     res = ReplayResult(t_s=np.zeros(0), u_recorded=u_rec, u_replayed=u_new, computed=computed,
                        reference_mode=mode, tolerance_v=tolerance_v,
                        config_changes=dict(config_changes or {}), notes=notes)
-    update = ctrl.update
+    law = loop.law
     kind = eff.simulation.controller
     stateful = ((kind == "cascade" and eff.controller.acceleration_source == "differentiator")
                 or (kind == "pid" and eff.pid.ki_v_per_m_s > 0.0))
     checkable = np.ones(n, bool)
     res.checkable = checkable
     tainted = False
-    faulted = not offline
+    loop.faulted = not offline      # a ROS run's node starts from a reset law (its activation)
     nan = float("nan")
     c_stamp_l = c_stamp.tolist()
     j_js_l, j_p1_l, j_p2_l, j_st_l = j_js.tolist(), j_p1.tolist(), j_p2.tolist(), j_st.tolist()
     for i in range(n):
         if not computed[i]:
             u_new[i] = safe_u
-            faulted = not offline
+            if not offline:
+                loop.faulted = True   # the node resets the law on the next computed sample
             continue
-        if faulted:  # the node resets the law on the first computed sample after a fault
-            ctrl.reset()
-            if comp is not None:
-                comp.reset()
-            faulted = False
+        if loop.faulted:      # the node's first computed sample after a fault, even if not in the bag
+            loop.recover()
             tainted = False
         a, b1, b2 = j_js_l[i], j_p1_l[i], j_p2_l[i]
         if a < 0 or b1 < 0 or b2 < 0:
@@ -322,7 +315,7 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
         checkable[i] = not tainted and not unrecorded
         am = st_a[j_st_l[i]] if (use_meas and st_a is not None and j_st_l[i] >= 0) else (0.0 if not use_meas else nan)
         if comp is None:
-            u_new[i] = update(yy, vv, p1[b1], p2[b2], am, yd, vd, ad, jd)
+            u_new[i] = law(stamp, yy, vv, p1[b1], p2[b2], am, (yd, vd, ad, jd), None, 0.0)
             continue
         js_ = j_st_l[i]
         tau_s = st_tau[js_] if st_tau is not None and js_ >= 0 else eff.simulation.command_delay_s
@@ -332,10 +325,7 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
             tau_ns = int(round(tau_s * 1e9))
             tau_s = tau_ns * 1e-9
             ahead = at(k, stamp + tau_ns)
-        u_new[i] = comp.update(ctrl, yy, vv, p1[b1], p2[b2], am,
-                               (stamp - prev_stamp) * _NS,
-                               tau_s, (yd, vd, ad, jd), ahead)
-        prev_stamp = stamp
+        u_new[i] = law(stamp, yy, vv, p1[b1], p2[b2], am, (yd, vd, ad, jd), ahead, tau_s)
     t0 = time_origin_ns(run) or (int(c_stamp[0]) if n else 0)
     res.t_s = (c_stamp - t0) * _NS
     if res.reference_guessed:

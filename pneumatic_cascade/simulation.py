@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from typing import Callable, Dict, Optional
 
 from .config import AxisConfig
-from .controller import SIGNAL_NAMES, DelayCompensator, make_controller
+from .control_loop import ControlLoop
+from .controller import SIGNAL_NAMES
 from .plant import PneumaticAxis
 from .trajectory import Trajectory, check_feasible, extrapolate, make_trajectory
 
@@ -116,7 +117,8 @@ def simulate(cfg: AxisConfig, duration_s: Optional[float] = None,
         plant.reset(y=yd, v=vd)
     else:
         traj = build_trajectory(cfg, start_position_m=plant.y)
-    ctrl = make_controller(cfg)
+    loop = ControlLoop(cfg, topic_contract=False)
+    ctrl = loop.ctrl
     dt = 1.0 / cfg.controller.control_rate_hz
     n = int(round(duration / dt))
     dec = cfg.simulation.log_decimation
@@ -130,21 +132,20 @@ def simulate(cfg: AxisConfig, duration_s: Optional[float] = None,
     queue = deque([null] * (whole + 1)) if (whole or delay_frac) else deque()
     base_rows, sig_rows = array("d"), array("d")      # row-major, split into columns at the end
     base, sig = base_rows.extend, sig_rows.extend
-    step, update, sample, signals = plant.step, ctrl.update, traj.sample, ctrl.signals
+    step, law, sample, signals = plant.step, loop.law, traj.sample, ctrl.signals
     every = max(1, int(round(0.5 / dt)))
     t0 = time.perf_counter()
     # loop-delay compensation (controller.delay_compensation): the delay is known offline
-    comp = DelayCompensator() if cfg.controller.delay_compensation else None
+    comp = cfg.controller.delay_compensation
     tau = min(delay, cfg.controller.delay_compensation_max_s)
     for k in range(n):
         t = k * dt
-        yd, vd, ad, jd = sample(t)
+        ref = yd, vd, ad, jd = sample(t)
         y, v, p1, p2, a = plant.y, plant.v, plant.p1, plant.p2, plant.a
-        if comp is None:
-            u = update(y, v, p1, p2, a, yd, vd, ad, jd)
+        if not comp:
+            u = law(k, y, v, p1, p2, a, ref, ref, 0.0, dt)
         else:
-            u = comp.update(ctrl, y, v, p1, p2, a, dt, tau, (yd, vd, ad, jd),
-                            extrapolate(yd, vd, ad, jd, tau))
+            u = law(k, y, v, p1, p2, a, ref, extrapolate(yd, vd, ad, jd, tau), tau, dt)
         if k % dec == 0:
             base((t, y, v, a, p1, p2, yd, vd, ad, jd, plant.z))
             sig(signals())

@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Bag analysis benchmark: read + decode rate of ``pneumatic-cascade analyze`` against the plain
-``mcap_ros2`` reader loop, on the same synthetic 1 kHz contract bag in the same run.
+``mcap_ros2`` reader loop and the raw ``mcap`` and ``rosbags`` readers, on the same synthetic
+1 kHz contract bag in the same run.
 
     .venv/bin/python scripts/bench_bag.py [--duration 60] [--bag PATH] [--repeat 3] [--no-mcap-ros2]
 
@@ -12,8 +13,13 @@ lines, rates in messages per second):
   and decoded into the analysis' numpy columns (best of ``--repeat``);
 * ``analysis_full``: ``load_run`` + :func:`compute_metrics` (all figures, no plots);
 * ``mcap_ros2_loop``: ``for m in mcap_ros2.reader.read_ros2_messages(file)`` (decode to objects);
+* ``baseline_*``: :func:`pneumatic_cascade.bag.bench.bench_baselines`: raw reads (no decoding) of
+  ours, ``mcap`` and ``rosbags``, and ``joint_states`` into numpy columns through each reader with
+  the same vectorised decoder, with their ratios; ``analysis_vs_*_raw``: the analysis' full read +
+  decode against a bare raw read of the other library;
 * per wall-clock second and per CPU second of this process (the machine may be shared: the CPU
-  figure is the steadier one). Goal: ``analysis_read_decode_msgs_per_s >= 200000``.
+  figure is the steadier one). Compare ratios, measured side by side. Goal:
+  ``analysis_read_decode_msgs_per_s >= 200000``.
 """
 from __future__ import annotations
 
@@ -45,7 +51,7 @@ def main(argv=None) -> int:
 
     from pneumatic_cascade.analysis import compute_metrics, load_run
     from pneumatic_cascade.bag import open_bag
-    from pneumatic_cascade.bag.bench import synthesize_contract_bag
+    from pneumatic_cascade.bag.bench import bench_baselines, synthesize_contract_bag
 
     out = []
 
@@ -58,8 +64,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         path = args.bag
         if path is None:
-            path = os.path.join(tmp, "synth.mcap")
-            info = synthesize_contract_bag(path, args.duration)
+            path = os.path.join(tmp, "synth")        # a rosbag2 directory: rosbags reads it too
+            synthesize_contract_bag(path, args.duration, bag_dir=True)
             emit("bag", "synthetic %g s at 1 kHz (%s)" % (args.duration, "5 contract topics"))
         else:
             emit("bag", path)
@@ -88,6 +94,14 @@ def main(argv=None) -> int:
         n2, wall2, cpu2 = _timed(full)
         emit("analysis_full_msgs_per_s", n2 / wall2)
         emit("analysis_full_msgs_per_cpu_s", n2 / cpu2 if cpu2 > 0 else float("inf"))
+
+        base = bench_baselines(path, repeat=args.repeat)
+        for key, value in base.items():
+            if not key.endswith("_seconds"):
+                emit("baseline_" + key, "n/a" if value is None else value)
+        for lib in ("mcap", "rosbags"):
+            raw = base.get(lib + "_raw_msgs_per_s")
+            emit(f"analysis_vs_{lib}_raw", ours / raw if raw else "n/a")
 
         if not args.no_mcap_ros2:
             from pneumatic_cascade.bag.bench import mcap_ros2_loop

@@ -35,10 +35,14 @@ of one core). Variants, to price the alternatives before building them:
   container would do), instead of four processes.
 
 Prints ``name: value`` lines: CPU of each process and in all [% of one core, schedstat],
-controller timer period p50/p99/max, command latency at the plant (DDS receive time - sample
-stamp) p50/p99, the command period as the plant receives the commands p50/p99 (the floor of the
-real system's command-period jitter: in sample mode it is the sample period plus the change of the
-loop delay), commands per sample, machine steal and idle, the machine's Python speed index.
+controller timer period p50/p99/max, the command period and sensor-to-command latency p50/p99 as
+sent (the hollow controller's system clock at each ``valve_command`` publish, where DDS takes the
+source timestamp; latency = that - sample stamp), as ``analyze``, ``bag_summary`` and
+``bench_ros.py`` define them, and the same as the plant receives the commands
+(``*_received_*``: DDS receive times, the floor of the real system's command-period jitter: in
+sample mode it is the sample period plus the change of the loop delay), commands per sample,
+machine steal and idle, the machine's Python speed index. Percentiles by
+:func:`pneumatic_cascade.analysis.figures.percentiles`.
 
     .venv/bin/python scripts/bench_floor.py [--duration 10] [--sensor-messages 1|3] [--no-state]
                                             [--one-process] [--no-realtime]
@@ -74,10 +78,12 @@ def _rates():
 
 
 def _pct(vals, q):
-    if not vals:
-        return float("nan")
-    s = sorted(vals)
-    return s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]
+    """Percentile ``q`` (0..1) of ``vals`` by the package's one definition
+    (:func:`pneumatic_cascade.analysis.figures.percentiles`: linear interpolation)."""
+    from pneumatic_cascade.analysis.figures import percentiles
+
+    key = {0.5: "p50", 0.9: "p90", 0.99: "p99", 0.999: "p99.9"}[q]
+    return percentiles(vals)[key]
 
 
 # ------------------------------------------------------------------------------ hollow nodes
@@ -90,10 +96,10 @@ def _nodes(roles, sensor_messages: int, state: bool):
     from trajectory_msgs.msg import JointTrajectory
 
     from pneumatic_cascade.bag.cdr import (fluid_pressure_packer, joint_state_packer,
-                                           joint_trajectory_point_packer)
+                                           joint_trajectory_point_packer, read_joint_state)
     from pneumatic_cascade.nodes.bag_recorder import MIN_DEPTH, POLL_PERIOD_S, message_class
-    from pneumatic_cascade.nodes.common import (PolledSubscription, SteadyLoop, read_joint_state,
-                                                rcl_subscription, steady_clock)
+    from pneumatic_cascade.nodes.common import (PolledSubscription, SteadyLoop, rcl_subscription,
+                                                steady_clock)
     from pneumatic_cascade.controller import SIGNAL_NAMES
     from pneumatic_cascade.topics import (ALL_TOPICS, AXIS_JOINT, CHAMBER1_PRESSURE,
                                           CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
@@ -115,7 +121,7 @@ def _nodes(roles, sensor_messages: int, state: bool):
         pub_p2 = n.create_publisher(FluidPressure, CHAMBER2_PRESSURE.name,
                                     qos_profile(CHAMBER2_PRESSURE))
         cmd = PolledSubscription(n, JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND))
-        lat = figures.setdefault("latency_ms", [])
+        lat = figures.setdefault("latency_received_ms", [])
         rx = figures.setdefault("command_rx_ns", [])
         three = sensor_messages == 3
 
@@ -156,6 +162,8 @@ def _nodes(roles, sensor_messages: int, state: bool):
                        for t in (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE)]
         takes = [p.take for p in polled]
         per = figures.setdefault("period_ms", [])
+        sent = figures.setdefault("command_sent_ns", [])
+        lat_sent = figures.setdefault("latency_ms", [])
         counts = figures.setdefault("controller_counts", [0, 0])   # samples, ticks
         last = [time.monotonic_ns()]
 
@@ -165,7 +173,11 @@ def _nodes(roles, sensor_messages: int, state: bool):
                     pass
             stamp = read_joint_state(data)[0]
             sec, nsec = divmod(stamp, 1_000_000_000)
+            t = time.time_ns()
             pub_cmd.publish(pack_cmd(sec, nsec, 5.0))
+            if len(sent) < 200_000:
+                sent.append(t)
+                lat_sent.append((t - stamp) * 1e-6)
             if state:
                 pub_state.publish(pack_state(sec, nsec, *zeros))
             counts[0] += 1
@@ -228,15 +240,23 @@ def _nodes(roles, sensor_messages: int, state: bool):
                        period_max_ms=max(per) if per else float("nan"),
                        controller_samples=figures["controller_counts"][0],
                        controller_ticks=figures["controller_counts"][1])
-        if "latency_ms" in figures:
+        if "command_sent_ns" in figures:
+            # as sent: the controller's clock at each publish (the first second: start-up)
+            s = sorted(figures["command_sent_ns"][1000:])
+            cper = [(b - a) * 1e-6 for a, b in zip(s, s[1:])]
             lat = figures["latency_ms"][1000:]
-            out.update(latency_p50_ms=_pct(lat, 0.5), latency_p99_ms=_pct(lat, 0.99),
-                       commands=len(figures["latency_ms"]))
+            out.update(command_period_p50_ms=_pct(cper, 0.5), command_period_p99_ms=_pct(cper, 0.99),
+                       latency_p50_ms=_pct(lat, 0.5), latency_p99_ms=_pct(lat, 0.99))
+        if "latency_received_ms" in figures:
+            lat = figures["latency_received_ms"][1000:]
+            out.update(latency_received_p50_ms=_pct(lat, 0.5), latency_received_p99_ms=_pct(lat, 0.99),
+                       commands=len(figures["latency_received_ms"]))
             # the command period as the (hollow) plant receives the commands: DDS reception
             # times, so the floor of the real system's command-period jitter
             r = sorted(figures["command_rx_ns"][1000:])
             cper = [(b - a) * 1e-6 for a, b in zip(r, r[1:])]
-            out.update(command_period_p50_ms=_pct(cper, 0.5), command_period_p99_ms=_pct(cper, 0.99))
+            out.update(command_period_received_p50_ms=_pct(cper, 0.5),
+                       command_period_received_p99_ms=_pct(cper, 0.99))
         if "recorder_messages" in figures:
             out["recorder_messages"] = figures["recorder_messages"][0]
         return out

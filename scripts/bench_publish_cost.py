@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""What one DDS publish costs here, hot (back to back) and cold (after a 1 ms sleep, as in a 1 kHz node).
+"""What one DDS publish costs, hot (back to back) and cold (after a 1 ms sleep, as in a 1 kHz node).
 
 One process, no subscriber, a reliable and a best-effort publisher of a 52-byte
 sensor_msgs/FluidPressure, published as CDR bytes (``Publisher.publish(bytes)``, what the nodes do)
@@ -7,9 +7,8 @@ and as an rclpy message. Prints the mean wall time of the ``publish`` call per c
 for a pure-Python loop of 100 float additions, so the cold/hot ratio of DDS code can be compared
 with that of plain interpreter work.
 
-On this project's 2-core KVM guest (December 2026): about 3 us hot and 30-40 us cold per publish,
-7.6 vs 16 us for the Python loop. A 1 kHz node wakes up cold every tick, so the number of
-messages and wake-ups per millisecond sets its CPU, not the arithmetic.
+A 1 kHz node wakes up cold every tick, so the number of messages and wake-ups per millisecond
+sets its CPU, not the arithmetic (measured figures: docs/performance.md).
 
     .venv/bin/python scripts/bench_publish_cost.py [--n 3000]
 """

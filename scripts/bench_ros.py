@@ -8,7 +8,8 @@ as ``name: value``:
 * control period p50/p99/p99.9/max and missed ticks: from the bag, the times the controller sent
   each ``valve_command`` (the bag's ``publish_time``: the DDS source timestamp of its writer;
   against the goal), as information the reception times at the recorder (they add the recorder's
-  own receive jitter, 0.07 ms p50 / 0.3 ms p99 here), and from the controller's own diagnostics
+  own receive jitter), by :func:`pneumatic_cascade.analysis.figures.command_timing` (the
+  definition ``analyze`` and ``bag_summary`` print), and from the controller's own diagnostics
   (timer period, missed ticks, compute time per sample as a fraction of the period: the whole
   computation, against the goal, and, as information, its part until the command is published
   and the law alone without any publish): the worst of its ~1 s windows inside the measured
@@ -45,9 +46,9 @@ subscribes to every stream, as ``ros2 bag record`` or Foxglove started on a runn
 T seconds into the measured interval for 4 s; ``late_reader_max_command_gap_ms`` is the longest gap
 between ``valve_command`` messages at the recorder from its start until 1 s after it left, against
 ``other_max_command_gap_ms`` in the rest of the measured interval. With ``--late-writers`` it
-creates a publisher on every stream instead (and publishes nothing): measured here, such a join
-stopped the commands for 263-337 ms in 6 of 10 runs (Fast DDS shared-memory port opening under a
-reader's lock; see runner.NODES), a late reader did not.
+creates a publisher on every stream instead (and publishes nothing): such a join can stop the
+commands (Fast DDS shared-memory port opening under a reader's lock; see runner.NODES and
+docs/performance.md), a late reader did not.
 
 Goals (printed with ``ok``/``FAIL``): period p99 <= 1.25 ms, >= 99.9 % ticks, latency p99 <= 1 ms,
 controller compute p99 <= 10 % of the period, every node < 60 % of one core. A benchmark, not a
@@ -132,14 +133,17 @@ def _late_reader_figures(bag, reader_text: str, w0: int, w1: int):
     [ms] from the reader's start until 1 s after it left, and elsewhere in [w0, w1] (log times)."""
     import re
 
+    from pneumatic_cascade.analysis.reading import resolve_topics
     from pneumatic_cascade.bag import open_bag
+    from pneumatic_cascade.topics import VALVE_COMMAND
 
     m = re.search(r"join_ns (\d+) left_ns (\d+) received (.*)", reader_text)
     if not m:
         return [("late_reader", "did not report: " + (reader_text.strip()[-300:] or "no output"))]
     j0, j1 = int(m.group(1)), int(m.group(2)) + 1_000_000_000
     b = open_bag(bag)
-    topics = {t for t in b.topics if t.rstrip("/").split("/")[-1] == "valve_command"}
+    found, _notes = resolve_topics(b.topics)
+    topics = [found[VALVE_COMMAND.name]] if VALVE_COMMAND.name in found else []
     t = [log for _n, log, _p, _d in b.iter_messages(topics=topics) if w0 <= log <= w1]
     near = [(y - x) * 1e-6 for x, y in zip(t, t[1:]) if j0 <= y and x <= j1]
     other = [(y - x) * 1e-6 for x, y in zip(t, t[1:]) if y < j0 or x > j1]
@@ -306,8 +310,7 @@ def main(argv=None) -> int:
     out("latency_max_ms", lat["max"])
     out("latency_received_p50_ms", lr["p50"])
     out("latency_received_p99_ms", lr["p99"])
-    out("period_latency_source", "command sent (DDS source timestamp)" if s["latency_sent_ms"]
-        else "command received by the recorder (no source timestamps in the bag)", "{}")
+    out("period_latency_source", s["period_latency_basis"], "{}")
     total = 0.0
     all4 = 0.0
     for name in runner.node_names:

@@ -1,15 +1,17 @@
 """Helpers for the node tests: a private ROS domain on loopback, node processes, a listener node.
 
-Every test gets its own ``ROS_DOMAIN_ID`` (100 + (pid + n) % 100, never 0) and
+Every test gets its own ``ROS_DOMAIN_ID`` (:func:`new_domain_id`: one of :data:`DOMAIN_IDS`, held
+by a file lock, so no other test of the run and no test run in parallel on this machine has it) and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so no DDS traffic leaves loopback and parallel runs do
-not cross-talk. Nodes run as real processes (``sys.executable -m pneumatic_cascade.nodes.<name>``);
+not cross-talk (:func:`ros_env`: the environment of a started process). Nodes run as real processes (``sys.executable -m pneumatic_cascade.nodes.<name>``);
 the test side is one rclpy node in its own context, spun by an EventsExecutor in a background
 thread. Waiting is always for a condition with a timeout, never a fixed sleep.
 """
 from __future__ import annotations
 
-import itertools
+import fcntl
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -23,23 +25,141 @@ from typing import Callable, Dict, List, Optional, Sequence
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "config"
 DEFAULT_PARAM_FILES = (CONFIG / "axis.yaml", CONFIG / "controller.yaml", CONFIG / "trajectory.yaml")
-_counter = itertools.count()
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
+# ------------------------------------------------------------------------------- ROS domains
+#: The test domains: 101..232, apart from ``pneumatic-cascade up``'s own default (1 + pid % 100,
+#: runner.default_domain_id), so a system started on this machine without a domain meets no test;
+#: 232 is the largest id of the DDS port mapping.
+DOMAIN_IDS = tuple(range(101, 233))
+#: An id is taken by holding an flock on its file here: test runs in parallel on this machine (CI
+#: jobs, two terminals) never hold the same id, and the kernel drops the lock of a process that
+#: ended (a killed run leaves nothing taken).
+DOMAIN_LOCK_DIR = Path(os.environ.get("PNEUMATIC_CASCADE_DOMAIN_LOCKS")
+                       or Path(tempfile.gettempdir()) / "pneumatic_cascade-ros-domains")
+
+_held: Dict[int, int] = {}          # domain id -> fd of its lock file, in this process
+_taken_by_test: List[int] = []      # ids of new_domain_id() not yet given back (release_test_domains)
+_cursor = [os.getpid() % len(DOMAIN_IDS)]
+_session: List[int] = []
+
+
+def _try_take(domain: int) -> bool:
+    if domain in _held:
+        return False
+    if not DOMAIN_LOCK_DIR.is_dir():
+        DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+        try:
+            DOMAIN_LOCK_DIR.chmod(0o1777)       # shared by every user's runs, like /tmp
+        except OSError:
+            pass
+    try:
+        fd = os.open(DOMAIN_LOCK_DIR / f"{domain}.lock", os.O_RDONLY | os.O_CREAT, 0o644)
+    except OSError:                             # another user's file we may not read
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:                             # held by another process (or by this one)
+        os.close(fd)
+        return False
+    _held[domain] = fd
+    return True
+
+
+def _take() -> int:
+    n = len(DOMAIN_IDS)
+    for step in range(n):
+        i = (_cursor[0] + step) % n
+        if _try_take(DOMAIN_IDS[i]):
+            _cursor[0] = (i + 1) % n            # onwards: the next test gets the next free id
+            return DOMAIN_IDS[i]
+    raise RuntimeError(f"no free ROS domain id in {DOMAIN_IDS[0]}..{DOMAIN_IDS[-1]} "
+                       f"(all locked in {DOMAIN_LOCK_DIR})")
+
 
 def new_domain_id() -> int:
-    return 100 + (os.getpid() + next(_counter)) % 100
+    """A ROS domain of its own for (a part of) one test.
+
+    Distinct from every id another process holds (parallel test runs) and, within this run, from
+    the ids of the tests before it (the ids are taken in turn from a per-run start; one comes back
+    only after all of :data:`DOMAIN_IDS` were used). Held until the end of the test
+    (conftest.py calls :func:`release_test_domains` after its teardown)."""
+    d = _take()
+    _taken_by_test.append(d)
+    return d
+
+
+def release_test_domains() -> None:
+    """Give back the ids :func:`new_domain_id` handed out since the last call (other runs may take
+    them; this run moves on to the next ids)."""
+    while _taken_by_test:
+        fd = _held.pop(_taken_by_test.pop(), None)
+        if fd is not None:
+            os.close(fd)
+
+
+def session_domain_id() -> int:
+    """The run's own domain, held for the whole run: conftest.py puts it in ``$ROS_DOMAIN_ID``, so
+    a process a test starts without a domain of its own still meets no other run."""
+    if not _session:
+        _session.append(_take())
+    return _session[0]
 
 
 def ros_env(domain_id: int) -> Dict[str, str]:
+    """The environment of a process started by a test: ``os.environ`` with the domain,
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, unbuffered Python and uncoloured ROS logs."""
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(domain_id)
     extra = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
     env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + extra)
     env.setdefault("PYTHONUNBUFFERED", "1")
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     return env
+
+
+# ------------------------------------------------------------------------------- processes
+class Proc:
+    """A process (any command line) with its output in a temporary file, in its own session."""
+
+    def __init__(self, argv, env, cwd=REPO, prefix: str = "proc-"):
+        self.log = tempfile.NamedTemporaryFile(prefix=prefix, suffix=".log", delete=False)
+        self.p = subprocess.Popen(argv, env=env, cwd=str(cwd), stdout=self.log, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def output(self) -> str:
+        return Path(self.log.name).read_text(errors="replace")
+
+    def wait_for(self, pattern: str, timeout: float = 60.0) -> re.Match:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = re.search(pattern, self.output())
+            if m:
+                return m
+            if self.p.poll() is not None:
+                m = re.search(pattern, self.output())
+                if m:
+                    return m
+                raise AssertionError(f"process exited ({self.p.returncode}) before {pattern!r}:\n{self.output()}")
+            time.sleep(0.05)
+        raise AssertionError(f"timeout waiting for {pattern!r}:\n{self.output()}")
+
+    def stop(self, sig=signal.SIGINT, timeout: float = 20.0) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        try:
+            return self.p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait(5)
+            raise AssertionError(f"no exit within {timeout} s after {sig!r}:\n{self.output()}")
+
+    def kill(self):
+        if self.p.poll() is None:
+            os.killpg(self.p.pid, signal.SIGKILL)
+            self.p.wait(5)
 
 
 class NodeProcess:

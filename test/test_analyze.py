@@ -15,12 +15,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_helpers import REPO
 
 from pneumatic_cascade import topics as T
 from pneumatic_cascade.analysis import AnalysisError, compute_metrics, load_run, resolve_topics
 from pneumatic_cascade.cli import main
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def _cli(*args, env=None, timeout=300):
@@ -151,6 +150,17 @@ def test_offline_bag_reproduces_simulate_figures(sim_run, tmp_path, capsys):
     assert "peak |y-yd| window [mm]" in text and "M = 3 kg" in text
 
 
+def test_offline_bag_has_absolute_topic_names(sim_run):
+    """``simulate --bag`` stores fully qualified names, as the live recorder (root namespace)."""
+    from pneumatic_cascade.bag import open_bag
+
+    bag, _ = sim_run
+    names = set(open_bag(bag).topics)
+    assert names == {"/" + t.name for t in T.ALL_TOPICS if t is not T.DIAGNOSTICS}
+    run = load_run(bag)
+    assert run.topic_map[T.VALVE_COMMAND.name] == "/valve_command" and not run.notes
+
+
 def test_recomputed_pressure_error_matches_controller_state(sim_run):
     """Without controller/state the analysis recomputes p̃Δ from sensors, reference and gains."""
     bag, _ = sim_run
@@ -249,6 +259,79 @@ def test_resolve_topics_rules():
         resolve_topics(names, remaps=[("position", "/x")])
 
 
+# ----------------------------------------------------------------------------- timing figures
+def _timing_bag(path, source_timestamps=True):
+    """1000 samples at 1 kHz and their commands: sent 0.3 ms after the sample (0.6 ms on every 7th),
+    received 50 us later (0.9 ms on every 10th); one safe-voltage command stamped off the sample
+    grid; publish time = log time without ``source_timestamps``."""
+    from pneumatic_cascade.bag import BagWriter
+    from pneumatic_cascade.bag.cdr import JointState, encode_joint_state
+
+    t0 = 1_800_000_000 * 10**9
+    with BagWriter(path) as w:
+        w.add_topic("/joint_states", T.JOINT_STATES.msg_type)
+        w.add_topic("/valve_command", T.VALVE_COMMAND.msg_type)
+        for k in range(1000):
+            stamp = t0 + k * 10**6
+            w.write("/joint_states", encode_joint_state(JointState(stamp, ("axis",), (0.1,), (0.0,), (0.0,))),
+                    stamp + 20_000)
+            sent = stamp + (600_000 if k % 7 == 3 else 300_000)
+            rx = sent + (900_000 if k % 10 == 5 else 50_000)
+            w.write("/valve_command", encode_joint_state(JointState(stamp, ("valve",), (5.0,))), rx,
+                    publish_time_ns=sent if source_timestamps else rx)
+        safe = t0 + 1000 * 10**6 + 123_456                  # not a sample stamp: no latency
+        w.write("/valve_command", encode_joint_state(JointState(safe, ("valve",), (5.0,))), safe + 10,
+                publish_time_ns=safe if source_timestamps else safe + 10)
+
+
+@pytest.mark.parametrize("source_timestamps", [True, False])
+def test_analyze_and_bag_summary_report_the_same_timing(tmp_path, source_timestamps):
+    """One definition (analysis.figures.command_timing): command period and latency as sent
+    (publish time), as received (log time) alongside, the same percentiles in both tools."""
+    from pneumatic_cascade.analysis.figures import command_timing, percentiles
+    from pneumatic_cascade.bag_summary import format_summary, summarize_run
+
+    p = tmp_path / "t.mcap"
+    _timing_bag(p, source_timestamps)
+    tm = compute_metrics(load_run(p))["timing"]
+    s = summarize_run(p)
+    sent_ms = s["command_period_sent_ms"] if source_timestamps else s["command_period_ms"]
+    lat_ms = s["latency_sent_ms"] if source_timestamps else s["latency_ms"]
+    assert (s["command_period_sent_ms"] is None) is (not source_timestamps)
+    for a, b in ((tm["command_period_s"], sent_ms), (tm["latency_s"], lat_ms),
+                 (tm["command_period_received_s"], s["command_period_ms"]),
+                 (tm["latency_received_s"], s["latency_ms"])):
+        for k in ("p50", "p90", "p99", "p99.9", "max", "n"):
+            assert a[k] * (1e3 if k != "n" else 1) == pytest.approx(b[k], rel=1e-9, abs=1e-12), k
+    assert tm["period_latency_basis"] == s["period_latency_basis"]
+    assert tm["latency_s"]["n"] == 1000                  # the safe-voltage command is left out
+    if source_timestamps:
+        assert tm["latency_s"]["max"] == pytest.approx(0.6e-3, abs=1e-12)
+        assert tm["latency_received_s"]["max"] == pytest.approx(1.5e-3, abs=1e-12)
+        assert "as sent" in format_summary(s)
+    else:
+        assert tm["latency_s"] == tm["latency_received_s"]
+    # percentiles: linear interpolation between order statistics (numpy's default)
+    x = np.array([1.0, 2.0, 3.0, 10.0])
+    assert percentiles(x)["p50"] == 2.5 and percentiles(x)["p99"] == pytest.approx(9.79)
+    ct = command_timing([0, 10], [5, 25], [1, 12], scale=1.0)
+    assert ct["sent"] and ct["period"]["max"] == 11 and ct["period_received"]["max"] == 20
+    assert ct["latency"]["p50"] == 1.5 and ct["latency_received"]["p50"] == 10
+
+
+def test_bag_summary_uses_the_analysis_topic_resolver(rosbags_run):
+    """bag_summary finds the namespaced topics (and the same ones) as analyze does."""
+    from pneumatic_cascade.bag_summary import summarize_run
+
+    path, *_ = rosbags_run
+    s = summarize_run(path)
+    run = load_run(path)
+    assert s["message_counts"]["/axis2/joint_states"] == len(run.streams["joint_states"])
+    assert s["error_source"].startswith("joint_states position - reference position")
+    assert s["commands"] == 0                # valve_cmd is no contract name: analyze needs --remap
+    assert math.isfinite(s["peak_error_m"])
+
+
 # ----------------------------------------------------------------------------- damaged bags
 @pytest.mark.parametrize("layout", ["bare_file", "bag_dir"])
 def test_truncated_bag_is_analysed_as_far_as_it_goes(sim_run, tmp_path, layout):
@@ -338,7 +421,10 @@ def test_zstd_chunks_and_progress(tmp_path, capsys):
     assert "reading z.mcap: 100 %" in buf.getvalue()
     m = compute_metrics(run)
     assert m["tracking"]["error_source"].startswith("joint_states y - reference y_d with the same stamp")
-    assert m["timing"]["latency_s"]["p50"] == pytest.approx(84e-6, abs=2e-6)
+    # as sent (publish time, 20 us after the stamp), as received (log time, 84 us after it)
+    assert m["timing"]["period_latency_basis"].startswith("sent")
+    assert m["timing"]["latency_s"]["p50"] == pytest.approx(20e-6, abs=2e-6)
+    assert m["timing"]["latency_received_s"]["p50"] == pytest.approx(84e-6, abs=2e-6)
 
 
 def test_fast_path_falls_back_on_other_shapes(tmp_path):
@@ -412,7 +498,7 @@ def test_ros_run_of_the_four_nodes(tmp_path):
     assert rec["tracking"]["error_source"].startswith("controller/state")
     assert rec["timing"]["commands"] > 1000
     lat = rec["timing"]["latency_s"]
-    assert 0.0 < lat["p50"] < 0.05        # log time - stamp: a real (positive) transport latency
+    assert 0.0 < lat["p50"] < 0.05        # publish time - stamp: a real (positive) latency
     assert math.isfinite(rec["tracking"]["peak_error_m"])
     r = _cli("replay", str(bag), "--check", "--json", str(tmp_path / "r.json"))
     assert r.returncode == 0, r.stdout + r.stderr

@@ -1,6 +1,6 @@
 """The benchmark helpers run (tiny sizes) and report consistent figures."""
 from pneumatic_cascade import topics
-from pneumatic_cascade.bag import open_bag
+from pneumatic_cascade.bag import cdr, open_bag
 from pneumatic_cascade.bag.bench import SYNTH_TOPICS, bench_read, main, synthesize_contract_bag
 
 
@@ -30,3 +30,30 @@ def test_bench_read(tmp_path):
 def test_main(tmp_path, capsys):
     assert main(["--duration", "0.05", "--no-mcap-ros2"]) == 0
     assert '"ours_decoded_msgs_per_s"' in capsys.readouterr().out
+
+
+def test_baselines_do_the_same_work(tmp_path):
+    """mcap and rosbags read the same messages as ours; the joint_states numpy columns are those of
+    the decoder; rosbags is skipped (with a reason) on a bare .mcap file."""
+    import numpy as np
+
+    from pneumatic_cascade.bag.bench import bench_baselines, joint_state_columns
+
+    synthesize_contract_bag(tmp_path / "d", duration_s=0.1, bag_dir=True)
+    r = bench_baselines(tmp_path / "d", repeat=1)
+    for lib in ("ours", "mcap", "rosbags"):
+        assert r[lib + "_raw_messages"] == 500 and r[lib + "_joint_states_numpy_messages"] == 100
+    assert {"ratio_raw_vs_mcap", "ratio_raw_vs_rosbags", "ratio_joint_states_numpy_vs_mcap",
+            "ratio_joint_states_numpy_vs_rosbags"} <= set(r)
+    bag = open_bag(tmp_path / "d")
+    raw = [d for _t, _lt, _pt, d in bag.iter_messages(topics.JOINT_STATES.name)]
+    dec = [m for _t, _lt, _pt, m in bag.iter_messages(topics.JOINT_STATES.name, decode=True)]
+    other = cdr.encode(cdr.JointState(7, ("axis",), (1.0,), (), (), "frame"))   # another shape
+    cols = joint_state_columns(raw + [other])
+    np.testing.assert_array_equal(cols["stamp_ns"], [m.stamp for m in dec] + [7])
+    np.testing.assert_array_equal(cols["velocity"], [m.velocity[0] for m in dec] + [np.nan])
+
+    synthesize_contract_bag(tmp_path / "f.mcap", duration_s=0.05)
+    r = bench_baselines(tmp_path / "f.mcap", repeat=1)
+    assert r["rosbags_raw_msgs_per_s"] is None and "rosbag2 directories" in r["rosbags_skipped"]
+    assert r["mcap_raw_messages"] == 250

@@ -6,15 +6,14 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
+from ros_helpers import REPO
 
 from pneumatic_cascade.bag import BagWriter, cdr, open_bag
 
 NS = 1_000_000_000
 T0 = 1_765_000_000 * NS
-REPO = Path(__file__).resolve().parents[1]
 
 
 def write_reference_bag(path, n=2000, compression="none", chunk_size=4096):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from ros_helpers import REPO
 
 from pneumatic_cascade import cli
 from pneumatic_cascade.bag import BagWriter, cdr, open_bag
@@ -20,7 +21,6 @@ from pneumatic_cascade.bag.repair import repair_bag
 
 NS = 1_000_000_000
 T0 = 1_765_000_000 * NS
-REPO = Path(__file__).resolve().parents[1]
 EXTRA_QOS = "- history: 1\n  depth: 5\n  reliability: 2\n  durability: 2\n"   # best effort, depth 5
 
 

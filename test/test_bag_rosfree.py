@@ -3,9 +3,8 @@ no ament prefix with .msg files (embedded schema copies)."""
 import os
 import subprocess
 import sys
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from ros_helpers import REPO
 
 SCRIPT = r"""
 import sys

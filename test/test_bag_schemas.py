@@ -89,6 +89,37 @@ def test_type_hash_from_json():
         "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e")
 
 
+def test_type_hashes_equal_the_installed_json_and_rosbags_jazzy():
+    """The hashes rosbags computes from our schema texts are those of the installed ``<Type>.json``
+    (rosidl) and of rosbags' own Jazzy type store, for every type of the contract's closure."""
+    import json
+
+    from rosbags.typesys import Stores, get_typestore
+
+    jazzy = get_typestore(Stores.ROS2_JAZZY)
+    for name in schemas._dependency_closure(schemas.CONTRACT_TYPES):
+        assert schemas.type_hash(name) == jazzy.hash_rihs01(name), name
+        path = schemas.find_interface_file(name, ".json")
+        if path is None:
+            continue
+        entries = json.loads(path.read_text(encoding="utf-8"))["type_hashes"]
+        assert schemas.type_hash(name) == next(e["hash_string"] for e in entries
+                                               if e["type_name"] == name), name
+    assert schemas.type_hash("no_such_pkg/msg/Nothing") == ""
+
+
+def test_rosbags_definitions_differ_from_rosbag2s():
+    """Why the .msg texts are kept: rosbags' ``generate_msgdef`` rebuilds a definition from the
+    parsed fields (no comments, no blank lines), not the file text rosbag2 stores."""
+    from rosbags.typesys import Stores, get_typestore
+
+    jazzy = get_typestore(Stores.ROS2_JAZZY)
+    for t in schemas.CONTRACT_TYPES:
+        text, _md5 = jazzy.generate_msgdef(t, ros_version=2)
+        assert text != schemas.message_definition(t)
+        assert "#" in schemas.message_definition(t) and "#" not in text
+
+
 def _samples():
     return {
         "sensor_msgs/msg/JointState": cdr.JointState(12, ("axis",), (0.1,), (0.2,), (0.3,)),

@@ -20,8 +20,8 @@ import time
 from pathlib import Path
 
 import pytest
+from ros_helpers import REPO, new_domain_id
 
-REPO = Path(__file__).resolve().parent.parent
 VENV = Path(sys.prefix)
 COLCON = VENV / "bin" / "colcon"
 
@@ -106,7 +106,7 @@ def _installed_env(install: Path, domain: int) -> dict:
 
 
 def test_ros2_run_plant_simulator(install, tmp_path):
-    domain = 231 + os.getpid() % 2        # 231..232: apart from the other test files' domains
+    domain = new_domain_id()
     env = _installed_env(install, domain)
     py = str(VENV / "bin" / "python")
     q = subprocess.run([py, "-c", "from ament_index_python.packages import get_package_prefix, "

@@ -9,8 +9,8 @@ import ast
 from pathlib import Path
 
 import pytest
+from ros_helpers import REPO
 
-REPO = Path(__file__).resolve().parent.parent
 LAUNCH = REPO / "launch" / "axis.launch.py"
 
 

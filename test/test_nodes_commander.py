@@ -15,7 +15,7 @@ import pytest
 from ros_helpers import CONFIG, DEFAULT_PARAM_FILES, message_class
 
 from pneumatic_cascade import topics as T
-from pneumatic_cascade.nodes.common import read_joint_state
+from pneumatic_cascade.bag.cdr import read_joint_state
 
 NULL_V = 5.0
 ERROR = b"\x02"

@@ -166,7 +166,7 @@ def test_simulator_mass_and_force_live(rig):
 def test_simulator_publish_rate_live(rig):
     """A new ``simulator.publish_rate_hz`` restarts the sample clock (its own thread) at once:
     the samples' stamps are then one new period apart, and the node keeps serving."""
-    from pneumatic_cascade.nodes.common import read_joint_state
+    from pneumatic_cascade.bag.cdr import read_joint_state
 
     lis = rig.listener
     lis.subscribe(T.DIAGNOSTICS)
@@ -203,7 +203,7 @@ def test_simulator_publish_rate_live(rig):
 
 
 def test_simulator_sensor_noise_quantisation_delay(rig):
-    from pneumatic_cascade.nodes.common import read_joint_state
+    from pneumatic_cascade.bag.cdr import read_joint_state
 
     lis = rig.listener
     lis.subscribe(T.DIAGNOSTICS)

@@ -258,7 +258,7 @@ def test_stalled_simulator_catches_up_the_stalled_time(rig):
     t_cont = time.monotonic()
     v1, _ = lis.wait_diag("plant_simulator", timeout=10, since=t_cont + 0.1)
     assert int(v1["catchup_steps"]) - int(v0["catchup_steps"]) >= 30, (v0, v1)
-    assert float(v1["sim_time_lost_s"]) == 0.0, v1
+    assert float(v1["sim_time_lost_s"]) == 0.0, sorted(v1.items())
 
 
 def test_following_error_trip_latches_the_safe_voltage_until_reactivation(rig):

@@ -8,11 +8,9 @@ import random
 import pytest
 
 from pneumatic_cascade.config import schema
-from pneumatic_cascade.nodes.cascade_controller import _out_of_range
 from pneumatic_cascade.trajectory import extrapolate
-from pneumatic_cascade.nodes.common import (RingStats, descriptor, read_fluid_pressure,
-                                            read_joint_state, read_reference_points, schema_keys,
-                                            set_stamp, stamp_ns)
+from pneumatic_cascade.bag.cdr import read_fluid_pressure, read_joint_state, read_reference_points
+from pneumatic_cascade.nodes.common import RingStats, descriptor, schema_keys, stamp_ns
 
 
 def _stamp(msg, rng):
@@ -26,6 +24,7 @@ def _first(seq):
     return seq[0] if len(seq) else math.nan
 
 
+@pytest.mark.ros
 def test_cdr_readers_match_rclpy_serialisation():
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import FluidPressure, JointState
@@ -58,6 +57,7 @@ def test_cdr_readers_match_rclpy_serialisation():
         assert repr(got) == repr(exp)
 
 
+@pytest.mark.ros
 def test_cdr_reader_rejects_truncated_message():
     import struct
 
@@ -211,20 +211,11 @@ def test_steady_loop_cancel_with_the_lock_held_means_no_further_call():
     assert len(calls) == n
 
 
-def test_out_of_range_texts():
-    assert _out_of_range("position", 0.5, 0.0, 1.0, "m") == ""
-    assert _out_of_range("position", math.nan, 0.0, 1.0, "m") == "position is nan"
-    assert _out_of_range("position", -math.inf, 0.0, 1.0, "m") == "position is -inf"
-    assert "outside [0, 1] m" in _out_of_range("position", 3.0, 0.0, 1.0, "m")
-
-
-def test_stamps_round_trip():
+@pytest.mark.ros
+def test_stamps_read_as_ns():
     from builtin_interfaces.msg import Time
 
-    t = Time()
-    set_stamp(t, 1_797_000_000_123_456_789)
-    assert (t.sec, t.nanosec) == (1_797_000_000, 123_456_789)
-    assert stamp_ns(t) == 1_797_000_000_123_456_789
+    assert stamp_ns(Time(sec=1_797_000_000, nanosec=123_456_789)) == 1_797_000_000_123_456_789
 
 
 def test_schema_keys_and_descriptors():
@@ -245,21 +236,17 @@ def test_polled_subscription_takes_queued_messages_in_order():
     """The controller's pressure/reference inputs and the trajectory's position input: messages
     wait in the reader queue (keep last ``depth``) until taken, oldest first, with no callback;
     a destroyed subscription takes nothing."""
-    import sys
     import time
-    from pathlib import Path
 
     import rclpy
     from rclpy.context import Context
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from ros_helpers import new_domain_id
     from sensor_msgs.msg import FluidPressure
 
     from pneumatic_cascade.bag import cdr
     from pneumatic_cascade.nodes.common import PolledSubscription
-
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from ros_helpers import new_domain_id
 
     ctx = Context()
     rclpy.init(context=ctx, domain_id=new_domain_id())

@@ -4,18 +4,14 @@ another process, with the recorded timing roughly preserved; ``--rate``, ``--top
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
-import time
-from pathlib import Path
 
 import pytest
+from ros_helpers import REPO, new_domain_id, ros_env
 
 pytestmark = pytest.mark.ros
-
-REPO = Path(__file__).resolve().parent.parent
 
 _SUBSCRIBER = textwrap.dedent("""
     import json, sys, time
@@ -63,11 +59,8 @@ def small_bag(tmp_path_factory):
 
 
 def _env():
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() + int(time.monotonic() * 1000)) % 100)
-    env["PYTHONPATH"] = str(REPO)
-    return env
+    """A process environment on a domain of the test's own (ros_helpers)."""
+    return ros_env(new_domain_id())
 
 
 def _play(bag, tmp_path, expected, *play_args):

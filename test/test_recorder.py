@@ -9,95 +9,26 @@ chunk and nothing else.
 """
 from __future__ import annotations
 
-import itertools
-import os
-import re
 import signal
-import subprocess
 import sys
-import tempfile
-import time
-from pathlib import Path
 
 import pytest
+from ros_helpers import DEFAULT_PARAM_FILES as PARAMS
+from ros_helpers import Proc, ros_env
+from ros_helpers import new_domain_id as domain_id
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-
-from pneumatic_cascade import topics as T  # noqa: E402
-from pneumatic_cascade.bag import open_bag  # noqa: E402
-from pneumatic_cascade.nodes.bag_recorder import CONFIG_RECORD, PARAMETERS_RECORD, READY_MARKER  # noqa: E402
+from pneumatic_cascade import topics as T
+from pneumatic_cascade.bag import open_bag
 
 pytestmark = pytest.mark.ros
 
-CONFIG = REPO / "config"
-PARAMS = [CONFIG / "axis.yaml", CONFIG / "controller.yaml", CONFIG / "trajectory.yaml"]
-_ids = itertools.count()
-
-
-def domain_id() -> int:
-    """A private domain per test: 200 + (pid + n) % 20 (never 0; apart from other test files' ids)."""
-    return 200 + (os.getpid() + next(_ids)) % 20
-
-
-def ros_env(domain: int) -> dict:
-    env = dict(os.environ)
-    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1",
-               RCUTILS_COLORIZED_OUTPUT="0")
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
-    return env
-
-
-class Proc:
-    """A process with its output in a temporary file."""
-
-    def __init__(self, argv, env, cwd=REPO):
-        self.log = tempfile.NamedTemporaryFile(prefix="test_recorder-", suffix=".log", delete=False)
-        self.p = subprocess.Popen(argv, env=env, cwd=str(cwd), stdout=self.log, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, start_new_session=True)
-
-    def output(self) -> str:
-        return Path(self.log.name).read_text(errors="replace")
-
-    def wait_for(self, pattern: str, timeout: float = 60.0) -> re.Match:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            m = re.search(pattern, self.output())
-            if m:
-                return m
-            if self.p.poll() is not None:
-                m = re.search(pattern, self.output())
-                if m:
-                    return m
-                raise AssertionError(f"process exited ({self.p.returncode}) before {pattern!r}:\n{self.output()}")
-            time.sleep(0.05)
-        raise AssertionError(f"timeout waiting for {pattern!r}:\n{self.output()}")
-
-    def stop(self, sig=signal.SIGINT, timeout: float = 20.0) -> int:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-        try:
-            return self.p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            self.p.wait(5)
-            raise AssertionError(f"no exit within {timeout} s after {sig!r}:\n{self.output()}")
-
-    def kill(self):
-        if self.p.poll() is None:
-            os.killpg(self.p.pid, signal.SIGKILL)
-            self.p.wait(5)
-
-
-@pytest.fixture
-def procs():
-    started = []
-    yield started
-    for p in started:
-        p.kill()
+# pneumatic_cascade.nodes.bag_recorder (READY_MARKER, CONFIG_RECORD, ...) is imported where used: it
+# imports rclpy, which collecting the fast tier (make test-fast, this file deselected) must not.
 
 
 def start_recorder(procs, domain, out, extra=()):
+    from pneumatic_cascade.nodes.bag_recorder import READY_MARKER
+
     argv = [sys.executable, "-m", "pneumatic_cascade.nodes.bag_recorder", "--ros-args"]
     for f in PARAMS:
         argv += ["--params-file", str(f)]
@@ -199,6 +130,8 @@ def run_publisher(procs, domain, mode, n):
 
 
 def test_records_every_contract_topic(procs, tmp_path):
+    from pneumatic_cascade.nodes.bag_recorder import CONFIG_RECORD, PARAMETERS_RECORD
+
     dom = domain_id()
     out = tmp_path / "bag"
     rec = start_recorder(procs, dom, out, ["-p", "plant.mass_kg:=3.0", "-p", "test.extra:=hello"])

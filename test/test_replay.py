@@ -8,17 +8,15 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_helpers import REPO
 
 from pneumatic_cascade import topics as T
 from pneumatic_cascade.analysis import load_run
 from pneumatic_cascade.cli import main
 from pneumatic_cascade.replay import extrapolate, replay, replay_config
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def _cli(*args):

@@ -11,10 +11,10 @@ import ast
 from pathlib import Path
 
 import pytest
+from ros_helpers import REPO
 
 from pneumatic_cascade.config import config_dir, load_config, ros_default_paths
 
-REPO = Path(__file__).resolve().parent.parent
 LAUNCH_FILES = sorted((REPO / "launch").glob("*.launch.py"))
 
 

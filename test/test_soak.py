@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import importlib.util
 import os
-from pathlib import Path
 
 import pytest
-
-REPO = Path(__file__).resolve().parent.parent
+from ros_helpers import REPO
 _spec = importlib.util.spec_from_file_location("soak", REPO / "scripts" / "soak.py")
 soak = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(soak)

@@ -27,29 +27,18 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ros_helpers import group_alive as _group_alive  # noqa: E402
-from ros_helpers import process_alive as _alive  # noqa: E402
+from ros_helpers import REPO
+from ros_helpers import group_alive as _group_alive
+from ros_helpers import new_domain_id as domain_id
+from ros_helpers import process_alive as _alive
+from ros_helpers import ros_env as env
 
-from pneumatic_cascade import runner as R  # noqa: E402
-from pneumatic_cascade.bag import open_bag  # noqa: E402
-from pneumatic_cascade.bag_summary import format_summary, summarize_run  # noqa: E402
-from pneumatic_cascade.config import load_config, ros_default_paths  # noqa: E402
+from pneumatic_cascade import runner as R
+from pneumatic_cascade.bag import open_bag
+from pneumatic_cascade.bag_summary import format_summary, summarize_run
+from pneumatic_cascade.config import load_config, ros_default_paths
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
-
-_n = [0]
-
-
-def domain_id() -> int:
-    _n[0] += 1
-    return 220 + (os.getpid() + _n[0]) % 9         # 220..228, apart from the other test files'
-
-
-def env(domain: int) -> dict:
-    return dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain))
 
 
 def _steal() -> list:

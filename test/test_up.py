@@ -16,14 +16,12 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ros_helpers import group_alive as _group_alive  # noqa: E402
-from ros_helpers import process_alive as _alive  # noqa: E402
+from ros_helpers import REPO, new_domain_id, ros_env
+from ros_helpers import group_alive as _group_alive
+from ros_helpers import process_alive as _alive
 
-from pneumatic_cascade import cli, runner  # noqa: E402
-from pneumatic_cascade.config import default_paths  # noqa: E402
+from pneumatic_cascade import cli, runner
+from pneumatic_cascade.config import default_paths
 
 
 def test_ros_param_values_keep_their_types():
@@ -134,8 +132,8 @@ def _last_diagnostics(bag) -> dict:
 def test_short_run(tmp_path):
     """3 s of the real system with overrides: typed parameters, exit codes, closed bag, no leftovers."""
     bag = tmp_path / "bag"
-    dom = 229 + os.getpid() % 2          # 229..230: apart from the other test files' domains
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(dom))
+    dom = new_domain_id()
+    env = ros_env(dom)
     # plumbing, not control: an integer for a float gain, and the trip off (exit 3 on a tripped
     # axis is test_a_tripped_axis_fails_the_run's; a starved machine could trip this run)
     cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--no-composed", "--duration", "3",
@@ -178,8 +176,8 @@ def test_composed_run_is_one_process_with_the_same_contract(tmp_path):
     exits 0 after SIGINT, the bag is closed and holds every node's diagnostics, every contract
     stream and a reference that started after the loop's streams were recorded."""
     bag = tmp_path / "bag"
-    dom = 229 + (os.getpid() + 1) % 2    # the range of test_short_run (that run has ended)
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(dom))
+    dom = new_domain_id()
+    env = ros_env(dom)
     cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--composed", "--duration", "3",
            "--bag", str(bag), "--mass", "3", "--set", "controller.kd_n_s_per_m=250", "--set",
            "controller.max_following_error_m=0", "--quiet"]       # the trip off: as test_short_run
@@ -221,8 +219,7 @@ def test_composed_config_error_is_one_line_and_closes_the_bag(tmp_path):
     from pneumatic_cascade.config import ros_default_paths
 
     bag = tmp_path / "bag"
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_DOMAIN_ID=str(229 + (os.getpid() + 1) % 2))
+    env = ros_env(new_domain_id())
     cmd = [sys.executable, "-m", "pneumatic_cascade.nodes.axis_container", "--ros-args"]
     for f in ros_default_paths():
         cmd += ["--params-file", str(f)]
@@ -314,10 +311,10 @@ def test_summary_without_controller_state_uses_joint_states(offline_bag, tmp_pat
             if name != "rosbag2":
                 w.write_metadata(values, name=name)
         for name, info in src.topics.items():
-            if name != "controller/state":
+            if name != "/controller/state":
                 w.add_topic(name, info.msg_type, info.qos)
         for name, log_ns, pub_ns, data in src.iter_messages():
-            if name != "controller/state":
+            if name != "/controller/state":
                 w.write(name, data, log_ns, pub_ns)
     s = summarize_run(out)
     assert s["error_source"].startswith("joint_states")
@@ -388,8 +385,6 @@ def test_a_tripped_axis_fails_the_run(tmp_path, mode):
     or four), the controller logged the trip once at ERROR, and ``analyze`` reads the same trip."""
     import json
 
-    from ros_helpers import new_domain_id, ros_env
-
     bag = tmp_path / "bag"
     cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", mode, "--duration", "3", "--bag",
            str(bag), "--set", "controller.max_following_error_m=0.0001"]
@@ -423,8 +418,6 @@ def test_a_transient_safe_voltage_span_is_reported_and_the_run_succeeds(tmp_path
     import queue
     import signal
     import threading
-
-    from ros_helpers import new_domain_id, ros_env
 
     bag = tmp_path / "bag"
     cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--no-composed", "--duration", "3",

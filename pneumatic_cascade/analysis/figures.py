@@ -12,8 +12,8 @@ All times below are seconds on that axis, computed from the messages' ``header.s
   reference and the recorded gains (eqs. 12, 16, 17).
 * valve: saturation fraction, chattering of U: total variation per second and sign-flip fraction
   (:mod:`pneumatic_cascade.metrics`), RMS and power fraction of U above a cut-off frequency.
-* timing: command periods from the log times, missed ticks against the control rate, commands per
-  sensor sample, sensor-to-command latency = log time − ``header.stamp`` of ``valve_command``.
+* timing: :func:`command_timing` (command period and sensor-to-command latency as sent, as received
+  alongside), missed ticks against the control rate, commands per sensor sample.
 * run: config, mass, gains, where/how recorded, message counts, what a damaged file lost.
 * faults: following-error trips and safe-voltage spans (:mod:`.faults`; each also a note).
 """
@@ -30,7 +30,8 @@ from .. import topics as T
 from .faults import format_faults, run_faults
 from .reading import RunData
 
-__all__ = ["compute_metrics", "steady_window", "time_origin_ns", "error_series", "GAIN_KEYS"]
+__all__ = ["compute_metrics", "steady_window", "time_origin_ns", "error_series", "GAIN_KEYS",
+           "percentiles", "command_timing", "send_times"]
 
 _NS = 1e-9
 
@@ -45,14 +46,74 @@ def _nan() -> float:
     return float("nan")
 
 
-def _pct(x: np.ndarray, scale: float = 1.0) -> Dict[str, float]:
-    """Summary statistics of ``x`` (mean, min, p50, p90, p99, p99.9, max), times ``scale``."""
+def percentiles(x, scale: float = 1.0) -> Dict[str, float]:
+    """Summary statistics of ``x`` times ``scale``: ``n``, ``mean``, ``min``, ``p50``, ``p90``,
+    ``p99``, ``p99.9``, ``max`` (NaN for no data). Percentiles by linear interpolation between
+    order statistics (``numpy.percentile``'s default): the one definition of the package's
+    timing figures (analyze, bag_summary, the benchmarks)."""
+    x = np.asarray(x, dtype=np.float64)
     if x.size == 0:
-        return {k: _nan() for k in ("mean", "min", "p50", "p90", "p99", "p99_9", "max")}
-    q = np.percentile(x, [50, 90, 99, 99.9])
-    return {"mean": float(np.mean(x)) * scale, "min": float(np.min(x)) * scale,
+        out = {k: _nan() for k in ("mean", "min", "p50", "p90", "p99", "p99.9", "max")}
+        out["n"] = 0
+        return out
+    q = np.percentile(x, [50.0, 90.0, 99.0, 99.9])
+    return {"n": int(x.size), "mean": float(np.mean(x)) * scale, "min": float(np.min(x)) * scale,
             "p50": float(q[0]) * scale, "p90": float(q[1]) * scale, "p99": float(q[2]) * scale,
-            "p99_9": float(q[3]) * scale, "max": float(np.max(x)) * scale}
+            "p99.9": float(q[3]) * scale, "max": float(np.max(x)) * scale}
+
+
+def send_times(log_ns, pub_ns) -> Tuple[np.ndarray, bool]:
+    """(the send time of every message [ns], True if that is the bag's publish time).
+
+    A message's send time is its publish time: the DDS source timestamp its writer put on it, which
+    the recorder stores as the bag's ``publish_time``. A bag whose publish times all equal its log
+    times (a recorder without source timestamps, ``simulate --bag``, other writers) has no send
+    time apart from the log (receive) time, which then stands in for it."""
+    log = np.asarray(log_ns, dtype=np.int64)
+    pub = log if pub_ns is None else np.asarray(pub_ns, dtype=np.int64)
+    sent = bool(pub.size > 1 and np.any(pub != log))
+    return (pub if sent else log), sent
+
+
+def command_timing(stamp_ns, log_ns, pub_ns=None, sample_stamps_ns=None,
+                   scale: float = 1e-9) -> Dict[str, Any]:
+    """Command period and sensor-to-command latency of ``valve_command``: the one definition of
+    these figures for ``analyze``, ``bag_summary`` and the benchmarks.
+
+    As sent (the figures): period = differences of consecutive send times (:func:`send_times`,
+    sorted), latency = send time − ``header.stamp`` (the stamp of the sensor sample the command
+    was computed from). As received (alongside): the same with the recorder's log times. Latency
+    counts only commands whose stamp is one of ``sample_stamps_ns`` (the recorded sensor stamps)
+    when any is (a safe-voltage command on a timeout carries the current time, not a sample's).
+    Statistics by :func:`percentiles`, times ``scale`` (1e-9: s, 1e-6: ms).
+
+    Returns ``period``, ``latency``, ``period_received``, ``latency_received``, ``sent`` (True if
+    the send times are publish times), ``basis`` and ``latency_basis`` (texts)."""
+    stamp = np.asarray(stamp_ns, dtype=np.int64)
+    log = np.asarray(log_ns, dtype=np.int64)
+    send, sent = send_times(log, pub_ns)
+    lat_idx = None
+    basis = "all commands"
+    if sample_stamps_ns is not None and stamp.size:
+        ic, _ = _match(stamp, np.unique(np.asarray(sample_stamps_ns, dtype=np.int64)))
+        if ic.size:
+            lat_idx = ic
+            basis = "commands whose stamp is a recorded sensor sample stamp (%d)" % ic.size
+
+    def lat(t):
+        d = t - stamp
+        return d if lat_idx is None else d[lat_idx]
+
+    return {
+        "period": percentiles(np.diff(np.sort(send)), scale),
+        "latency": percentiles(lat(send), scale),
+        "period_received": percentiles(np.diff(np.sort(log)), scale),
+        "latency_received": percentiles(lat(log), scale),
+        "sent": sent,
+        "basis": ("sent: bag publish time (DDS source timestamp)" if sent
+                  else "received: bag log time (the bag has no separate publish times)"),
+        "latency_basis": basis,
+    }
 
 
 def time_origin_ns(run: RunData) -> Optional[int]:
@@ -226,15 +287,18 @@ def _timing(run: RunData, rate_hz: Optional[float], rate_source: str) -> Dict[st
     if cmd is None:
         out["commands"] = 0
         return out
-    logs = np.sort(cmd.log_ns)
-    per = np.diff(logs) * _NS
+    js = run.stream(T.JOINT_STATES.name)
+    ct = command_timing(cmd.stamp_ns, cmd.log_ns, cmd.pub_ns, None if js is None else js.stamp_ns)
+    per = np.diff(np.sort(send_times(cmd.log_ns, cmd.pub_ns)[0])) * _NS
     if rate_hz is None and per.size:
         med = float(np.median(per))
         rate_hz = 1.0 / med if med > 0 else None
         out["control_rate_hz"], out["control_rate_source"] = rate_hz, "median command period"
     n = len(cmd)
     out["commands"] = n
-    out["command_period_s"] = _pct(per)
+    out["period_latency_basis"] = ct["basis"]
+    out["command_period_s"] = ct["period"]
+    out["command_period_received_s"] = ct["period_received"]
     span = (cmd.stamp_ns[-1] - cmd.stamp_ns[0]) * _NS
     if rate_hz:
         T_s = 1.0 / rate_hz
@@ -244,17 +308,9 @@ def _timing(run: RunData, rate_hz: Optional[float], rate_source: str) -> Dict[st
         out["missed_tick_fraction"] = max(0, expected - n) / expected if expected else _nan()
         out["late_periods"] = int(np.count_nonzero(per > 1.5 * T_s))
         out["late_period_threshold_s"] = 1.5 * T_s
-    lat = (cmd.log_ns - cmd.stamp_ns) * _NS
-    js = run.stream(T.JOINT_STATES.name)
-    if js is not None:
-        # only commands stamped with a sensor sample (a node's safe-voltage command on a timeout
-        # carries the current time, not a sample stamp)
-        ic, _ = _match(cmd.stamp_ns, np.unique(js.stamp_ns))
-        if ic.size:
-            lat = lat[ic]
-            out["latency_basis"] = "commands whose stamp is a recorded sensor sample stamp (%d)" % ic.size
-    out.setdefault("latency_basis", "all commands")
-    out["latency_s"] = _pct(lat)
+    out["latency_basis"] = ct["latency_basis"]
+    out["latency_s"] = ct["latency"]
+    out["latency_received_s"] = ct["latency_received"]
     if js is not None:
         lo, hi = cmd.stamp_ns[0], cmd.stamp_ns[-1]
         sens = js.stamp_ns[(js.stamp_ns >= lo) & (js.stamp_ns <= hi)]
@@ -265,8 +321,7 @@ def _timing(run: RunData, rate_hz: Optional[float], rate_source: str) -> Dict[st
         ic, _ = _match(cmd.stamp_ns, np.unique(js.stamp_ns))
         out["commands_without_sensor_sample"] = int(n - ic.size)
         out["commands_reusing_a_sample"] = int(n - np.unique(cmd.stamp_ns).size)
-        sp = np.diff(np.sort(js.log_ns)) * _NS
-        out["sensor_period_s"] = _pct(sp)
+        out["sensor_period_s"] = percentiles(np.diff(np.sort(send_times(js.log_ns, js.pub_ns)[0])), _NS)
     return out
 
 

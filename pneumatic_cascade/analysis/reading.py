@@ -8,10 +8,11 @@ one chunk at a time, into per-stream numpy columns (:class:`Stream`).
 
 Fast path: the reader yields raw CDR per chunk; the messages of one topic and one byte length in a
 chunk are joined and read with one structured ``np.frombuffer`` whose field offsets come from the
-CDR layout of the first message of that length (:class:`_Layout`). Every message of the group is
-checked against that layout (encapsulation header and every string-length / sequence-count field,
-and for JointState the bytes of the name strings), so a message with another shape never gets
-mis-read: such a group goes through the per-message decoder of :mod:`pneumatic_cascade.bag.cdr`.
+layout of the first message of that length (:func:`pneumatic_cascade.bag.cdr.batch_layout`).
+Every message of the group is checked against that layout (encapsulation header, every
+string-length / sequence-count field, the bytes of the name strings), so a message with another
+shape never gets mis-read: such a group goes through the per-message decoder of
+:mod:`pneumatic_cascade.bag.cdr`.
 Columns are preallocated from the message counts of the summary (and grow if a bag without summary
 holds more), so memory is a few float64 per message, never a list of decoded messages.
 
@@ -21,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import struct
 import sys
 import time
 from contextlib import contextmanager
@@ -59,7 +59,7 @@ _CONTRACT = {t.name: t for t in T.ALL_TOPICS}
 
 #: messages of one stream read per vectorized pass (bounds the raw bytes held: ~0.5 MB per stream)
 _BLOCK = 4096
-_LOG, _DATA = itemgetter(1), itemgetter(3)
+_LOG, _PUB, _DATA = itemgetter(1), itemgetter(2), itemgetter(3)
 
 
 # ------------------------------------------------------------------------------- topic names
@@ -251,9 +251,11 @@ class _Col:
 
 @dataclass
 class Stream:
-    """One contract stream of a bag as columns (sorted by stamp, log times kept alongside).
+    """One contract stream of a bag as columns (sorted by stamp, log and publish times alongside).
 
     ``stamp_ns``: ``header.stamp`` [ns]; ``log_ns``: the recorder's receive (log) time [ns];
+    ``pub_ns``: the bag's publish time [ns] (the DDS source timestamp where the recorder stored
+    one, else the log time);
     ``cols``: value columns in SI units; for ``joint_states`` ``y`` [m], ``v`` [m/s], ``f`` [N];
     pressures ``p`` [Pa]; ``reference`` ``yd`` [m], ``vd`` [m/s], ``ad`` [m/s²], ``jd`` [m/s³],
     ``tfs`` [s] (time_from_start); ``valve_command`` ``u`` [V]; ``controller/state`` one column per
@@ -268,10 +270,11 @@ class Stream:
     cols: Dict[str, np.ndarray]
     #: messages of other types or undecodable ones (not in the columns)
     skipped: int = 0
-    #: ``reference`` only: every point of every message (``stamp_ns``, ``log_ns``, ``msg``,
-    #: ``point`` and the value columns) in message then point order. The stream rows above keep
+    #: ``reference`` only: every point of every message (``stamp_ns``, ``log_ns``, ``pub_ns``,
+    #: ``msg``, ``point`` and the value columns) in message then point order. The stream rows above keep
     #: one time line: each message's points before the next message's point 0.
     points: Optional[Dict[str, np.ndarray]] = None
+    pub_ns: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return len(self.stamp_ns)
@@ -289,8 +292,9 @@ class _Builder:
         self.cap = cap
         self.stamp = _Col(cap, np.int64)
         self.log = _Col(cap, np.int64)
+        self.pub = _Col(cap, np.int64)
         self.cols: Dict[str, _Col] = {}
-        self.layouts: Dict[int, Optional["_Layout"]] = {}
+        self.layouts: Dict[int, Optional[cdr.BatchLayout]] = {}
         self.decoder = None
         self.skipped = 0
         self.decode_errors = 0
@@ -303,7 +307,7 @@ class _Builder:
             self.kind = "other"
 
     # -- storing
-    def _store(self, stamps, logs, values: Dict[str, np.ndarray]) -> None:
+    def _store(self, stamps, logs, pubs, values: Dict[str, np.ndarray]) -> None:
         n0 = self.stamp.n
         for name, arr in values.items():
             c = self.cols.get(name)
@@ -316,83 +320,91 @@ class _Builder:
                 c.extend(np.full(k, np.nan))
         self.stamp.extend(stamps)
         self.log.extend(logs)
+        self.pub.extend(pubs)
 
     # -- one chunk
-    def add(self, lts: Sequence[int], datas: Sequence[bytes]) -> None:
-        """Take the messages of this stream from one chunk: log times [ns] and raw CDR."""
+    def add(self, lts: Sequence[int], pts: Sequence[int], datas: Sequence[bytes]) -> None:
+        """Take the messages of this stream from one chunk: log and publish times [ns], raw CDR."""
         if self.kind == "other":
             self.skipped += len(datas)
             return
         if self.kind == "diagnostics":
-            self._add_slow(lts, datas)
+            self._add_slow(lts, pts, datas)
             return
         lens = list(map(len, datas))
         if min(lens) == max(lens):
-            self._add_group(lens[0], lts, datas)
+            self._add_group(lens[0], lts, pts, datas)
             return
         groups: Dict[int, List[int]] = {}
         for i, L in enumerate(lens):
             groups.setdefault(L, []).append(i)
         for L, idx in groups.items():
-            self._add_group(L, [lts[i] for i in idx], [datas[i] for i in idx])
+            self._add_group(L, [lts[i] for i in idx], [pts[i] for i in idx], [datas[i] for i in idx])
 
-    def _add_group(self, length: int, lts, datas) -> None:
+    def _add_group(self, length: int, lts, pts, datas) -> None:
+        """Messages of one byte length: one vectorised read (:func:`cdr.batch_layout` of the first
+        message) if all of them have its shape, else the per-message decoder."""
         lay = self.layouts.get(length, False)
         if lay is False:
             try:
-                lay = _Layout.build(self.kind, datas[0])
-            except (struct.error, ValueError, IndexError):
+                lay = cdr.batch_layout(self.msg_type, datas[0])
+            except cdr.CdrError:
                 lay = None
             self.layouts[length] = lay
         n = len(datas)
         if lay is None or n < 4:
-            self._add_slow(lts, datas)
+            self._add_slow(lts, pts, datas)
             return
         buf = b"".join(datas)
-        rec = np.frombuffer(buf, dtype=lay.dtype)
-        ok = rec["_enc"] == lay.enc
-        for name, value in lay.checks:
-            ok &= rec[name] == value
-        if lay.fixed is not None:
-            lo, hi, ref = lay.fixed
-            ok &= (np.frombuffer(buf, np.uint8).reshape(n, length)[:, lo:hi] == ref).all(axis=1)
-        if not ok.all():
-            self._add_slow(lts, datas)
+        rec = lay.records(buf)
+        if not lay.valid(rec, buf).all():
+            self._add_slow(lts, pts, datas)
             return
         self.fast += n
-        stamps = rec["_sec"].astype(np.int64) * 1_000_000_000 + rec["_nsec"]
-        values = {}
-        for col, fname in lay.values:
-            values[col] = np.full(n, np.nan) if fname is None else rec[fname]
-        logs = np.array(lts, np.int64)
-        if self.kind != "reference":
-            self._store(stamps, logs, values)
-            return
-        if lay.tfs is None:       # a message without points: one row of NaN at its stamp
-            tfs0 = 0
-            values["tfs"] = np.full(n, np.nan)
-        else:
-            s, ns = lay.tfs
-            tfs0 = rec[s].astype(np.int64) * 1_000_000_000 + rec[ns]
-            values["tfs"] = tfs0 * 1e-9           # as the decoder: ns * 1e-9
-        msg = np.arange(self.n_msgs, self.n_msgs + n, dtype=np.float64)
-        self.n_msgs += n
-        values["msg"], values["point"] = msg, np.zeros(n)
-        self._store(stamps, logs, values)
-        for k, (pvalues, (s, ns)) in enumerate(lay.points, start=1):
-            tfs = rec[s].astype(np.int64) * 1_000_000_000 + rec[ns]
-            vals = {col: np.full(n, np.nan) if fname is None else rec[fname]
-                    for col, fname in pvalues}
-            vals["tfs"] = tfs * 1e-9
-            vals["msg"], vals["point"] = msg, np.full(n, float(k))
-            self._store(stamps + (tfs - tfs0), logs, vals)
+        stamps = lay.stamp_ns(rec)
+        logs, pubs = np.array(lts, np.int64), np.array(pts, np.int64)
 
-    def _add_slow(self, lts, datas) -> None:
+        def col(field, i, point=0):
+            v = lay.values(rec, field, i, point)
+            return np.full(n, np.nan) if v is None else v
+
+        if self.kind == "motion":
+            j = _index(lay.names, T.AXIS_JOINT)
+            self._store(stamps, logs, pubs, {"y": col("position", j), "v": col("velocity", j),
+                                             "f": col("effort", j)})
+        elif self.kind == "command":
+            self._store(stamps, logs, pubs, {"u": col("position", _index(lay.names, "valve"))})
+        elif self.kind == "state":
+            self._store(stamps, logs, pubs, {name: lay.values(rec, "position", i)
+                                             for i, name in enumerate(lay.names)
+                                             if name and i < lay.count("position")})
+        elif self.kind == "pressure":
+            self._store(stamps, logs, pubs, {"p": col("fluid_pressure", 0)})
+        elif lay.n_points == 0:   # a reference without points: one row of NaN at its stamp
+            msg = np.arange(self.n_msgs, self.n_msgs + n, dtype=np.float64)
+            self.n_msgs += n
+            values = {c: np.full(n, np.nan) for c in ("yd", "vd", "ad", "jd", "tfs")}
+            values["msg"], values["point"] = msg, np.zeros(n)
+            self._store(stamps, logs, pubs, values)
+        else:                     # reference: point k applies at stamp + tfs_k - tfs_0
+            j = _index(lay.names, T.AXIS_JOINT)
+            msg = np.arange(self.n_msgs, self.n_msgs + n, dtype=np.float64)
+            self.n_msgs += n
+            tfs0 = lay.time_from_start_ns(rec, 0)
+            for k in range(lay.n_points):
+                tfs = tfs0 if k == 0 else lay.time_from_start_ns(rec, k)
+                values = {c: col(f, j, k) for c, f in (("yd", "positions"), ("vd", "velocities"),
+                                                       ("ad", "accelerations"), ("jd", "effort"))}
+                values["tfs"] = tfs * 1e-9           # as the decoder: ns * 1e-9
+                values["msg"], values["point"] = msg, np.full(n, float(k))
+                self._store(stamps if k == 0 else stamps + (tfs - tfs0), logs, pubs, values)
+
+    def _add_slow(self, lts, pts, datas) -> None:
         if self.decoder is None:
             self.decoder = cdr.make_decoder(self.msg_type)
         dec = self.decoder
-        stamps, logs, rows = [], [], []
-        for lt, data in zip(lts, datas):
+        stamps, logs, pubs, rows = [], [], [], []
+        for lt, pt, data in zip(lts, pts, datas):
             try:
                 d = dec(memoryview(data))
             except cdr.CdrError as exc:
@@ -406,6 +418,7 @@ class _Builder:
                 self.diag.append((lt, d))
                 stamps.append(d.stamp)
                 logs.append(lt)
+                pubs.append(pt)
                 rows.append({})
                 continue
             if self.kind == "reference":
@@ -413,11 +426,13 @@ class _Builder:
                     row["msg"], row["point"] = float(self.n_msgs), float(k)
                     stamps.append(stamp)
                     logs.append(lt)
+                    pubs.append(pt)
                     rows.append(row)
                 self.n_msgs += 1
                 continue
             stamps.append(d.stamp)
             logs.append(lt)
+            pubs.append(pt)
             rows.append(_values_of(self.kind, d))
         self.slow += len(datas)
         if not stamps:
@@ -428,31 +443,36 @@ class _Builder:
                 if k not in names:
                     names.append(k)
         values = {k: np.array([r.get(k, np.nan) for r in rows], dtype=np.float64) for k in names}
-        self._store(np.array(stamps, np.int64), np.array(logs, np.int64), values)
+        self._store(np.array(stamps, np.int64), np.array(logs, np.int64), np.array(pubs, np.int64), values)
 
     def finish(self) -> Stream:
-        stamp, log = self.stamp.get(), self.log.get()
+        stamp, log, pub = self.stamp.get(), self.log.get(), self.pub.get()
         cols = {k: c.get() for k, c in self.cols.items()}
         points = None
         if "point" in cols and stamp.size:
-            stamp, log, cols, points = _trim_batches(stamp, log, cols)
+            stamp, log, pub, cols, points = _trim_batches(stamp, log, pub, cols)
         if stamp.size > 1 and np.any(np.diff(stamp) < 0):
             order = np.argsort(stamp, kind="stable")
-            stamp, log = stamp[order], log[order]
+            stamp, log, pub = stamp[order], log[order], pub[order]
             cols = {k: v[order] for k, v in cols.items()}
         # views of the preallocated buffers (no copy: the capacity came from the message counts)
         return Stream(self.key, self.topic, self.msg_type, stamp, log, cols,
-                      self.skipped + self.decode_errors, points)
+                      self.skipped + self.decode_errors, points, pub)
 
 
-def _trim_batches(stamp, log, cols):
+def _index(names, name: str) -> int:
+    """Index of ``name`` in ``names`` (the joint / signal names), 0 if absent."""
+    return names.index(name) if name in names else 0
+
+
+def _trim_batches(stamp, log, pub, cols):
     """The rows of a batched reference (every point of every message) -> the stream rows (each
     message's points before the next message's point 0, plus every point 0: one time line) and the
     full table (:attr:`Stream.points`, in message then point order)."""
     msg = cols["msg"].astype(np.int64)
     order = np.lexsort((cols["point"], msg))
     full = {k: v[order] for k, v in cols.items()}
-    full["stamp_ns"], full["log_ns"] = stamp[order], log[order]
+    full["stamp_ns"], full["log_ns"], full["pub_ns"] = stamp[order], log[order], pub[order]
     m = msg[order]
     first = full["point"] == 0
     firsts = full["stamp_ns"][first]                 # point-0 stamp per message (message order)
@@ -464,8 +484,8 @@ def _trim_batches(stamp, log, cols):
     starts = np.flatnonzero(first)
     limit = nxt[np.searchsorted(starts, np.arange(m.size), side="right") - 1]
     keep = first | (full["stamp_ns"] < limit)
-    out = {k: v[keep] for k, v in full.items() if k not in ("stamp_ns", "log_ns")}
-    return full["stamp_ns"][keep], full["log_ns"][keep], out, full
+    out = {k: v[keep] for k, v in full.items() if k not in ("stamp_ns", "log_ns", "pub_ns")}
+    return full["stamp_ns"][keep], full["log_ns"][keep], full["pub_ns"][keep], out, full
 
 
 def _first(seq, i=0):
@@ -500,157 +520,6 @@ def _values_of(kind: str, d) -> Dict[str, float]:
     if kind == "state":
         return {n: float(x) for n, x in zip(d.name, d.position)}
     return {}
-
-
-# ------------------------------------------------------------------------------- CDR layouts
-
-_U4 = struct.Struct("<I").unpack_from
-
-
-class _Walk:
-    """Walks one little-endian CDR message, recording the offset of every length/count field."""
-
-    def __init__(self, buf: bytes):
-        if len(buf) < 12 or buf[0] != 0 or buf[1] != 1:
-            raise ValueError("not little-endian CDR")
-        self.buf = buf
-        self.pos = 4
-        self.checks: List[Tuple[int, int]] = []
-
-    def align(self, a: int) -> None:
-        r = (self.pos - 4) % a
-        if r:
-            self.pos += a - r
-
-    def count(self) -> int:
-        self.align(4)
-        off = self.pos
-        if off + 4 > len(self.buf):
-            raise ValueError("short")
-        (v,) = _U4(self.buf, off)
-        self.checks.append((off, v))
-        self.pos += 4
-        return v
-
-    def string(self) -> Tuple[int, int]:
-        n = self.count()
-        start = self.pos
-        self.pos += n
-        if self.pos > len(self.buf):
-            raise ValueError("short")
-        return start, n
-
-    def strings(self) -> List[str]:
-        out = []
-        for _ in range(self.count()):
-            s, n = self.string()
-            out.append(bytes(self.buf[s: s + max(n - 1, 0)]).decode("utf-8", "replace"))
-        return out
-
-    def f64s(self) -> Tuple[int, int]:
-        c = self.count()
-        if c:
-            self.align(8)
-        off = self.pos
-        self.pos += 8 * c
-        if self.pos > len(self.buf):
-            raise ValueError("short")
-        return off, c
-
-    def header(self) -> None:
-        self.pos = 12
-        self.string()
-
-
-class _Layout:
-    """Byte layout of one message shape: a numpy structured dtype over the whole message plus
-    the checks that every message of a group must pass to share it."""
-
-    def __init__(self):
-        self.fields: Dict[str, Tuple[str, int]] = {}
-        self.checks: List[Tuple[str, int]] = []
-        self.values: List[Tuple[str, Optional[str]]] = []
-        self.tfs: Optional[Tuple[str, str]] = None
-        #: points 1.. of a batched reference: (values as in ``values``, tfs fields)
-        self.points: List[Tuple[List[Tuple[str, Optional[str]]], Tuple[str, str]]] = []
-        self.fixed = None
-        self.enc = 0
-        self.dtype = None
-
-    def add(self, name: str, fmt: str, off: int) -> str:
-        self.fields[name] = (fmt, off)
-        return name
-
-    def f8(self, col: str, arr: Tuple[int, int], i: int, field: str = "") -> None:
-        off, c = arr
-        name = field or "v_" + col
-        self.values.append((col, self.add(name, "<f8", off + 8 * i) if i < c else None))
-
-    @classmethod
-    def build(cls, kind: str, buf: bytes) -> "_Layout":
-        w = _Walk(buf)
-        lay = cls()
-        lay.add("_enc", "<u4", 0)
-        lay.enc = _U4(buf, 0)[0]
-        lay.add("_sec", "<i4", 4)
-        lay.add("_nsec", "<u4", 8)
-        w.header()
-        if kind in ("motion", "command", "state"):
-            names_start = w.pos
-            names = w.strings()
-            names_end = w.pos
-            pos, vel, eff = w.f64s(), w.f64s(), w.f64s()
-            lay.fixed = (names_start, names_end, np.frombuffer(buf, np.uint8)[names_start:names_end].copy())
-            if kind == "motion":
-                j = names.index(T.AXIS_JOINT) if T.AXIS_JOINT in names else 0
-                lay.f8("y", pos, j)
-                lay.f8("v", vel, j)
-                lay.f8("f", eff, j)
-            elif kind == "command":
-                lay.f8("u", pos, names.index("valve") if "valve" in names else 0)
-            else:
-                for i, n in enumerate(names):
-                    if n and i < pos[1]:
-                        lay.f8(n, pos, i)
-        elif kind == "pressure":
-            w.align(8)
-            lay.values.append(("p", lay.add("v_p", "<f8", w.pos)))
-            w.pos += 16
-        elif kind == "reference":
-            names = w.strings()
-            j = names.index(T.AXIS_JOINT) if T.AXIS_JOINT in names else 0
-            n_points = w.count()
-            if n_points == 0:
-                for col in ("yd", "vd", "ad", "jd", "tfs"):
-                    lay.values.append((col, None))
-            else:
-                for k in range(n_points):
-                    arrs = [w.f64s() for _ in range(4)]
-                    w.align(4)
-                    tfs = (lay.add("_tfs_s%d" % k, "<i4", w.pos),
-                           lay.add("_tfs_ns%d" % k, "<u4", w.pos + 4))
-                    w.pos += 8
-                    if k == 0:
-                        lay.tfs = tfs
-                        for col, arr in zip(("yd", "vd", "ad", "jd"), arrs):
-                            lay.f8(col, arr, j)
-                    else:      # later points of a batched reference (topic contract)
-                        values = lay.values
-                        lay.values = []
-                        for col, arr in zip(("yd", "vd", "ad", "jd"), arrs):
-                            lay.f8(col, arr, j, "v_%s%d" % (col, k))
-                        lay.points.append((lay.values, tfs))
-                        lay.values = values
-        else:
-            raise ValueError("no layout for %s" % kind)
-        if w.pos > len(buf):
-            raise ValueError("short")
-        for i, (off, v) in enumerate(w.checks):
-            lay.checks.append((lay.add("_c%d" % i, "<u4", off), v))
-        names = list(lay.fields)
-        lay.dtype = np.dtype({"names": names, "formats": [lay.fields[n][0] for n in names],
-                              "offsets": [lay.fields[n][1] for n in names], "itemsize": len(buf)})
-        return lay
 
 
 # ------------------------------------------------------------------------------- opening
@@ -852,14 +721,16 @@ def _load(bag, path, namespace, remaps, label, streams, progress, progress_strea
         for name, lst in pend.items():
             if len(lst) >= _BLOCK:
                 datas = list(map(_DATA, lst))
-                builders[name].add(list(map(_LOG, lst)), datas if decomp is None else list(map(decomp, datas)))
+                builders[name].add(list(map(_LOG, lst)), list(map(_PUB, lst)),
+                                   datas if decomp is None else list(map(decomp, datas)))
                 lst.clear()
         if prog is not None:
             prog(len(batch))
     for name, lst in pend.items():
         if lst:
             datas = list(map(_DATA, lst))
-            builders[name].add(list(map(_LOG, lst)), datas if decomp is None else list(map(decomp, datas)))
+            builders[name].add(list(map(_LOG, lst)), list(map(_PUB, lst)),
+                               datas if decomp is None else list(map(decomp, datas)))
     report = bag.report
     cfg, flat, rec_name, info, cnotes = find_config(bag.metadata_records)
     notes += cnotes + list(bag.warnings)

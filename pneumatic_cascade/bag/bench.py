@@ -1,10 +1,20 @@
-"""Bag benchmarks: synthesize a contract bag, time our reader/decoder against ``mcap_ros2``.
+"""Bag benchmarks: synthesize a contract bag, time our reader/decoder against other readers.
 
 ``python -m pneumatic_cascade.bag.bench [--duration 60] [--keep PATH]`` synthesizes a 1 kHz bag
-and prints the figures of :func:`bench_write` and :func:`bench_read` as JSON (for ``make bench``).
+(a rosbag2 directory) and prints the figures of :func:`synthesize_contract_bag` and
+:func:`bench_read` as JSON (for ``make bench``).
+
+Baselines, each doing the same work as the figure of ours it is set against, timed side by side
+in one run (compare the ``ratio_*`` figures, not absolute rates across runs):
+
+* raw read, no decoding: ``mcap`` (``mcap.reader.make_reader(...).iter_messages``, file order)
+  and ``rosbags`` (``rosbags.rosbag2.Reader.messages``) against our raw reader;
+* ``joint_states`` into numpy columns: each reader's raw payloads through the same vectorised
+  decoder (:func:`joint_state_columns`, :func:`.cdr.batch_layout`);
+* decoded to message objects: ``mcap_ros2.reader.read_ros2_messages`` against our decoder.
 
 Rates are given per wall-clock second and per CPU second of this process
-(``time.process_time``): on a shared VM with CPU steal the CPU figure is the steadier one.
+(``time.process_time``): on a shared machine the CPU figure is the steadier one.
 """
 from __future__ import annotations
 
@@ -22,7 +32,8 @@ from . import cdr
 from .reader import open_bag
 from .writer import BagWriter
 
-__all__ = ["synthesize_contract_bag", "bench_read", "bench_decode", "main"]
+__all__ = ["synthesize_contract_bag", "bench_read", "bench_decode", "bench_baselines",
+           "joint_state_columns", "main"]
 
 #: Streams of the synthesized bag: the five 1 kHz contract topics.
 SYNTH_TOPICS = (topics.JOINT_STATES, topics.CHAMBER1_PRESSURE, topics.CHAMBER2_PRESSURE,
@@ -126,11 +137,15 @@ def bench_decode(path: Optional[Union[str, os.PathLike]] = None, n: int = 100_00
     (taken from the bag at ``path`` if given, else synthesized)."""
     samples = {}
     if path is not None:
-        for topic, _lt, _pt, data in open_bag(path).iter_messages():
-            samples.setdefault(topic, data)
-            if len(samples) >= len(SYNTH_TOPICS):
+        from ..analysis.reading import resolve_topics
+
+        bag = open_bag(path)
+        contract = {v: k for k, v in resolve_topics(bag.topics)[0].items()}
+        for topic, _lt, _pt, data in bag.iter_messages(topics=list(contract)):
+            samples.setdefault(contract[topic], data)
+            if len(samples) >= len(contract):
                 break
-    if len(samples) < 4:
+    if not {topics.JOINT_STATES.name, topics.CHAMBER1_PRESSURE.name, topics.REFERENCE.name} <= set(samples):
         samples = dict(_tick_messages(12345, 1_000_000)[1])
     out: Dict[str, Any] = {}
     cases = (("joint_state", cdr.decode_joint_state, samples[topics.JOINT_STATES.name]),
@@ -166,16 +181,147 @@ def mcap_ros2_loop(files) -> int:
     return k
 
 
+def joint_state_columns(datas) -> Dict[str, Any]:
+    """CDR payloads of ``sensor_msgs/JointState`` -> numpy columns ``stamp_ns``, ``position``,
+    ``velocity``, ``effort`` (element 0 of each; NaN where empty): one :func:`.cdr.batch_layout`
+    pass per byte length, the per-message decoder for messages of another shape."""
+    import numpy as np
+
+    groups: Dict[int, list] = {}
+    for d in datas:
+        groups.setdefault(len(d), []).append(d)
+    cols: Dict[str, list] = {"stamp_ns": [], "position": [], "velocity": [], "effort": []}
+    fields = ("position", "velocity", "effort")
+    for group in groups.values():
+        lay = None
+        try:
+            lay = cdr.batch_layout("sensor_msgs/msg/JointState", group[0])
+            buf = b"".join(group)
+            rec = lay.records(buf)
+            if not lay.valid(rec, buf).all():
+                lay = None
+        except cdr.CdrError:
+            lay = None
+        if lay is not None:
+            cols["stamp_ns"].append(lay.stamp_ns(rec))
+            for f in fields:
+                v = lay.values(rec, f, 0)
+                cols[f].append(np.full(len(rec), np.nan) if v is None else v)
+            continue
+        dec = cdr.make_decoder("sensor_msgs/msg/JointState")
+        msgs = [dec(d) for d in group]
+        cols["stamp_ns"].append(np.array([m.stamp for m in msgs], np.int64))
+        for f in fields:
+            cols[f].append(np.array([getattr(m, f)[0] if getattr(m, f) else np.nan for m in msgs]))
+    return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in cols.items()}
+
+
+_BLOCK = 4096  # payloads decoded per vectorised pass (bounded memory, as the analysis)
+
+
+def _columns_of(payloads) -> int:
+    """Decode an iterable of JointState payloads block by block; the message count."""
+    k = 0
+    block = []
+    for d in payloads:
+        block.append(d)
+        if len(block) >= _BLOCK:
+            k += len(joint_state_columns(block)["stamp_ns"])
+            block = []
+    if block:
+        k += len(joint_state_columns(block)["stamp_ns"])
+    return k
+
+
+def _mcap_raw(files, topics=None):
+    from mcap.reader import make_reader
+
+    for f in files:
+        with open(f, "rb") as fh:
+            for _schema, _channel, message in make_reader(fh).iter_messages(
+                    topics=topics, log_time_order=False):
+                yield message.data
+
+
+def _rosbags_raw(path, topics=None):
+    from rosbags.rosbag2 import Reader
+
+    with Reader(path) as r:
+        conns = [c for c in r.connections if topics is None or c.topic in topics]
+        for _conn, _t, data in r.messages(connections=conns):
+            yield data
+
+
+def _count(it) -> int:
+    k = 0
+    for _ in it:
+        k += 1
+    return k
+
+
+def bench_baselines(path: Union[str, os.PathLike], *, repeat: int = 3) -> Dict[str, Any]:
+    """Raw read and ``joint_states``-to-numpy rates of our reader, ``mcap`` and ``rosbags`` on the
+    bag at ``path``, each the best of ``repeat`` passes, and their ratios (ours / theirs). A
+    baseline that cannot run (package missing; ``rosbags`` on a bare ``.mcap`` file: it reads
+    rosbag2 directories only) gives None and a ``*_skipped`` reason."""
+    from ..analysis.reading import resolve_topics
+
+    bag = open_bag(path)
+    js = resolve_topics(bag.topics)[0].get(topics.JOINT_STATES.name)
+    out: Dict[str, Any] = {}
+
+    def ours_payloads(wanted=None):
+        for batch in bag.iter_chunks(topics=wanted):
+            for m in batch:
+                yield m[3]
+
+    loops = {
+        "ours_raw": lambda: _count(ours_payloads()),
+        "ours_joint_states_numpy": lambda: _columns_of(ours_payloads([js])),
+        "mcap_raw": lambda: _count(_mcap_raw(bag.files)),
+        "mcap_joint_states_numpy": lambda: _columns_of(_mcap_raw(bag.files, [js])),
+        "rosbags_raw": lambda: _count(_rosbags_raw(path)),
+        "rosbags_joint_states_numpy": lambda: _columns_of(_rosbags_raw(path, [js])),
+    }
+    skip = {}
+    try:
+        import mcap.reader  # noqa: F401
+    except ImportError:
+        skip["mcap"] = "the mcap package is not installed"
+    try:
+        import rosbags.rosbag2  # noqa: F401
+    except ImportError:
+        skip["rosbags"] = "the rosbags package is not installed"
+    if "rosbags" not in skip and not Path(path, "metadata.yaml").is_file():
+        skip["rosbags"] = "rosbags reads rosbag2 directories (metadata.yaml) only"
+    for name, fn in loops.items():
+        lib = name.split("_")[0]
+        if lib in skip or (js is None and "joint_states" in name):
+            out[name + "_msgs_per_s"] = None
+            continue
+        n, wall, cpu = _best(fn, repeat)
+        _rates(name, n, wall, cpu, out)
+        out[name + "_messages"] = n
+    for lib, why in skip.items():
+        out[lib + "_skipped"] = why
+    for lib in ("mcap", "rosbags"):
+        for what in ("raw", "joint_states_numpy"):
+            ours, theirs = out.get("ours_%s_msgs_per_s" % what), out.get("%s_%s_msgs_per_s" % (lib, what))
+            if ours and theirs:
+                out["ratio_%s_vs_%s" % (what, lib)] = ours / theirs
+                out["ratio_%s_vs_%s_cpu" % (what, lib)] = (
+                    out["ours_%s_msgs_per_cpu_s" % what] / out["%s_%s_msgs_per_cpu_s" % (lib, what)])
+    return out
+
+
 def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True, repeat: int = 3) -> Dict[str, Any]:
     """Time, on the same bag in the same run: our reader raw, our reader + decoder (per message
-    and per chunk batch), each the best of ``repeat`` passes, and one pass of the plain
-    ``mcap_ros2.reader.read_ros2_messages`` loop (decodes every message)."""
+    and per chunk batch), each the best of ``repeat`` passes, one pass of the plain
+    ``mcap_ros2.reader.read_ros2_messages`` loop (decodes every message), and
+    :func:`bench_baselines` (``mcap`` and ``rosbags``)."""
     bag = open_bag(path)
     out: Dict[str, Any] = {"path": str(path), "messages": bag.message_count,
                            "bytes": sum(p.stat().st_size for p in bag.files), "repeat": repeat}
-
-    def ours_raw():
-        return sum(1 for _ in bag.iter_messages())
 
     def ours_decoded():
         k = 0
@@ -186,10 +332,10 @@ def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True, repeat:
     def ours_batched():
         return sum(len(b) for b in bag.iter_chunks(decode=True))
 
-    for name, fn in (("ours_raw", ours_raw), ("ours_decoded", ours_decoded),
-                     ("ours_batched_decoded", ours_batched)):
+    for name, fn in (("ours_decoded", ours_decoded), ("ours_batched_decoded", ours_batched)):
         _rates(name, *_best(fn, repeat), out)
     out["report"] = str(bag.report)
+    out.update(bench_baselines(path, repeat=repeat))
     if mcap_ros2:
         import warnings
 
@@ -217,7 +363,8 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of 1 kHz data")
     parser.add_argument("--compression", default="none", choices=("none", "zstd", "lz4"))
     parser.add_argument("--bag", help="benchmark this existing bag instead of a synthesized one")
-    parser.add_argument("--keep", help="write the synthesized bag here (default: a temp dir)")
+    parser.add_argument("--keep", help="write the synthesized bag here (a bag directory unless it "
+                                       "ends in .mcap; default: a temp dir)")
     parser.add_argument("--no-mcap-ros2", action="store_true", help="skip the mcap_ros2 loop")
     parser.add_argument("--repeat", type=int, default=3, help="passes of our reader (best is kept)")
     args = parser.parse_args(argv)
@@ -225,8 +372,9 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         path = args.bag
         if path is None:
-            path = args.keep or str(Path(tmp, "synth.mcap"))
-            result["write"] = synthesize_contract_bag(path, args.duration, compression=args.compression)
+            path = args.keep or str(Path(tmp, "synth"))
+            result["write"] = synthesize_contract_bag(path, args.duration, compression=args.compression,
+                                                      bag_dir=not path.endswith(".mcap"))
         result["read"] = bench_read(path, mcap_ros2=not args.no_mcap_ros2, repeat=args.repeat)
     json.dump(result, sys.stdout, indent=2, default=str)
     print()

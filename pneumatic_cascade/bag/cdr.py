@@ -32,7 +32,15 @@ the shape fields and builds the tuple, and tries the last shape first. A 1 kHz s
 shape, so a message costs one ``unpack_from`` call and one tuple construction. Encoders do the
 same with ``pack``. ``DiagnosticArray`` (about 1 Hz, variable strings) uses a plain walker.
 
-This module imports no ROS package.
+The one CDR codec of the package; besides the decoders and encoders above it holds:
+
+* fixed-shape packers (:func:`joint_state_packer`...): the 1 kHz publishers of the nodes;
+* node readers (:func:`read_joint_state`, :func:`read_fluid_pressure`,
+  :func:`read_reference_points`): the few fields a node's control tick uses, per message;
+* batch layouts (:func:`batch_layout`): many messages of one shape decoded at once with numpy
+  (the analysis and the benchmarks).
+
+This module imports no ROS package (numpy only inside :func:`batch_layout`).
 """
 from __future__ import annotations
 
@@ -69,6 +77,11 @@ __all__ = [
     "joint_state_packer",
     "fluid_pressure_packer",
     "joint_trajectory_point_packer",
+    "read_joint_state",
+    "read_fluid_pressure",
+    "read_reference_points",
+    "BatchLayout",
+    "batch_layout",
 ]
 
 #: The encapsulation header rmw_fastrtps writes: representation CDR_LE, options 0.
@@ -142,19 +155,26 @@ def ns_to_stamp(ns: int) -> Tuple[int, int]:
 # --------------------------------------------------------------------------------------------
 
 class _Layout:
-    """Builds a little-endian struct format with explicit CDR padding.
+    """Builds a struct format with explicit CDR padding.
 
     ``pos`` counts bytes after the encapsulation header (CDR alignment origin); ``n`` counts the
-    items the struct produces (decode) or consumes (encode)."""
+    items the struct produces (decode) or consumes (encode). By default the format starts with the
+    encapsulation header; ``start`` instead starts it at that offset (after the header) with no
+    header item, in byte order ``order``."""
 
     __slots__ = ("parts", "pos", "n")
 
-    def __init__(self, encode: bool):
-        # Item 0 is the representation byte of the header 00 01 00 00 (1 = CDR little endian):
-        # encode passes the constant 1, decoders check it.
-        self.parts = ["<xBxx"]
-        self.pos = 0
-        self.n = 1
+    def __init__(self, encode: bool = False, start: int = None, order: str = "<"):
+        if start is None:
+            # Item 0 is the representation byte of the header 00 01 00 00 (1 = CDR little
+            # endian): encode passes the constant 1, decoders check it.
+            self.parts = ["<xBxx"]
+            self.pos = 0
+            self.n = 1
+        else:
+            self.parts = [order]
+            self.pos = start
+            self.n = 0
 
     def _align(self, size: int) -> None:
         pad = -self.pos % size
@@ -768,10 +788,9 @@ def encode(msg, msg_type: str = None) -> bytes:
 # --------------------------------------------------------------------------------------------
 # A node that publishes one stream keeps one shape (same names, same array sizes) for its whole
 # life. A packer compiles that shape once, with the strings as constants, into a function of only
-# the varying values: ``pack(sec, nanosec, x0, x1, ...) -> bytes`` (2.5 us for 15 floats here). rclpy publishes
-# such bytes as they are (``Publisher.publish(bytes)`` = ``publish_raw``), which skips rclpy's
-# Python-to-C message conversion: a cold publish (after a 1 ms sleep, as in a 1 kHz node) took
-# 44 us as bytes and 64 us as a FluidPressure message here (scripts/bench_publish_cost.py).
+# the varying values: ``pack(sec, nanosec, x0, x1, ...) -> bytes``. rclpy publishes such bytes as
+# they are (``Publisher.publish(bytes)`` = ``publish_raw``), which skips rclpy's Python-to-C
+# message conversion (cost compared by scripts/bench_publish_cost.py; docs/performance.md).
 
 class _FixedShape:
     """Builds a packer: constants (strings, counts) are baked in, values are parameters."""
@@ -861,3 +880,319 @@ def joint_trajectory_point_packer(joint_names, n_positions: int, n_velocities: i
         f.value("i")
         f.value("I")
     return f.build("pack_joint_trajectory")
+
+
+# --------------------------------------------------------------------------------------------
+# Node readers: the few fields a 1 kHz node uses, straight from the CDR bytes
+# --------------------------------------------------------------------------------------------
+# A node's raw subscription hands over CDR bytes; rclpy would deserialise a JointState in tens of
+# microseconds, these readers take out the fields used with a few ``unpack_from`` calls and
+# allocate nothing beyond the returned tuple (lists for the reference points). They read plain
+# CDR in either byte order (00 01 little endian, what Fast DDS sends for ROS 2 types; 00 00 big
+# endian); another encapsulation, or a truncated message, raises ``struct.error`` (the nodes treat
+# it as a malformed input).
+
+def _unsupported(b):
+    raise struct.error("unsupported CDR encapsulation %s (plain CDR only: 0001 little endian, "
+                       "0000 big endian)" % bytes(b[:2]).hex())
+
+
+def _node_readers(order: str, representation: int, other):
+    """``(read_joint_state, read_fluid_pressure, read_reference_points)`` for byte order
+    ``order`` (encapsulation ``00 <representation>``); a buffer with another encapsulation goes to
+    the matching function of ``other``."""
+    U32 = struct.Struct(order + "I").unpack_from
+    STAMP = struct.Struct(order + "iI").unpack_from
+    F64 = struct.Struct(order + "d").unpack_from
+    NAN = float("nan")
+    other_js, other_fp, other_ref = other
+    points_1: Dict[tuple, Any] = {}
+
+    # offsets ``r`` count from the end of the 4-byte header (CDR alignment origin): byte r + 4
+    def after_string(b, r: int) -> int:
+        r = (r + 3) & -4
+        return r + 4 + U32(b, r + 4)[0]
+
+    def after_strings(b, r: int) -> int:
+        r = (r + 3) & -4
+        n = U32(b, r + 4)[0]
+        r += 4
+        for _ in range(n):
+            r = (r + 3) & -4
+            r += 4 + U32(b, r + 4)[0]
+        return r
+
+    def f64_seq(b, r: int):
+        """(count, first element or nan, offset after the sequence)."""
+        r = (r + 3) & -4
+        n = U32(b, r + 4)[0]
+        r += 4
+        if n == 0:
+            return 0, NAN, r
+        r = (r + 7) & -8
+        return n, F64(b, r + 4)[0], r + 8 * n
+
+    def read_joint_state(b):
+        """CDR of sensor_msgs/JointState ->
+        ``(stamp_ns, n_position, position[0], n_velocity, velocity[0])`` (nan for an empty array)."""
+        if b[1] != representation or b[0]:
+            return other_js(b)
+        sec, nsec = STAMP(b, 4)
+        r = after_strings(b, after_string(b, 8))
+        npos, pos0, r = f64_seq(b, r)
+        nvel, vel0, r = f64_seq(b, r)
+        return sec * 1_000_000_000 + nsec, npos, pos0, nvel, vel0
+
+    def read_fluid_pressure(b):
+        """CDR of sensor_msgs/FluidPressure -> ``(stamp_ns, fluid_pressure)``."""
+        if b[1] != representation or b[0]:
+            return other_fp(b)
+        sec, nsec = STAMP(b, 4)
+        r = (after_string(b, 8) + 7) & -8
+        return sec * 1_000_000_000 + nsec, F64(b, r + 4)[0]
+
+    def one_value_points(r: int, npts: int, length: int):
+        """``unpack_from`` bound to byte ``r + 4`` for ``npts`` points of one value per field, or
+        False if such points do not end the message exactly at ``length``. Per point the tuple
+        holds (1, y, 1, v, 1, a, 1, j, sec, nsec)."""
+        lay = _Layout(start=r, order=order)
+        for _ in range(npts):
+            for _f in range(4):
+                lay.f64s(1)
+            lay.prim("i", 4)
+            lay.prim("I", 4)
+        if lay.pos + 4 != length:
+            return False
+        unpack, off = lay.compile().unpack_from, r + 4
+        return lambda b: unpack(b, off)
+
+    def read_reference_points(b):
+        """CDR of trajectory_msgs/JointTrajectory -> ``(stamp_ns, t_ns, y_d, v_d, a_d, j_d)``: the
+        message stamp and, per point, its time ``t_ns[i] = stamp + (time_from_start[i] -
+        time_from_start[0])`` [ns] (the topic contract: point 0 applies at the stamp) and its
+        values (lists; nan for a missing field; the jerk is ``effort[0]`` by the contract). No
+        points: empty lists."""
+        if b[1] != representation or b[0]:
+            return other_ref(b)
+        sec, nsec = STAMP(b, 4)
+        stamp = sec * 1_000_000_000 + nsec
+        r = after_strings(b, after_string(b, 8))
+        r = (r + 3) & -4
+        npts = U32(b, r + 4)[0]
+        r += 4
+        if npts > 1:
+            # the trajectory node's shape (one value per field and point): one unpack call,
+            # cached per (length, offset, points); about 10x faster than the walk below
+            key = (len(b), r, npts)
+            unpack = points_1.get(key)
+            if unpack is None:
+                unpack = one_value_points(r, npts, len(b))
+                if len(points_1) < _MAX_SHAPES:
+                    points_1[key] = unpack
+            if unpack:
+                v = unpack(b)
+                if (v[0::10] + v[2::10] + v[4::10] + v[6::10]).count(1) == 4 * npts:
+                    base = stamp - (v[8] * 1_000_000_000 + v[9])
+                    return (stamp,
+                            [base + ts * 1_000_000_000 + tns for ts, tns in zip(v[8::10], v[9::10])],
+                            list(v[1::10]), list(v[3::10]), list(v[5::10]), list(v[7::10]))
+        t, yd, vd, ad, jd = [], [], [], [], []
+        tfs0 = 0
+        for i in range(npts):
+            _, y, r = f64_seq(b, r)
+            _, v, r = f64_seq(b, r)
+            _, a, r = f64_seq(b, r)
+            _, j, r = f64_seq(b, r)
+            r = (r + 3) & -4
+            ts, tns = STAMP(b, r + 4)
+            r += 8
+            tfs = ts * 1_000_000_000 + tns
+            if i == 0:
+                tfs0 = tfs
+            t.append(stamp + tfs - tfs0)
+            yd.append(y)
+            vd.append(v)
+            ad.append(a)
+            jd.append(j)
+        return stamp, t, yd, vd, ad, jd
+
+    return read_joint_state, read_fluid_pressure, read_reference_points
+
+
+_BIG_ENDIAN_READERS = _node_readers(">", 0, (_unsupported, _unsupported, _unsupported))
+read_joint_state, read_fluid_pressure, read_reference_points = _node_readers(
+    "<", 1, _BIG_ENDIAN_READERS)
+
+
+# --------------------------------------------------------------------------------------------
+# Batch layouts: many messages of one shape decoded at once with numpy
+# --------------------------------------------------------------------------------------------
+
+class BatchLayout:
+    """Where every field of one message shape lies, to decode many messages of that shape at once.
+
+    Messages of one topic and one byte length are usually of one shape (same names, same array
+    sizes): their concatenation is then one numpy structured array (:meth:`records`). The layout
+    comes from one sample message (:func:`batch_layout`); :meth:`valid` tells which messages
+    really share it (encapsulation, every string length and sequence count, the bytes of the name
+    strings), so a message of another shape is never mis-read. Little-endian CDR only (numpy)."""
+
+    def __init__(self, msg_type: str, size: int):
+        self.msg_type = msg_type
+        self.size = size
+        self.frame_id = ""
+        #: ``name`` (JointState) or ``joint_names`` (JointTrajectory) of the sample
+        self.names: Tuple[str, ...] = ()
+        #: JointTrajectory points (0 for the other types)
+        self.n_points = 0
+        self._enc = 0
+        self._fields: Dict[str, Tuple[Any, int]] = {}
+        self._checks: list = []
+        self._counts: Dict[Tuple[int, str], int] = {}
+        self._fixed = None
+        self._dtype = None
+
+    def _field(self, name: str, fmt, off: int) -> None:
+        self._fields[name] = (fmt, off)
+
+    def _array(self, point: int, name: str, off: int, count: int) -> None:
+        self._counts[(point, name)] = count
+        if count:
+            self._field("%d.%s" % (point, name), ("<f8", (count,)), off)
+
+    @property
+    def dtype(self):
+        """numpy structured dtype of one whole message."""
+        if self._dtype is None:
+            import numpy as np
+
+            names = list(self._fields)
+            self._dtype = np.dtype({"names": names, "formats": [self._fields[k][0] for k in names],
+                                    "offsets": [self._fields[k][1] for k in names],
+                                    "itemsize": self.size})
+        return self._dtype
+
+    def records(self, buf):
+        """The messages concatenated in ``buf`` (each ``size`` bytes) as a structured array."""
+        import numpy as np
+
+        return np.frombuffer(buf, dtype=self.dtype)
+
+    def valid(self, rec, buf):
+        """Boolean array: which records of ``records(buf)`` have this layout's shape."""
+        import numpy as np
+
+        ok = rec["_enc"] == self._enc
+        for name, value in self._checks:
+            ok &= rec[name] == value
+        if self._fixed is not None:
+            lo, hi, ref = self._fixed
+            raw = np.frombuffer(buf, np.uint8).reshape(len(rec), self.size)
+            ok &= (raw[:, lo:hi] == ref).all(axis=1)
+        return ok
+
+    def stamp_ns(self, rec):
+        """``header.stamp`` [ns] as int64."""
+        import numpy as np
+
+        return rec["_sec"].astype(np.int64) * _NS + rec["_nsec"]
+
+    def count(self, field: str, point: int = 0) -> int:
+        """Element count of float64 sequence ``field`` (of JointTrajectory point ``point``)."""
+        return self._counts.get((point, field), 0)
+
+    def values(self, rec, field: str, i: int = 0, point: int = 0):
+        """Element ``i`` of float64 field ``field`` (``position``, ``fluid_pressure``,
+        ``accelerations`` of point ``point``...) of every record, or None where the sequence has
+        no element ``i``."""
+        if i >= self.count(field, point):
+            return None
+        return rec["%d.%s" % (point, field)][:, i]
+
+    def time_from_start_ns(self, rec, point: int):
+        """``time_from_start`` [ns] of JointTrajectory point ``point`` as int64."""
+        import numpy as np
+
+        return rec["%d._tfs_sec" % point].astype(np.int64) * _NS + rec["%d._tfs_nsec" % point]
+
+
+def _offset_str(buf, off: int, n: int):
+    """(length-field offset, length, offset after) of a string at ``off``."""
+    lf = (off + 3) & ~3
+    length, end = _walk_str(buf, off, n)
+    return lf, length, end
+
+
+def _offset_f64s(buf, off: int, n: int):
+    """(count-field offset, data offset, count, offset after) of a float64 sequence at ``off``."""
+    cf = (off + 3) & ~3
+    count, end = _walk_f64s(buf, off, n)
+    return cf, end - 8 * count, count, end
+
+
+def batch_layout(msg_type: str, sample) -> BatchLayout:
+    """The :class:`BatchLayout` of the shape of ``sample`` (CDR bytes of ``msg_type``: JointState,
+    FluidPressure or JointTrajectory). Raises :class:`CdrError` if ``sample`` does not parse."""
+    import numpy as np
+
+    msg_type = _normalize(msg_type)
+    n = _check_header(sample)
+    lay = BatchLayout(msg_type, n)
+    lay._enc = _U32(sample, 0)[0]
+    lay._field("_enc", "<u4", 0)
+    lay._field("_sec", "<i4", 4)
+    lay._field("_nsec", "<u4", 8)
+    checks = []
+    fl, off = _walk_header(sample, n)
+    checks.append((12, fl))
+    lay.frame_id = bytes(sample[16:15 + fl]).decode("utf-8", "replace") if fl > 1 else ""
+
+    def names(off):
+        start = off
+        cf = (off + 3) & ~3
+        count, off = _walk_count(sample, off, n, 4)
+        checks.append((cf, count))
+        out = []
+        for _ in range(count):
+            lf, length, off = _offset_str(sample, off, n)
+            checks.append((lf, length))
+            out.append(bytes(sample[lf + 4:lf + 3 + length]).decode("utf-8", "replace") if length > 1 else "")
+        lay._fixed = (start, off, np.frombuffer(bytes(sample), np.uint8)[start:off].copy())
+        return tuple(out), off
+
+    def f64s(point, name, off):
+        cf, data, count, off = _offset_f64s(sample, off, n)
+        checks.append((cf, count))
+        lay._array(point, name, data, count)
+        return off
+
+    if msg_type == "sensor_msgs/msg/JointState":
+        lay.names, off = names(off)
+        for name in ("position", "velocity", "effort"):
+            off = f64s(0, name, off)
+    elif msg_type == "sensor_msgs/msg/FluidPressure":
+        off += -(off - 4) % 8
+        if off + 16 > n:
+            raise CdrError("invalid sensor_msgs/msg/FluidPressure: buffer too short (%d bytes)" % n)
+        lay._array(0, "fluid_pressure", off, 1)
+        lay._array(0, "variance", off + 8, 1)
+    elif msg_type == "trajectory_msgs/msg/JointTrajectory":
+        lay.names, off = names(off)
+        cf = (off + 3) & ~3
+        lay.n_points, off = _walk_count(sample, off, n, 24)
+        checks.append((cf, lay.n_points))
+        for k in range(lay.n_points):
+            for name in ("positions", "velocities", "accelerations", "effort"):
+                off = f64s(k, name, off)
+            off = (off + 3) & ~3
+            if off + 8 > n:
+                raise CdrError("CDR buffer ends inside a JointTrajectoryPoint")
+            lay._field("%d._tfs_sec" % k, "<i4", off)
+            lay._field("%d._tfs_nsec" % k, "<u4", off + 4)
+            off += 8
+    else:
+        raise CdrError("no batch layout for %r" % msg_type)
+    for i, (o, v) in enumerate(checks):
+        lay._field("_c%d" % i, "<u4", o)
+        lay._checks.append(("_c%d" % i, v))
+    return lay

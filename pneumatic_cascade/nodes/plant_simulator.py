@@ -1,80 +1,46 @@
 """plant_simulator: the servo-pneumatic axis in real time, as a ROS node.
 
-A sample clock at ``simulator.publish_rate_hz`` (its own thread on absolute steady-clock
-deadlines, :class:`~.common.SteadyLoop`, as a hardware sampler; an rclpy timer in the one-process
-``axis_container``) advances
-:class:`~pneumatic_cascade.plant.PneumaticAxis` by the elapsed steady time in whole steps of
-``1/publish_rate_hz`` on the timer's grid (the first tick aligns the plant's time to the timer's
-schedule, so a tick that runs late within a period still advances one step; a late tick catches up
-the whole elapsed time, up to :data:`MAX_CATCHUP_S`; only time beyond that, e.g. a process stopped
-in a debugger, is dropped and counted as ``sim_time_lost_s``: a real axis keeps moving under the
-held valve command while its driver stalls, and a simulator that dropped the time let the
-reference run ahead of the axis, 24 mm after a 23 ms stall of this process in one run here), and
-publishes one sensor sample: ``joint_states`` (position y, velocity, effort = A·(p1 - p2)),
-``chamber1/pressure``, ``chamber2/pressure`` (absolute Pa, ``variance`` = the configured pressure
-noise squared), all three with the same ``header.stamp``, pressures first. The stamp is the
-sample's time (the grid time the state belongs to, on the node clock), as a sampling driver stamps
-the acquisition, not the publishing time: the publishing time runs 0.1-0.5 ms behind it with the
-tick's jitter, and stamping with it put that jitter into the reference time at which the controller
-evaluates y_d (0.9 m/s x 0.3 ms = 0.27 mm of apparent error in the paper scenario).
-The messages are packed to CDR by fixed-shape packers and published as bytes (no rclpy message
-conversion). Optional sensor imperfections (``simulator.*``): white noise, quantisation and a
-transport delay of whole steps (ring buffer; the stamp stays that of the newest sample, so the
-delay is one the controller does not know about).
+ROS glue around :class:`~pneumatic_cascade.sampling.CommandIntake` (valve commands, commander gate,
+watchdog) and :class:`~pneumatic_cascade.sampling.PlantSampler` (the plant on the sample grid under
+a causal zero-order hold, the sensor model): parameters, endpoints, the sample clock, logging and
+``/diagnostics``.
 
-Valve: a causal zero-order hold. ``valve_command`` (position[0] = U [V]) is a polled subscription
-taken at every tick with each message's middleware receive time; a command acts on the plant from
-the moment it was received (the step is split there), so the loop delay the controller sees is the
-real one, as on a valve (a command received after the integrated interval waits for the next one).
-A command that is NaN/inf, missing or outside ``[valve.voltage_min_v, valve.voltage_max_v]`` is
-rejected: the valve goes to ``valve.null_voltage_v`` from that moment, the rejection is counted and
-shown in ``/diagnostics`` (never clipped silently). Watchdog (checked every tick, steady clock; a
-command counts from the tick it is taken at): no valid command for ``simulator.command_timeout_s``
--> valve at null from that tick, WARN in diagnostics, one log line per transition.
-Diagnostics ``command_delay_*``: sample stamp -> command received [ms], the loop delay.
+The sample clock runs at ``simulator.publish_rate_hz``: its own thread on absolute steady-clock
+deadlines (:class:`~.common.SteadyLoop`, as a hardware sampler;
+docs/decisions/sample-clock-thread.md), or an rclpy timer in the one-process ``axis_container``.
+Per tick it takes every queued ``valve_command`` with its middleware receive time, advances the
+plant to now and publishes one sample: ``chamber1/pressure``, ``chamber2/pressure`` (absolute Pa,
+``variance`` = noise²) and ``joint_states`` (y, ẏ, effort = A·(p1 - p2)), pressures first, all
+with the sample's grid time as ``header.stamp`` (the acquisition time, not the publishing time).
 
-Command source: only the node ``simulator.commander_node`` may command the valve
-(:mod:`pneumatic_cascade.commander`: the decision, its states and why a foreign writer latches).
-The graph check runs in the executor, never per tick: when the reader's matched-writer count
-changes or the gate wants one (polled at 10 Hz), at the 1 Hz diagnostics and on a change of the
-parameter; the tick reads only the gate's flag and each message's publication sequence number. A refused message or a
-closed gate puts the valve at null from that moment; a foreign writer is ERROR in diagnostics
-(``foreign_writers``: fully qualified node names). Setting the parameter hands over / resets.
-
-Parameters: the schema sections ``cylinder gas valve friction plant simulator``, all settable at
-run time, applied between two ticks (under the sample clock's lock): ``plant.mass_kg`` /
-``plant.external_force_n`` act directly, other plant-model keys rebuild the model with the
-current state carried over, ``simulator.*`` take effect at once.
-Diagnostics (~1 Hz): tick period and step compute-time statistics, watchdog state,
-``valve_applied_v`` (the voltage in force now: the newest command or null taken, also while the
-plant has not yet integrated past its time), rejected commands, mass, state.
+Command source: only ``simulator.commander_node`` may command the valve
+(:mod:`pneumatic_cascade.commander`); the graph check runs in the executor (matched-writer count
+polled at 10 Hz, the 1 Hz diagnostics, a parameter change), never per tick.
+Parameters: sections ``cylinder gas valve friction plant simulator``, all live, applied between
+two ticks under the sample clock's lock (``plant.mass_kg`` / ``plant.external_force_n`` act
+directly, other model keys rebuild the model from the current state).
 """
 from __future__ import annotations
 
-import random
 import struct
 import sys
 import threading
 import time
-from collections import deque
 
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 
-from ..bag.cdr import fluid_pressure_packer, joint_state_packer
+from ..bag.cdr import fluid_pressure_packer, joint_state_packer, read_joint_state
 from ..commander import FAULT, IDENTIFYING, CommandGate, resolve_node_name
 from ..config import AxisConfig, ConfigError
-from ..plant import PneumaticAxis, hold_interval
-from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES, VALVE_COMMAND, AXIS_JOINT,
-                      qos_profile)
+from ..sampling import FOLLOWS, NOTHING, REJECTED, WATCHDOG, CommandIntake, PlantSampler
+from ..topics import (AXIS_JOINT, CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES,
+                      VALVE_COMMAND, qos_profile)
 from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams,
-                     SteadyLoop, fmt, make_now_ns, read_joint_state, run_node, stats_items,
-                     steady_clock)
+                     SteadyLoop, fmt, make_now_ns, run_node, stats_items, steady_clock)
 
 NODE_NAME = "plant_simulator"
 SECTIONS = ("cylinder", "gas", "valve", "friction", "plant", "simulator")
-#: Most simulated time one tick may catch up with the steady clock [s] (about 2 ms of compute).
-MAX_CATCHUP_S = 0.1
 #: Keys that act on the running model without rebuilding it.
 _LIVE_PLANT_KEYS = frozenset({"plant.mass_kg", "plant.external_force_n"})
 _MODEL_SECTIONS = ("cylinder", "gas", "valve", "friction", "plant")
@@ -84,10 +50,8 @@ _COMMANDER_KEY = "simulator.commander_node"
 
 
 class PlantSimulatorNode(Node):
-    """The simulator node. ``loop_thread`` (default): the sample clock is its own thread on
-    absolute steady-clock deadlines (:class:`~.common.SteadyLoop`), as a hardware sampler; False:
-    an rclpy timer of the executor (the one-process ``axis_container``, where a second Python
-    thread contends for the GIL with the other nodes' callbacks and measured worse)."""
+    """The simulator node. ``loop_thread`` (default): the sample clock is its own thread
+    (:class:`~.common.SteadyLoop`); False: an rclpy timer of the executor (``axis_container``)."""
 
     def __init__(self, loop_thread: bool = True):
         super().__init__(NODE_NAME)
@@ -95,11 +59,10 @@ class PlantSimulatorNode(Node):
         self._lock = threading.Lock()
         self.params = SchemaParams(self, SECTIONS, validate=self._validate, apply=self._apply)
         cfg = self.params.cfg
-        self.plant = PneumaticAxis(cfg)
         self._steady = steady_clock()
         self._now_ns = make_now_ns(self)
         self._log = LogThrottle(self.get_logger())
-        # fixed-shape CDR packers: the sensor messages are published as bytes (publish_raw)
+        # fixed-shape CDR packers: the sensor messages are published as bytes
         self._pack_js = joint_state_packer([AXIS_JOINT], 1, 1, 1)
         self._pack_fp = fluid_pressure_packer()
         self._pub_js = self.create_publisher(JointState, JOINT_STATES.name,
@@ -108,51 +71,25 @@ class PlantSimulatorNode(Node):
                                              qos_profile(CHAMBER1_PRESSURE))
         self._pub_p2 = self.create_publisher(FluidPressure, CHAMBER2_PRESSURE.name,
                                              qos_profile(CHAMBER2_PRESSURE))
-        # polled, not a callback: the command is used only at the next integration step (ZOH
-        # from that tick), so taking it at the tick changes nothing (CDR reader of .common)
+        # polled at the tick: a command is used only from the next integration step anyway
         self._cmd_sub = PolledSubscription(self, JointState, VALVE_COMMAND.name,
                                            qos_profile(VALVE_COMMAND))
-        # who may command (pneumatic_cascade.commander); the tick reads only self._gate.open
-        self._gate = CommandGate(resolve_node_name(cfg.simulator.commander_node,
-                                                   self.get_namespace()))
         self._cmd_topic = self._cmd_sub.handle.get_topic_name()
-        self._refusing = False            # the valve is at null for a closed gate
         self._matched = 0                 # the reader's matched writers at the last check
+        gate = CommandGate(resolve_node_name(cfg.simulator.commander_node, self.get_namespace()))
+        self._intake = CommandIntake(cfg, gate)
+        self._sampler = PlantSampler(cfg)
         self._diag = Diagnostics(self)
-        # valve command state
-        self._u_null = cfg.valve.null_voltage_v
-        self._u = self._u_null            # voltage applied to the plant (ZOH)
-        self._u_cmd_last = float("nan")   # last valid command received
-        self._cmd_ns = 0                  # steady time of the last valid command
-        self._have_cmd = False
-        self._watchdog_tripped = True     # no command yet = valve held at null
-        self._watchdog_trips = 0
-        self._trip_after_ms = float("nan")  # last valid command -> watchdog trip [ms]
-        self._n_cmd = 0
-        self._n_rejected = 0
-        self._win_rejected = 0
-        self._last_rejected = ""
-        # loop statistics
         self._period = RingStats()
         self._compute = RingStats()
-        self._ticks = 0
-        self._steps = 0
-        self._idle_ticks = 0
-        self._catchup_steps = 0
-        # loop delay seen by the plant: the command in force at the end of the step [t_k, t_k+1]
-        # was computed from sample k (0 steps late), k-1 (1 step late), ... (its stamp)
-        self._u_stamp = -1
-        self._off = self._now_ns() - time.monotonic_ns()
-        self._pend = deque(maxlen=64)     # (steady receive time [ns], U [V], sample stamp)
         self._cmd_delay = RingStats()     # sample stamp -> command received [ms]
-        self._pub_stamps = [-2, -3, -4]   # stamps of the last three published samples
-        self._cmd_late = [0, 0, 0, 0]     # 0, 1, 2, >= 3 (or no command yet / other) samples late
-        self._lost_ns = 0
+        self._ticks = 0
+        self._off = self._now_ns() - time.monotonic_ns()
         self._last_tick_ns = 0
         self._diag_t0_ns = time.monotonic_ns()
         self._diag_steps0 = 0
         self._timer = None
-        self._load_simulator_settings(cfg)
+        self._load_settings(cfg)
         self._start_timer(cfg)
         self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
         self.create_timer(RECHECK_PERIOD_S, self._recheck_writers, clock=self._steady)
@@ -161,30 +98,17 @@ class PlantSimulatorNode(Node):
             f"mass {cfg.plant.mass_kg:g} kg, "
             f"y0 = {cfg.plant.initial_position_m:g} m; valve held at null until a command arrives")
 
+    @property
+    def plant(self):
+        return self._sampler.plant
+
     # ------------------------------------------------------------------ configuration
-    def _load_simulator_settings(self, cfg: AxisConfig) -> None:
-        s, v = cfg.simulator, cfg.valve
-        self._u_min, self._u_max = v.voltage_min_v, v.voltage_max_v
-        if self._u == self._u_null or not (self._u_min <= self._u <= self._u_max):
-            self._u = v.null_voltage_v
-        self._u_null = v.null_voltage_v
-        self._timeout_ns = int(s.command_timeout_s * 1e9)
+    def _load_settings(self, cfg: AxisConfig) -> None:
+        self._intake.load(cfg)
+        self._sampler.load(cfg)
+        s = cfg.simulator
+        self._var_p = s.pressure_noise_pa ** 2    # FluidPressure.variance [Pa^2]
         self._area = cfg.cylinder.area_m2
-        self._sig_y, self._sig_v, self._sig_p = (s.position_noise_m, s.velocity_noise_m_s,
-                                                 s.pressure_noise_pa)
-        self._var_p = self._sig_p * self._sig_p   # FluidPressure.variance [Pa^2]
-        self._noisy = self._sig_y > 0.0 or self._sig_v > 0.0 or self._sig_p > 0.0
-        self._q_y, self._q_p = s.position_quantum_m, s.pressure_quantum_pa
-        if s.noise_seed != getattr(self, "_seed", None):
-            self._seed = s.noise_seed
-            self._rng = random.Random(s.noise_seed)
-            self._gauss = self._rng.gauss
-        delay = int(round(s.sensor_delay_s * s.publish_rate_hz))
-        if delay != getattr(self, "_delay", None):
-            self._delay = delay
-            p = self.plant
-            self._ring = [[p.y, p.v, p.p1, p.p2] for _ in range(delay + 1)]
-            self._ring_i = 0
 
     def _start_timer(self, cfg: AxisConfig) -> None:
         if self._timer is not None:
@@ -193,16 +117,12 @@ class PlantSimulatorNode(Node):
             else:
                 self.destroy_timer(self._timer)
         rate = cfg.simulator.publish_rate_hz
-        self._dt = 1.0 / rate
-        self._dt_ns = int(round(1e9 / rate))
-        self._max_steps = max(1, int(MAX_CATCHUP_S * rate))
-        now = time.monotonic_ns()
-        self._plant_ns = -1         # steady time the plant state corresponds to (set at 1st tick)
-        self._last_tick_ns = now
+        self._sampler.start(rate)
+        self._last_tick_ns = time.monotonic_ns()
         if self._loop_thread:
-            self._timer = SteadyLoop(self._dt, self._tick, self._lock, name="plant_loop")
+            self._timer = SteadyLoop(1.0 / rate, self._tick, self._lock, name="plant_loop")
         else:
-            self._timer = self.create_timer(self._dt, self._tick, clock=self._steady)
+            self._timer = self.create_timer(1.0 / rate, self._tick, clock=self._steady)
 
     def _validate(self, new: AxisConfig, keys):
         """A handover (``simulator.commander_node`` set) is refused while another node writes."""
@@ -210,7 +130,7 @@ class PlantSimulatorNode(Node):
             return None
         name = new.simulator.commander_node
         fq = resolve_node_name(name, self.get_namespace())
-        why = self._gate.refusal(fq, *self._command_writers())
+        why = self._intake.gate.refusal(fq, *self._command_writers())
         if why:
             raise ConfigError(f"config key '{_COMMANDER_KEY}' = {name!r}: {why}")
         return fq
@@ -218,7 +138,7 @@ class PlantSimulatorNode(Node):
     def _apply(self, old: AxisConfig, new: AxisConfig, keys, commander) -> None:
         with self._lock:
             if commander is not None:
-                self._gate.hand_over(commander)
+                self._intake.gate.hand_over(commander)
             self._apply_locked(keys, new)
         if commander is not None:
             self._check_writers()
@@ -226,25 +146,17 @@ class PlantSimulatorNode(Node):
     def _apply_locked(self, keys, new: AxisConfig) -> None:
         model_keys = {k for k in keys if k.split(".", 1)[0] in _MODEL_SECTIONS}
         if model_keys - _LIVE_PLANT_KEYS:
-            self._rebuild_plant(new)
+            self._sampler.rebuild(new)
         else:
             if "plant.mass_kg" in keys:
                 self.plant.set_mass(new.plant.mass_kg)
             if "plant.external_force_n" in keys:
                 self.plant.set_external_force(new.plant.external_force_n)
-        self._load_simulator_settings(new)
+        self._load_settings(new)
         if "simulator.publish_rate_hz" in keys:
             self._start_timer(new)
         self.get_logger().info("parameters applied: " + ", ".join(
             f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys)))
-
-    def _rebuild_plant(self, cfg: AxisConfig) -> None:
-        """A new model of ``cfg`` continuing from the current state (no jump in y, v, p)."""
-        old = self.plant
-        new = PneumaticAxis(cfg)
-        new.reset(y=old.y, v=old.v, p1=old.p1, p2=old.p2, z=old.z)
-        new.t = old.t
-        self.plant = new
 
     # ------------------------------------------------------------------ command source
     def _command_writers(self):
@@ -255,7 +167,7 @@ class PlantSimulatorNode(Node):
 
     def _check_writers(self) -> None:
         """The gate's graph check (executor thread, never per tick)."""
-        gate = self._gate
+        gate = self._intake.gate
         breaks = gate.breaks              # before the graph: a break meanwhile keeps it shut
         writers, matched = self._command_writers()
         with self._lock:
@@ -269,66 +181,32 @@ class PlantSimulatorNode(Node):
     def _recheck_writers(self) -> None:
         # polled, not a matched-event waitable: on the EventsExecutor that stalled the whole
         # executor now and then (docs/decisions/composed-default.md)
-        if self._gate.recheck or self._cmd_sub.handle.get_publisher_count() != self._matched:
+        if self._intake.gate.recheck or self._cmd_sub.handle.get_publisher_count() != self._matched:
             self._check_writers()
 
-    # ------------------------------------------------------------------ valve command
+    # ------------------------------------------------------------------ real-time loop
     def _on_command(self, data: bytes, received_ns: int, at_ns: int, now_ns: int, seq) -> None:
-        """One ``valve_command`` message, received at steady time ``at_ns`` and taken at the tick
-        of steady time ``now_ns``; ``received_ns`` is its receive time on the node clock, ``seq``
-        its publication sequence number. It acts on the plant from ``at_ns`` (queued in
-        ``self._pend``); a message the gate refuses puts the valve at null from then."""
-        if not self._gate.admit(seq):
-            if not self._refusing:
-                self._refusing = True
-                self._pend.append((at_ns, self._u_null, -1))
-            return
-        self._refusing = False
+        intake = self._intake
         try:
             stamp, npos, u, _nv, _v = read_joint_state(data)
         except struct.error:
-            self._reject("malformed message", at_ns)
-            return
-        if npos < 1:
-            self._reject("no position[0]", at_ns)
-            return
-        if self._u_min <= u <= self._u_max:        # False for nan
-            self._pend.append((at_ns, u, stamp))
-            self._u_cmd_last = u
-            self._cmd_ns = now_ns
-            self._n_cmd += 1
-            self._have_cmd = True
+            r = intake.reject("malformed message", at_ns)
+        else:
+            r = intake.command(stamp, npos, u, at_ns, now_ns, seq)
+        if r == REJECTED:
+            self._log.warn("reject", f"valve command rejected ({intake.last_rejected}): "
+                           f"valve at null {intake.u_null:g} V")
+        elif r == NOTHING or r == FOLLOWS:        # a valid command
             self._cmd_delay.add((received_ns - stamp) * 1e-6)
-            if self._watchdog_tripped:
-                self._watchdog_tripped = False
-                self._log.info("follow",
-                               f"valve command received ({u:.3f} V): valve follows the commands")
-            return
-        self._reject(f"{u!r} V outside [{self._u_min:g}, {self._u_max:g}] V" if u == u and
-                     abs(u) != float("inf") else f"{u!r}", at_ns)
+            if r == FOLLOWS:
+                self._log.info("follow", f"valve command received ({u:.3f} V): "
+                               "valve follows the commands")
 
-    def _reject(self, why: str, at_ns: int) -> None:
-        self._pend.append((at_ns, self._u_null, -1))
-        self._n_rejected += 1
-        self._win_rejected += 1
-        self._last_rejected = why
-        self._log.warn("reject",
-                       f"valve command rejected ({why}): valve at null {self._u_null:g} V")
-
-    # ------------------------------------------------------------------ real-time loop
-    def _grid_start(self, now: int) -> int:
-        """Steady time [ns] one step before this tick's *scheduled* time: the plant's sample times
-        then lie on the timer's grid (a real sampler's clock), and a tick that runs late but
-        within a period still advances exactly one step (the timer skips, never queues, missed
-        periods)."""
-        dt_ns = self._dt_ns
+    def _time_left(self):
         try:
-            left = self._timer.time_until_next_call()
+            return self._timer.time_until_next_call()
         except Exception:  # noqa: BLE001 - a timer without the call (other rclpy)
-            left = None
-        if left is None or not 0 <= left <= dt_ns:
-            return now - dt_ns
-        return now + left - 2 * dt_ns
+            return None
 
     def _tick(self) -> None:
         t1 = self._now_ns()
@@ -347,84 +225,18 @@ class PlantSimulatorNode(Node):
             at = rx - off
             self._on_command(got[0], rx, at if at < now else now, now, got[2])
             got = take()
-        if not self._refusing and not self._gate.open:   # closed off the tick: null from now
-            self._refusing = True
-            self._pend.append((now, self._u_null, -1))
-        if not self._watchdog_tripped and now - self._cmd_ns > self._timeout_ns:
-            self._watchdog_tripped = True
-            self._watchdog_trips += 1
-            self._pend.clear()
-            self._pend.append((now, self._u_null, -1))
-            self._trip_after_ms = (now - self._cmd_ns) * 1e-6
-            self._log.warn("watchdog", f"no valid valve command for {self._trip_after_ms:.1f} ms "
-                      f"(> simulator.command_timeout_s): valve at null {self._u_null:g} V")
-        dt_ns = self._dt_ns
-        if self._plant_ns < 0:
-            self._plant_ns = self._grid_start(now)
-        n = (now - self._plant_ns) // dt_ns   # whole steps: a sample is never ahead of now
-        if n <= 0:
-            self._idle_ticks += 1
+        intake = self._intake
+        if intake.tick(now) == WATCHDOG:
+            self._log.warn("watchdog", f"no valid valve command for {intake.trip_after_ms:.1f} ms "
+                           f"(> simulator.command_timeout_s): valve at null {intake.u_null:g} V")
+        sampler = self._sampler
+        if sampler.plant_ns < 0:
+            n = sampler.advance(now, intake.pend, self._time_left())
+        else:
+            n = sampler.advance(now, intake.pend)
+        if n == 0:
             return
-        if n > self._max_steps:
-            lost = (n - self._max_steps) * dt_ns
-            self._lost_ns += lost
-            self._plant_ns += lost
-            n = self._max_steps
-        elif n > 1:
-            self._catchup_steps += n - 1
-        plant = self.plant
-        step, u, dt = plant.step, self._u, self._dt
-        st = self._u_stamp
-        pend = self._pend
-        ring = self._ring
-        size = len(ring)
-        i = self._ring_i
-        a = self._plant_ns
-        for _ in range(n):
-            b = a + dt_ns
-            if pend and pend[0][0] < b:
-                # causal ZOH: a command acts from the moment it was received
-                u, st = hold_interval(step, u, st, a, b, pend)
-            else:
-                step(u, dt)
-            a = b
-            i += 1
-            if i == size:
-                i = 0
-            r = ring[i]
-            r[0] = plant.y
-            r[1] = plant.v
-            r[2] = plant.p1
-            r[3] = plant.p2
-        self._u, self._u_stamp = u, st
-        ps = self._pub_stamps
-        self._cmd_late[0 if st == ps[0] else 1 if st == ps[1] else 2 if st == ps[2] else 3] += 1
-        self._ring_i = i
-        self._plant_ns = a
-        self._steps += n
-        # the delayed sample: self._delay steps behind the newest (ring of delay + 1)
-        j = i + 1
-        y, v, p1, p2 = ring[j if j < size else 0]
-        if self._noisy:
-            g = self._gauss
-            if self._sig_y > 0.0:
-                y += g(0.0, self._sig_y)
-            if self._sig_v > 0.0:
-                v += g(0.0, self._sig_v)
-            if self._sig_p > 0.0:
-                p1 += g(0.0, self._sig_p)
-                p2 += g(0.0, self._sig_p)
-        q = self._q_y
-        if q > 0.0:
-            y = round(y / q) * q
-        q = self._q_p
-        if q > 0.0:
-            p1 = round(p1 / q) * q
-            p2 = round(p2 / q) * q
-        t_ns = a + off                      # the sample's time on the node clock
-        ps[2] = ps[1]
-        ps[1] = ps[0]
-        ps[0] = t_ns
+        t_ns, y, v, p1, p2 = sampler.sample(off)
         sec, nsec = divmod(t_ns, 1_000_000_000)
         # pressures first, motion last: a controller that completes the sample on joint_states
         # finds the pressures of the same stamp already there
@@ -444,43 +256,44 @@ class PlantSimulatorNode(Node):
 
     def _diagnostics_snapshot(self):
         now = time.monotonic_ns()
+        s, c = self._sampler, self._intake
         wall = (now - self._diag_t0_ns) * 1e-9
-        steps = self._steps - self._diag_steps0
-        self._diag_t0_ns, self._diag_steps0 = now, self._steps
-        rtf = steps * self._dt / wall if wall > 0 else float("nan")
+        steps = s.steps - self._diag_steps0
+        self._diag_t0_ns, self._diag_steps0 = now, s.steps
+        rtf = steps * s.dt_s / wall if wall > 0 else float("nan")
         per = self._period.summary()
         comp = self._compute.summary()
-        p = self.plant
-        if not self._have_cmd:
+        p = s.plant
+        if not c.have_cmd:
             wd = "waiting"
             level, msg = Diagnostics.WARN, "no valve command yet: valve at null"
-        elif self._watchdog_tripped:
+        elif c.tripped:
             wd = "tripped"
             level, msg = Diagnostics.WARN, "command watchdog tripped: valve at null"
         else:
             wd = "ok"
             level, msg = Diagnostics.OK, "running"
-        if self._win_rejected:
+        if c.win_rejected:
             level = max(level, Diagnostics.WARN)
-            msg = (f"{self._win_rejected} valve command(s) rejected ({self._last_rejected}): "
+            msg = (f"{c.win_rejected} valve command(s) rejected ({c.last_rejected}): "
                    "valve at null; " + msg)
-        g = self._gate
+        g = c.gate
         if g.state == FAULT:
             level, msg = Diagnostics.ERROR, g.message() + "; " + msg
         elif g.state == IDENTIFYING:
             level, msg = max(level, Diagnostics.WARN), g.message() + "; " + msg
         items = [
             ("watchdog", wd),
-            ("watchdog_trips", self._watchdog_trips),
-            ("watchdog_trip_after_ms", self._trip_after_ms),
+            ("watchdog_trips", c.trips),
+            ("watchdog_trip_after_ms", c.trip_after_ms),
             # in force now: a queued command (or the watchdog's null) acts from its time, before
             # the plant integrates the step that contains it
-            ("valve_applied_v", self._pend[-1][1] if self._pend else self._u),
-            ("valve_command_last_v", self._u_cmd_last),
-            ("commands_valid", self._n_cmd),
-            ("commands_rejected", self._n_rejected),
-            ("commands_rejected_window", self._win_rejected),
-            ("last_rejected", self._last_rejected or "-"),
+            ("valve_applied_v", c.pend[-1][1] if c.pend else s.u),
+            ("valve_command_last_v", c.u_last),
+            ("commands_valid", c.n_valid),
+            ("commands_rejected", c.n_rejected),
+            ("commands_rejected_window", c.win_rejected),
+            ("last_rejected", c.last_rejected or "-"),
             ("commander", g.commander),
             ("command_source", g.state),
             ("valve_command_writers", ", ".join(g.writers) or "-"),
@@ -491,21 +304,21 @@ class PlantSimulatorNode(Node):
             ("external_force_n", p.external_force),
             ("y_m", p.y), ("v_m_s", p.v), ("p1_pa", p.p1), ("p2_pa", p.p2),
             ("sim_time_s", p.t),
-            ("publish_rate_hz", 1.0 / self._dt),
+            ("publish_rate_hz", 1.0 / s.dt_s),
             ("real_time_factor", rtf),
-            ("ticks", self._ticks), ("steps", self._steps),
-            ("idle_ticks", self._idle_ticks), ("catchup_steps", self._catchup_steps),
-            ("sim_time_lost_s", self._lost_ns * 1e-9),
-            ("sensor_delay_steps", self._delay),
-            ("command_for_last_sample", self._cmd_late[0]),
-            ("command_1_sample_late", self._cmd_late[1]),
-            ("command_2_samples_late", self._cmd_late[2]),
-            ("command_older_or_none", self._cmd_late[3]),
+            ("ticks", self._ticks), ("steps", s.steps),
+            ("idle_ticks", s.idle_ticks), ("catchup_steps", s.catchup_steps),
+            ("sim_time_lost_s", s.lost_ns * 1e-9),
+            ("sensor_delay_steps", s.delay_steps),
+            ("command_for_last_sample", s.cmd_late[0]),
+            ("command_1_sample_late", s.cmd_late[1]),
+            ("command_2_samples_late", s.cmd_late[2]),
+            ("command_older_or_none", s.cmd_late[3]),
         ]
         items += stats_items("tick_period", per)
         items += stats_items("tick_compute", comp)
         items += stats_items("command_delay", self._cmd_delay.summary())
-        self._win_rejected = 0
+        c.win_rejected = 0
         return level, msg, items
 
     def destroy_node(self):

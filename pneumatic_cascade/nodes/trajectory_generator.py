@@ -40,13 +40,13 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from ..bag.cdr import joint_trajectory_point_packer
+from ..bag.cdr import joint_trajectory_point_packer, read_joint_state
 from ..config import AxisConfig, ConfigError
 from ..simulation import build_trajectory, trajectory_params
 from ..topics import AXIS_JOINT, JOINT_STATES, REFERENCE, VALVE_COMMAND, qos_profile
 from ..trajectory import TrajectoryError
 from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams, fmt,
-                     make_now_ns, read_joint_state, run_node, stats_items, steady_clock)
+                     make_now_ns, run_node, stats_items, steady_clock)
 
 NODE_NAME = "trajectory_generator"
 SECTIONS = ("trajectory",)

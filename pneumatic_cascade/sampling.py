@@ -1,0 +1,251 @@
+"""The sampling side of the loop, ROS-free: what a node that owns the valve and the sensors does
+per sample-clock tick. The plant simulator drives both classes; a valve driver drives
+:class:`CommandIntake` and the grid with real I/O in place of :class:`PlantSampler`.
+
+* :class:`CommandIntake`: ``valve_command`` messages with their receive times, the commander gate
+  (:mod:`pneumatic_cascade.commander`), range checks (a bad command puts the valve at null from
+  that moment, never clipped), and the watchdog (no valid command for
+  ``simulator.command_timeout_s`` -> null). It keeps the queue of ``(t_ns, U, stamp)`` commands, each
+  acting from the moment it was received (causal zero-order hold).
+* :class:`PlantSampler`: the plant advanced on the sample clock's grid in whole steps of the sample
+  period, under that hold (:func:`~pneumatic_cascade.plant.hold_interval`), with catch-up after a
+  late tick (up to :data:`MAX_CATCHUP_S`; beyond it the time is dropped and counted), and the
+  sensor model: a transport delay of whole steps, white noise and quantisation.
+
+Times are steady-clock ns; per-tick methods use plain floats and preallocated state.
+"""
+from __future__ import annotations
+
+import random
+from collections import deque
+from typing import Optional
+
+from .config import AxisConfig
+from .plant import PneumaticAxis, hold_interval
+
+#: Most simulated time one tick may catch up with the steady clock [s].
+MAX_CATCHUP_S = 0.1
+#: :meth:`CommandIntake.command` / :meth:`CommandIntake.tick` results.
+NOTHING, FOLLOWS, REJECTED, REFUSED, WATCHDOG = 0, 1, 2, 3, 4
+
+
+def grid_start(now_ns: int, left_ns: Optional[int], dt_ns: int) -> int:
+    """Steady time [ns] one step before the tick's *scheduled* time (``left_ns`` until the
+    timer's next call, None if unknown): the sample times then lie on the timer's grid, and a tick
+    that runs late within a period still advances exactly one step."""
+    if left_ns is None or not 0 <= left_ns <= dt_ns:
+        return now_ns - dt_ns
+    return now_ns + left_ns - 2 * dt_ns
+
+
+class CommandIntake:
+    """Valve commands -> the queue the valve holds from (see the module doc)."""
+
+    def __init__(self, cfg: AxisConfig, gate):
+        self.gate = gate
+        self.pend = deque(maxlen=64)      # (steady receive time [ns], U [V], sample stamp)
+        self.u_null = cfg.valve.null_voltage_v
+        self.refusing = False             # the valve is at null for a closed gate
+        self.u_last = float("nan")        # last valid command [V]
+        self.cmd_ns = 0                   # steady time of the last valid command
+        self.have_cmd = False
+        self.tripped = True               # watchdog: no command yet = valve held at null
+        self.trips = 0
+        self.trip_after_ms = float("nan")
+        self.n_valid = 0
+        self.n_rejected = 0
+        self.win_rejected = 0
+        self.last_rejected = ""
+        self.load(cfg)
+
+    def load(self, cfg: AxisConfig) -> None:
+        v = cfg.valve
+        self.u_min, self.u_max = v.voltage_min_v, v.voltage_max_v
+        self.u_null = v.null_voltage_v
+        self.timeout_ns = int(cfg.simulator.command_timeout_s * 1e9)
+
+    def command(self, stamp: int, npos: int, u: float, at_ns: int, now_ns: int, seq) -> int:
+        """A decoded ``valve_command`` (stamp, position count, position[0] = U) received at steady
+        time ``at_ns``, taken at the tick of ``now_ns``, publication sequence number ``seq``.
+        FOLLOWS: the first valid one after the watchdog or the start; REJECTED
+        (:attr:`last_rejected`); REFUSED by the gate; else NOTHING."""
+        if not self.gate.admit(seq):
+            if not self.refusing:
+                self.refusing = True
+                self.pend.append((at_ns, self.u_null, -1))
+            return REFUSED
+        self.refusing = False
+        if npos < 1:
+            return self.reject("no position[0]", at_ns)
+        if self.u_min <= u <= self.u_max:            # False for nan
+            self.pend.append((at_ns, u, stamp))
+            self.u_last = u
+            self.cmd_ns = now_ns
+            self.n_valid += 1
+            self.have_cmd = True
+            if self.tripped:
+                self.tripped = False
+                return FOLLOWS
+            return NOTHING
+        return self.reject(f"{u!r} V outside [{self.u_min:g}, {self.u_max:g}] V"
+                           if u == u and abs(u) != float("inf") else f"{u!r}", at_ns)
+
+    def reject(self, why: str, at_ns: int) -> int:
+        """An invalid command: the valve at null from ``at_ns``."""
+        self.pend.append((at_ns, self.u_null, -1))
+        self.n_rejected += 1
+        self.win_rejected += 1
+        self.last_rejected = why
+        return REJECTED
+
+    def tick(self, now_ns: int) -> int:
+        """After the tick's commands: a gate closed off the tick, or the watchdog (WATCHDOG,
+        :attr:`trip_after_ms`), puts the valve at null from now."""
+        if not self.refusing and not self.gate.open:
+            self.refusing = True
+            self.pend.append((now_ns, self.u_null, -1))
+        if not self.tripped and now_ns - self.cmd_ns > self.timeout_ns:
+            self.tripped = True
+            self.trips += 1
+            self.pend.clear()
+            self.pend.append((now_ns, self.u_null, -1))
+            self.trip_after_ms = (now_ns - self.cmd_ns) * 1e-6
+            return WATCHDOG
+        return NOTHING
+
+
+class PlantSampler:
+    """A simulated axis on the sample grid (see the module doc). ``plant``: the model integrated;
+    :meth:`advance` per tick, then :meth:`sample` for the sensor values to publish."""
+
+    def __init__(self, cfg: AxisConfig):
+        self.plant = PneumaticAxis(cfg)
+        self.u = cfg.valve.null_voltage_v    # voltage applied to the plant (ZOH)
+        self.u_stamp = -1                    # sensor stamp that voltage was computed from
+        self.pub_stamps = [-2, -3, -4]       # stamps of the last three samples
+        self.cmd_late = [0, 0, 0, 0]         # command 0, 1, 2, >= 3 (or none) samples late
+        self.steps = 0
+        self.idle_ticks = 0
+        self.catchup_steps = 0
+        self.lost_ns = 0
+        self._seed = self._delay = None
+        self.load(cfg)
+        self.start(cfg.simulator.publish_rate_hz)
+
+    def load(self, cfg: AxisConfig) -> None:
+        """The sensor model of ``cfg.simulator`` (the noise generator and the delay ring are
+        rebuilt only when their setting changes)."""
+        s, v = cfg.simulator, cfg.valve
+        if self.u == getattr(self, "_u_null", self.u) or not (v.voltage_min_v <= self.u <= v.voltage_max_v):
+            self.u = v.null_voltage_v
+        self._u_null = v.null_voltage_v
+        self.area_m2 = cfg.cylinder.area_m2
+        self.sig_y, self.sig_v, self.sig_p = (s.position_noise_m, s.velocity_noise_m_s,
+                                              s.pressure_noise_pa)
+        self.noisy = self.sig_y > 0.0 or self.sig_v > 0.0 or self.sig_p > 0.0
+        self.q_y, self.q_p = s.position_quantum_m, s.pressure_quantum_pa
+        if s.noise_seed != self._seed:
+            self._seed = s.noise_seed
+            self._gauss = random.Random(s.noise_seed).gauss
+        delay = int(round(s.sensor_delay_s * s.publish_rate_hz))
+        if delay != self._delay:
+            self._delay = delay
+            p = self.plant
+            self._ring = [[p.y, p.v, p.p1, p.p2] for _ in range(delay + 1)]
+            self._ring_i = 0
+
+    @property
+    def delay_steps(self) -> int:
+        return self._delay
+
+    def rebuild(self, cfg: AxisConfig) -> None:
+        """A new model of ``cfg`` continuing from the current state (no jump in y, v, p)."""
+        old = self.plant
+        new = PneumaticAxis(cfg)
+        new.reset(y=old.y, v=old.v, p1=old.p1, p2=old.p2, z=old.z)
+        new.t = old.t
+        self.plant = new
+
+    def start(self, rate_hz: float) -> None:
+        """(Re)start the grid at ``rate_hz``: the next :meth:`advance` aligns it to its tick."""
+        self.dt_s = 1.0 / rate_hz
+        self.dt_ns = int(round(1e9 / rate_hz))
+        self.max_steps = max(1, int(MAX_CATCHUP_S * rate_hz))
+        self.plant_ns = -1               # steady time the plant state belongs to (set at 1st tick)
+
+    def advance(self, now_ns: int, pend, left_ns: Optional[int] = None) -> int:
+        """Integrate in whole steps up to ``now_ns`` under the hold of the queue ``pend``
+        (:attr:`CommandIntake.pend`); ``left_ns``: the timer's time to its next call, for the
+        grid. Returns the steps taken (0: an idle tick, nothing to publish)."""
+        dt_ns = self.dt_ns
+        if self.plant_ns < 0:
+            self.plant_ns = grid_start(now_ns, left_ns, dt_ns)
+        n = (now_ns - self.plant_ns) // dt_ns     # a sample is never ahead of now
+        if n <= 0:
+            self.idle_ticks += 1
+            return 0
+        if n > self.max_steps:
+            lost = (n - self.max_steps) * dt_ns
+            self.lost_ns += lost
+            self.plant_ns += lost
+            n = self.max_steps
+        elif n > 1:
+            self.catchup_steps += n - 1
+        plant = self.plant
+        step, u, dt = plant.step, self.u, self.dt_s
+        st = self.u_stamp
+        ring = self._ring
+        size = len(ring)
+        i = self._ring_i
+        a = self.plant_ns
+        for _ in range(n):
+            b = a + dt_ns
+            if pend and pend[0][0] < b:
+                u, st = hold_interval(step, u, st, a, b, pend)   # from its receive time
+            else:
+                step(u, dt)
+            a = b
+            i += 1
+            if i == size:
+                i = 0
+            r = ring[i]
+            r[0] = plant.y
+            r[1] = plant.v
+            r[2] = plant.p1
+            r[3] = plant.p2
+        self.u, self.u_stamp = u, st
+        ps = self.pub_stamps
+        self.cmd_late[0 if st == ps[0] else 1 if st == ps[1] else 2 if st == ps[2] else 3] += 1
+        self._ring_i = i
+        self.plant_ns = a
+        self.steps += n
+        return n
+
+    def sample(self, off_ns: int):
+        """(t_ns, y, ẏ, p1, p2) of the newest sample as the sensors give it: ``_delay`` steps old,
+        with noise and quantisation; ``t_ns`` its grid time on the node clock (steady +
+        ``off_ns``), the stamp to publish it with."""
+        j = self._ring_i + 1
+        y, v, p1, p2 = self._ring[j if j < len(self._ring) else 0]
+        if self.noisy:
+            g = self._gauss
+            if self.sig_y > 0.0:
+                y += g(0.0, self.sig_y)
+            if self.sig_v > 0.0:
+                v += g(0.0, self.sig_v)
+            if self.sig_p > 0.0:
+                p1 += g(0.0, self.sig_p)
+                p2 += g(0.0, self.sig_p)
+        q = self.q_y
+        if q > 0.0:
+            y = round(y / q) * q
+        q = self.q_p
+        if q > 0.0:
+            p1 = round(p1 / q) * q
+            p2 = round(p2 / q) * q
+        t_ns = self.plant_ns + off_ns
+        ps = self.pub_stamps
+        ps[2] = ps[1]
+        ps[1] = ps[0]
+        ps[0] = t_ns
+        return t_ns, y, v, p1, p2
