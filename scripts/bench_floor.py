@@ -98,8 +98,9 @@ def _nodes(roles, sensor_messages: int, state: bool):
     from pneumatic_cascade.bag.cdr import (fluid_pressure_packer, joint_state_packer,
                                            joint_trajectory_point_packer, read_joint_state)
     from pneumatic_cascade.nodes.bag_recorder import MIN_DEPTH, POLL_PERIOD_S, message_class
-    from pneumatic_cascade.nodes.common import (PolledSubscription, SteadyLoop, rcl_subscription,
-                                                steady_clock)
+    from pneumatic_cascade.runtime.clock import steady_clock
+    from pneumatic_cascade.runtime.steady_loop import SteadyLoop
+    from pneumatic_cascade.runtime.subscriptions import PolledSubscription, rcl_subscription
     from pneumatic_cascade.controller import SIGNAL_NAMES
     from pneumatic_cascade.topics import (ALL_TOPICS, AXIS_JOINT, CHAMBER1_PRESSURE,
                                           CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
@@ -269,7 +270,7 @@ def _child(roles, sensor_messages: int, state: bool) -> int:
     import rclpy
     from rclpy.experimental.events_executor import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
-    from pneumatic_cascade.nodes.common import install_stop_handlers
+    from pneumatic_cascade.runtime.process import install_stop_handlers
 
     stop = install_stop_handlers()       # as the real nodes' main()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

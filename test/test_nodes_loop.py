@@ -21,7 +21,7 @@ from ros_helpers import message_class
 from pneumatic_cascade import topics as T
 from pneumatic_cascade.controller import SIGNAL_NAMES
 from pneumatic_cascade.bag.cdr import read_fluid_pressure, read_joint_state
-from pneumatic_cascade.nodes.common import stamp_ns
+from pneumatic_cascade.runtime.clock import stamp_ns
 
 NODES = ("plant_simulator", "cascade_controller", "trajectory_generator")
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

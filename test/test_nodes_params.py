@@ -304,7 +304,7 @@ def test_signals_stop_cleanly(rig, sig):
 
 _QUIET_NODE = """
 import sys
-from pneumatic_cascade.nodes.common import run_node
+from pneumatic_cascade.runtime.process import run_node
 from rclpy.node import Node
 
 def make():

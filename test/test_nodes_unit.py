@@ -10,7 +10,9 @@ import pytest
 from pneumatic_cascade.config import schema
 from pneumatic_cascade.trajectory import extrapolate
 from pneumatic_cascade.bag.cdr import read_fluid_pressure, read_joint_state, read_reference_points
-from pneumatic_cascade.nodes.common import RingStats, descriptor, schema_keys, stamp_ns
+from pneumatic_cascade.runtime.clock import stamp_ns
+from pneumatic_cascade.runtime.params import descriptor, schema_keys
+from pneumatic_cascade.runtime.stats import RingStats
 
 
 def _stamp(msg, rng):
@@ -123,7 +125,7 @@ class _FakeClock:
 def _run_loop(fn_of, period_s=1e-3):
     import threading
 
-    from pneumatic_cascade.nodes.common import SteadyLoop
+    from pneumatic_cascade.runtime.steady_loop import SteadyLoop
 
     clock = _FakeClock()
     errors = []
@@ -192,7 +194,7 @@ def test_steady_loop_hands_an_exception_to_on_error_and_stops():
 def test_steady_loop_cancel_with_the_lock_held_means_no_further_call():
     import threading
 
-    from pneumatic_cascade.nodes.common import SteadyLoop
+    from pneumatic_cascade.runtime.steady_loop import SteadyLoop
 
     lock = threading.Lock()
     calls = []
@@ -246,7 +248,7 @@ def test_polled_subscription_takes_queued_messages_in_order():
     from sensor_msgs.msg import FluidPressure
 
     from pneumatic_cascade.bag import cdr
-    from pneumatic_cascade.nodes.common import PolledSubscription
+    from pneumatic_cascade.runtime.subscriptions import PolledSubscription
 
     ctx = Context()
     rclpy.init(context=ctx, domain_id=new_domain_id())

@@ -29,7 +29,7 @@ import sys
 import time
 
 from . import bag_recorder, cascade_controller, plant_simulator, trajectory_generator
-from .common import run_nodes
+from ..runtime.process import run_nodes
 
 NODE_NAME = "axis_container"
 #: Seconds to wait for the recorder to receive the loop's streams before the trajectory starts.

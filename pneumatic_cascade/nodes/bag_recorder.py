@@ -70,8 +70,11 @@ from rclpy.qos import QoSProfile
 
 from ..config import ConfigError, from_flat, schema
 from ..topics import ALL_TOPICS, qos_profile
-from .common import (Diagnostics, SchemaParams, declare_node_param, parameter_overrides,
-                     rcl_subscription, run_node, steady_clock)
+from ..runtime.clock import steady_clock
+from ..runtime.diagnostics import Diagnostics
+from ..runtime.params import SchemaParams, declare_node_param, parameter_overrides
+from ..runtime.process import run_node
+from ..runtime.subscriptions import rcl_subscription
 
 NODE_NAME = "bag_recorder"
 SECTIONS = ("recorder",)

@@ -38,8 +38,12 @@ from ..control_loop import (ERROR, EV_FAULT, EV_RECOVERED, EV_TRIPPED, FAULT_ENT
 from ..controller import SIGNAL_NAMES
 from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
                       REFERENCE, VALVE_COMMAND, qos_profile)
-from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams,
-                     declare_node_param, fmt, make_now_ns, run_node, stats_items, steady_clock)
+from ..runtime.clock import make_now_ns, steady_clock
+from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items
+from ..runtime.params import SchemaParams, declare_node_param
+from ..runtime.process import run_node
+from ..runtime.stats import RingStats
+from ..runtime.subscriptions import PolledSubscription
 
 NODE_NAME = "cascade_controller"
 SECTIONS = ("cylinder", "gas", "valve", "controller", "pid")

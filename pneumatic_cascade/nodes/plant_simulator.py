@@ -36,8 +36,13 @@ from ..config import AxisConfig, ConfigError
 from ..sampling import FOLLOWS, NOTHING, REJECTED, WATCHDOG, CommandIntake, PlantSampler
 from ..topics import (AXIS_JOINT, CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES,
                       VALVE_COMMAND, qos_profile)
-from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams,
-                     SteadyLoop, fmt, make_now_ns, run_node, stats_items, steady_clock)
+from ..runtime.clock import make_now_ns, steady_clock
+from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items
+from ..runtime.params import SchemaParams
+from ..runtime.process import run_node
+from ..runtime.stats import RingStats
+from ..runtime.steady_loop import SteadyLoop
+from ..runtime.subscriptions import PolledSubscription
 
 NODE_NAME = "plant_simulator"
 SECTIONS = ("cylinder", "gas", "valve", "friction", "plant", "simulator")

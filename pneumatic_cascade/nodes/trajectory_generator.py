@@ -45,8 +45,12 @@ from ..config import AxisConfig, ConfigError
 from ..simulation import build_trajectory, trajectory_params
 from ..topics import AXIS_JOINT, JOINT_STATES, REFERENCE, VALVE_COMMAND, qos_profile
 from ..trajectory import TrajectoryError
-from .common import (Diagnostics, LogThrottle, PolledSubscription, RingStats, SchemaParams, fmt,
-                     make_now_ns, run_node, stats_items, steady_clock)
+from ..runtime.clock import make_now_ns, steady_clock
+from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items
+from ..runtime.params import SchemaParams
+from ..runtime.process import run_node
+from ..runtime.stats import RingStats
+from ..runtime.subscriptions import PolledSubscription
 
 NODE_NAME = "trajectory_generator"
 SECTIONS = ("trajectory",)
