@@ -1,6 +1,6 @@
 """One servo-pneumatic axis on a ROS 2 install: ``ros2 launch pneumatic_cascade axis.launch.py``.
 
-A plain mirror of ``pneumatic-cascade up`` (pneumatic_cascade/runner.py): the same four
+A plain mirror of ``pneumatic-cascade up`` (pneumatic_cascade/cli/up.py): the same four
 executables of package ``pneumatic_cascade`` (bag_recorder, plant_simulator, trajectory_generator,
 cascade_controller), each with the same three params files from the package's share directory
 (config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml), in one namespace.

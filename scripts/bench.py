@@ -29,9 +29,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pneumatic_cascade.config import default_paths, load_config  # noqa: E402
-from pneumatic_cascade.plant import PneumaticAxis  # noqa: E402
-from pneumatic_cascade.simulation import simulate  # noqa: E402
+from pneumatic_cascade.core.config import default_paths, load_config  # noqa: E402
+from pneumatic_cascade.core.plant import PneumaticAxis  # noqa: E402
+from pneumatic_cascade.core.simulation import simulate  # noqa: E402
 
 DT = 1e-3
 

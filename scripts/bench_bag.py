@@ -5,7 +5,7 @@
 
     .venv/bin/python scripts/bench_bag.py [--duration 60] [--bag PATH] [--repeat 3] [--no-mcap-ros2]
 
-The bag is :func:`pneumatic_cascade.bag.bench.synthesize_contract_bag` (joint_states, both
+The bag is :func:`pneumatic_cascade.bench.bag.synthesize_contract_bag` (joint_states, both
 pressures, reference, valve_command at 1 kHz: 60 s = 300 000 messages). Figures (``name: value``
 lines, rates in messages per second):
 
@@ -13,7 +13,7 @@ lines, rates in messages per second):
   and decoded into the analysis' numpy columns (best of ``--repeat``);
 * ``analysis_full``: ``load_run`` + :func:`compute_metrics` (all figures, no plots);
 * ``mcap_ros2_loop``: ``for m in mcap_ros2.reader.read_ros2_messages(file)`` (decode to objects);
-* ``baseline_*``: :func:`pneumatic_cascade.bag.bench.bench_baselines`: raw reads (no decoding) of
+* ``baseline_*``: :func:`pneumatic_cascade.bench.bag.bench_baselines`: raw reads (no decoding) of
   ours, ``mcap`` and ``rosbags``, and ``joint_states`` into numpy columns through each reader with
   the same vectorised decoder, with their ratios; ``analysis_vs_*_raw``: the analysis' full read +
   decode against a bare raw read of the other library;
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
 
     from pneumatic_cascade.analysis import compute_metrics, load_run
     from pneumatic_cascade.bag import open_bag
-    from pneumatic_cascade.bag.bench import bench_baselines, synthesize_contract_bag
+    from pneumatic_cascade.bench.bag import bench_baselines, synthesize_contract_bag
 
     out = []
 
@@ -104,7 +104,7 @@ def main(argv=None) -> int:
             emit(f"analysis_vs_{lib}_raw", ours / raw if raw else "n/a")
 
         if not args.no_mcap_ros2:
-            from pneumatic_cascade.bag.bench import mcap_ros2_loop
+            from pneumatic_cascade.bench.bag import mcap_ros2_loop
 
             k, wall3, cpu3 = _timed(lambda: mcap_ros2_loop(bag.files))
             emit("mcap_ros2_loop_messages", k)

@@ -20,7 +20,7 @@ control law, the trajectory evaluation and the MCAP writing:
 * recorder: rcl subscriptions to every contract topic (depth >= 1000), drained every 10 ms; the
   messages are dropped instead of written.
 
-Names, types and QoS come from :mod:`pneumatic_cascade.topics`, the packers and polled
+Names, types and QoS come from :mod:`pneumatic_cascade.core.topics`, the packers and polled
 subscriptions from the nodes' own modules, the executor and spin loop from ``nodes.common``; the
 1 Hz diagnostics of the real nodes are left out (about 5 messages/s in all). Scheduling as ``up``
 (SCHED_FIFO at runner.REALTIME_PRIORITIES where permitted, recorder nice 10).
@@ -60,8 +60,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pneumatic_cascade.machine_speed import SpeedSampler  # noqa: E402
-from pneumatic_cascade.runner import (RECORDER_NICE, REALTIME_PRIORITIES,  # noqa: E402
+from pneumatic_cascade.bench.machine_speed import SpeedSampler  # noqa: E402
+from pneumatic_cascade.cli.up import (RECORDER_NICE, REALTIME_PRIORITIES,  # noqa: E402
                                       _preexec, default_domain_id, process_cpu_seconds)
 
 ROLES = ("plant_simulator", "cascade_controller", "trajectory_generator", "bag_recorder")
@@ -70,7 +70,7 @@ ROLES = ("plant_simulator", "cascade_controller", "trajectory_generator", "bag_r
 def _rates():
     """(control rate [Hz], reference batch every K ticks, N points per batch) of the project's
     ROS configuration (config/*.yaml), so the hollow pattern follows it."""
-    from pneumatic_cascade.config import load_config, ros_default_paths
+    from pneumatic_cascade.core.config import load_config, ros_default_paths
 
     cfg = load_config(ros_default_paths())
     return (cfg.controller.control_rate_hz, cfg.trajectory.publish_every_ticks,
@@ -101,8 +101,8 @@ def _nodes(roles, sensor_messages: int, state: bool):
     from pneumatic_cascade.runtime.clock import steady_clock
     from pneumatic_cascade.runtime.steady_loop import SteadyLoop
     from pneumatic_cascade.runtime.subscriptions import PolledSubscription, rcl_subscription
-    from pneumatic_cascade.controller import SIGNAL_NAMES
-    from pneumatic_cascade.topics import (ALL_TOPICS, AXIS_JOINT, CHAMBER1_PRESSURE,
+    from pneumatic_cascade.core.controller import SIGNAL_NAMES
+    from pneumatic_cascade.core.topics import (ALL_TOPICS, AXIS_JOINT, CHAMBER1_PRESSURE,
                                           CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
                                           REFERENCE, VALVE_COMMAND, qos_profile)
 

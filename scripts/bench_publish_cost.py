@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     ap.add_argument("--domain-id", type=int, default=None)
     a = ap.parse_args(argv)
 
-    from pneumatic_cascade.runner import default_domain_id
+    from pneumatic_cascade.cli.up import default_domain_id
 
     os.environ["ROS_DOMAIN_ID"] = str(a.domain_id if a.domain_id is not None else 150 + default_domain_id() % 80)
     import rclpy

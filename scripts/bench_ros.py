@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark of the ROS system: the four nodes as separate processes over DDS (localhost only).
 
-Runs ``pneumatic-cascade up``'s machinery (:class:`pneumatic_cascade.runner.Runner`) for
+Runs ``pneumatic-cascade up``'s machinery (:class:`pneumatic_cascade.cli.up.Runner`) for
 ``--duration`` seconds (default 20) of the default configuration, then prints one line per figure
 as ``name: value``:
 
@@ -24,7 +24,7 @@ as ``name: value``:
   and the end of the run (start-up and imports excluded);
 * machine load: steal and idle share of all CPUs over the same interval (from ``/proc/stat``), so a
   noisy neighbour shows in the figures, and the machine's Python speed index over it
-  (:mod:`pneumatic_cascade.machine_speed`: a shared machine's CPU speed can change by up to 1.5x within a
+  (:mod:`pneumatic_cascade.bench.machine_speed`: a shared machine's CPU speed can change by up to 1.5x within a
   minute with no steal reported; compare CPU figures only at a similar index).
 
 Processes: the four nodes as four processes (as ``up --no-composed``), or with ``--composed`` as
@@ -72,10 +72,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pneumatic_cascade.bag_summary import summarize_run  # noqa: E402
-from pneumatic_cascade.config import ros_default_paths  # noqa: E402
-from pneumatic_cascade.machine_speed import SpeedSampler  # noqa: E402
-from pneumatic_cascade.runner import (RECORDER_NICE, Runner, default_domain_id,  # noqa: E402
+from pneumatic_cascade.analysis.summary import summarize_run  # noqa: E402
+from pneumatic_cascade.core.config import ros_default_paths  # noqa: E402
+from pneumatic_cascade.bench.machine_speed import SpeedSampler  # noqa: E402
+from pneumatic_cascade.cli.up import (RECORDER_NICE, Runner, default_domain_id,  # noqa: E402
                                       signal_name)
 
 
@@ -118,7 +118,7 @@ def _stop_load(procs) -> None:
 def _overrides(items) -> dict:
     """``--set KEY=VALUE`` items as ``up`` takes them (checked against the schema: a bad key or
     value ends the benchmark with the schema's one-line reason)."""
-    from pneumatic_cascade.config import ConfigError, coerce, load_config, parse_override
+    from pneumatic_cascade.core.config import ConfigError, coerce, load_config, parse_override
 
     try:
         out = dict(parse_override(text) for text in items)
@@ -135,7 +135,7 @@ def _late_reader_figures(bag, reader_text: str, w0: int, w1: int):
 
     from pneumatic_cascade.analysis.reading import resolve_topics
     from pneumatic_cascade.bag import open_bag
-    from pneumatic_cascade.topics import VALVE_COMMAND
+    from pneumatic_cascade.core.topics import VALVE_COMMAND
 
     m = re.search(r"join_ns (\d+) left_ns (\d+) received (.*)", reader_text)
     if not m:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pneumatic_cascade.topics import ALL_TOPICS, qos_profile  # noqa: E402
+from pneumatic_cascade.core.topics import ALL_TOPICS, qos_profile  # noqa: E402
 
 
 def main(argv=None) -> int:

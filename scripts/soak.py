@@ -2,8 +2,8 @@
 """``make soak``: the axis for a long run under the disturbances of a live ROS system, then a
 full read-back of its bag.
 
-Runs ``pneumatic-cascade up``'s machinery (:class:`pneumatic_cascade.runner.Runner`) with the
-default configuration (:func:`pneumatic_cascade.config.ros_default_paths`, 1 kHz, SCHED_FIFO where
+Runs ``pneumatic-cascade up``'s machinery (:class:`pneumatic_cascade.cli.up.Runner`) with the
+default configuration (:func:`pneumatic_cascade.core.config.ros_default_paths`, 1 kHz, SCHED_FIFO where
 permitted) for ``--minutes`` (default 30): the four nodes in one process, as ``up`` (``--no-composed``:
 four processes). In every minute of the run, at :data:`JOIN_AT_S` a new process joins the ROS
 domain with a bare rclpy node, stays :data:`JOIN_STAY_S` and leaves, and at :data:`SET_AT_S` a new
@@ -18,7 +18,7 @@ Then it prints a summary (``--json OUT``: the same as JSON):
   idle_ticks`` samples on each sensor topic, cascade_controller ``commands_computed`` states and
   ``commands_computed + safe_voltage_count`` commands, trajectory_generator ``published``;
   ``/diagnostics`` has no publisher-side count);
-* the longest ``valve_command`` gap by DDS publish time (:func:`~pneumatic_cascade.bag_summary.
+* the longest ``valve_command`` gap by DDS publish time (:func:`~pneumatic_cascade.analysis.summary.
   summarize_run`) and by command stamp, the longest ``joint_states`` gap by publish time (the
   recorded samples: a sensor path that stalls while the controller's timer still sends the safe
   voltage shows here), and both publish-time gaps within :data:`EVENT_WINDOW_S` after each join,
@@ -53,7 +53,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pneumatic_cascade import topics as T  # noqa: E402
-from pneumatic_cascade.runner import EXIT_TRIPPED  # noqa: E402
+from pneumatic_cascade.cli.up import EXIT_TRIPPED  # noqa: E402
 
 #: Seconds into each minute at which a bare node joins, and how long it stays [s].
 JOIN_AT_S = 20.0
@@ -296,9 +296,9 @@ def analyze_json(bag_path, window: Tuple[float, float], out_path: Path) -> Dict[
 # ----------------------------------------------------------------------------- the run
 def run_soak(a) -> Tuple[Dict[str, Any], int]:
     from pneumatic_cascade.analysis.faults import format_faults
-    from pneumatic_cascade.bag_summary import summarize_run
-    from pneumatic_cascade.config import load_config, ros_default_paths
-    from pneumatic_cascade.runner import Runner, resolve_domain_id, signal_name
+    from pneumatic_cascade.analysis.summary import summarize_run
+    from pneumatic_cascade.core.config import load_config, ros_default_paths
+    from pneumatic_cascade.cli.up import Runner, resolve_domain_id, signal_name
 
     tmp = None
     if a.bag:

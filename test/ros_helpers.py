@@ -261,11 +261,11 @@ class Listener:
 
     # recording ---------------------------------------------------------------------------
     def subscribe(self, topic, key: Optional[str] = None, parse: Optional[Callable] = None):
-        """Record every message of ``topic`` (a pneumatic_cascade.topics.Topic) as (t_recv, msg).
+        """Record every message of ``topic`` (a pneumatic_cascade.core.topics.Topic) as (t_recv, msg).
 
         With ``parse`` the subscription is raw and ``parse(cdr_bytes)`` is recorded instead of
         the message (cheap enough for a 1 kHz stream in this Python process)."""
-        from pneumatic_cascade.topics import qos_profile
+        from pneumatic_cascade.core.topics import qos_profile
 
         key = key or topic.name
         cls = message_class(topic)

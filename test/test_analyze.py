@@ -51,7 +51,7 @@ def _write_rosbags_bag(path, res, cfg, namespace="/axis2", command_topic="valve_
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    from pneumatic_cascade.simulation import build_trajectory
+    from pneumatic_cascade.core.simulation import build_trajectory
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     Time = ts.types["builtin_interfaces/msg/Time"]
@@ -104,8 +104,8 @@ def _write_rosbags_bag(path, res, cfg, namespace="/axis2", command_topic="valve_
 
 @pytest.fixture(scope="module")
 def rosbags_run(tmp_path_factory):
-    from pneumatic_cascade.config import default_paths, load_config
-    from pneumatic_cascade.simulation import simulate
+    from pneumatic_cascade.core.config import default_paths, load_config
+    from pneumatic_cascade.core.simulation import simulate
 
     cfg = load_config(default_paths(), {"plant.mass_kg": 10.0, "simulation.duration_s": 4.0})
     res = simulate(cfg)
@@ -216,8 +216,8 @@ def test_rosbags_directory_bag(rosbags_run):
 @pytest.mark.parametrize("mode", ["file", "message"])
 def test_rosbag2_compressed_bags(tmp_path, mode):
     """``ros2 bag record --compression-mode file|message --compression-format zstd`` layouts."""
-    from pneumatic_cascade.config import default_paths, load_config
-    from pneumatic_cascade.simulation import simulate
+    from pneumatic_cascade.core.config import default_paths, load_config
+    from pneumatic_cascade.core.simulation import simulate
 
     cfg = load_config(default_paths(), {"simulation.duration_s": 1.0})
     res = simulate(cfg)
@@ -289,7 +289,7 @@ def test_analyze_and_bag_summary_report_the_same_timing(tmp_path, source_timesta
     """One definition (analysis.figures.command_timing): command period and latency as sent
     (publish time), as received (log time) alongside, the same percentiles in both tools."""
     from pneumatic_cascade.analysis.figures import command_timing, percentiles
-    from pneumatic_cascade.bag_summary import format_summary, summarize_run
+    from pneumatic_cascade.analysis.summary import format_summary, summarize_run
 
     p = tmp_path / "t.mcap"
     _timing_bag(p, source_timestamps)
@@ -321,7 +321,7 @@ def test_analyze_and_bag_summary_report_the_same_timing(tmp_path, source_timesta
 
 def test_bag_summary_uses_the_analysis_topic_resolver(rosbags_run):
     """bag_summary finds the namespaced topics (and the same ones) as analyze does."""
-    from pneumatic_cascade.bag_summary import summarize_run
+    from pneumatic_cascade.analysis.summary import summarize_run
 
     path, *_ = rosbags_run
     s = summarize_run(path)
@@ -364,7 +364,7 @@ def test_truncated_bag_is_analysed_as_far_as_it_goes(sim_run, tmp_path, layout):
 
 
 def test_cut_bag_without_any_expectation_says_unknown(tmp_path):
-    from pneumatic_cascade.bag.bench import synthesize_contract_bag
+    from pneumatic_cascade.bench.bag import synthesize_contract_bag
 
     p = tmp_path / "s.mcap"
     synthesize_contract_bag(p, 2.0)
@@ -409,7 +409,7 @@ def test_bad_options_are_one_line(sim_run):
 
 def test_zstd_chunks_and_progress(tmp_path, capsys):
     """Chunk-compressed bag (our writer, zstd), streamed, with the progress lines."""
-    from pneumatic_cascade.bag.bench import synthesize_contract_bag
+    from pneumatic_cascade.bench.bag import synthesize_contract_bag
 
     p = tmp_path / "z.mcap"
     synthesize_contract_bag(p, 2.0, compression="zstd")
@@ -463,8 +463,8 @@ def test_bench_script_prints_name_value_lines():
 
 
 def test_core_is_ros_free():
-    code = ("import sys; import pneumatic_cascade.analysis as a, pneumatic_cascade.replay, "
-            "pneumatic_cascade.commands_bag, pneumatic_cascade.analysis.figures; "
+    code = ("import sys; import pneumatic_cascade.analysis as a, pneumatic_cascade.analysis.replay, "
+            "pneumatic_cascade.cli.bag, pneumatic_cascade.analysis.figures; "
             "print(sorted(m for m in ('rclpy', 'matplotlib') if m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=str(REPO))
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
@@ -540,7 +540,7 @@ def test_error_source_falls_back_to_joint_states_where_the_controller_published_
     """controller/state has no rows where the controller held the safe voltage (a fault, a
     following-error trip, a dead controller): a gap > 0.1 s in it, or states ending early, sends
     the tracking error to joint_states - reference; the jitter of a loaded machine does not."""
-    from pneumatic_cascade.metrics import state_covers
+    from pneumatic_cascade.core.metrics import state_covers
     ms = 1_000_000
     js = np.arange(0, 2000 * ms, ms)
     assert state_covers(js, js, 0, 2000 * ms)
@@ -572,7 +572,7 @@ def _write_fault_bag(path, variant: str = "latched"):
                                            JointTrajectory, JointTrajectoryPoint, KeyValue,
                                            encode_diagnostic_array, encode_joint_state,
                                            encode_joint_trajectory)
-    from pneumatic_cascade.controller import SIGNAL_NAMES
+    from pneumatic_cascade.core.controller import SIGNAL_NAMES
 
     safe_v = 5.0
     k_trip = 0 if variant == "first_sample" else 2000
@@ -662,7 +662,7 @@ def test_analyze_reports_a_latched_trip_and_a_transient_span(tmp_path):
     latched to the end, a span of its own although stale samples came just before it; neither the
     start-up wait for the reference nor the safe voltage after the trajectory stopped counts.
     bag_summary (`up`'s summary) says the same."""
-    from pneumatic_cascade.bag_summary import format_summary, summarize_run
+    from pneumatic_cascade.analysis.summary import format_summary, summarize_run
 
     bag = tmp_path / "trip.mcap"
     _write_fault_bag(bag, "latched")

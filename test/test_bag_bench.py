@@ -1,7 +1,7 @@
 """The benchmark helpers run (tiny sizes) and report consistent figures."""
 from pneumatic_cascade import topics
 from pneumatic_cascade.bag import cdr, open_bag
-from pneumatic_cascade.bag.bench import SYNTH_TOPICS, bench_read, main, synthesize_contract_bag
+from pneumatic_cascade.bench.bag import SYNTH_TOPICS, bench_read, main, synthesize_contract_bag
 
 
 def test_synthesize_contract_bag(tmp_path):
@@ -37,7 +37,7 @@ def test_baselines_do_the_same_work(tmp_path):
     the decoder; rosbags is skipped (with a reason) on a bare .mcap file."""
     import numpy as np
 
-    from pneumatic_cascade.bag.bench import bench_baselines, joint_state_columns
+    from pneumatic_cascade.bench.bag import bench_baselines, joint_state_columns
 
     synthesize_contract_bag(tmp_path / "d", duration_s=0.1, bag_dir=True)
     r = bench_baselines(tmp_path / "d", repeat=1)

@@ -1,12 +1,12 @@
-"""Who may command the valve (pneumatic_cascade.commander), without rclpy: the gate's states from
+"""Who may command the valve (pneumatic_cascade.core.commander), without rclpy: the gate's states from
 the graph's writers and the reader's matched count, the per-message sequence detector, the latch
 and its reset by a handover, and the schema rule of ``simulator.commander_node``."""
 import pytest
 
-from pneumatic_cascade.commander import (ACCEPTING, FAULT, IDENTIFYING, NO_WRITER, UNKNOWN_NAMESPACE,
+from pneumatic_cascade.core.commander import (ACCEPTING, FAULT, IDENTIFYING, NO_WRITER, UNKNOWN_NAMESPACE,
                                          UNKNOWN_NODE_NAME, CommandGate, resolve_node_name,
                                          writer_name)
-from pneumatic_cascade.config import AxisConfig, ConfigError, load_config
+from pneumatic_cascade.core.config import AxisConfig, ConfigError, load_config
 
 CTRL = ("cascade_controller", "/")
 FOREIGN = ("rogue_pub", "/tools")

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from pneumatic_cascade.config import (DEFAULT_FILES, ROS_FILES, AxisConfig, ConfigError, coerce,
+from pneumatic_cascade.core.config import (DEFAULT_FILES, ROS_FILES, AxisConfig, ConfigError, coerce,
                                       config_dir, default_paths, load_config, parse_override,
                                       read_params_file, schema)
 

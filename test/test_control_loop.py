@@ -1,17 +1,17 @@
-"""The controller side of the loop without ROS (pneumatic_cascade.control_loop): sample assembly,
+"""The controller side of the loop without ROS (pneumatic_cascade.core.control_loop): sample assembly,
 input checks, the reference rule, the fault policy, the trip, and that the node's step, the
 offline loop and the replay are one law call."""
 import math
 
 import pytest
 
-from pneumatic_cascade.config import AxisConfig, load_config
-from pneumatic_cascade.control_loop import (ERROR, EV_FAULT, EV_RECOVERED, EV_TRIPPED, NEW_FAULT,
+from pneumatic_cascade.core.config import AxisConfig, load_config
+from pneumatic_cascade.core.control_loop import (ERROR, EV_FAULT, EV_RECOVERED, EV_TRIPPED, NEW_FAULT,
                                             NEW_SAMPLE, NOTHING, WARN, ControlLoop,
                                             ReferenceBuffer, effective_config, out_of_range,
                                             point_index)
-from pneumatic_cascade.controller import make_controller
-from pneumatic_cascade.trajectory import extrapolate
+from pneumatic_cascade.core.controller import make_controller
+from pneumatic_cascade.core.trajectory import extrapolate
 
 MS = 1_000_000
 P = 3e5                                   # a plausible absolute chamber pressure [Pa]
@@ -198,7 +198,7 @@ def test_live_config_keeps_the_law_and_a_new_kind_replaces_it():
 
 def test_offline_loop_runs_the_same_law_call():
     """simulate() drives ControlLoop.law: the same voltage as the law called directly."""
-    from pneumatic_cascade.simulation import simulate
+    from pneumatic_cascade.core.simulation import simulate
 
     cfg = load_config(overrides={"simulation.duration_s": 0.05})
     res = simulate(cfg)

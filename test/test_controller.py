@@ -4,10 +4,10 @@ import math
 
 import pytest
 
-from pneumatic_cascade.config import AxisConfig
-from pneumatic_cascade.controller import SIGNAL_NAMES, CascadeController, PidController, make_controller
-from pneumatic_cascade.plant import PneumaticAxis
-from pneumatic_cascade.trajectory import Sinusoid
+from pneumatic_cascade.core.config import AxisConfig
+from pneumatic_cascade.core.controller import SIGNAL_NAMES, CascadeController, PidController, make_controller
+from pneumatic_cascade.core.plant import PneumaticAxis
+from pneumatic_cascade.core.trajectory import Sinusoid
 
 CFG = AxisConfig()
 U0 = CFG.valve.null_voltage_v
@@ -173,8 +173,8 @@ def test_gain_ramp_keeps_the_valve_from_kicking():
     ramped over controller.gain_ramp_s the pressure error stays within a few Φ."""
     import numpy as np
 
-    from pneumatic_cascade.config import default_paths, load_config
-    from pneumatic_cascade.simulation import simulate
+    from pneumatic_cascade.core.config import default_paths, load_config
+    from pneumatic_cascade.core.simulation import simulate
 
     base = load_config(default_paths(), {"plant.mass_kg": 3.0, "simulation.duration_s": 3.1})
     t_set = 3.0

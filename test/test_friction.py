@@ -3,8 +3,8 @@ import math
 
 import pytest
 
-from pneumatic_cascade.config import AxisConfig, FrictionParams
-from pneumatic_cascade.friction import LuGre
+from pneumatic_cascade.core.config import AxisConfig, FrictionParams
+from pneumatic_cascade.core.friction import LuGre
 
 P = FrictionParams()
 F = LuGre(P)

@@ -114,8 +114,8 @@ def test_every_executable_is_a_console_script(launch_tree):
 
 
 def test_launch_mirrors_up(launch_tree):
-    from pneumatic_cascade.config import ROS_FILES
-    from pneumatic_cascade.runner import NODES
+    from pneumatic_cascade.core.config import ROS_FILES
+    from pneumatic_cascade.cli.up import NODES
 
     exes = named_executables(launch_tree)
     assert sorted(set(exes)) == sorted(NODES)
@@ -189,7 +189,7 @@ def test_composed_launch_mirrors_up_composed(composed_tree):
     params files as axis.launch.py and ``up``, a namespace and a realtime prefix on every Node,
     and the container's SCHED_FIFO priority."""
     from pneumatic_cascade import runner
-    from pneumatic_cascade.config import ROS_FILES
+    from pneumatic_cascade.core.config import ROS_FILES
 
     consts = _module_constants(composed_tree)
     assert consts["EXECUTABLE"] == runner.CONTAINER

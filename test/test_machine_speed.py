@@ -1,8 +1,8 @@
-"""The benchmarks' machine speed index (pneumatic_cascade.machine_speed), ROS-free."""
+"""The benchmarks' machine speed index (pneumatic_cascade.bench.machine_speed), ROS-free."""
 import math
 import time
 
-from pneumatic_cascade.machine_speed import SpeedSampler, python_mops
+from pneumatic_cascade.bench.machine_speed import SpeedSampler, python_mops
 
 
 def test_python_mops_is_a_finite_rate_that_scales_with_the_work_not_the_count():

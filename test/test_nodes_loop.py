@@ -19,7 +19,7 @@ import pytest
 from ros_helpers import message_class
 
 from pneumatic_cascade import topics as T
-from pneumatic_cascade.controller import SIGNAL_NAMES
+from pneumatic_cascade.core.controller import SIGNAL_NAMES
 from pneumatic_cascade.bag.cdr import read_fluid_pressure, read_joint_state
 from pneumatic_cascade.runtime.clock import stamp_ns
 

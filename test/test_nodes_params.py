@@ -83,7 +83,7 @@ def test_controller_refuses_absurd_gain_with_the_schema_bound_and_describes_it(r
     with the schema's bound and reason, the old gain stays; ``describe`` shows the interval and
     reason, a closed interval also as floating_point_range, which rclpy checks before our callback:
     a value beyond it still gets the schema's reason, not rclpy's "out of range"."""
-    from pneumatic_cascade.config import schema
+    from pneumatic_cascade.core.config import schema
 
     lis = rig.listener
     rig.start("cascade_controller")

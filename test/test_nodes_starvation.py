@@ -1,5 +1,5 @@
 """A starved controller: the axis as four processes (``up --no-composed``'s machinery,
-:class:`pneumatic_cascade.runner.Runner`, default configuration), the controller process stopped
+:class:`pneumatic_cascade.cli.up.Runner`, default configuration), the controller process stopped
 (SIGSTOP) for 0.5 s in the middle of the paper sinusoid's fastest stretch, then continued.
 
 Checked from the bag (the recorder is its own process and keeps recording):
@@ -30,8 +30,8 @@ import pytest
 from ros_helpers import Listener, NodeProcess, new_domain_id
 
 from pneumatic_cascade import topics as T
-from pneumatic_cascade.config import load_config, ros_default_paths
-from pneumatic_cascade.runner import REALTIME_PRIORITIES, Runner
+from pneumatic_cascade.core.config import load_config, ros_default_paths
+from pneumatic_cascade.cli.up import REALTIME_PRIORITIES, Runner
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -152,7 +152,7 @@ def reachable_interval(cfg, y_m, v_m_s, p1_pa, p2_pa, step_m=1e-5):
     adiabatic air stores U(y) = Σ p·V/(γ − 1) = Σ C·V^(1−γ)/(γ − 1); friction and the end-stop
     damping only dissipate, the LuGre bristles store at most F_S²/(2σ0); no external force.
     Reachable: U(y) ≤ U(y0) + ½·M·v² + F_S²/(2σ0), an interval around y0 (U is convex)."""
-    from pneumatic_cascade.plant import PneumaticAxis
+    from pneumatic_cascade.core.plant import PneumaticAxis
 
     plant = PneumaticAxis(cfg)
     g = cfg.gas.heat_ratio
@@ -236,7 +236,7 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
                    run.stream(T.CHAMBER1_PRESSURE.name).cols["p"])
     p2 = np.interp(ts, run.stream(T.CHAMBER2_PRESSURE.name).stamp_ns,
                    run.stream(T.CHAMBER2_PRESSURE.name).cols["p"])
-    from pneumatic_cascade.plant import PneumaticAxis
+    from pneumatic_cascade.core.plant import PneumaticAxis
 
     q1, q2 = adiabatic_constants(PneumaticAxis(cfg), cfg.gas.heat_ratio, y, p1, p2)
     sealed = ts >= t_last_ns + int(1e9 * (timeout_s + SCHEDULING_MARGIN_S))

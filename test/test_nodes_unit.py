@@ -7,8 +7,8 @@ import random
 
 import pytest
 
-from pneumatic_cascade.config import schema
-from pneumatic_cascade.trajectory import extrapolate
+from pneumatic_cascade.core.config import schema
+from pneumatic_cascade.core.trajectory import extrapolate
 from pneumatic_cascade.bag.cdr import read_fluid_pressure, read_joint_state, read_reference_points
 from pneumatic_cascade.runtime.clock import stamp_ns
 from pneumatic_cascade.runtime.params import descriptor, schema_keys

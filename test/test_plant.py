@@ -3,9 +3,9 @@ import math
 
 import pytest
 
-from pneumatic_cascade.config import AxisConfig
-from pneumatic_cascade.plant import PneumaticAxis
-from pneumatic_cascade.valve import ValveModel
+from pneumatic_cascade.core.config import AxisConfig
+from pneumatic_cascade.core.plant import PneumaticAxis
+from pneumatic_cascade.core.valve import ValveModel
 
 CFG = AxisConfig()
 
@@ -172,7 +172,7 @@ def _held_pair():
 def test_a_command_acts_from_the_moment_it_arrives_not_from_the_interval_start():
     from collections import deque
 
-    from pneumatic_cascade.plant import hold_interval
+    from pneumatic_cascade.core.plant import hold_interval
     held, ref = _held_pair()
     u0, u1 = 5.0, 7.5
     pend = deque([(400_000, u1, 11)])                    # arrives 0.4 ms into [0, 1 ms]
@@ -192,7 +192,7 @@ def test_a_command_acts_from_the_moment_it_arrives_not_from_the_interval_start()
 def test_a_command_received_after_the_interval_waits_and_earlier_ones_act_from_its_start():
     from collections import deque
 
-    from pneumatic_cascade.plant import hold_interval
+    from pneumatic_cascade.core.plant import hold_interval
     held, ref = _held_pair()
     pend = deque([(-300_000, 6.0, 1), (250_000, 6.5, 2), (700_000, 4.0, 3), (1_000_000, 9.0, 4)])
     u, stamp = hold_interval(held.step, 5.0, 0, 0, 1_000_000, pend)

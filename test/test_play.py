@@ -51,7 +51,7 @@ _SUBSCRIBER = textwrap.dedent("""
 
 @pytest.fixture(scope="module")
 def small_bag(tmp_path_factory):
-    from pneumatic_cascade.bag.bench import synthesize_contract_bag
+    from pneumatic_cascade.bench.bag import synthesize_contract_bag
 
     p = tmp_path_factory.mktemp("play") / "small.mcap"
     synthesize_contract_bag(p, duration_s=1.0, rate_hz=100.0)   # 5 topics x 100 messages over 0.99 s

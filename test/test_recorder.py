@@ -186,7 +186,7 @@ def test_records_every_contract_topic(procs, tmp_path):
     cfg = bag.metadata_values(CONFIG_RECORD)
     assert cfg["source"] == "bag_recorder" and cfg["plant.mass_kg"] == 3.0
     assert cfg["recorder.output_path"] == str(out)
-    from pneumatic_cascade.config import from_flat, schema
+    from pneumatic_cascade.core.config import from_flat, schema
 
     assert from_flat({k: v for k, v in cfg.items() if k in schema()}).plant.mass_kg == 3.0
 
@@ -266,7 +266,7 @@ def test_kill9_loses_only_the_open_chunk(procs, tmp_path):
     # the loss is at most the open chunk: of the `total` messages (all topics) received when it
     # reported, all but less than one chunk's worth are on disk after the kill (a joint_states
     # record is the smallest, so it bounds the messages in a chunk)
-    from pneumatic_cascade.config import load_config
+    from pneumatic_cascade.core.config import load_config
 
     from pneumatic_cascade.bag.cdr import JointState, encode_joint_state
 

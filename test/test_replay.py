@@ -16,7 +16,7 @@ from ros_helpers import REPO
 from pneumatic_cascade import topics as T
 from pneumatic_cascade.analysis import load_run
 from pneumatic_cascade.cli import main
-from pneumatic_cascade.replay import extrapolate, replay, replay_config
+from pneumatic_cascade.analysis.replay import extrapolate, replay, replay_config
 
 
 def _cli(*args):
@@ -104,9 +104,9 @@ def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None, compensat
     from pneumatic_cascade.bag import BagWriter
     from pneumatic_cascade.bag.cdr import (FluidPressure, JointState, JointTrajectory, JointTrajectoryPoint,
                                            encode_fluid_pressure, encode_joint_state, encode_joint_trajectory)
-    from pneumatic_cascade.config import default_paths, load_config
-    from pneumatic_cascade.controller import SIGNAL_NAMES, DelayCompensator, make_controller
-    from pneumatic_cascade.simulation import build_trajectory, simulate
+    from pneumatic_cascade.core.config import default_paths, load_config
+    from pneumatic_cascade.core.controller import SIGNAL_NAMES, DelayCompensator, make_controller
+    from pneumatic_cascade.core.simulation import build_trajectory, simulate
 
     cfg = load_config(default_paths(), {"simulation.duration_s": 2.0,
                                         "controller.acceleration_source": "differentiator",
@@ -248,7 +248,7 @@ def test_batched_reference_replays_exactly_and_reads_as_one_time_line(tmp_path):
     assert ref.points["point"].size == 200 * 20 and (ref.points["point"] == 0).sum() == 200
     assert len(ref) == 2000 + 10          # 10 ms per message, the last one's whole preview
     assert np.all(np.diff(ref.stamp_ns) == 1_000_000)
-    from pneumatic_cascade.simulation import build_trajectory
+    from pneumatic_cascade.core.simulation import build_trajectory
     traj = build_trajectory(cfg, start_position_m=cfg.plant.initial_position_m)
     yd = [traj.sample(max(t, 0.0))[0] for t in ref.cols["tfs"]]   # tfs [s]: rounded, not exact
     np.testing.assert_allclose(ref.cols["yd"], yd, rtol=0, atol=1e-9)

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from ros_helpers import REPO
 
-from pneumatic_cascade.config import config_dir, load_config, ros_default_paths
+from pneumatic_cascade.core.config import config_dir, load_config, ros_default_paths
 
 LAUNCH_FILES = sorted((REPO / "launch").glob("*.launch.py"))
 

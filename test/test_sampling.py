@@ -1,12 +1,12 @@
-"""The sampling side of the loop without ROS (pneumatic_cascade.sampling): command intake, gate,
+"""The sampling side of the loop without ROS (pneumatic_cascade.core.sampling): command intake, gate,
 watchdog, the sample grid with catch-up, the causal hold and the sensor model."""
 import math
 from collections import deque
 
-from pneumatic_cascade.commander import CommandGate
-from pneumatic_cascade.config import AxisConfig
-from pneumatic_cascade.plant import PneumaticAxis, hold_interval
-from pneumatic_cascade.sampling import (FOLLOWS, MAX_CATCHUP_S, NOTHING, REFUSED, REJECTED,
+from pneumatic_cascade.core.commander import CommandGate
+from pneumatic_cascade.core.config import AxisConfig
+from pneumatic_cascade.core.plant import PneumaticAxis, hold_interval
+from pneumatic_cascade.core.sampling import (FOLLOWS, MAX_CATCHUP_S, NOTHING, REFUSED, REJECTED,
                                         WATCHDOG, CommandIntake, PlantSampler, grid_start)
 
 MS = 1_000_000

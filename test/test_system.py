@@ -35,8 +35,8 @@ from ros_helpers import ros_env as env
 
 from pneumatic_cascade import runner as R
 from pneumatic_cascade.bag import open_bag
-from pneumatic_cascade.bag_summary import format_summary, summarize_run
-from pneumatic_cascade.config import load_config, ros_default_paths
+from pneumatic_cascade.analysis.summary import format_summary, summarize_run
+from pneumatic_cascade.core.config import load_config, ros_default_paths
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -61,7 +61,7 @@ def _paper_run(tmp_path, extra=()):
     offline simulation of the same config. Returns (summary, ros_peak, offline_peak, steal_percent, text).
     Asserts what must hold on any machine: ``up`` exits 0 (3 over a tripped axis) and leaves a
     complete bag."""
-    from pneumatic_cascade.simulation import simulate, steady_window
+    from pneumatic_cascade.core.simulation import simulate, steady_window
 
     tmp_path.mkdir(parents=True, exist_ok=True)
     bag = tmp_path / "bag"

@@ -3,8 +3,8 @@ import math
 
 import pytest
 
-from pneumatic_cascade.config import AxisConfig, config_dir, default_paths, load_config
-from pneumatic_cascade.simulation import simulate, steady_window
+from pneumatic_cascade.core.config import AxisConfig, config_dir, default_paths, load_config
+from pneumatic_cascade.core.simulation import simulate, steady_window
 
 BASE = load_config(default_paths())
 W0, W1 = steady_window(BASE)
@@ -75,7 +75,7 @@ def test_delay_compensation_keeps_the_ros_preset_stable_with_a_late_valve(mass, 
     """The ROS preset (controller_robust.yaml) with 1-1.5 ms of sensor-to-valve delay: without the
     compensation its mechanical loop oscillates (tens of mm); with it (the preset's default) the
     error stays at the zero-delay figure; the recorded y_err stays the error at the sample."""
-    from pneumatic_cascade.config import ros_default_paths
+    from pneumatic_cascade.core.config import ros_default_paths
     ros = load_config(ros_default_paths())
     assert ros.controller.delay_compensation
     zero = _run(ros, mass)["peak_error_m"]

@@ -1,4 +1,4 @@
-"""Tests of pneumatic_cascade.trajectory: analytic derivatives, C3 junctions, soft start, factory,
+"""Tests of pneumatic_cascade.core.trajectory: analytic derivatives, C3 junctions, soft start, factory,
 feasibility. Pure Python, fast (no timing asserts)."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from pneumatic_cascade.trajectory import (
+from pneumatic_cascade.core.trajectory import (
     FilteredStep,
     PointToPoint,
     Sinusoid,

@@ -1,4 +1,4 @@
-"""``pneumatic-cascade up`` (pneumatic_cascade/runner.py).
+"""``pneumatic-cascade up`` (pneumatic_cascade/cli/up.py).
 
 Without ROS: the command lines and environment the runner builds, the domain-id rule, and every user
 mistake (exit code 2, one line, no process started). With ROS (one short real run): the overrides
@@ -21,7 +21,7 @@ from ros_helpers import group_alive as _group_alive
 from ros_helpers import process_alive as _alive
 
 from pneumatic_cascade import cli, runner
-from pneumatic_cascade.config import default_paths
+from pneumatic_cascade.core.config import default_paths
 
 
 def test_ros_param_values_keep_their_types():
@@ -191,7 +191,7 @@ def test_composed_run_is_one_process_with_the_same_contract(tmp_path):
     assert not _alive(pids[runner.CONTAINER]) and not _group_alive(pids[runner.CONTAINER])
 
     from pneumatic_cascade.bag import open_bag
-    from pneumatic_cascade.topics import ALL_TOPICS
+    from pneumatic_cascade.core.topics import ALL_TOPICS
 
     b = open_bag(bag)
     assert b.has_summary and not b.truncated
@@ -216,7 +216,7 @@ def test_composed_config_error_is_one_line_and_closes_the_bag(tmp_path):
     """A bad value given to the container ends it with exit code 2 and one line naming the key and
     the value (no traceback); the recorder, made before the node that refused, closes its bag."""
     from pneumatic_cascade.bag import open_bag
-    from pneumatic_cascade.config import ros_default_paths
+    from pneumatic_cascade.core.config import ros_default_paths
 
     bag = tmp_path / "bag"
     env = ros_env(new_domain_id())
@@ -238,9 +238,9 @@ def test_composed_config_error_is_one_line_and_closes_the_bag(tmp_path):
 @pytest.fixture(scope="module")
 def offline_bag(tmp_path_factory):
     """``simulate --bag``'s bag of 8.5 s of the default configuration, and the simulation."""
-    from pneumatic_cascade.config import load_config
-    from pneumatic_cascade.offline_bag import OfflineBagWriter
-    from pneumatic_cascade.simulation import simulate
+    from pneumatic_cascade.core.config import load_config
+    from pneumatic_cascade.bag.offline import OfflineBagWriter
+    from pneumatic_cascade.core.simulation import simulate
 
     cfg = load_config(default_paths(), {"simulation.duration_s": 8.5})
     path = tmp_path_factory.mktemp("offline") / "bag"
@@ -257,7 +257,7 @@ def test_summary_separates_sent_from_received_commands(tmp_path):
     from pneumatic_cascade import topics as T
     from pneumatic_cascade.bag import BagWriter
     from pneumatic_cascade.bag.cdr import JointState, encode_joint_state
-    from pneumatic_cascade.bag_summary import format_summary, summarize_run
+    from pneumatic_cascade.analysis.summary import format_summary, summarize_run
 
     p = tmp_path / "sent.mcap"
     t0 = 1_800_000_000 * 10**9
@@ -279,7 +279,7 @@ def test_summary_separates_sent_from_received_commands(tmp_path):
 
 
 def test_summary_of_an_offline_run_matches_the_simulation(offline_bag):
-    from pneumatic_cascade.bag_summary import format_summary, summarize_run
+    from pneumatic_cascade.analysis.summary import format_summary, summarize_run
 
     path, res = offline_bag
     s = summarize_run(path)
@@ -301,7 +301,7 @@ def test_summary_of_an_offline_run_matches_the_simulation(offline_bag):
 
 def test_summary_without_controller_state_uses_joint_states(offline_bag, tmp_path):
     from pneumatic_cascade.bag import BagWriter, open_bag
-    from pneumatic_cascade.bag_summary import summarize_run
+    from pneumatic_cascade.analysis.summary import summarize_run
 
     path, res = offline_bag
     src = open_bag(path)
@@ -323,7 +323,7 @@ def test_summary_without_controller_state_uses_joint_states(offline_bag, tmp_pat
 
 def test_summary_of_a_bag_with_a_time_window(offline_bag):
     from pneumatic_cascade.bag import open_bag
-    from pneumatic_cascade.bag_summary import summarize_run
+    from pneumatic_cascade.analysis.summary import summarize_run
 
     path, _res = offline_bag
     t0 = open_bag(path).start_time

@@ -4,8 +4,8 @@ import random
 
 import pytest
 
-from pneumatic_cascade.config import AxisConfig
-from pneumatic_cascade.valve import ValveModel
+from pneumatic_cascade.core.config import AxisConfig
+from pneumatic_cascade.core.valve import ValveModel
 
 CFG = AxisConfig()
 VALVE = ValveModel(CFG)

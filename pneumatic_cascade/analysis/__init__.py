@@ -7,7 +7,7 @@
 * :mod:`.report`  :func:`format_table`, :func:`write_json`, :func:`write_report` (HTML / Markdown)
 * :mod:`.faults`  :func:`find_faults`: following-error trips and safe-voltage spans (also ``up``'s)
 
-A caller such as ``pneumatic_cascade.bag_summary`` can use ``load_run`` + ``compute_metrics`` alone:
+A caller such as ``pneumatic_cascade.analysis.summary`` can use ``load_run`` + ``compute_metrics`` alone:
 neither imports matplotlib nor rclpy::
 
     from pneumatic_cascade.analysis import load_run, compute_metrics

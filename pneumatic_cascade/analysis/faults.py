@@ -18,7 +18,7 @@ The one owner of this logic: ``up`` (its exit status and summary), ``bag_summary
   ``fault_<i>_stamp_ns``: each fault its 1 s window entered); beyond the listed ones, the
   ``last_fault`` of the status stamped first after the start (the window holding it).
 * **command_fault**: the sampling side's last status holds a latched command-source fault (a
-  foreign writer on ``valve_command``, :mod:`pneumatic_cascade.commander`).
+  foreign writer on ``valve_command``, :mod:`pneumatic_cascade.core.commander`).
 * **tripped**: the run *ended latched*: the controller's last status holds a following-error trip
   (the controller publishes a status at once when it trips). The trip time is that status'
   ``following_error_trip_stamp_ns`` (else the start of the span running to the end).
@@ -163,7 +163,7 @@ def find_faults(cmd_stamp_ns: Sequence[int], cmd_log_ns: Sequence[int], cmd_u_v:
 
 
 def _command_fault(diagnostics: Sequence[Any]) -> Optional[Dict[str, Any]]:
-    """The sampling side's latched command-source fault (:mod:`pneumatic_cascade.commander`) if
+    """The sampling side's latched command-source fault (:mod:`pneumatic_cascade.core.commander`) if
     its last status holds one: ``{"node", "reason"}``, else None."""
     last = None
     for arr in diagnostics:
@@ -178,7 +178,7 @@ def _command_fault(diagnostics: Sequence[Any]) -> Optional[Dict[str, Any]]:
 
 def run_faults(run, t0_ns: Optional[int]) -> Dict[str, Any]:
     """:func:`find_faults` of a :class:`~.reading.RunData`."""
-    from .. import topics as T
+    from ..core import topics as T
 
     cmd = run.stream(T.VALVE_COMMAND.name)
     st = run.stream(T.CONTROLLER_STATE.name)
@@ -201,7 +201,7 @@ def run_faults(run, t0_ns: Optional[int]) -> Dict[str, Any]:
 
 def faults_of_bag(path) -> Dict[str, Any]:
     """:func:`find_faults` of the bag at ``path``, reading only the streams it needs."""
-    from .. import topics as T
+    from ..core import topics as T
     from .figures import time_origin_ns
     from .reading import load_run
 

@@ -7,11 +7,11 @@ All times below are seconds on that axis, computed from the messages' ``header.s
 * tracking: ỹ = y − y_d at the same instant — the controller's own ``y_err_m`` from
   ``controller/state`` when the bag has it, else the reference interpolated (cubic Hermite with its
   velocity, linear without) at the sensor stamps; peak and RMS over the steady-state window and the
-  whole run (:func:`pneumatic_cascade.metrics.peak_rms`).
+  whole run (:func:`pneumatic_cascade.core.metrics.peak_rms`).
 * pressure: p̃Δ = (p1 − p2) − pΔd from ``controller/state`` or recomputed from the sensors, the
   reference and the recorded gains (eqs. 12, 16, 17).
 * valve: saturation fraction, chattering of U: total variation per second and sign-flip fraction
-  (:mod:`pneumatic_cascade.metrics`), RMS and power fraction of U above a cut-off frequency.
+  (:mod:`pneumatic_cascade.core.metrics`), RMS and power fraction of U above a cut-off frequency.
 * timing: :func:`command_timing` (command period and sensor-to-command latency as sent, as received
   alongside), missed ticks against the control rate, commands per sensor sample.
 * run: config, mass, gains, where/how recorded, message counts, what a damaged file lost.
@@ -25,8 +25,8 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .. import metrics as M
-from .. import topics as T
+from ..core import metrics as M
+from ..core import topics as T
 from .faults import format_faults, run_faults
 from .reading import RunData
 

@@ -15,7 +15,7 @@ from typing import Any, Dict, List, Sequence, Tuple
 
 import numpy as np
 
-from .. import topics as T
+from ..core import topics as T
 from .figures import _pressure_error, error_series, time_origin_ns
 from .reading import RunData
 

@@ -2,7 +2,7 @@
 
 :func:`load_run` opens a bag with :func:`pneumatic_cascade.bag.open_bag` (our bags, ``simulate
 --bag`` bags, ``ros2 bag record -s mcap`` bags, ``rosbags`` bags; directory or bare ``.mcap``;
-chunks compressed or not), maps the contract topics (:mod:`pneumatic_cascade.topics`) to the bag's
+chunks compressed or not), maps the contract topics (:mod:`pneumatic_cascade.core.topics`) to the bag's
 topic names (namespace / remapping), and reads every message of those topics once, front to back,
 one chunk at a time, into per-stream numpy columns (:class:`Stream`).
 
@@ -32,7 +32,7 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .. import topics as T
+from ..core import topics as T
 from ..bag import BagError, open_bag
 from ..bag import cdr
 
@@ -174,7 +174,7 @@ def _as_flat(values: Dict[str, Any], keys) -> Optional[Dict[str, Any]]:
         tree = v
         if isinstance(v, str) and len(v) > 20:
             try:
-                from ..config import yaml_load
+                from ..core.config import yaml_load
 
                 tree = yaml_load(v)
             except Exception:  # noqa: BLE001 - not YAML: not a config
@@ -201,7 +201,7 @@ def find_config(records: Sequence[Tuple[str, Dict[str, str]]]):
     values) and a recorder's record holding the flat keys or one key with the params as JSON/YAML
     (nested sections or a ROS params file). Returns ``(AxisConfig or None, flat dict or None,
     record name or None, other keys of that record (where/how it was recorded), notes)``."""
-    from ..config import ConfigError, from_flat, schema
+    from ..core.config import ConfigError, from_flat, schema
 
     keys = set(schema())
     notes: List[str] = []
@@ -259,7 +259,7 @@ class Stream:
     ``cols``: value columns in SI units; for ``joint_states`` ``y`` [m], ``v`` [m/s], ``f`` [N];
     pressures ``p`` [Pa]; ``reference`` ``yd`` [m], ``vd`` [m/s], ``ad`` [m/s²], ``jd`` [m/s³],
     ``tfs`` [s] (time_from_start); ``valve_command`` ``u`` [V]; ``controller/state`` one column per
-    signal name (:data:`pneumatic_cascade.controller.SIGNAL_NAMES`); ``/diagnostics`` none (the
+    signal name (:data:`pneumatic_cascade.core.controller.SIGNAL_NAMES`); ``/diagnostics`` none (the
     decoded messages are :attr:`RunData.diagnostics`). Missing values are NaN."""
 
     key: str

@@ -11,7 +11,7 @@ what a ``raw=True`` subscription or a rosbag2 MCAP file holds:
   only when the sequence is not empty);
 * a nested message is its fields inline (no extra alignment of its own).
 
-Covered types (exactly those of :mod:`pneumatic_cascade.topics`), with ``std_msgs/Header``,
+Covered types (exactly those of :mod:`pneumatic_cascade.core.topics`), with ``std_msgs/Header``,
 ``builtin_interfaces/Time`` and ``Duration`` inside:
 
 ==============================================  ==============================================

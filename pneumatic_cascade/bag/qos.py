@@ -6,7 +6,7 @@ rosbag2 Jazzy serializes the QoS policies by *name* (``rmw_qos_*_policy_to_str``
 metadata versions <= 8 used the integer enum values. When it reads version 9 it parses
 reliability/durability/liveliness as names, so an integer there would be read as "unknown".
 
-:func:`pneumatic_cascade.topics.offered_qos_yaml` (the contract) gives the integer form;
+:func:`pneumatic_cascade.core.topics.offered_qos_yaml` (the contract) gives the integer form;
 :func:`to_v9_yaml` turns that (or any rosbag2 QoS YAML) into the version 9 text with the same
 values, which the bag writer stores. ``rosbags`` accepts both forms and compares them by value.
 """
@@ -16,7 +16,7 @@ from typing import Any, Dict, List, Optional
 
 import yaml
 
-from .. import topics
+from ..core import topics
 
 __all__ = ["to_v9_profiles", "to_v9_yaml", "dump_profiles", "parse_profiles", "contract_qos_yaml",
            "find_contract_topic"]

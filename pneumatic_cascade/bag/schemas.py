@@ -33,7 +33,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Dict, Iterable, List, Optional
 
-from .. import topics
+from ..core import topics
 from . import _embedded_msgs
 
 __all__ = [

@@ -28,7 +28,13 @@ from __future__ import annotations
 import sys
 import time
 
-from . import bag_recorder, cascade_controller, plant_simulator, trajectory_generator
+from . import bag_recorder
+
+from . import cascade_controller
+
+from . import plant_simulator
+
+from . import trajectory_generator
 from ..runtime.process import run_nodes
 
 NODE_NAME = "axis_container"

@@ -1,7 +1,7 @@
 """bag_recorder: records every stream of the topic contract into a rosbag2-compatible MCAP bag.
 
 Subscriptions
-    One raw subscription per topic of :data:`pneumatic_cascade.topics.ALL_TOPICS`, by its *relative*
+    One raw subscription per topic of :data:`pneumatic_cascade.core.topics.ALL_TOPICS`, by its *relative*
     name (``/diagnostics`` absolute), so ``-r __ns:=/axis2`` or a remapping records that axis; the
     bag stores the fully qualified (resolved) names, as ``ros2 bag record`` does. Reliability,
     durability and history are the contract's (:func:`topics.qos_profile`); only the *reader-side*
@@ -68,8 +68,8 @@ from typing import Any, Dict, List
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from ..config import ConfigError, from_flat, schema
-from ..topics import ALL_TOPICS, qos_profile
+from ..core.config import ConfigError, from_flat, schema
+from ..core.topics import ALL_TOPICS, qos_profile
 from ..runtime.clock import steady_clock
 from ..runtime.diagnostics import Diagnostics
 from ..runtime.params import SchemaParams, declare_node_param, parameter_overrides
@@ -83,7 +83,7 @@ MIN_DEPTH = 1000
 #: Poll mode: period of taking the queued messages [s] (10 ms = 10 messages per 1 kHz stream).
 POLL_PERIOD_S = 0.01
 _FIRST = itemgetter(0)
-#: Marker of the start-up log line (``pneumatic_cascade.runner`` waits for it).
+#: Marker of the start-up log line (``pneumatic_cascade.cli.up`` waits for it).
 READY_MARKER = "recording"
 #: Start of the log line the recorder prints when a topic's first message arrived (the runner
 #: waits for the sensor streams before it starts the trajectory).

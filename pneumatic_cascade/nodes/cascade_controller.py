@@ -1,10 +1,10 @@
 """cascade_controller: the 1 kHz cascade (or PID) controller of the axis, as a lifecycle node.
 
-ROS glue around :class:`pneumatic_cascade.control_loop.ControlLoop` (sample assembly, input checks,
+ROS glue around :class:`pneumatic_cascade.core.control_loop.ControlLoop` (sample assembly, input checks,
 reference rule, fault policy, delay compensation, following-error trip): parameters, endpoints,
 the control-rate timer, lifecycle, logging and ``/diagnostics``.
 
-Inputs (:mod:`pneumatic_cascade.topics`): ``joint_states`` (the only callback), ``chamber1/pressure``,
+Inputs (:mod:`pneumatic_cascade.core.topics`): ``joint_states`` (the only callback), ``chamber1/pressure``,
 ``chamber2/pressure`` and ``reference`` (polled queues drained in that callback and on the tick, so
 a sample costs one wake-up). ``compute_on = sample`` (default) runs the law when a sample completes;
 ``timer`` on the next control tick (adds 0..1 period of delay). The tick supervises: no new sample
@@ -32,11 +32,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..bag.cdr import (joint_state_packer, read_fluid_pressure, read_joint_state,
                        read_reference_points)
-from ..config import AxisConfig
-from ..control_loop import (ERROR, EV_FAULT, EV_RECOVERED, EV_TRIPPED, FAULT_ENTRIES, NEW_FAULT,
+from ..core.config import AxisConfig
+from ..core.control_loop import (ERROR, EV_FAULT, EV_RECOVERED, EV_TRIPPED, FAULT_ENTRIES, NEW_FAULT,
                             NEW_SAMPLE, ControlLoop)
-from ..controller import SIGNAL_NAMES
-from ..topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
+from ..core.controller import SIGNAL_NAMES
+from ..core.topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
                       REFERENCE, VALVE_COMMAND, qos_profile)
 from ..runtime.clock import make_now_ns, steady_clock
 from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items

@@ -1,7 +1,7 @@
 """plant_simulator: the servo-pneumatic axis in real time, as a ROS node.
 
-ROS glue around :class:`~pneumatic_cascade.sampling.CommandIntake` (valve commands, commander gate,
-watchdog) and :class:`~pneumatic_cascade.sampling.PlantSampler` (the plant on the sample grid under
+ROS glue around :class:`~pneumatic_cascade.core.sampling.CommandIntake` (valve commands, commander gate,
+watchdog) and :class:`~pneumatic_cascade.core.sampling.PlantSampler` (the plant on the sample grid under
 a causal zero-order hold, the sensor model): parameters, endpoints, the sample clock, logging and
 ``/diagnostics``.
 
@@ -14,7 +14,7 @@ plant to now and publishes one sample: ``chamber1/pressure``, ``chamber2/pressur
 with the sample's grid time as ``header.stamp`` (the acquisition time, not the publishing time).
 
 Command source: only ``simulator.commander_node`` may command the valve
-(:mod:`pneumatic_cascade.commander`); the graph check runs in the executor (matched-writer count
+(:mod:`pneumatic_cascade.core.commander`); the graph check runs in the executor (matched-writer count
 polled at 10 Hz, the 1 Hz diagnostics, a parameter change), never per tick.
 Parameters: sections ``cylinder gas valve friction plant simulator``, all live, applied between
 two ticks under the sample clock's lock (``plant.mass_kg`` / ``plant.external_force_n`` act
@@ -31,10 +31,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 
 from ..bag.cdr import fluid_pressure_packer, joint_state_packer, read_joint_state
-from ..commander import FAULT, IDENTIFYING, CommandGate, resolve_node_name
-from ..config import AxisConfig, ConfigError
-from ..sampling import FOLLOWS, NOTHING, REJECTED, WATCHDOG, CommandIntake, PlantSampler
-from ..topics import (AXIS_JOINT, CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES,
+from ..core.commander import FAULT, IDENTIFYING, CommandGate, resolve_node_name
+from ..core.config import AxisConfig, ConfigError
+from ..core.sampling import FOLLOWS, NOTHING, REJECTED, WATCHDOG, CommandIntake, PlantSampler
+from ..core.topics import (AXIS_JOINT, CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES,
                       VALVE_COMMAND, qos_profile)
 from ..runtime.clock import make_now_ns, steady_clock
 from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items

@@ -9,7 +9,7 @@ carries the stamp of a ``joint_states`` sample seen here), then for
 :data:`START_SETTLE_S` in a row. (A controller whose readers matched late would otherwise get a
 reference that started seconds before, far from the axis, and trip at its first sample.) Then it
 starts the configured trajectory (``trajectory.*``) from the axis' current position with the soft start
-(:func:`pneumatic_cascade.simulation.build_trajectory` with ``start_position_m = y``) and publishes
+(:func:`pneumatic_cascade.core.simulation.build_trajectory` with ``start_position_m = y``) and publishes
 the ``reference`` in batches: every ``trajectory.publish_every_ticks`` control periods (K,
 ``controller.control_rate_hz``, steady-clock timer) one trajectory_msgs/JointTrajectory with
 ``trajectory.preview_points`` points (N >= K) one control period apart. ``header.stamp`` = the
@@ -41,10 +41,10 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from ..bag.cdr import joint_trajectory_point_packer, read_joint_state
-from ..config import AxisConfig, ConfigError
-from ..simulation import build_trajectory, trajectory_params
-from ..topics import AXIS_JOINT, JOINT_STATES, REFERENCE, VALVE_COMMAND, qos_profile
-from ..trajectory import TrajectoryError
+from ..core.config import AxisConfig, ConfigError
+from ..core.simulation import build_trajectory, trajectory_params
+from ..core.topics import AXIS_JOINT, JOINT_STATES, REFERENCE, VALVE_COMMAND, qos_profile
+from ..core.trajectory import TrajectoryError
 from ..runtime.clock import make_now_ns, steady_clock
 from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items
 from ..runtime.params import SchemaParams

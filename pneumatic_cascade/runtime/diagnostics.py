@@ -68,7 +68,7 @@ class Diagnostics:
     def __init__(self, node, hardware_id: str = "pneumatic_axis"):
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from ..topics import DIAGNOSTICS, qos_profile
+        from ..core.topics import DIAGNOSTICS, qos_profile
 
         self.node = node
         self.hardware_id = hardware_id

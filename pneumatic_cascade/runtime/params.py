@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
-from ..config import SECTIONS, AxisConfig, ConfigError, coerce, schema
+from ..core.config import SECTIONS, AxisConfig, ConfigError, coerce, schema
 
 
 _SCHEMA = schema()

@@ -9,7 +9,7 @@ import gc
 import sys
 from typing import Any, Callable, List, Optional, Sequence
 
-from ..config import ConfigError
+from ..core.config import ConfigError
 
 
 #: Exit code of a node that refused its configuration.

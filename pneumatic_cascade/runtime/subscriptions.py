@@ -71,7 +71,7 @@ class PolledSubscription:
 
     def take_sequenced(self):
         """``(CDR bytes, received_ns, publication sequence number or None)`` of the oldest queued
-        message, or None (the number lets :class:`~pneumatic_cascade.commander.CommandGate` see a
+        message, or None (the number lets :class:`~pneumatic_cascade.core.commander.CommandGate` see a
         second writer; None on the fallback subscription)."""
         if self._raw is not None:
             got = self._take_message(self._cls, True)

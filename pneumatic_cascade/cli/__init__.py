@@ -13,31 +13,17 @@ import importlib
 import sys
 from typing import List, Optional
 
+from .errors import UserError, user_errors
+
+__all__ = ["UserError", "build_parser", "main"]
+
 #: Modules that contribute subcommands, in help order.
 COMMAND_MODULES = (
-    "pneumatic_cascade.commands_sim",   # simulate, sweep
-    "pneumatic_cascade.runner",         # up
-    "pneumatic_cascade.commands_demo",  # demo
-    "pneumatic_cascade.commands_bag",   # analyze, replay, play, bag
+    "pneumatic_cascade.cli.sim",   # simulate, sweep
+    "pneumatic_cascade.cli.up",         # up
+    "pneumatic_cascade.cli.demo",  # demo
+    "pneumatic_cascade.cli.bag",   # analyze, replay, play, bag
 )
-
-
-class UserError(Exception):
-    """An error caused by the user's input; printed without a traceback."""
-
-
-def _user_errors():
-    from .config import ConfigError
-    from .trajectory import TrajectoryError
-
-    errs = [UserError, ConfigError, TrajectoryError, FileNotFoundError, PermissionError]
-    try:
-        from .bag import BagError  # noqa: F401
-
-        errs.append(BagError)
-    except Exception:  # noqa: BLE001 - bag support is optional for the offline commands
-        pass
-    return tuple(errs)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,18 +48,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except _user_errors() as exc:
+    except user_errors() as exc:
         msg = str(exc) if not isinstance(exc, OSError) or not exc.filename else f"{exc.strerror}: {exc.filename}"
         print(f"pneumatic-cascade: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("pneumatic-cascade: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    # Run the imported module's main, not this __main__ copy: subcommand modules raise
-    # pneumatic_cascade.cli.UserError, which is a different class from __main__.UserError.
-    from pneumatic_cascade.cli import main as _main
-
-    sys.exit(_main())

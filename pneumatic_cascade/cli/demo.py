@@ -11,14 +11,14 @@ import importlib.util
 
 
 def cmd_demo(args) -> int:
-    from .cli import main as cli_main
+    from . import main as cli_main
 
     print("== offline: paper scenario over payload masses (pneumatic-cascade sweep) ==", flush=True)
     rc = cli_main(["sweep", "--masses", "0.3,1,3,10,30", "--out", "out/demo",
                    "--json", "out/demo/sweep.json"])
     if rc:
         return rc
-    if importlib.util.find_spec("pneumatic_cascade.runner") is None:
+    if importlib.util.find_spec("pneumatic_cascade.cli.up") is None:
         print("(the ROS 2 run is not available in this build)")
         return 0
     print("\n== ROS 2: the four nodes, 10 s (pneumatic-cascade up) ==", flush=True)

@@ -3,12 +3,12 @@ per sample-clock tick. The plant simulator drives both classes; a valve driver d
 :class:`CommandIntake` and the grid with real I/O in place of :class:`PlantSampler`.
 
 * :class:`CommandIntake`: ``valve_command`` messages with their receive times, the commander gate
-  (:mod:`pneumatic_cascade.commander`), range checks (a bad command puts the valve at null from
+  (:mod:`pneumatic_cascade.core.commander`), range checks (a bad command puts the valve at null from
   that moment, never clipped), and the watchdog (no valid command for
   ``simulator.command_timeout_s`` -> null). It keeps the queue of ``(t_ns, U, stamp)`` commands, each
   acting from the moment it was received (causal zero-order hold).
 * :class:`PlantSampler`: the plant advanced on the sample clock's grid in whole steps of the sample
-  period, under that hold (:func:`~pneumatic_cascade.plant.hold_interval`), with catch-up after a
+  period, under that hold (:func:`~pneumatic_cascade.core.plant.hold_interval`), with catch-up after a
   late tick (up to :data:`MAX_CATCHUP_S`; beyond it the time is dropped and counted), and the
   sensor model: a transport delay of whole steps, white noise and quantisation.
 

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import time
 
-from . import topics
-from .bag import BagWriter
-from .bag.cdr import (FluidPressure, JointState, JointTrajectory, JointTrajectoryPoint,
+from ..core import topics
+from . import BagWriter
+from .cdr import (FluidPressure, JointState, JointTrajectory, JointTrajectoryPoint,
                       encode_fluid_pressure, encode_joint_state, encode_joint_trajectory)
-from .config import AxisConfig
-from .controller import SIGNAL_NAMES
+from ..core.config import AxisConfig
+from ..core.controller import SIGNAL_NAMES
 
 _NS = 1_000_000_000
 
@@ -29,7 +29,7 @@ def _absolute(topic: topics.Topic) -> str:
 
 
 class OfflineBagWriter:
-    """Collects one :func:`~pneumatic_cascade.simulation.simulate` run into a bag directory.
+    """Collects one :func:`~pneumatic_cascade.core.simulation.simulate` run into a bag directory.
 
     Use ``simulate(cfg, on_tick=writer.on_tick)`` then :meth:`close`.
     """

@@ -1,6 +1,6 @@
 """Offline closed loop: plant + controller at a fixed control rate with zero-order hold, and its metrics.
 
->>> from pneumatic_cascade.config import load_config, default_paths
+>>> from pneumatic_cascade.core.config import load_config, default_paths
 >>> cfg = load_config(default_paths(), {"plant.mass_kg": 3.0, "simulation.duration_s": 4.0})
 >>> res = simulate(cfg)                       # doctest: +SKIP
 >>> res.metrics()["peak_error_m"]             # doctest: +SKIP
@@ -80,7 +80,7 @@ class SimResult:
         return np.frombuffer(self.columns[name], dtype=float)
 
     def metrics(self, window: Optional[tuple] = None) -> dict:
-        """Tracking and valve figures; see :func:`pneumatic_cascade.metrics.run_metrics`."""
+        """Tracking and valve figures; see :func:`pneumatic_cascade.core.metrics.run_metrics`."""
         from .metrics import run_metrics
 
         w = window or steady_window(self.cfg)

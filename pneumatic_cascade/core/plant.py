@@ -6,7 +6,7 @@ Equations (paper numbering; docs/MODEL.md):
 * (2) ``dp1/dt = (-r·A·v·p1 + r·R·T·q_m1)/V1``,  ``V1 = V10 + A·y``
 * (3) ``dp2/dt = (+r·A·v·p2 - r·R·T·q_m2)/V2``,  ``V2 = V20 + A·(L - y)``
 * (6) ``M·dv/dt = A·(p1 - p2) - F_friction + F_ext + F_stop``
-* LuGre bristle state ``z`` (:mod:`pneumatic_cascade.friction`), valve flows (:mod:`pneumatic_cascade.valve`).
+* LuGre bristle state ``z`` (:mod:`pneumatic_cascade.core.friction`), valve flows (:mod:`pneumatic_cascade.core.valve`).
 * End stops: one-sided spring-damper at y = 0 and y = L (pushes only, never pulls).
 
 Integration (:meth:`PneumaticAxis.step`): the valve voltage is held over the step (ZOH); the step is
@@ -136,7 +136,7 @@ class PneumaticAxis:
     def _deriv(self, p1, p2, y, v, z, o):
         """Derivatives of (p1, p2, y, v) for a given spool opening, z frozen (eqs. 2, 3, 6).
 
-        The ISO 6358 edge flows of :class:`~pneumatic_cascade.valve.ValveModel` are inlined here
+        The ISO 6358 edge flows of :class:`~pneumatic_cascade.core.valve.ValveModel` are inlined here
         (this runs 4x per sub-step); ``test_plant`` checks it against ``ValveModel.flows``.
         """
         A = self.A
@@ -308,7 +308,7 @@ def hold_interval(step, u: float, stamp: int, a_ns: int, b_ns: int, pend):
     ``b_ns``.
 
     This is the valve side of the loop delay: the offline loop models the same hold with a fixed
-    delay (``simulation.command_delay_s``, :func:`pneumatic_cascade.simulation.simulate`).
+    delay (``simulation.command_delay_s``, :func:`pneumatic_cascade.core.simulation.simulate`).
     """
     a = a_ns
     while pend and pend[0][0] < b_ns:

@@ -11,7 +11,7 @@ simulation and the bag replay all drive, so that they run the same control step.
 * the fault policy (:meth:`ControlLoop.fault_reason`): invalid input, stale sample, no or expired
   reference, a latched trip -> the safe voltage; the law restarts from a reset state on the first
   sample after a fault;
-* delay compensation (:class:`~pneumatic_cascade.controller.DelayCompensator`) over
+* delay compensation (:class:`~pneumatic_cascade.core.controller.DelayCompensator`) over
   τ = (now - stamp) + extra, clamped;
 * the following-error trip (latched until :meth:`ControlLoop.activate`).
 
@@ -83,7 +83,7 @@ def point_index(t, i: int, stamp: int, lo: int = 0, hi: Optional[int] = None) ->
 class ReferenceBuffer:
     """The newest reference batch (point times [ns] on the node clock and y_d, ẏ_d, ÿ_d, y⃛_d),
     evaluated at a stamp: its last point at or before the stamp (point 0 if none), extrapolated
-    to the stamp (:func:`~pneumatic_cascade.trajectory.extrapolate`)."""
+    to the stamp (:func:`~pneumatic_cascade.core.trajectory.extrapolate`)."""
 
     def __init__(self, lo_m: float = -math.inf, hi_m: float = math.inf):
         self.lo_m, self.hi_m = lo_m, hi_m

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Dict, List, Sequence, Tuple
 
-from .config import AxisConfig, ConfigError, config_dir, default_paths, load_config
+from ..core.config import AxisConfig, ConfigError, config_dir, default_paths, load_config
 
 #: Built-in controller variants for ``sweep --variant``: (extra config files, overrides, label).
 VARIANTS: Dict[str, Tuple[Tuple[str, ...], Dict[str, object], str]] = {
@@ -53,7 +53,7 @@ def _config_from_args(args, extra_files: Sequence[str] = (), extra_overrides=Non
     files: List[Path] = [Path(f) for f in (args.config or default_paths())]
     files += [config_dir() / f for f in extra_files]
     overrides: Dict[str, object] = dict(extra_overrides or {})
-    from .config import parse_override
+    from ..core.config import parse_override
 
     for text in args.set:
         k, v = parse_override(text)
@@ -84,7 +84,7 @@ class _Progress:
 
 # --------------------------------------------------------------------------- simulate
 def cmd_simulate(args) -> int:
-    from .simulation import simulate
+    from ..core.simulation import simulate
 
     cfg = _config_from_args(args)
     out = Path(args.out)
@@ -92,7 +92,7 @@ def cmd_simulate(args) -> int:
     on_tick = None
     bag = None
     if args.bag:
-        from .offline_bag import OfflineBagWriter
+        from ..bag.offline import OfflineBagWriter
 
         bag = OfflineBagWriter(args.bag, cfg)
         on_tick = bag.on_tick
@@ -127,7 +127,7 @@ def cmd_simulate(args) -> int:
 # ------------------------------------------------------------------------------ sweep
 def _sweep_one(job):
     """Worker: run one (variant, mass) and return metrics plus decimated traces for the plots."""
-    from .simulation import simulate
+    from ..core.simulation import simulate
 
     variant, mass, cfg = job
     res = simulate(cfg.replace(**{"plant.mass_kg": mass}))
@@ -224,7 +224,7 @@ def _parse_masses(text: str) -> List[float]:
 
 
 def cmd_sweep(args) -> int:
-    from .simulation import steady_window
+    from ..core.simulation import steady_window
 
     masses = _parse_masses(args.masses)
     variants = args.variant or ["tuned"]

@@ -1,6 +1,6 @@
 """Bag benchmarks: synthesize a contract bag, time our reader/decoder against other readers.
 
-``python -m pneumatic_cascade.bag.bench [--duration 60] [--keep PATH]`` synthesizes a 1 kHz bag
+``python -m pneumatic_cascade.bench.bag [--duration 60] [--keep PATH]`` synthesizes a 1 kHz bag
 (a rosbag2 directory) and prints the figures of :func:`synthesize_contract_bag` and
 :func:`bench_read` as JSON (for ``make bench``).
 
@@ -27,10 +27,10 @@ import time
 from pathlib import Path
 from typing import Any, Dict, Optional, Union
 
-from .. import topics
-from . import cdr
-from .reader import open_bag
-from .writer import BagWriter
+from ..core import topics
+from ..bag import cdr
+from ..bag.reader import open_bag
+from ..bag.writer import BagWriter
 
 __all__ = ["synthesize_contract_bag", "bench_read", "bench_decode", "bench_baselines",
            "joint_state_columns", "main"]
@@ -87,7 +87,7 @@ def synthesize_contract_bag(path: Union[str, os.PathLike], duration_s: float = 6
                    overwrite=overwrite) as w:
         for t in SYNTH_TOPICS:
             w.add_topic(t.name, t.msg_type)
-        w.write_metadata({"generator": "pneumatic_cascade.bag.bench.synthesize_contract_bag",
+        w.write_metadata({"generator": "pneumatic_cascade.bench.bag.synthesize_contract_bag",
                           "duration_s": duration_s, "rate_hz": rate_hz})
         write = w.write
         batch = 1000

@@ -19,7 +19,7 @@ Per recorded ``valve_command`` (in the order it was published, i.e. by log time)
   path): the law did not run; the next computed sample starts from a reset controller, as the node
   does on recovering from a fault.
 
-The controller (:func:`pneumatic_cascade.controller.make_controller`) keeps its internal state
+The controller (:func:`pneumatic_cascade.core.controller.make_controller`) keeps its internal state
 (differentiator filter) across the ticks in that order. With the recorded gains, a bag of this
 package's controller replays with zero deviation (a regression check); with other gains it shows
 what that controller would have commanded *on the recorded data* (open loop: the plant does not
@@ -37,12 +37,12 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from . import topics as T
-from .analysis.figures import _match, time_origin_ns
-from .analysis.reading import AnalysisError, RunData
-from .config import AxisConfig, from_flat, parse_override, read_params_file, schema
-from .control_loop import ControlLoop, point_index
-from .trajectory import extrapolate
+from ..core import topics as T
+from .figures import _match, time_origin_ns
+from .reading import AnalysisError, RunData
+from ..core.config import AxisConfig, from_flat, parse_override, read_params_file, schema
+from ..core.control_loop import ControlLoop, point_index
+from ..core.trajectory import extrapolate
 
 __all__ = ["ReplayResult", "replay", "replay_config", "extrapolate", "reference_mode_of"]
 

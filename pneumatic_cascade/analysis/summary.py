@@ -1,7 +1,7 @@
 """A short summary of one recorded run (a bag of ``pneumatic-cascade up``), ROS-free.
 
 :func:`summarize_run` reads the bag once with :func:`pneumatic_cascade.bag.open_bag` and returns a
-dict; :func:`format_summary` prints it. ``python -m pneumatic_cascade.bag_summary BAG`` does both.
+dict; :func:`format_summary` prints it. ``python -m pneumatic_cascade.analysis.summary BAG`` does both.
 The full analysis (``analyze``) is elsewhere; this is the small, checked subset the demo and the
 system test need. Definitions:
 
@@ -11,7 +11,7 @@ system test need. Definitions:
   periods, each counted as round(gap / period) − 1.
 * **tracking error**: from ``controller/state`` signal ``y_err_m`` (ỹ = y − y_d as the controller
   computed it for each sensor sample, the same quantity as the offline simulation's), in the
-  steady-state window of :func:`pneumatic_cascade.simulation.steady_window` (default t ∈ [2 s,
+  steady-state window of :func:`pneumatic_cascade.core.simulation.steady_window` (default t ∈ [2 s,
   2 s + 2 periods]) of *trajectory time*: t = stamp − t₀ with t₀ = ``header.stamp −
   time_from_start`` of the first ``reference`` message (the instant the trajectory started). If the
   bag has no ``controller/state``, ``joint_states`` position minus the reference position linearly
@@ -39,11 +39,11 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from . import topics as T
-from .analysis.faults import find_faults, format_faults
-from .analysis.figures import command_timing
-from .analysis.reading import find_config, resolve_topics
-from .metrics import state_covers
+from ..core import topics as T
+from .faults import find_faults, format_faults
+from .figures import command_timing
+from .reading import find_config, resolve_topics
+from ..core.metrics import state_covers
 
 #: Share of the expected control ticks that must have produced a command.
 TICKS_TARGET = 0.995
@@ -52,7 +52,7 @@ _NS = 1e9
 
 def _config(bag):
     """(AxisConfig, record name): the recorded configuration, else schema defaults and None."""
-    from .config import AxisConfig
+    from ..core.config import AxisConfig
 
     cfg, _flat, name, _info, _notes = find_config(bag.metadata_records)
     return (cfg, name) if cfg is not None else (AxisConfig(), None)
@@ -78,8 +78,8 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
     ``diagnostics_series`` every one as ``(log_time_ns, {key: value})``. Raises ``BagError`` for a
     path that is not a bag. A truncated bag (killed recorder) is summarized as far as it can be
     read (``bag_complete`` False)."""
-    from .bag import open_bag
-    from .simulation import steady_window
+    from ..bag import open_bag
+    from ..core.simulation import steady_window
 
     bag = open_bag(bag_path)
     cfg, cfg_source = _config(bag)
@@ -276,9 +276,9 @@ def main(argv=None) -> int:
     import argparse
     import json
 
-    from .bag import BagError
+    from ..bag import BagError
 
-    p = argparse.ArgumentParser(prog="python -m pneumatic_cascade.bag_summary",
+    p = argparse.ArgumentParser(prog="python -m pneumatic_cascade.analysis.summary",
                                 description="Summary of a recorded run.")
     p.add_argument("bag")
     p.add_argument("--json", action="store_true", help="print the summary dict as JSON")

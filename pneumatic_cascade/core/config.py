@@ -304,7 +304,7 @@ class PidParams:
 
 @dataclass(frozen=True)
 class TrajectoryParams:
-    """Reference trajectory (pneumatic_cascade.trajectory.make_trajectory)."""
+    """Reference trajectory (pneumatic_cascade.core.trajectory.make_trajectory)."""
 
     type: str = _param("sinusoid", "-", "sinusoid | point_to_point | filtered_step",
                        choices=("sinusoid", "point_to_point", "filtered_step"))
@@ -361,7 +361,7 @@ class SimulatorParams:
                              "a 32-bit seed")
     commander_node: str = _param(
         "cascade_controller", "-", "the only node whose valve_command is applied (a relative name "
-        "resolves in the simulator's namespace; pneumatic_cascade.commander)", "node_name")
+        "resolves in the simulator's namespace; pneumatic_cascade.core.commander)", "node_name")
 
 
 @dataclass(frozen=True)
@@ -719,8 +719,7 @@ def load_config(paths: Sequence[str | Path] = (), overrides: Mapping[str, Any] |
 
 def config_dir() -> Path:
     """The package's ``config/`` folder: the installed share dir on a ROS install, else the source tree."""
-    here = Path(__file__).resolve().parent
-    src = here.parent / "config"
+    src = Path(__file__).resolve().parents[2] / "config"
     if src.is_dir():
         return src
     try:

@@ -5,7 +5,7 @@
   :mod:`pneumatic_cascade.analysis`. ROS-free.
 * ``replay BAG``: re-run the controller offline on the recorded samples and compare its commands
   with the recorded ones (``--check`` for a regression check, ``--set``/``--params-file`` for
-  other gains); see :mod:`pneumatic_cascade.replay`. ROS-free.
+  other gains); see :mod:`pneumatic_cascade.analysis.replay`. ROS-free.
 * ``bag repair BAG`` (alias ``bag reindex``): rewrite a bag cut by a killed recorder as a complete
   MCAP with metadata.yaml; see :mod:`pneumatic_cascade.bag.repair`. ROS-free.
 * ``play BAG``: republish the bag's messages (raw CDR) on their topics with the recorded timing,
@@ -23,7 +23,7 @@ from typing import Dict, List, Optional
 # Option mistakes raise AnalysisError (a BagError, which cli.main prints as one line, exit 2): a
 # cli.UserError raised here would not be caught under ``python -m pneumatic_cascade.cli``, where the
 # cli module exists twice (as __main__ and as pneumatic_cascade.cli).
-from .analysis.reading import AnalysisError as UserError
+from ..analysis.reading import AnalysisError as UserError
 
 
 def _float(text: str, what: str = "value", positive: bool = False, nonneg: bool = False) -> float:
@@ -68,8 +68,8 @@ def _progress(args) -> Optional[bool]:
 
 # ----------------------------------------------------------------------------- analyze
 def cmd_analyze(args) -> int:
-    from .analysis import compute_metrics, load_run, parse_remaps
-    from .analysis.report import format_table, read_status, write_json, write_report
+    from ..analysis import compute_metrics, load_run, parse_remaps
+    from ..analysis.report import format_table, read_status, write_json, write_report
 
     remaps = parse_remaps(args.remap)
     if args.label and len(args.label) != len(args.bags):
@@ -98,7 +98,7 @@ def cmd_analyze(args) -> int:
             print(f"[{run.label}] note: {note}")
     figures: List[Path] = []
     if not args.no_plots:
-        from .analysis.plots import plot_runs
+        from ..analysis.plots import plot_runs
 
         figures = plot_runs(runs, args.out)
         for f in figures:
@@ -107,7 +107,7 @@ def cmd_analyze(args) -> int:
         print(f"json:    {write_json(args.json, records)}")
     if args.report:
         if not figures:
-            from .analysis.plots import plot_runs
+            from ..analysis.plots import plot_runs
 
             figures = plot_runs(runs, Path(args.report).with_suffix("").as_posix() + "_figures")
         print(f"report:  {write_report(args.report, records, figures)}")
@@ -118,9 +118,9 @@ def cmd_analyze(args) -> int:
 def cmd_replay(args) -> int:
     import json
 
-    from .analysis import load_run, parse_remaps
-    from .analysis.report import _jsonable, read_status
-    from .replay import format_stats, plot_replay, replay, replay_config
+    from ..analysis import load_run, parse_remaps
+    from ..analysis.report import _jsonable, read_status
+    from ..analysis.replay import format_stats, plot_replay, replay, replay_config
 
     run = load_run(args.bag, namespace=args.namespace, remaps=parse_remaps(args.remap),
                    progress=_progress(args), streams=("joint_states", "chamber1/pressure",
@@ -159,7 +159,7 @@ def cmd_replay(args) -> int:
 
 
 def _read(run) -> Dict:
-    from .analysis.figures import _lost
+    from ..analysis.figures import _lost
 
     return _lost(run)
 
@@ -202,7 +202,7 @@ def _qos_from_recorded(info, fallback_topic):
         depth = int(p.get("depth") or 10)
         return QoSProfile(history=hist, depth=max(depth, 1), reliability=rel, durability=dur), "recorded"
     if fallback_topic is not None:
-        from .topics import qos_profile
+        from ..core.topics import qos_profile
 
         return qos_profile(fallback_topic), "contract"
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -234,7 +234,7 @@ def _sleep_until(target: float) -> None:
 
 
 def cmd_play(args) -> int:
-    from .analysis.reading import opened_bag
+    from ..analysis.reading import opened_bag
 
     with opened_bag(args.bag) as (bag, _info, decomp, notes):
         for n in notes:
@@ -248,7 +248,7 @@ def _play(args, bag, decomp) -> int:
     import os
     import signal
 
-    from .bag.qos import find_contract_topic
+    from ..bag.qos import find_contract_topic
 
     infos = bag.topics
     names = _select_play_topics(infos, args.topics or [])
@@ -346,7 +346,7 @@ def _play(args, bag, decomp) -> int:
     wall = time.perf_counter() - t_wall0
     total = sum(published.values())
     if not args.quiet:
-        from .analysis.figures import percentiles
+        from ..analysis.figures import percentiles
 
         lag = percentiles(late if late else [0.0], 1e3)
         print(f"played {total} messages on {len(published)} topics in {wall:.2f} s (rate x{args.rate:g}); "
@@ -362,7 +362,7 @@ def _play(args, bag, decomp) -> int:
 
 # ----------------------------------------------------------------------------- bag repair
 def cmd_bag_repair(args) -> int:
-    from .bag.repair import repair_bag
+    from ..bag.repair import repair_bag
 
     for line in repair_bag(args.bag, out=args.out).lines():
         print(line)

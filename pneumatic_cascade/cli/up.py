@@ -29,7 +29,7 @@ What ``up`` does, in order:
    stops them in order; if the runner itself is killed, each child gets SIGTERM through
    ``PR_SET_PDEATHSIG``).
 5. Prints where the bag is (``--bag``, default ``runs/<timestamp>``; with ``--summary`` also
-   :func:`pneumatic_cascade.bag_summary.format_summary` of it) and, read from the bag (so the same
+   :func:`pneumatic_cascade.analysis.summary.format_summary` of it) and, read from the bag (so the same
    with ``--composed``), every following-error trip and safe-voltage span while the law ran
    (:func:`pneumatic_cascade.analysis.faults.find_faults`): "tripped at t = ... s: <reason>".
 
@@ -113,7 +113,7 @@ def default_domain_id() -> int:
 
 def resolve_domain_id(option: Optional[int]) -> int:
     """``--domain-id``, else ``$ROS_DOMAIN_ID``, else :func:`default_domain_id`; checked 0..232."""
-    from .cli import UserError
+    from .errors import UserError
 
     if option is not None:
         value = option
@@ -158,7 +158,7 @@ def default_bag_path(base: Path = Path("runs")) -> Path:
 
 def _package_root() -> str:
     """The directory holding the ``pneumatic_cascade`` package the runner itself runs from."""
-    return str(Path(__file__).resolve().parent.parent)
+    return str(Path(__file__).resolve().parents[2])
 
 
 def _preexec(nice: int = 0, rt_priority: int = 0):
@@ -561,7 +561,7 @@ class Runner:
 # ---------------------------------------------------------------------------------------- CLI
 def _bag_closed(path: Path) -> bool:
     """True for a bag that was finished (summary and footer; metadata.yaml for a directory)."""
-    from .bag import BagError, open_bag
+    from ..bag import BagError, open_bag
 
     if path.suffix != ".mcap" and not (path / "metadata.yaml").is_file():
         return False
@@ -572,8 +572,8 @@ def _bag_closed(path: Path) -> bool:
 
 
 def cmd_up(args) -> int:
-    from .cli import UserError
-    from .config import coerce, load_config, parse_override, ros_default_paths
+    from .errors import UserError
+    from ..core.config import coerce, load_config, parse_override, ros_default_paths
 
     files = [Path(f) for f in args.config] if args.config else list(ros_default_paths())
     for f in files:
@@ -649,9 +649,9 @@ def cmd_up(args) -> int:
         clean = False
     faults = None
     if runner.bag_path.exists():
-        from .analysis.faults import faults_of_bag, format_faults
-        from .bag import BagError
-        from .bag_summary import format_summary, summarize_run
+        from ..analysis.faults import faults_of_bag, format_faults
+        from ..bag import BagError
+        from ..analysis.summary import format_summary, summarize_run
 
         try:
             if args.summary:

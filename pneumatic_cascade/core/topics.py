@@ -142,7 +142,7 @@ CONTROLLER_STATE = Topic(
     reliable=True,
     fields=(
         ("header.stamp", "stamp of the sensor sample used, as on valve_command"),
-        ("name[i]", "signal names, see pneumatic_cascade.controller.SIGNAL_NAMES"),
+        ("name[i]", "signal names, see pneumatic_cascade.core.controller.SIGNAL_NAMES"),
         ("position[i]", "signal values in SI units (m, m/s, N, Pa, Pa/s, V, s, 0/1 flags); "
                         "y_err_m and v_err_m_s are the errors at the sample, prediction_s the "
                         "delay-compensation horizon"),

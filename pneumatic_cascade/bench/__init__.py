@@ -1,0 +1,1 @@
+"""Benchmark helpers: the machine-speed index and the bag-reading benchmark."""
