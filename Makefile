@@ -1,7 +1,8 @@
 # pneumatic_cascade: two commands for a fresh machine.
 #   make demo   set everything up, run the main job
 #   make test   set everything up, run the whole test suite
-# (make bench: benchmarks; make soak: 30 min of the ROS system, SOAK_ARGS="--minutes N --no-composed";
+# (make lint: ruff (ruff.toml), run by CI before the tests; make test-fast: the ROS-free tier;
+#  make bench: benchmarks; make soak: 30 min of the ROS system, SOAK_ARGS="--minutes N --no-composed";
 #  make venv: only the set-up)
 SHELL := /bin/bash
 VENV ?= .venv
@@ -12,7 +13,7 @@ STAMP := $(VENV)/.installed-$(shell cat requirements.txt setup.py | md5sum | cut
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test test-fast bench soak clean
+.PHONY: venv demo test test-fast bench soak clean lint
 
 $(STAMP): requirements.txt setup.py
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else "ROS 2 Jazzy wheels need CPython 3.11, found " + sys.version)'
@@ -27,6 +28,10 @@ venv: $(STAMP)
 
 demo: venv
 	$(VENV)/bin/pneumatic-cascade demo
+
+lint: venv
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 test: venv
 	$(PY) -m pytest -q test

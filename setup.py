@@ -1,4 +1,5 @@
 """ament_python package setup for pneumatic_cascade (colcon build, or pip install -e .)."""
+
 from glob import glob
 
 from setuptools import find_packages, setup

@@ -14,7 +14,7 @@
       heat_ratio: 1.4
       gas_constant_j_per_kg_k: 286.9
       temperature_k: 293.15
-      supply_pressure_pa: 7.0e5   # 6 bar gauge [assumption, physics.md §3.1]
+      supply_pressure_pa: 7.0e5   # 6 bar gauge [assumption, docs/MODEL.md §3.1]
       atmosphere_pressure_pa: 1.013e5
     valve:                        # Festo MPYE-5-1/8-HF class, ISO 6358 per edge [assumption §3.2]
       sonic_conductance_m3_per_s_pa: 2.75e-8

@@ -3,11 +3,11 @@
 #  * acceleration_source: reference (paper: the measured acceleration). The acceleration error enters
 #    dp_delta_d/dt with the gain (K_D + M_hat*lambda)/A; through the plant this closes a loop with the
 #    pole (K_D + M_hat*lambda)/M = 5000 1/s at M = 0.3 kg, far above 1/T_s = 1000 1/s, which makes the
-#    1 kHz loop oscillate (physics.md §8.1). Using ddy ~ ddy_d drops that loop and needs no
+#    1 kHz loop oscillate (docs/MODEL.md §8.1). Using ddy ~ ddy_d drops that loop and needs no
 #    accelerometer on hardware.
 #  * k = 5e6 Pa/s with a boundary layer Phi = 5 kPa (paper: k = 5000, sgn): k = 5000 Pa/s reaches
 #    only 0.05 bar/s, so any transient that saturates the valve winds p_tilde up for seconds
-#    (physics.md §5.1); k/Phi = 1000 1/s makes the discrete pressure loop close to dead-beat at 1 kHz.
+#    (docs/MODEL.md §5.1); k/Phi = 1000 1/s makes the discrete pressure loop close to dead-beat at 1 kHz.
 #  * lambda = 60 1/s (paper 50): lambda*K_D = 90 000 N/m keeps the 30 kg error under 1.5 mm peak / 1 mm
 #    RMS with 84 N of unmodelled friction and 53 N of mass-mismatch force.
 #  * the pressure demand is clamped to +-(p_s - p_atm) (a demand the valve cannot meet only winds up).

@@ -1,4 +1,4 @@
-# Reference trajectory. Paper: y_d = L/2 + 0.45 sin(2 t) (about mid-stroke, physics.md §1.2), entered
+# Reference trajectory. Paper: y_d = L/2 + 0.45 sin(2 t) (about mid-stroke, docs/MODEL.md §1.2), entered
 # from the axis' current position at rest by a C3 blend over soft_start_s (the bare sinusoid starts
 # at 0.9 m/s, which would demand about 32 bar from rest).
 /**:

@@ -1,42 +1,32 @@
 """One servo-pneumatic axis on a ROS 2 install: ``ros2 launch pneumatic_cascade axis.launch.py``.
 
-A plain mirror of ``pneumatic-cascade up`` (pneumatic_cascade/cli/up.py): the same four
-executables of package ``pneumatic_cascade`` (bag_recorder, plant_simulator, trajectory_generator,
-cascade_controller), each with the same three params files from the package's share directory
-(config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml), in one namespace.
+A plain mirror of ``pneumatic-cascade up`` (pneumatic_cascade/cli/up.py): the four executables
+bag_recorder, plant_simulator, trajectory_generator, cascade_controller, each with the params files
+config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml, in one namespace.
 
 Arguments:
     namespace   ROS namespace of the four nodes (default: none), e.g. ``namespace:=axis2``;
-                the topic names of the contract are relative, so a second axis runs beside the first.
+                the contract's topic names are relative, so a second axis runs beside the first.
     bag         the recorder's ``recorder.output_path`` (default: the value in config/axis.yaml).
-    realtime    ``true``: run the plant simulator, controller and trajectory under ``chrt -f`` with
-                the SCHED_FIFO priorities of ``up --realtime`` (REALTIME_PRIORITIES). Needs
-                CAP_SYS_NICE or an ``rtprio`` limit (as a ros2_control realtime setup does);
-                without it ``chrt`` fails and the node does not start (``up`` falls back to normal
-                scheduling instead and says so; its default is on). Default ``false`` here, as
-                ``chrt`` fails hard where it is not permitted.
+    realtime    ``true``: plant simulator, controller and trajectory under ``chrt -f`` with the
+                priorities of ``up --realtime``; needs CAP_SYS_NICE or an ``rtprio`` limit, else the
+                node does not start. Default ``false``, as ``chrt`` fails hard where not permitted.
 
-The recorder runs under ``nice -n RECORDER_NICE``, as ``up`` starts it: on a saturated machine the
-control loop gets the CPU first.
-
-Differences to ``up``: launch starts the nodes together (``up`` waits for the recorder's
-subscriptions first, starts the controller last, and stops the trajectory first and the recorder
-last), and keeps DDS discovery as configured in the environment (``up`` forces
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST). A participant that joins while the loop runs (here: a node started late, or any new
-publisher on the axis' topics) can stall the nodes whose readers it matches for about 0.34 s
-(Fast DDS shared-memory port opening; see runner.NODES); the trajectory does not start before the
-controller is matched, so such a stall at start-up happens before the motion.
-This file needs the ``launch`` and ``launch_ros`` packages; it is not run on the development
-machines (they have no ROS install); test/test_launch.py checks it statically.
+The recorder runs under ``nice -n RECORDER_NICE``, so the control loop gets the CPU first. Unlike
+``up``, launch starts the nodes together and keeps DDS discovery as configured
+(docs/decisions/start-order.md). Needs ``launch`` and ``launch_ros``; test/test_launch.py checks
+it statically.
 """
+
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 
 PACKAGE = "pneumatic_cascade"
 CONFIG_FILES = ("axis.yaml", "controller.yaml", "controller_robust.yaml", "trajectory.yaml")
@@ -56,23 +46,58 @@ def generate_launch_description():
     realtime = LaunchConfiguration("realtime")
     recorder_prefix = f"nice -n {RECORDER_NICE}"
     actions = [
-        DeclareLaunchArgument("namespace", default_value="",
-                              description="namespace of the four nodes (empty: none)"),
-        DeclareLaunchArgument("bag", default_value="",
-                              description="bag path of the recorder (empty: recorder.output_path "
-                                          "of config/axis.yaml)"),
-        DeclareLaunchArgument("realtime", default_value="false",
-                              description="true: SCHED_FIFO (chrt -f) for the control-loop nodes"),
-        Node(package=PACKAGE, executable="bag_recorder", name="bag_recorder", namespace=namespace,
-             parameters=params, output="screen", prefix=recorder_prefix,
-             condition=IfCondition(no_bag)),
-        Node(package=PACKAGE, executable="bag_recorder", name="bag_recorder", namespace=namespace,
-             parameters=params + [{"recorder.output_path": bag}], output="screen",
-             prefix=recorder_prefix, condition=UnlessCondition(no_bag)),
+        DeclareLaunchArgument(
+            "namespace", default_value="", description="namespace of the four nodes (empty: none)"
+        ),
+        DeclareLaunchArgument(
+            "bag",
+            default_value="",
+            description="bag path of the recorder (empty: recorder.output_path "
+            "of config/axis.yaml)",
+        ),
+        DeclareLaunchArgument(
+            "realtime",
+            default_value="false",
+            description="true: SCHED_FIFO (chrt -f) for the control-loop nodes",
+        ),
+        Node(
+            package=PACKAGE,
+            executable="bag_recorder",
+            name="bag_recorder",
+            namespace=namespace,
+            parameters=params,
+            output="screen",
+            prefix=recorder_prefix,
+            condition=IfCondition(no_bag),
+        ),
+        Node(
+            package=PACKAGE,
+            executable="bag_recorder",
+            name="bag_recorder",
+            namespace=namespace,
+            parameters=params + [{"recorder.output_path": bag}],
+            output="screen",
+            prefix=recorder_prefix,
+            condition=UnlessCondition(no_bag),
+        ),
     ]
     for exe in EXECUTABLES[1:]:
-        prefix = PythonExpression([f"'chrt -f {REALTIME_PRIORITIES[exe]}' if '", realtime,
-                                   "'.lower() in ('true', '1') else ''"])
-        actions.append(Node(package=PACKAGE, executable=exe, name=exe, namespace=namespace,
-                            parameters=params, output="screen", prefix=prefix))
+        prefix = PythonExpression(
+            [
+                f"'chrt -f {REALTIME_PRIORITIES[exe]}' if '",
+                realtime,
+                "'.lower() in ('true', '1') else ''",
+            ]
+        )
+        actions.append(
+            Node(
+                package=PACKAGE,
+                executable=exe,
+                name=exe,
+                namespace=namespace,
+                parameters=params,
+                output="screen",
+                prefix=prefix,
+            )
+        )
     return LaunchDescription(actions)

@@ -1,22 +1,21 @@
 #!/usr/bin/env python3
-"""``make bench``: benchmarks, one ``name: value`` line per figure. Not a test: rerun it, compare ratios.
+"""``make bench``: benchmarks, one ``name: value`` line per figure. Not a test: compare ratios.
 
-Offline part (issue 2):
+Offline part:
 
-* ``offline_closed_loop_real_time_factor``: simulated seconds per CPU second (process time, one
-  core) of the default closed loop (plant + cascade controller + trajectory, 1 kHz, default
-  integrator, time series logged), best of several repetitions.
-* Accuracy of the plant integrator against a tight scipy Radau reference (rtol 1e-9, restarted every
-  1 ms hold interval) over a 2 s open-loop valve-voltage profile, and the same for a per-tick
-  ``scipy.integrate.solve_ivp(method="LSODA")`` integration of the same right-hand side at the
-  loosest tolerance that is at least as accurate as ours; ``lsoda_over_ours_speed_ratio`` is the
-  ratio of their CPU times in this run (goal ≥ 5).
+* ``offline_closed_loop_real_time_factor``: simulated seconds per CPU second (one core) of the
+  default closed loop (plant + cascade controller + trajectory, 1 kHz, time series logged), best
+  of several repetitions.
+* Accuracy of the plant integrator against scipy Radau (rtol 1e-9, restarted every 1 ms hold) over
+  a 2 s open-loop voltage profile, and of a per-tick ``solve_ivp(method="LSODA")`` at the loosest
+  tolerance at least as accurate as ours; ``lsoda_over_ours_speed_ratio`` is their CPU-time ratio
+  (goal ≥ 5).
 
-Then the bag-reading benchmark, the publish-cost micro-benchmark, the ROS benchmark as four
-processes and as one (``--composed``), and the rclpy floor of the message pattern
-(``scripts/bench_bag.py``, ``bench_publish_cost.py``, ``bench_ros.py``, ``bench_floor.py``), when
-present. Each ROS run prints its own ``scheduling`` / ``variant`` line first.
+Then, when present, ``scripts/bench_bag.py``, ``bench_publish_cost.py``, ``bench_ros.py`` (four
+processes and ``--composed``) and ``bench_floor.py``; each ROS run prints its ``scheduling`` /
+``variant`` line first.
 """
+
 from __future__ import annotations
 
 import math
@@ -64,7 +63,9 @@ def run_scipy(cfg, duration, method, rtol, atol):
     t0 = time.process_time()
     for k in range(int(round(duration / DT))):
         u = profile(k * DT)
-        sol = solve_ivp(lambda t, s: plant.rhs(t, s, u), (0.0, DT), x, method=method, rtol=rtol, atol=atol)
+        sol = solve_ivp(
+            lambda t, s: plant.rhs(t, s, u), (0.0, DT), x, method=method, rtol=rtol, atol=atol
+        )
         x = sol.y[:, -1]
         ys.append(x[2])
     return ys, time.process_time() - t0
@@ -78,7 +79,10 @@ def offline() -> None:
         t0 = time.process_time()
         simulate(cfg.replace(**{"simulation.duration_s": 5.0}))
         best = min(best, time.process_time() - t0)
-    line("offline_closed_loop_real_time_factor", f"{5.0 / best:.1f}  (goal >= 20; 1 kHz, default integrator, one core)")
+    line(
+        "offline_closed_loop_real_time_factor",
+        f"{5.0 / best:.1f}  (goal >= 20; 1 kHz, default integrator, one core)",
+    )
     line("offline_closed_loop_us_per_tick", f"{best / 5000 * 1e6:.1f}")
 
     duration = 2.0
@@ -100,18 +104,24 @@ def offline() -> None:
         line("lsoda_over_ours_speed_ratio", "n/a (no LSODA tolerance reached our accuracy)")
     else:
         rtol, err, t_ls = chosen
-        line("lsoda_over_ours_speed_ratio",
-             f"{t_ls / t_ours:.1f}  (LSODA rtol {rtol:.0e}, error {err * 1e3:.5f} mm <= ours "
-             f"{err_ours * 1e3:.5f} mm; goal >= 5)")
+        line(
+            "lsoda_over_ours_speed_ratio",
+            f"{t_ls / t_ours:.1f}  (LSODA rtol {rtol:.0e}, error {err * 1e3:.5f} mm <= ours "
+            f"{err_ours * 1e3:.5f} mm; goal >= 5)",
+        )
     line("radau_reference_cpu_s", f"{t_ref:.1f}")
 
 
 def main() -> int:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     offline()
-    for script, *args in (("scripts/bench_bag.py",), ("scripts/bench_publish_cost.py",),
-                          ("scripts/bench_ros.py",), ("scripts/bench_ros.py", "--composed"),
-                          ("scripts/bench_floor.py",)):
+    for script, *args in (
+        ("scripts/bench_bag.py",),
+        ("scripts/bench_publish_cost.py",),
+        ("scripts/bench_ros.py",),
+        ("scripts/bench_ros.py", "--composed"),
+        ("scripts/bench_floor.py",),
+    ):
         path = ROOT / script
         if path.exists():
             print(f"# {script} {' '.join(args)}".rstrip(), flush=True)

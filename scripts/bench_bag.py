@@ -5,22 +5,14 @@
 
     .venv/bin/python scripts/bench_bag.py [--duration 60] [--bag PATH] [--repeat 3] [--no-mcap-ros2]
 
-The bag is :func:`pneumatic_cascade.bench.bag.synthesize_contract_bag` (joint_states, both
-pressures, reference, valve_command at 1 kHz: 60 s = 300 000 messages). Figures (``name: value``
-lines, rates in messages per second):
-
-* ``analysis_read_decode``: :func:`pneumatic_cascade.analysis.load_run`, i.e. every message read
-  and decoded into the analysis' numpy columns (best of ``--repeat``);
-* ``analysis_full``: ``load_run`` + :func:`compute_metrics` (all figures, no plots);
-* ``mcap_ros2_loop``: ``for m in mcap_ros2.reader.read_ros2_messages(file)`` (decode to objects);
-* ``baseline_*``: :func:`pneumatic_cascade.bench.bag.bench_baselines`: raw reads (no decoding) of
-  ours, ``mcap`` and ``rosbags``, and ``joint_states`` into numpy columns through each reader with
-  the same vectorised decoder, with their ratios; ``analysis_vs_*_raw``: the analysis' full read +
-  decode against a bare raw read of the other library;
-* per wall-clock second and per CPU second of this process (the machine may be shared: the CPU
-  figure is the steadier one). Compare ratios, measured side by side. Goal:
-  ``analysis_read_decode_msgs_per_s >= 200000``.
+Figures (``name: value``, messages per wall-clock and per CPU second, the CPU one the steadier on
+a shared machine; compare ratios): ``analysis_read_decode`` (``load_run``, best of ``--repeat``),
+``analysis_full`` (+ ``compute_metrics``), ``mcap_ros2_loop`` (decode to objects), ``baseline_*``
+(:func:`pneumatic_cascade.bench.bag.bench_baselines`: raw reads and ``joint_states`` into numpy
+columns per reader, with ratios) and ``analysis_vs_*_raw``. Goal:
+``analysis_read_decode_msgs_per_s >= 200000``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,9 +35,13 @@ def _timed(fn):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--duration", type=float, default=60.0, help="seconds of synthetic 1 kHz data (default 60)")
+    p.add_argument(
+        "--duration", type=float, default=60.0, help="seconds of synthetic 1 kHz data (default 60)"
+    )
     p.add_argument("--bag", help="benchmark this bag instead of a synthetic one")
-    p.add_argument("--repeat", type=int, default=3, help="runs of our reader; the best is reported (default 3)")
+    p.add_argument(
+        "--repeat", type=int, default=3, help="runs of our reader; the best is reported (default 3)"
+    )
     p.add_argument("--no-mcap-ros2", action="store_true", help="skip the (slow) mcap_ros2 loop")
     args = p.parse_args(argv)
 
@@ -64,7 +60,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         path = args.bag
         if path is None:
-            path = os.path.join(tmp, "synth")        # a rosbag2 directory: rosbags reads it too
+            path = os.path.join(tmp, "synth")  # a rosbag2 directory: rosbags reads it too
             synthesize_contract_bag(path, args.duration, bag_dir=True)
             emit("bag", "synthetic %g s at 1 kHz (%s)" % (args.duration, "5 contract topics"))
         else:
@@ -112,7 +108,10 @@ def main(argv=None) -> int:
             emit("mcap_ros2_loop_msgs_per_s", k / wall3)
             emit("mcap_ros2_loop_msgs_per_cpu_s", k / cpu3 if cpu3 > 0 else float("inf"))
             emit("speedup_vs_mcap_ros2", ours / (k / wall3))
-            emit("speedup_vs_mcap_ros2_cpu", (n / cpu) / (k / cpu3) if cpu > 0 and cpu3 > 0 else float("nan"))
+            emit(
+                "speedup_vs_mcap_ros2_cpu",
+                (n / cpu) / (k / cpu3) if cpu > 0 and cpu3 > 0 else float("nan"),
+            )
         emit("goal_msgs_per_s", GOAL_MSGS_PER_S)
         emit("goal_met_wall", "yes" if ours >= GOAL_MSGS_PER_S else "no")
         emit("goal_met_cpu", "yes" if (n / cpu if cpu > 0 else 0) >= GOAL_MSGS_PER_S else "no")

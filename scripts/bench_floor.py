@@ -1,52 +1,23 @@
 #!/usr/bin/env python3
 """The rclpy floor of the axis' message pattern: the four nodes hollowed out, measured as bench_ros.
 
-Each hollow node keeps exactly what its real node does with ROS, and drops the physics, the
-control law, the trajectory evaluation and the MCAP writing:
+Each hollow node keeps what its real node does with ROS (names, types, QoS, packers, polled
+subscriptions, executor, scheduling as ``up``) and drops the physics, the law, the trajectory
+evaluation, the MCAP writing and the 1 Hz diagnostics: the plant's 1 kHz sample clock publishing
+the three sensor messages, the controller's raw ``joint_states`` callback publishing
+``valve_command`` and ``controller/state``, the trajectory's reference batches, and a recorder
+that drains and drops every topic. Its CPU is what rclpy + Fast DDS cost for this contract at
+1 kHz with no work at all: a lower bound for the real system. Variants: ``--sensor-messages 1``
+(joint_states only), ``--no-state``, ``--one-process`` (one EventsExecutor).
 
-* plant: a 1 kHz sample clock as the real node's (its own thread, ``SteadyLoop``, in its own
-  process; an rclpy steady timer in the one-process variant); per tick it takes the queued
-  ``valve_command`` messages (polled subscription) and publishes ``joint_states`` +
-  ``chamber1/pressure`` + ``chamber2/pressure`` as CDR bytes from the real packers (constant
-  values, the node clock's stamp);
-* controller: a raw ``joint_states`` callback (the one input that wakes it, as in
-  ``compute_on = sample``) that drains the polled pressures and reference, reads the stamp and
-  publishes ``valve_command`` and ``controller/state`` (all 11 signals) with that stamp; a 1 kHz
-  steady timer that only keeps period statistics, as the real node's tick does when the callback
-  has already computed;
-* trajectory: the real batch (``trajectory.publish_every_ticks`` periods,
-  ``trajectory.preview_points`` points, constant values; the rates and sizes are read from
-  config/*.yaml) and its polled ``joint_states``;
-* recorder: rcl subscriptions to every contract topic (depth >= 1000), drained every 10 ms; the
-  messages are dropped instead of written.
-
-Names, types and QoS come from :mod:`pneumatic_cascade.core.topics`, the packers and polled
-subscriptions from the nodes' own modules, the executor and spin loop from ``nodes.common``; the
-1 Hz diagnostics of the real nodes are left out (about 5 messages/s in all). Scheduling as ``up``
-(SCHED_FIFO at runner.REALTIME_PRIORITIES where permitted, recorder nice 10).
-
-So the CPU it measures is what rclpy + Fast DDS cost for this contract at 1 kHz on this machine
-with no work at all: a lower bound for the real system (issue 3's CPU goal: all four under 60 %
-of one core). Variants, to price the alternatives before building them:
-
-* ``--sensor-messages 1``: one sensor message per sample (joint_states only) instead of three;
-* ``--no-state``: no ``controller/state`` stream;
-* ``--one-process``: the four hollow nodes in one process on one EventsExecutor (what a component
-  container would do), instead of four processes.
-
-Prints ``name: value`` lines: CPU of each process and in all [% of one core, schedstat],
-controller timer period p50/p99/max, the command period and sensor-to-command latency p50/p99 as
-sent (the hollow controller's system clock at each ``valve_command`` publish, where DDS takes the
-source timestamp; latency = that - sample stamp), as ``analyze``, ``bag_summary`` and
-``bench_ros.py`` define them, and the same as the plant receives the commands
-(``*_received_*``: DDS receive times, the floor of the real system's command-period jitter: in
-sample mode it is the sample period plus the change of the loop delay), commands per sample,
-machine steal and idle, the machine's Python speed index. Percentiles by
-:func:`pneumatic_cascade.analysis.figures.percentiles`.
+Prints ``name: value`` lines: CPU per process and in all, controller timer period, command period
+and latency as sent and as the plant receives them (``*_received_*``), commands per sample, steal
+and idle, and the Python speed index (definitions as in ``bench_ros.py``).
 
     .venv/bin/python scripts/bench_floor.py [--duration 10] [--sensor-messages 1|3] [--no-state]
                                             [--one-process] [--no-realtime]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -61,8 +32,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pneumatic_cascade.bench.machine_speed import SpeedSampler  # noqa: E402
-from pneumatic_cascade.cli.up import (RECORDER_NICE, REALTIME_PRIORITIES,  # noqa: E402
-                                      _preexec, default_domain_id, process_cpu_seconds)
+from pneumatic_cascade.cli.up import (  # noqa: E402
+    REALTIME_PRIORITIES,
+    RECORDER_NICE,
+    _preexec,
+    default_domain_id,
+    process_cpu_seconds,
+)
 
 ROLES = ("plant_simulator", "cascade_controller", "trajectory_generator", "bag_recorder")
 
@@ -73,8 +49,11 @@ def _rates():
     from pneumatic_cascade.core.config import load_config, ros_default_paths
 
     cfg = load_config(ros_default_paths())
-    return (cfg.controller.control_rate_hz, cfg.trajectory.publish_every_ticks,
-            cfg.trajectory.preview_points)
+    return (
+        cfg.controller.control_rate_hz,
+        cfg.trajectory.publish_every_ticks,
+        cfg.trajectory.preview_points,
+    )
 
 
 def _pct(vals, q):
@@ -95,16 +74,28 @@ def _nodes(roles, sensor_messages: int, state: bool):
     from sensor_msgs.msg import FluidPressure, JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from pneumatic_cascade.bag.cdr import (fluid_pressure_packer, joint_state_packer,
-                                           joint_trajectory_point_packer, read_joint_state)
+    from pneumatic_cascade.bag.cdr import (
+        fluid_pressure_packer,
+        joint_state_packer,
+        joint_trajectory_point_packer,
+        read_joint_state,
+    )
+    from pneumatic_cascade.core.controller import SIGNAL_NAMES
+    from pneumatic_cascade.core.topics import (
+        ALL_TOPICS,
+        AXIS_JOINT,
+        CHAMBER1_PRESSURE,
+        CHAMBER2_PRESSURE,
+        CONTROLLER_STATE,
+        JOINT_STATES,
+        REFERENCE,
+        VALVE_COMMAND,
+        qos_profile,
+    )
     from pneumatic_cascade.nodes.bag_recorder import MIN_DEPTH, POLL_PERIOD_S, message_class
     from pneumatic_cascade.runtime.clock import steady_clock
     from pneumatic_cascade.runtime.steady_loop import SteadyLoop
     from pneumatic_cascade.runtime.subscriptions import PolledSubscription, rcl_subscription
-    from pneumatic_cascade.core.controller import SIGNAL_NAMES
-    from pneumatic_cascade.core.topics import (ALL_TOPICS, AXIS_JOINT, CHAMBER1_PRESSURE,
-                                          CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
-                                          REFERENCE, VALVE_COMMAND, qos_profile)
 
     rate_hz, batch_ticks, preview_points = _rates()
     period = 1.0 / rate_hz
@@ -117,10 +108,12 @@ def _nodes(roles, sensor_messages: int, state: bool):
         pack_js = joint_state_packer([AXIS_JOINT], 1, 1, 1)
         pack_fp = fluid_pressure_packer()
         pub_js = n.create_publisher(JointState, JOINT_STATES.name, qos_profile(JOINT_STATES))
-        pub_p1 = n.create_publisher(FluidPressure, CHAMBER1_PRESSURE.name,
-                                    qos_profile(CHAMBER1_PRESSURE))
-        pub_p2 = n.create_publisher(FluidPressure, CHAMBER2_PRESSURE.name,
-                                    qos_profile(CHAMBER2_PRESSURE))
+        pub_p1 = n.create_publisher(
+            FluidPressure, CHAMBER1_PRESSURE.name, qos_profile(CHAMBER1_PRESSURE)
+        )
+        pub_p2 = n.create_publisher(
+            FluidPressure, CHAMBER2_PRESSURE.name, qos_profile(CHAMBER2_PRESSURE)
+        )
         cmd = PolledSubscription(n, JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND))
         lat = figures.setdefault("latency_received_ms", [])
         rx = figures.setdefault("command_rx_ns", [])
@@ -141,11 +134,11 @@ def _nodes(roles, sensor_messages: int, state: bool):
                 pub_p2.publish(pack_fp(sec, nsec, 3e5, 0.0))
             pub_js.publish(pack_js(sec, nsec, 0.1, 0.0, 0.0))
 
-        if len(roles) == 1:          # its own process: the sample clock thread, as the node
+        if len(roles) == 1:  # its own process: the sample clock thread, as the node
             import threading
 
             n.sample_clock = SteadyLoop(period, plant_tick, threading.Lock(), name="plant_loop")
-        else:                        # the container keeps the rclpy timer, as the node there
+        else:  # the container keeps the rclpy timer, as the node there
             n.create_timer(period, plant_tick, clock=steady_clock())
         nodes.append(n)
 
@@ -155,17 +148,20 @@ def _nodes(roles, sensor_messages: int, state: bool):
         pack_state = joint_state_packer(SIGNAL_NAMES, len(SIGNAL_NAMES))
         zeros = (0.0,) * len(SIGNAL_NAMES)
         pub_cmd = n.create_publisher(JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND))
-        pub_state = n.create_publisher(JointState, CONTROLLER_STATE.name,
-                                       qos_profile(CONTROLLER_STATE))
+        pub_state = n.create_publisher(
+            JointState, CONTROLLER_STATE.name, qos_profile(CONTROLLER_STATE)
+        )
         polled = [PolledSubscription(n, JointTrajectory, REFERENCE.name, qos_profile(REFERENCE))]
         if sensor_messages == 3:
-            polled += [PolledSubscription(n, FluidPressure, t.name, qos_profile(t))
-                       for t in (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE)]
+            polled += [
+                PolledSubscription(n, FluidPressure, t.name, qos_profile(t))
+                for t in (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE)
+            ]
         takes = [p.take for p in polled]
         per = figures.setdefault("period_ms", [])
         sent = figures.setdefault("command_sent_ns", [])
         lat_sent = figures.setdefault("latency_ms", [])
-        counts = figures.setdefault("controller_counts", [0, 0])   # samples, ticks
+        counts = figures.setdefault("controller_counts", [0, 0])  # samples, ticks
         last = [time.monotonic_ns()]
 
         def on_joint_states(data):
@@ -190,8 +186,9 @@ def _nodes(roles, sensor_messages: int, state: bool):
             last[0] = t
             counts[1] += 1
 
-        n.create_subscription(JointState, JOINT_STATES.name, on_joint_states,
-                              qos_profile(JOINT_STATES), raw=True)
+        n.create_subscription(
+            JointState, JOINT_STATES.name, on_joint_states, qos_profile(JOINT_STATES), raw=True
+        )
         n.create_timer(period, controller_tick, clock=steady_clock())
         nodes.append(n)
 
@@ -217,8 +214,12 @@ def _nodes(roles, sensor_messages: int, state: bool):
         takers = []
         for topic in ALL_TOPICS:
             c = qos_profile(topic)
-            qos = QoSProfile(history=c.history, depth=max(topic.depth, MIN_DEPTH),
-                             reliability=c.reliability, durability=c.durability)
+            qos = QoSProfile(
+                history=c.history,
+                depth=max(topic.depth, MIN_DEPTH),
+                reliability=c.reliability,
+                durability=c.durability,
+            )
             cls = message_class(topic.msg_type)
             takers.append((rcl_subscription(n, cls, topic.name, qos).take_message, cls))
         got_count = figures.setdefault("recorder_messages", [0])
@@ -236,28 +237,40 @@ def _nodes(roles, sensor_messages: int, state: bool):
     def report():
         out = {}
         if "period_ms" in figures:
-            per = figures["period_ms"][1000:]            # the first second: start-up
-            out.update(period_p50_ms=_pct(per, 0.5), period_p99_ms=_pct(per, 0.99),
-                       period_max_ms=max(per) if per else float("nan"),
-                       controller_samples=figures["controller_counts"][0],
-                       controller_ticks=figures["controller_counts"][1])
+            per = figures["period_ms"][1000:]  # the first second: start-up
+            out.update(
+                period_p50_ms=_pct(per, 0.5),
+                period_p99_ms=_pct(per, 0.99),
+                period_max_ms=max(per) if per else float("nan"),
+                controller_samples=figures["controller_counts"][0],
+                controller_ticks=figures["controller_counts"][1],
+            )
         if "command_sent_ns" in figures:
             # as sent: the controller's clock at each publish (the first second: start-up)
             s = sorted(figures["command_sent_ns"][1000:])
             cper = [(b - a) * 1e-6 for a, b in zip(s, s[1:])]
             lat = figures["latency_ms"][1000:]
-            out.update(command_period_p50_ms=_pct(cper, 0.5), command_period_p99_ms=_pct(cper, 0.99),
-                       latency_p50_ms=_pct(lat, 0.5), latency_p99_ms=_pct(lat, 0.99))
+            out.update(
+                command_period_p50_ms=_pct(cper, 0.5),
+                command_period_p99_ms=_pct(cper, 0.99),
+                latency_p50_ms=_pct(lat, 0.5),
+                latency_p99_ms=_pct(lat, 0.99),
+            )
         if "latency_received_ms" in figures:
             lat = figures["latency_received_ms"][1000:]
-            out.update(latency_received_p50_ms=_pct(lat, 0.5), latency_received_p99_ms=_pct(lat, 0.99),
-                       commands=len(figures["latency_received_ms"]))
+            out.update(
+                latency_received_p50_ms=_pct(lat, 0.5),
+                latency_received_p99_ms=_pct(lat, 0.99),
+                commands=len(figures["latency_received_ms"]),
+            )
             # the command period as the (hollow) plant receives the commands: DDS reception
             # times, so the floor of the real system's command-period jitter
             r = sorted(figures["command_rx_ns"][1000:])
             cper = [(b - a) * 1e-6 for a, b in zip(r, r[1:])]
-            out.update(command_period_received_p50_ms=_pct(cper, 0.5),
-                       command_period_received_p99_ms=_pct(cper, 0.99))
+            out.update(
+                command_period_received_p50_ms=_pct(cper, 0.5),
+                command_period_received_p99_ms=_pct(cper, 0.99),
+            )
         if "recorder_messages" in figures:
             out["recorder_messages"] = figures["recorder_messages"][0]
         return out
@@ -270,9 +283,10 @@ def _child(roles, sensor_messages: int, state: bool) -> int:
     import rclpy
     from rclpy.experimental.events_executor import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
+
     from pneumatic_cascade.runtime.process import install_stop_handlers
 
-    stop = install_stop_handlers()       # as the real nodes' main()
+    stop = install_stop_handlers()  # as the real nodes' main()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     nodes, report = _nodes(roles, sensor_messages, state)
     ex = EventsExecutor()
@@ -300,32 +314,62 @@ def _proc_stat():
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=10.0, help="measured seconds (default 10)")
-    ap.add_argument("--warmup", type=float, default=3.0, help="seconds before measuring (default 3)")
+    ap.add_argument(
+        "--warmup", type=float, default=3.0, help="seconds before measuring (default 3)"
+    )
     ap.add_argument("--sensor-messages", type=int, choices=(1, 3), default=3)
-    ap.add_argument("--state", action=argparse.BooleanOptionalAction, default=True,
-                    help="publish controller/state (default on)")
-    ap.add_argument("--one-process", action="store_true",
-                    help="all four hollow nodes in one process (one EventsExecutor)")
-    ap.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
-                    help="SCHED_FIFO as `up` where permitted (default on)")
+    ap.add_argument(
+        "--state",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="publish controller/state (default on)",
+    )
+    ap.add_argument(
+        "--one-process",
+        action="store_true",
+        help="all four hollow nodes in one process (one EventsExecutor)",
+    )
+    ap.add_argument(
+        "--realtime",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="SCHED_FIFO as `up` where permitted (default on)",
+    )
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--role", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.role is not None:
         return _child(a.role.split(","), a.sensor_messages, a.state)
 
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_DOMAIN_ID=str(a.domain_id if a.domain_id is not None
-                                 else 120 + default_domain_id() % 90))
+    env = dict(
+        os.environ,
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        ROS_DOMAIN_ID=str(
+            a.domain_id if a.domain_id is not None else 120 + default_domain_id() % 90
+        ),
+    )
     groups = [ROLES] if a.one_process else [(r,) for r in ROLES]
     procs = []
     for g in groups:
         prio = max(REALTIME_PRIORITIES.get(r, 0) for r in g) if a.realtime else 0
         nice = RECORDER_NICE if g == ("bag_recorder",) else 0
-        cmd = [sys.executable, __file__, "--role", ",".join(g),
-               "--sensor-messages", str(a.sensor_messages), "--state" if a.state else "--no-state"]
-        procs.append((",".join(g), subprocess.Popen(
-            cmd, env=env, stdout=subprocess.PIPE, text=True, preexec_fn=_preexec(nice, prio))))
+        cmd = [
+            sys.executable,
+            __file__,
+            "--role",
+            ",".join(g),
+            "--sensor-messages",
+            str(a.sensor_messages),
+            "--state" if a.state else "--no-state",
+        ]
+        procs.append(
+            (
+                ",".join(g),
+                subprocess.Popen(
+                    cmd, env=env, stdout=subprocess.PIPE, text=True, preexec_fn=_preexec(nice, prio)
+                ),
+            )
+        )
     try:
         for name, p in procs:
             if p.stdout.readline().strip() != "ready":
@@ -355,9 +399,11 @@ def main(argv=None) -> int:
         if lines:
             figures.update(json.loads(lines[-1]))
     dt = t1 - t0
-    print(f"variant: {'one process' if a.one_process else 'four processes'}, "
-          f"{a.sensor_messages} sensor message(s) per sample, "
-          f"controller/state {'on' if a.state else 'off'}")
+    print(
+        f"variant: {'one process' if a.one_process else 'four processes'}, "
+        f"{a.sensor_messages} sensor message(s) per sample, "
+        f"controller/state {'on' if a.state else 'off'}"
+    )
     print("scheduling: " + ("SCHED_FIFO " + ", ".join(rt) if rt else "normal (SCHED_OTHER)"))
     total = 0.0
     for name, _p in procs:

@@ -8,10 +8,11 @@ for a pure-Python loop of 100 float additions, so the cold/hot ratio of DDS code
 with that of plain interpreter work.
 
 A 1 kHz node wakes up cold every tick, so the number of messages and wake-ups per millisecond
-sets its CPU, not the arithmetic (measured figures: docs/performance.md).
+sets its CPU, not the arithmetic (figures: docs/performance.md).
 
     .venv/bin/python scripts/bench_publish_cost.py [--n 3000]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -51,7 +52,9 @@ def main(argv=None) -> int:
 
     from pneumatic_cascade.cli.up import default_domain_id
 
-    os.environ["ROS_DOMAIN_ID"] = str(a.domain_id if a.domain_id is not None else 150 + default_domain_id() % 80)
+    os.environ["ROS_DOMAIN_ID"] = str(
+        a.domain_id if a.domain_id is not None else 150 + default_domain_id() % 80
+    )
     import rclpy
     from rclpy.node import Node
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -69,8 +72,13 @@ def main(argv=None) -> int:
             lines.append(f"python_loop_{label}_us: {_mean_us(_python_work, a.n, sleep_s):.2f}")
         for rel in (ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT):
             qos = QoSProfile(depth=10, reliability=rel, history=HistoryPolicy.KEEP_LAST)
-            pub = node.create_publisher(FluidPressure, f"bench_publish_cost_{rel.name.lower()}", qos)
-            for what, fn in (("bytes", lambda: pub.publish(data)), ("message", lambda: pub.publish(msg))):
+            pub = node.create_publisher(
+                FluidPressure, f"bench_publish_cost_{rel.name.lower()}", qos
+            )
+            for what, fn in (
+                ("bytes", lambda: pub.publish(data)),
+                ("message", lambda: pub.publish(msg)),
+            ):
                 for sleep_s, label in ((0.0, "hot"), (0.001, "cold")):
                     us = _mean_us(fn, a.n, sleep_s)
                     lines.append(f"publish_{rel.name.lower()}_{what}_{label}_us: {us:.2f}")

@@ -1,63 +1,29 @@
 #!/usr/bin/env python3
 """Benchmark of the ROS system: the four nodes as separate processes over DDS (localhost only).
 
-Runs ``pneumatic-cascade up``'s machinery (:class:`pneumatic_cascade.cli.up.Runner`) for
-``--duration`` seconds (default 20) of the default configuration, then prints one line per figure
-as ``name: value``:
+Runs ``up``'s machinery (:class:`pneumatic_cascade.cli.up.Runner`, default config, ``--duration``
+s) and prints ``name: value`` lines over the interval from ``--warmup`` s after the controller
+runs to the stop: control period and missed ticks as sent (the bag's ``publish_time``) and as
+received (:func:`pneumatic_cascade.analysis.figures.command_timing`), the controller's own
+diagnostics (worst ~1 s window), command ticks, sensor-to-command latency, CPU per node from
+``schedstat`` (``top`` misreports 1 kHz loads), steal, idle and the Python speed index
+(:mod:`pneumatic_cascade.bench.machine_speed`; compare CPU figures only at a similar index).
 
-* control period p50/p99/p99.9/max and missed ticks: from the bag, the times the controller sent
-  each ``valve_command`` (the bag's ``publish_time``: the DDS source timestamp of its writer;
-  against the goal), as information the reception times at the recorder (they add the recorder's
-  own receive jitter), by :func:`pneumatic_cascade.analysis.figures.command_timing` (the
-  definition ``analyze`` and ``bag_summary`` print), and from the controller's own diagnostics
-  (timer period, missed ticks, compute time per sample as a fraction of the period: the whole
-  computation, against the goal, and, as information, its part until the command is published
-  and the law alone without any publish): the worst of its ~1 s windows inside the measured
-  interval, counters as differences over it;
-* command ticks: valve_command messages vs the expected count (span x rate), in the measured
-  interval (``--warmup`` s after the controller runs until the stop);
-* sensor-to-command latency p50/p99: valve_command sent (publish_time) - its header.stamp, the
-  sample's time (against the goal); as information received at the recorder - header.stamp;
-* CPU of each node and of the four control nodes together, as % of one core, from
-  ``/proc/<pid>/task/*/schedstat`` (exact run time; ``top`` and ``/proc/<pid>/stat`` are
-  tick-sampled and misreport 1 kHz loads) between ``--warmup`` seconds after the controller runs
-  and the end of the run (start-up and imports excluded);
-* machine load: steal and idle share of all CPUs over the same interval (from ``/proc/stat``), so a
-  noisy neighbour shows in the figures, and the machine's Python speed index over it
-  (:mod:`pneumatic_cascade.bench.machine_speed`: a shared machine's CPU speed can change by up to 1.5x within a
-  minute with no steal reported; compare CPU figures only at a similar index).
+``--composed``: one ``axis_container`` process (as ``up``). Scheduling as ``up`` (SCHED_FIFO
+where permitted, ``--no-realtime`` off; the ``scheduling`` line says which; docs/performance.md).
+``--load N``: N busy-loop processes from the warm-up on (a starved machine at will).
+``--late-reader T``: ``scripts/late_reader.py`` subscribes to every stream T s into the interval
+for 4 s (``late_reader_max_command_gap_ms`` vs ``other_max_command_gap_ms``); ``--late-writers``:
+it creates publishers instead, a join that can stop the commands (runner.NODES).
 
-Processes: the four nodes as four processes (as ``up --no-composed``), or with ``--composed`` as
-one (``axis_container``, as ``up``, its default; CPU is then that one process's).
-
-Scheduling: as ``up``: the plant, controller and trajectory nodes run SCHED_FIFO (priorities
-55/60/50, runner.REALTIME_PRIORITIES) where permitted; ``--no-realtime`` gives them normal
-scheduling; the ``scheduling`` line says which. (Measured, docs/performance.md: SCHED_FIFO gave better timing on a quiet machine
-and kept the loop at 99.7-99.9 % of its ticks under ``--load 2``, where normal scheduling lost
-8-11 %.)
-
-Load: ``--load N`` runs N busy-loop processes (normal scheduling, nice 0) from the warm-up to
-the end of the run, so a starved machine can be reproduced at will instead of waiting for the
-host's CPU steal; ``load_processes`` says how many ran. The figures of such a run measure the
-system under that load, not its goals.
-
-Late reader: ``--late-reader T`` starts ``scripts/late_reader.py`` (a separate process that
-subscribes to every stream, as ``ros2 bag record`` or Foxglove started on a running system would)
-T seconds into the measured interval for 4 s; ``late_reader_max_command_gap_ms`` is the longest gap
-between ``valve_command`` messages at the recorder from its start until 1 s after it left, against
-``other_max_command_gap_ms`` in the rest of the measured interval. With ``--late-writers`` it
-creates a publisher on every stream instead (and publishes nothing): such a join can stop the
-commands (Fast DDS shared-memory port opening under a reader's lock; see runner.NODES and
-docs/performance.md), a late reader did not.
-
-Goals (printed with ``ok``/``FAIL``): period p99 <= 1.25 ms, >= 99.9 % ticks, latency p99 <= 1 ms,
-controller compute p99 <= 10 % of the period, every node < 60 % of one core. A benchmark, not a
-test: the exit code is 0 unless the run itself failed.
+Goals (``ok``/``FAIL``): period p99 <= 1.25 ms, >= 99.9 % ticks, latency p99 <= 1 ms, controller
+compute p99 <= 10 % of the period, every node < 60 % of one core. Exit code 0 unless the run failed.
 
     .venv/bin/python scripts/bench_ros.py [--duration 20] [--warmup 2] [--domain-id N] [--keep]
                                           [--composed] [--load N] [--set KEY=VALUE ...]
                                           [--late-reader T [--late-writers]]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -73,10 +39,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pneumatic_cascade.analysis.summary import summarize_run  # noqa: E402
-from pneumatic_cascade.core.config import ros_default_paths  # noqa: E402
 from pneumatic_cascade.bench.machine_speed import SpeedSampler  # noqa: E402
-from pneumatic_cascade.cli.up import (RECORDER_NICE, Runner, default_domain_id,  # noqa: E402
-                                      signal_name)
+from pneumatic_cascade.cli.up import RECORDER_NICE, Runner, default_domain_id, signal_name  # noqa: E402
+from pneumatic_cascade.core.config import ros_default_paths  # noqa: E402
 
 
 def _proc_stat():
@@ -101,8 +66,10 @@ def _busy(end: float) -> None:
 
 
 def _start_load(n: int, seconds: float):
-    procs = [multiprocessing.Process(target=_busy, args=(time.monotonic() + seconds,), daemon=True)
-             for _ in range(n)]
+    procs = [
+        multiprocessing.Process(target=_busy, args=(time.monotonic() + seconds,), daemon=True)
+        for _ in range(n)
+    ]
     for p in procs:
         p.start()
     return procs
@@ -147,34 +114,66 @@ def _late_reader_figures(bag, reader_text: str, w0: int, w1: int):
     t = [log for _n, log, _p, _d in b.iter_messages(topics=topics) if w0 <= log <= w1]
     near = [(y - x) * 1e-6 for x, y in zip(t, t[1:]) if j0 <= y and x <= j1]
     other = [(y - x) * 1e-6 for x, y in zip(t, t[1:]) if y < j0 or x > j1]
-    return [("late_reader_received", m.group(3).strip()),
-            ("late_reader_max_command_gap_ms", max(near) if near else float("nan")),
-            ("other_max_command_gap_ms", max(other) if other else float("nan"))]
+    return [
+        ("late_reader_received", m.group(3).strip()),
+        ("late_reader_max_command_gap_ms", max(near) if near else float("nan")),
+        ("other_max_command_gap_ms", max(other) if other else float("nan")),
+    ]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=20.0, help="seconds of control (default 20)")
-    ap.add_argument("--warmup", type=float, default=2.0, help="seconds excluded from the CPU figures")
+    ap.add_argument(
+        "--warmup", type=float, default=2.0, help="seconds excluded from the CPU figures"
+    )
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--bag", default=None, help="bag path (default: a temporary directory)")
     ap.add_argument("--keep", action="store_true", help="keep the bag")
     ap.add_argument("--verbose", action="store_true", help="forward the nodes' output")
-    ap.add_argument("--recorder-nice", type=int, default=None,
-                    help="niceness added to the recorder (default: the runner's, %d)" % RECORDER_NICE)
-    ap.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
-                    help="SCHED_FIFO for the control-loop nodes where permitted, as `up` (default "
-                         "on; --no-realtime: normal scheduling)")
-    ap.add_argument("--composed", action="store_true",
-                    help="the four nodes in one process (axis_container), as `up` (its default)")
-    ap.add_argument("--load", type=int, default=0,
-                    help="busy-loop processes to run during the measured interval (default 0)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="configuration override for every node, as `up --set`")
-    ap.add_argument("--late-reader", type=float, default=None, metavar="T",
-                    help="start scripts/late_reader.py T s into the measured interval")
-    ap.add_argument("--late-writers", action="store_true",
-                    help="with --late-reader: it creates publishers instead (late_reader.py --writers)")
+    ap.add_argument(
+        "--recorder-nice",
+        type=int,
+        default=None,
+        help="niceness added to the recorder (default: the runner's, %d)" % RECORDER_NICE,
+    )
+    ap.add_argument(
+        "--realtime",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="SCHED_FIFO for the control-loop nodes where permitted, as `up` (default "
+        "on; --no-realtime: normal scheduling)",
+    )
+    ap.add_argument(
+        "--composed",
+        action="store_true",
+        help="the four nodes in one process (axis_container), as `up` (its default)",
+    )
+    ap.add_argument(
+        "--load",
+        type=int,
+        default=0,
+        help="busy-loop processes to run during the measured interval (default 0)",
+    )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="configuration override for every node, as `up --set`",
+    )
+    ap.add_argument(
+        "--late-reader",
+        type=float,
+        default=None,
+        metavar="T",
+        help="start scripts/late_reader.py T s into the measured interval",
+    )
+    ap.add_argument(
+        "--late-writers",
+        action="store_true",
+        help="with --late-reader: it creates publishers instead (late_reader.py --writers)",
+    )
     a = ap.parse_args(argv)
     if a.late_reader is not None and not 0 <= a.late_reader < a.duration:
         raise SystemExit(f"--late-reader {a.late_reader:g}: must be in [0, --duration)")
@@ -188,11 +187,17 @@ def main(argv=None) -> int:
         tmp = tempfile.mkdtemp(prefix="bench_ros_")
         bag = Path(tmp) / "bag"
     domain = a.domain_id if a.domain_id is not None else 101 + default_domain_id()
-    runner = Runner(ros_default_paths(), _overrides(a.set), bag, domain,
-                    output=sys.stderr if a.verbose else None,
-                    log=(lambda m: print(f"# {m}", file=sys.stderr, flush=True)),
-                    recorder_nice=RECORDER_NICE if a.recorder_nice is None else a.recorder_nice,
-                    realtime=a.realtime, composed=a.composed)
+    runner = Runner(
+        ros_default_paths(),
+        _overrides(a.set),
+        bag,
+        domain,
+        output=sys.stderr if a.verbose else None,
+        log=(lambda m: print(f"# {m}", file=sys.stderr, flush=True)),
+        recorder_nice=RECORDER_NICE if a.recorder_nice is None else a.recorder_nice,
+        realtime=a.realtime,
+        composed=a.composed,
+    )
     stop = threading.Event()
     cpu0 = {}
     cpu1 = {}
@@ -214,12 +219,22 @@ def main(argv=None) -> int:
                     cpu0[p.name] = p.cpu_seconds()
                 if a.load:
                     load.extend(_start_load(a.load, a.duration + 5.0))
-            if (a.late_reader is not None and not reader and cpu0
-                    and elapsed >= a.warmup + a.late_reader):
-                reader.append(subprocess.Popen(
-                    [sys.executable, str(Path(__file__).resolve().parent / "late_reader.py")]
-                    + (["--writers"] if a.late_writers else []),
-                    env=runner.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+            if (
+                a.late_reader is not None
+                and not reader
+                and cpu0
+                and elapsed >= a.warmup + a.late_reader
+            ):
+                reader.append(
+                    subprocess.Popen(
+                        [sys.executable, str(Path(__file__).resolve().parent / "late_reader.py")]
+                        + (["--writers"] if a.late_writers else []),
+                        env=runner.env(),
+                        stdout=subprocess.PIPE,
+                        stderr=subprocess.STDOUT,
+                        text=True,
+                    )
+                )
 
         ok = runner.run(a.duration + a.warmup, stop, on_poll=on_poll)
         stat["t1"], stat["s1"], stat["w1"] = time.monotonic(), _proc_stat(), time.time_ns()
@@ -251,16 +266,30 @@ def main(argv=None) -> int:
     lines = []
 
     def out(name, value, fmt="{:.3f}", goal=None):
-        text = fmt.format(value) if isinstance(value, (int, float)) and math.isfinite(value) else str(value)
+        text = (
+            fmt.format(value)
+            if isinstance(value, (int, float)) and math.isfinite(value)
+            else str(value)
+        )
         if goal is not None:
             text += "  (goal %s: %s)" % (goal[0], "ok" if goal[1] else "FAIL")
         lines.append(f"{name}: {text}")
 
-    out("processes", "one (axis_container, --composed)" if a.composed else
-        "four (" + ", ".join(runner.node_names) + ")", "{}")
+    out(
+        "processes",
+        "one (axis_container, --composed)"
+        if a.composed
+        else "four (" + ", ".join(runner.node_names) + ")",
+        "{}",
+    )
     rt = runner.realtime_applied
-    out("scheduling", ("SCHED_FIFO " + ", ".join(f"{n} {p}" for n, p in rt.items())) if rt
-        else "normal (SCHED_OTHER)", "{}")
+    out(
+        "scheduling",
+        ("SCHED_FIFO " + ", ".join(f"{n} {p}" for n, p in rt.items()))
+        if rt
+        else "normal (SCHED_OTHER)",
+        "{}",
+    )
     out("load_processes", len(load), "{:d}")
     out("overrides", ", ".join(a.set) or "-", "{}")
     # the goals on the commands as the controller sent them (source timestamps); the same at the
@@ -272,11 +301,18 @@ def main(argv=None) -> int:
     out("bag_command_period_max_ms", cp["max"])
     out("bag_command_period_received_p99_ms", cr["p99"])
     out("bag_command_missed_ticks", s["missed_ticks"], "{:d}")
-    out("bag_command_ticks_percent", 100 * s["ticks_fraction"], "{:.2f}",
-        goal=(">= 99.9", s["ticks_fraction"] >= 0.999))
+    out(
+        "bag_command_ticks_percent",
+        100 * s["ticks_fraction"],
+        "{:.2f}",
+        goal=(">= 99.9", s["ticks_fraction"] >= 0.999),
+    )
     # the controller's own figures: its ~1 s diagnostics windows inside the measured interval
-    wins = [v for t, v in s["diagnostics_series"].get("cascade_controller", [])
-            if stat["w0"] + 1_000_000_000 <= t <= stat["w1"]]
+    wins = [
+        v
+        for t, v in s["diagnostics_series"].get("cascade_controller", [])
+        if stat["w0"] + 1_000_000_000 <= t <= stat["w1"]
+    ]
 
     def worst(key):
         vals = [_num(v.get(key)) for v in wins]
@@ -289,7 +325,11 @@ def main(argv=None) -> int:
 
     out("controller_diag_windows", len(wins), "{:d}")
     out("controller_timer_period_p50_ms", worst("timer_period_p50_ms"))
-    out("controller_timer_period_p99_ms", worst("timer_period_p99_ms"), goal=("<= 1.25", worst("timer_period_p99_ms") <= 1.25))
+    out(
+        "controller_timer_period_p99_ms",
+        worst("timer_period_p99_ms"),
+        goal=("<= 1.25", worst("timer_period_p99_ms") <= 1.25),
+    )
     out("controller_timer_period_p99.9_ms", worst("timer_period_p99.9_ms"))
     out("controller_timer_period_max_ms", worst("timer_period_max_ms"))
     ticks, missed = delta("ticks"), delta("missed_ticks")
@@ -299,10 +339,16 @@ def main(argv=None) -> int:
     frac = worst("compute_fraction_of_period_p99")
     out("controller_compute_p99_fraction_of_period", frac, goal=("<= 0.10", frac <= 0.10))
     # where the computation's time goes (no goal): until the command is out, and the law alone
-    out("controller_compute_to_command_p99_fraction_of_period",
-        worst("compute_to_command_fraction_of_period_p99"))
-    out("controller_compute_law_p50_fraction_of_period", worst("compute_law_fraction_of_period_p50"))
-    out("controller_compute_law_p99_fraction_of_period", worst("compute_law_fraction_of_period_p99"))
+    out(
+        "controller_compute_to_command_p99_fraction_of_period",
+        worst("compute_to_command_fraction_of_period_p99"),
+    )
+    out(
+        "controller_compute_law_p50_fraction_of_period", worst("compute_law_fraction_of_period_p50")
+    )
+    out(
+        "controller_compute_law_p99_fraction_of_period", worst("compute_law_fraction_of_period_p99")
+    )
     lat, lr = s["latency_sent_ms"] or s["latency_ms"], s["latency_ms"]
     out("latency_p50_ms", lat["p50"])
     out("latency_p99_ms", lat["p99"], goal=("<= 1.0", lat["p99"] <= 1.0))
@@ -326,12 +372,17 @@ def main(argv=None) -> int:
         out(f"cpu_{name}_percent", pct, "{:.1f}")
     if not a.composed:
         out("cpu_control_nodes_total_percent", total, "{:.1f}")
-    out("cpu_all_four_nodes_total_percent", all4, "{:.1f}", goal=("< 60 (of one core)", all4 < 60.0))
+    out(
+        "cpu_all_four_nodes_total_percent", all4, "{:.1f}", goal=("< 60 (of one core)", all4 < 60.0)
+    )
     out("machine_steal_percent", 100.0 * d[7] / total_ticks, "{:.1f}")
     out("machine_idle_percent", 100.0 * (d[3] + d[4]) / total_ticks, "{:.1f}")
     sp = stat.get("speed") or {"p10": float("nan"), "p50": float("nan"), "p90": float("nan")}
-    out("machine_python_mops_p10_p50_p90", f"{sp['p10']:.1f} / {sp['p50']:.1f} / {sp['p90']:.1f}",
-        "{}")
+    out(
+        "machine_python_mops_p10_p50_p90",
+        f"{sp['p10']:.1f} / {sp['p50']:.1f} / {sp['p90']:.1f}",
+        "{}",
+    )
     out("cpu_interval_s", dt, "{:.2f}")
     out("peak_error_mm", 1e3 * s["peak_error_m"])
     out("bag_messages", sum(s["message_counts"].values()), "{:d}")

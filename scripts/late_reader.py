@@ -9,6 +9,7 @@ what its joining and leaving did to the control loop.
 
     ROS_DOMAIN_ID=N ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python scripts/late_reader.py
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,8 +27,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=4.0, help="how long to stay (default 4)")
     ap.add_argument("--namespace", default="", help="namespace of the axis (default: none)")
-    ap.add_argument("--writers", action="store_true",
-                    help="publishers (that publish nothing) instead of subscriptions")
+    ap.add_argument(
+        "--writers",
+        action="store_true",
+        help="publishers (that publish nothing) instead of subscriptions",
+    )
     a = ap.parse_args(argv)
     if not a.seconds > 0:
         raise SystemExit(f"--seconds {a.seconds:g}: must be > 0")
@@ -42,6 +46,7 @@ def main(argv=None) -> int:
 
         def count(_data, name=t.name):
             got[name] += 1
+
         if a.writers:
             node.create_publisher(cls, t.name, qos_profile(t))
         else:
@@ -53,8 +58,11 @@ def main(argv=None) -> int:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    print(f"join_ns {join_ns} left_ns {time.time_ns()} received " +
-          " ".join(f"{k}={v}" for k, v in got.items()), flush=True)
+    print(
+        f"join_ns {join_ns} left_ns {time.time_ns()} received "
+        + " ".join(f"{k}={v}" for k, v in got.items()),
+        flush=True,
+    )
     return 0
 
 

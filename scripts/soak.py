@@ -2,33 +2,18 @@
 """``make soak``: the axis for a long run under the disturbances of a live ROS system, then a
 full read-back of its bag.
 
-Runs ``pneumatic-cascade up``'s machinery (:class:`pneumatic_cascade.cli.up.Runner`) with the
-default configuration (:func:`pneumatic_cascade.core.config.ros_default_paths`, 1 kHz, SCHED_FIFO where
-permitted) for ``--minutes`` (default 30): the four nodes in one process, as ``up`` (``--no-composed``:
-four processes). In every minute of the run, at :data:`JOIN_AT_S` a new process joins the ROS
-domain with a bare rclpy node, stays :data:`JOIN_STAY_S` and leaves, and at :data:`SET_AT_S` a new
-process sets ``controller.kd_n_s_per_m`` on ``/cascade_controller`` one :data:`SET_STEP` higher
-and, :data:`SET_HOLD_S` later, back (``rclpy.parameter_client.AsyncParameterClient``). Each child
-reports the system-clock times of its join, leave and sets (the clock of the bag's publish times).
+Runs ``up``'s machinery (:class:`pneumatic_cascade.cli.up.Runner`, default configuration, 1 kHz,
+SCHED_FIFO where permitted) for ``--minutes`` (default 30), composed unless ``--no-composed``.
+Every minute, at :data:`JOIN_AT_S` a new process joins the domain with a bare rclpy node for
+:data:`JOIN_STAY_S`, and at :data:`SET_AT_S` one sets ``controller.kd_n_s_per_m`` one
+:data:`SET_STEP` higher and, :data:`SET_HOLD_S` later, back; each reports its system-clock times.
 
-Then it prints a summary (``--json OUT``: the same as JSON):
-
-* messages per topic: in the bag, and recorded against published up to each node's last
-  ``/diagnostics`` (publisher-side counts from its own counters: plant_simulator ``ticks -
-  idle_ticks`` samples on each sensor topic, cascade_controller ``commands_computed`` states and
-  ``commands_computed + safe_voltage_count`` commands, trajectory_generator ``published``;
-  ``/diagnostics`` has no publisher-side count);
-* the longest ``valve_command`` gap by DDS publish time (:func:`~pneumatic_cascade.analysis.summary.
-  summarize_run`) and by command stamp, the longest ``joint_states`` gap by publish time (the
-  recorded samples: a sensor path that stalls while the controller's timer still sends the safe
-  voltage shows here), and both publish-time gaps within :data:`EVENT_WINDOW_S` after each join,
-  leave and parameter set;
-* control ticks (commands / expected), and the trips (any trip: exit code 3);
-* tracking: peak and RMS |y − y_d| from the end of the soft start to the end of the run
-  (``pneumatic-cascade analyze --window``);
-* each node process's resident memory (``VmRSS`` of ``/proc/<pid>/status``) at the start and the end;
-* the read-back: every message counted by ``rosbags`` (``AnyReader``) against the bag's summary,
-  and ``pneumatic-cascade analyze``'s JSON (messages read, decode errors, completeness).
+The summary (``--json OUT``: as JSON): messages per topic, in the bag and recorded against the
+publisher-side counts of each node's last ``/diagnostics``; the longest ``valve_command`` gap by
+publish time and by stamp, the longest ``joint_states`` gap by publish time (a stalled sensor path
+shows in it), and both publish-time gaps within :data:`EVENT_WINDOW_S` after each event; control
+ticks and trips; peak and RMS |y − y_d| after the soft start; each node's ``VmRSS`` at the start
+and the end; the read-back (``rosbags`` ``AnyReader`` counts against the summary, ``analyze``).
 
 Exit code: 0; 1 when the run failed (a node exited, a child failed, the bag is not closed, a
 read-back disagrees); 3 when the controller tripped.
@@ -36,6 +21,7 @@ read-back disagrees); 3 when the controller tripped.
     .venv/bin/python scripts/soak.py [--minutes 30] [--no-composed] [--bag PATH] [--keep]
                                      [--json OUT] [--domain-id N] [--verbose]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,8 +38,8 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pneumatic_cascade import topics as T  # noqa: E402
 from pneumatic_cascade.cli.up import EXIT_TRIPPED  # noqa: E402
+from pneumatic_cascade.core import topics as T  # noqa: E402
 
 #: Seconds into each minute at which a bare node joins, and how long it stays [s].
 JOIN_AT_S = 20.0
@@ -73,8 +59,9 @@ _NS = 1_000_000_000
 
 
 # ----------------------------------------------------------------------------- pure helpers
-def longest_gap(times_ns: Sequence[int], lo_ns: Optional[int] = None,
-                hi_ns: Optional[int] = None) -> Optional[Tuple[int, int]]:
+def longest_gap(
+    times_ns: Sequence[int], lo_ns: Optional[int] = None, hi_ns: Optional[int] = None
+) -> Optional[Tuple[int, int]]:
     """``(gap_ns, start_ns)`` of the longest gap between consecutive sorted ``times_ns`` that
     overlaps ``[lo_ns, hi_ns]`` (a gap that begins before the window and ends in it counts);
     None without two times there."""
@@ -108,8 +95,10 @@ def published_counts(last: Dict[str, Dict[str, str]]) -> Dict[str, Tuple[int, st
     ctrl = last.get("cascade_controller")
     if ctrl and "commands_computed" in ctrl and "safe_voltage_count" in ctrl:
         computed, safe = int(ctrl["commands_computed"]), int(ctrl["safe_voltage_count"])
-        out[T.VALVE_COMMAND.name] = (computed + safe,
-                                     "cascade_controller commands_computed + safe_voltage_count")
+        out[T.VALVE_COMMAND.name] = (
+            computed + safe,
+            "cascade_controller commands_computed + safe_voltage_count",
+        )
         out[T.CONTROLLER_STATE.name] = (computed, "cascade_controller commands_computed")
     traj = last.get("trajectory_generator")
     if traj and "published" in traj:
@@ -180,8 +169,9 @@ def child_set(name: str, target: str, key: str, step: float, hold_s: float) -> i
                     rclpy.spin_once(node, timeout_sec=0.05)
             t_ns = time.time_ns()
             res = call(client.set_parameters([Parameter(key, value=v)])).results[0]
-            out["sets"].append({"t_ns": t_ns, "value": v, "successful": bool(res.successful),
-                                "reason": res.reason})
+            out["sets"].append(
+                {"t_ns": t_ns, "value": v, "successful": bool(res.successful), "reason": res.reason}
+            )
         rc = 0 if all(s["successful"] for s in out["sets"]) else 1
     except Exception as exc:  # noqa: BLE001 - reported in the summary, the run fails
         out["error"] = f"{type(exc).__name__}: {exc}"
@@ -200,8 +190,14 @@ class Event:
         self.kind, self.index = kind, index
         self.spawn_ns = time.time_ns()
         self.started = time.monotonic()
-        self.proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.proc = subprocess.Popen(
+            argv,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         self.rc: Optional[int] = None
         self.report: Dict[str, Any] = {}
         self.output = ""
@@ -267,9 +263,11 @@ def read_bag_times(bag_path) -> Dict[str, Any]:
                 stamps.append(sec * _NS + nsec)
             elif name == T.DIAGNOSTICS.name:
                 diag_pub[log_ns] = pub_ns
-    return {"pub": {k: np.sort(np.frombuffer(v, dtype=np.int64)) for k, v in pub.items()},
-            "cmd_stamps": np.sort(np.frombuffer(stamps, dtype=np.int64)),
-            "diag_pub": diag_pub}
+    return {
+        "pub": {k: np.sort(np.frombuffer(v, dtype=np.int64)) for k, v in pub.items()},
+        "cmd_stamps": np.sort(np.frombuffer(stamps, dtype=np.int64)),
+        "diag_pub": diag_pub,
+    }
 
 
 def rosbags_counts(bag_path) -> Dict[str, int]:
@@ -285,8 +283,19 @@ def rosbags_counts(bag_path) -> Dict[str, int]:
 
 def analyze_json(bag_path, window: Tuple[float, float], out_path: Path) -> Dict[str, Any]:
     """``pneumatic-cascade analyze BAG --window T0:T1 --json`` (a subprocess, as a user runs it)."""
-    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "analyze", str(bag_path), "--no-plots",
-           "--quiet", "--window", f"{window[0]:g}:{window[1]:g}", "--json", str(out_path)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pneumatic_cascade.cli",
+        "analyze",
+        str(bag_path),
+        "--no-plots",
+        "--quiet",
+        "--window",
+        f"{window[0]:g}:{window[1]:g}",
+        "--json",
+        str(out_path),
+    ]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
         raise RuntimeError(f"analyze exited {p.returncode}: {p.stderr.strip()[-500:]}")
@@ -297,8 +306,8 @@ def analyze_json(bag_path, window: Tuple[float, float], out_path: Path) -> Dict[
 def run_soak(a) -> Tuple[Dict[str, Any], int]:
     from pneumatic_cascade.analysis.faults import format_faults
     from pneumatic_cascade.analysis.summary import summarize_run
-    from pneumatic_cascade.core.config import load_config, ros_default_paths
     from pneumatic_cascade.cli.up import Runner, resolve_domain_id, signal_name
+    from pneumatic_cascade.core.config import load_config, ros_default_paths
 
     tmp = None
     if a.bag:
@@ -310,14 +319,33 @@ def run_soak(a) -> Tuple[Dict[str, Any], int]:
         bag = tmp / "bag"
     cfg = load_config(ros_default_paths())
     domain = resolve_domain_id(a.domain_id)
-    log = (lambda m: print(f"# {m}", file=sys.stderr, flush=True))
-    runner = Runner(ros_default_paths(), {}, bag, domain, output=sys.stderr if a.verbose else None,
-                    log=log, realtime=True, composed=not a.no_composed)
+
+    def log(m):
+        print(f"# {m}", file=sys.stderr, flush=True)
+
+    runner = Runner(
+        ros_default_paths(),
+        {},
+        bag,
+        domain,
+        output=sys.stderr if a.verbose else None,
+        log=log,
+        realtime=True,
+        composed=not a.no_composed,
+    )
     duration_s = 60.0 * a.minutes
-    schedule = sorted([(60.0 * k + JOIN_AT_S, "join", k) for k in range(math.ceil(a.minutes))
-                       if 60.0 * k + JOIN_AT_S + JOIN_STAY_S < duration_s]
-                      + [(60.0 * k + SET_AT_S, "set", k) for k in range(math.ceil(a.minutes))
-                         if 60.0 * k + SET_AT_S + SET_HOLD_S < duration_s])
+    schedule = sorted(
+        [
+            (60.0 * k + JOIN_AT_S, "join", k)
+            for k in range(math.ceil(a.minutes))
+            if 60.0 * k + JOIN_AT_S + JOIN_STAY_S < duration_s
+        ]
+        + [
+            (60.0 * k + SET_AT_S, "set", k)
+            for k in range(math.ceil(a.minutes))
+            if 60.0 * k + SET_AT_S + SET_HOLD_S < duration_s
+        ]
+    )
     me = str(Path(__file__).resolve())
     events: List[Event] = []
     rss: Dict[str, Dict[str, Optional[int]]] = {}
@@ -329,8 +357,10 @@ def run_soak(a) -> Tuple[Dict[str, Any], int]:
             return {"error": "the axis did not start"}, 1
         for p in runner.procs:
             rss[p.name] = {"start_kib": rss_kib(p.pid), "pid": p.pid}
-        log(f"running {a.minutes:g} min ({'one process' if runner.composed else 'four processes'}, "
-            f"ROS_DOMAIN_ID={domain}, bag {runner.bag_path}); {len(schedule)} joins/sets")
+        log(
+            f"running {a.minutes:g} min ({'one process' if runner.composed else 'four processes'}, "
+            f"ROS_DOMAIN_ID={domain}, bag {runner.bag_path}); {len(schedule)} joins/sets"
+        )
         pending = list(schedule)
         progress = {"minute": 0}
 
@@ -373,9 +403,14 @@ def run_soak(a) -> Tuple[Dict[str, Any], int]:
             log_ns, values = series[-1]
             last_status[node] = (times["diag_pub"].get(log_ns, log_ns), values)
     pub_counts = published_counts({n: v for n, (_t, v) in last_status.items()})
-    node_of = {T.JOINT_STATES.name: "plant_simulator", T.CHAMBER1_PRESSURE.name: "plant_simulator",
-               T.CHAMBER2_PRESSURE.name: "plant_simulator", T.VALVE_COMMAND.name: "cascade_controller",
-               T.CONTROLLER_STATE.name: "cascade_controller", T.REFERENCE.name: "trajectory_generator"}
+    node_of = {
+        T.JOINT_STATES.name: "plant_simulator",
+        T.CHAMBER1_PRESSURE.name: "plant_simulator",
+        T.CHAMBER2_PRESSURE.name: "plant_simulator",
+        T.VALVE_COMMAND.name: "cascade_controller",
+        T.CONTROLLER_STATE.name: "cascade_controller",
+        T.REFERENCE.name: "trajectory_generator",
+    }
     import numpy as np
 
     topics: Dict[str, Any] = {}
@@ -386,8 +421,12 @@ def run_soak(a) -> Tuple[Dict[str, Any], int]:
             count, how = pub_counts[name]
             until = last_status[node_of[name]][0]
             rec = int(np.searchsorted(times["pub"][topic], until, side="right"))
-            row.update(published_until_last_diagnostics=count, recorded_until_then=rec,
-                       lost=count - rec, counted_by=how)
+            row.update(
+                published_until_last_diagnostics=count,
+                recorded_until_then=rec,
+                lost=count - rec,
+                counted_by=how,
+            )
         else:
             row["published"] = "no publisher-side count"
         topics[topic] = row
@@ -411,43 +450,85 @@ def run_soak(a) -> Tuple[Dict[str, Any], int]:
             end = at + int(EVENT_WINDOW_S * _NS)
             g = longest_gap(cmd_pub, at, end) if cmd_pub is not None else None
             gj = longest_gap(js_pub, at, end) if js_pub is not None else None
-            ev_rows.append({"kind": ev.kind, "index": ev.index, "what": what, "at_ns": at,
-                            "at_s": (at - t0) / _NS, "rc": ev.rc,
-                            "longest_gap_ms": g[0] / 1e6 if g else None,
-                            "longest_gap_at_s": (g[1] - t0) / _NS if g else None,
-                            "longest_sensor_gap_ms": gj[0] / 1e6 if gj else None,
-                            "report": ev.report,
-                            **({"output": ev.output[-1000:]} if ev.rc != 0 else {})})
+            ev_rows.append(
+                {
+                    "kind": ev.kind,
+                    "index": ev.index,
+                    "what": what,
+                    "at_ns": at,
+                    "at_s": (at - t0) / _NS,
+                    "rc": ev.rc,
+                    "longest_gap_ms": g[0] / 1e6 if g else None,
+                    "longest_gap_at_s": (g[1] - t0) / _NS if g else None,
+                    "longest_sensor_gap_ms": gj[0] / 1e6 if gj else None,
+                    "report": ev.report,
+                    **({"output": ev.output[-1000:]} if ev.rc != 0 else {}),
+                }
+            )
     rb = rosbags_counts(runner.bag_path)
     summary = {
-        "minutes": a.minutes, "processes": "one (axis_container)" if runner.composed else "four",
+        "minutes": a.minutes,
+        "processes": "one (axis_container)" if runner.composed else "four",
         "scheduling": runner.realtime_applied or "normal (SCHED_OTHER)",
-        "bag": str(runner.bag_path), "bag_complete": s["bag_complete"],
-        "node_exit": codes, "failed": failed,
+        "bag": str(runner.bag_path),
+        "bag_complete": s["bag_complete"],
+        "node_exit": codes,
+        "failed": failed,
         "topics": topics,
         "longest_command_gap_publish_ms": gap_pub["max"],
         "longest_command_gap_stamp_ms": gs[0] / 1e6 if gs else None,
         "longest_command_gap_stamp_at_s": (gs[1] - t0) / _NS if gs else None,
         "longest_sensor_gap_publish_ms": gjs[0] / 1e6 if gjs else None,
         "longest_sensor_gap_publish_at_s": (gjs[1] - t0) / _NS if gjs else None,
-        "commands": s["commands"], "ticks_expected": s["ticks_expected"],
-        "ticks_fraction": s["ticks_fraction"], "missed_ticks": s["missed_ticks"],
-        "tracking": {"window_s": an.get("window_s"), **{k: an.get("tracking", {}).get(k) for k in
-                     ("peak_error_m", "rms_error_m", "samples_in_window", "error_source")}},
-        "trips": s["faults"]["trips"], "tripped": s["faults"]["tripped"],
+        "commands": s["commands"],
+        "ticks_expected": s["ticks_expected"],
+        "ticks_fraction": s["ticks_fraction"],
+        "missed_ticks": s["missed_ticks"],
+        "tracking": {
+            "window_s": an.get("window_s"),
+            **{
+                k: an.get("tracking", {}).get(k)
+                for k in ("peak_error_m", "rms_error_m", "samples_in_window", "error_source")
+            },
+        },
+        "trips": s["faults"]["trips"],
+        "tripped": s["faults"]["tripped"],
         "safe_voltage_spans": s["faults"]["safe_voltage_spans"],
         "faults": format_faults(s["faults"]),
-        "rss_kib": rss, "events": ev_rows,
-        "rosbags_counts": rb, "rosbags_matches_summary": rb == s["message_counts"],
-        "analyze": {"error": an.get("error"), **({k: an["run"]["read"].get(k) for k in
-                    ("complete", "messages_recovered", "messages_expected", "messages_lost",
-                     "decode_errors")} if "run" in an else {}),
-                    "trips": an.get("faults", {}).get("trips")},
+        "rss_kib": rss,
+        "events": ev_rows,
+        "rosbags_counts": rb,
+        "rosbags_matches_summary": rb == s["message_counts"],
+        "analyze": {
+            "error": an.get("error"),
+            **(
+                {
+                    k: an["run"]["read"].get(k)
+                    for k in (
+                        "complete",
+                        "messages_recovered",
+                        "messages_expected",
+                        "messages_lost",
+                        "decode_errors",
+                    )
+                }
+                if "run" in an
+                else {}
+            ),
+            "trips": an.get("faults", {}).get("trips"),
+        },
     }
     rc = 0
     bad_events = [e for e in events if e.rc != 0]
-    if (not ok or failed or bad_events or not s["bag_complete"] or not summary["rosbags_matches_summary"]
-            or an.get("error") or not summary["analyze"].get("complete")):
+    if (
+        not ok
+        or failed
+        or bad_events
+        or not s["bag_complete"]
+        or not summary["rosbags_matches_summary"]
+        or an.get("error")
+        or not summary["analyze"].get("complete")
+    ):
         rc = 1
     if s["faults"]["trips"] or s["faults"]["tripped"]:
         rc = EXIT_TRIPPED
@@ -470,56 +551,83 @@ def format_summary(s: Dict[str, Any]) -> str:
     sched = s["scheduling"]
     if isinstance(sched, dict):
         sched = "SCHED_FIFO " + ", ".join(f"{n} {p}" for n, p in sched.items())
-    lines = [f"soak: {s['minutes']:g} min, processes: {s['processes']}, scheduling {sched}",
-             f"bag: {s['bag']} ({'complete' if s['bag_complete'] else 'NOT CLOSED'}"
-             + ("; deleted: --keep keeps it, as a failed run does)" if s.get("bag_deleted") else ")")]
+    lines = [
+        f"soak: {s['minutes']:g} min, processes: {s['processes']}, scheduling {sched}",
+        f"bag: {s['bag']} ({'complete' if s['bag_complete'] else 'NOT CLOSED'}"
+        + ("; deleted: --keep keeps it, as a failed run does)" if s.get("bag_deleted") else ")"),
+    ]
     lines.append("messages (in the bag; recorded / published up to the node's last diagnostics):")
     for topic, r in s["topics"].items():
         if "published_until_last_diagnostics" in r:
-            lines.append(f"  {topic:22s} {r['in_bag']:9d}  {r['recorded_until_then']:9d} / "
-                         f"{r['published_until_last_diagnostics']:9d} (lost {r['lost']}; "
-                         f"{r['counted_by']})")
+            lines.append(
+                f"  {topic:22s} {r['in_bag']:9d}  {r['recorded_until_then']:9d} / "
+                f"{r['published_until_last_diagnostics']:9d} (lost {r['lost']}; "
+                f"{r['counted_by']})"
+            )
         else:
             lines.append(f"  {topic:22s} {r['in_bag']:9d}  {r['published']}")
-    lines.append(f"longest command gap: {ms(s['longest_command_gap_publish_ms'])} (DDS publish time), "
-                 f"{ms(s['longest_command_gap_stamp_ms'])} (command stamps, at t = "
-                 f"{s['longest_command_gap_stamp_at_s'] if s['longest_command_gap_stamp_at_s'] is not None else float('nan'):.1f} s)")
+    cmd_at = s["longest_command_gap_stamp_at_s"]
+    lines.append(
+        f"longest command gap: {ms(s['longest_command_gap_publish_ms'])} (DDS publish time), "
+        f"{ms(s['longest_command_gap_stamp_ms'])} (command stamps, at t = "
+        f"{cmd_at if cmd_at is not None else float('nan'):.1f} s)"
+    )
     at = s["longest_sensor_gap_publish_at_s"]
-    lines.append(f"longest sensor gap: {ms(s['longest_sensor_gap_publish_ms'])} (joint_states recorded, "
-                 f"DDS publish time, at t = {at if at is not None else float('nan'):.1f} s)")
-    lines.append(f"ticks: {s['commands']} commands / {s['ticks_expected']:.0f} expected = "
-                 f"{100 * s['ticks_fraction']:.3f} %, missed {s['missed_ticks']}")
+    lines.append(
+        f"longest sensor gap: {ms(s['longest_sensor_gap_publish_ms'])} (joint_states recorded, "
+        f"DDS publish time, at t = {at if at is not None else float('nan'):.1f} s)"
+    )
+    lines.append(
+        f"ticks: {s['commands']} commands / {s['ticks_expected']:.0f} expected = "
+        f"{100 * s['ticks_fraction']:.3f} %, missed {s['missed_ticks']}"
+    )
     tr = s["tracking"]
     w = tr.get("window_s") or [float("nan"), float("nan")]
-    lines.append(f"tracking after the soft start (t >= {w[0]:g} s): peak {mm(tr.get('peak_error_m'))}, "
-                 f"RMS {mm(tr.get('rms_error_m'))} ({tr.get('samples_in_window')} samples)")
-    lines.append(f"trips: {s['trips']}{' (ENDED TRIPPED)' if s['tripped'] else ''}; safe-voltage "
-                 f"spans: {s['safe_voltage_spans']}")
+    lines.append(
+        f"tracking after the soft start (t >= {w[0]:g} s): peak {mm(tr.get('peak_error_m'))}, "
+        f"RMS {mm(tr.get('rms_error_m'))} ({tr.get('samples_in_window')} samples)"
+    )
+    lines.append(
+        f"trips: {s['trips']}{' (ENDED TRIPPED)' if s['tripped'] else ''}; safe-voltage "
+        f"spans: {s['safe_voltage_spans']}"
+    )
     lines += [f"  {f}" for f in s["faults"]]
     for name, r in s["rss_kib"].items():
-        lines.append(f"RSS {name}: {r.get('start_kib')} KiB at the start, {r.get('end_kib')} KiB at "
-                     "the end")
-    lines.append(f"events (t from the trajectory start; within {EVENT_WINDOW_S:g} s after each the longest "
-                 "gap by publish time of valve_command, where it starts, and of joint_states):")
+        lines.append(
+            f"RSS {name}: {r.get('start_kib')} KiB at the start, {r.get('end_kib')} KiB at the end"
+        )
+    lines.append(
+        f"events (t from the trajectory start; within {EVENT_WINDOW_S:g} s after each the longest "
+        "gap by publish time of valve_command, where it starts, and of joint_states):"
+    )
     for e in s["events"]:
         extra = ""
         sets = e["report"].get("sets") or []
         k = {"set": 0, "set back": 1}.get(e["what"])
         if k is not None and k < len(sets):
             x = sets[k]
-            extra = f" ({SET_KEY} = {x['value']:g}: {'ok' if x['successful'] else 'REFUSED ' + x['reason']})"
+            ok = "ok" if x["successful"] else "REFUSED " + x["reason"]
+            extra = f" ({SET_KEY} = {x['value']:g}: {ok})"
         if e["rc"] != 0:
             extra += f" FAILED (exit {e['rc']}: {e['report'].get('error', '')})"
         at = "" if e["longest_gap_at_s"] is None else f" at {e['longest_gap_at_s']:.2f} s"
-        lines.append(f"  t = {e['at_s']:8.2f} s  {e['kind']} {e['index']:3d} {e['what']:9s}: "
-                     f"{ms(e['longest_gap_ms'])}{at}, sensors {ms(e['longest_sensor_gap_ms'])}{extra}")
+        lines.append(
+            f"  t = {e['at_s']:8.2f} s  {e['kind']} {e['index']:3d} {e['what']:9s}: "
+            f"{ms(e['longest_gap_ms'])}{at}, sensors {ms(e['longest_sensor_gap_ms'])}{extra}"
+        )
     rb = "matches the bag's summary" if s["rosbags_matches_summary"] else "DIFFERS from the summary"
     lines.append(f"read-back rosbags AnyReader: {sum(s['rosbags_counts'].values())} messages, {rb}")
     an = s["analyze"]
-    lines.append("read-back analyze: " + (f"ERROR {an['error']}" if an.get("error") else
-                 f"{an.get('messages_recovered')} messages read of {an.get('messages_expected')}, "
-                 f"complete {an.get('complete')}, lost {an.get('messages_lost')}, decode errors "
-                 f"{an.get('decode_errors')}, trips {an.get('trips')}"))
+    lines.append(
+        "read-back analyze: "
+        + (
+            f"ERROR {an['error']}"
+            if an.get("error")
+            else f"{an.get('messages_recovered')} messages read of {an.get('messages_expected')}, "
+            f"complete {an.get('complete')}, lost {an.get('messages_lost')}, decode errors "
+            f"{an.get('decode_errors')}, trips {an.get('trips')}"
+        )
+    )
     if s["failed"]:
         lines.append("node exits: " + "; ".join(s["failed"]))
     lines.append(f"exit code {s['exit_code']}")
@@ -529,14 +637,24 @@ def format_summary(s: Dict[str, Any]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=30.0, help="minutes to run (default 30)")
-    ap.add_argument("--no-composed", action="store_true",
-                    help="four node processes instead of one, as `up --no-composed`")
+    ap.add_argument(
+        "--no-composed",
+        action="store_true",
+        help="four node processes instead of one, as `up --no-composed`",
+    )
     ap.add_argument("--bag", metavar="PATH", help="bag directory (default: a temporary one)")
-    ap.add_argument("--keep", action="store_true",
-                    help="keep the temporary bag (a failed or tripped run keeps it anyway)")
+    ap.add_argument(
+        "--keep",
+        action="store_true",
+        help="keep the temporary bag (a failed or tripped run keeps it anyway)",
+    )
     ap.add_argument("--json", metavar="OUT", help="write the summary as JSON")
-    ap.add_argument("--domain-id", type=int, metavar="N",
-                    help="ROS_DOMAIN_ID (default $ROS_DOMAIN_ID, else 1 + pid %% 100)")
+    ap.add_argument(
+        "--domain-id",
+        type=int,
+        metavar="N",
+        help="ROS_DOMAIN_ID (default $ROS_DOMAIN_ID, else 1 + pid %% 100)",
+    )
     ap.add_argument("--verbose", action="store_true", help="forward the nodes' output")
     ap.add_argument("--child", choices=("join", "set"), help=argparse.SUPPRESS)
     ap.add_argument("--child-name", default="soak_child", help=argparse.SUPPRESS)

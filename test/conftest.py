@@ -9,6 +9,7 @@ ros_helpers``: pytest puts test/, this conftest's directory, on sys.path; no tes
   module's ``pytestmark`` or here: a test using a ROS fixture (:data:`ROS_FIXTURES`) or importing
   rclpy in its body. ``make test-fast`` (``-m "not ros and not acceptance"``) imports no rclpy.
 """
+
 from __future__ import annotations
 
 import inspect
@@ -38,20 +39,22 @@ def _imports_rclpy(fn, cache={}) -> bool:  # noqa: B006 - a cache per function o
     return cache[fn]
 
 
-@pytest.hookimpl(tryfirst=True)           # before -m deselects
+@pytest.hookimpl(tryfirst=True)  # before -m deselects
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("ros"):
             continue
         fn = getattr(item, "function", None)
-        if ROS_FIXTURES.intersection(getattr(item, "fixturenames", ())) or (fn and _imports_rclpy(fn)):
+        if ROS_FIXTURES.intersection(getattr(item, "fixturenames", ())) or (
+            fn and _imports_rclpy(fn)
+        ):
             item.add_marker(pytest.mark.ros)
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_teardown(item, nextitem):
     yield
-    ros_helpers.release_test_domains()    # the test's processes are stopped: its domains are free
+    ros_helpers.release_test_domains()  # the test's processes are stopped: its domains are free
 
 
 @pytest.fixture

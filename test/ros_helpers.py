@@ -1,12 +1,14 @@
 """Helpers for the node tests: a private ROS domain on loopback, node processes, a listener node.
 
-Every test gets its own ``ROS_DOMAIN_ID`` (:func:`new_domain_id`: one of :data:`DOMAIN_IDS`, held
-by a file lock, so no other test of the run and no test run in parallel on this machine has it) and
+Every test gets its own ``ROS_DOMAIN_ID`` (:func:`new_domain_id`: one of :data:`DOMAIN_IDS`, held by
+a file lock, so no other test of the run and no test run in parallel on the same host has it) and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so no DDS traffic leaves loopback and parallel runs do
-not cross-talk (:func:`ros_env`: the environment of a started process). Nodes run as real processes (``sys.executable -m pneumatic_cascade.nodes.<name>``);
-the test side is one rclpy node in its own context, spun by an EventsExecutor in a background
-thread. Waiting is always for a condition with a timeout, never a fixed sleep.
+not cross-talk (:func:`ros_env`: the environment of a started process). Nodes run as real processes
+(``sys.executable -m pneumatic_cascade.nodes.<name>``); the test side is one rclpy node in its own
+context, spun by an EventsExecutor in a background thread. Waiting is always for a condition with a
+timeout, never a fixed sleep.
 """
+
 from __future__ import annotations
 
 import fcntl
@@ -30,17 +32,19 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 # ------------------------------------------------------------------------------- ROS domains
 #: The test domains: 101..232, apart from ``pneumatic-cascade up``'s own default (1 + pid % 100,
-#: runner.default_domain_id), so a system started on this machine without a domain meets no test;
+#: runner.default_domain_id), so a system started on the same host without a domain meets no test;
 #: 232 is the largest id of the DDS port mapping.
 DOMAIN_IDS = tuple(range(101, 233))
-#: An id is taken by holding an flock on its file here: test runs in parallel on this machine (CI
+#: An id is taken by holding an flock on its file: test runs in parallel on the same host (CI
 #: jobs, two terminals) never hold the same id, and the kernel drops the lock of a process that
 #: ended (a killed run leaves nothing taken).
-DOMAIN_LOCK_DIR = Path(os.environ.get("PNEUMATIC_CASCADE_DOMAIN_LOCKS")
-                       or Path(tempfile.gettempdir()) / "pneumatic_cascade-ros-domains")
+DOMAIN_LOCK_DIR = Path(
+    os.environ.get("PNEUMATIC_CASCADE_DOMAIN_LOCKS")
+    or Path(tempfile.gettempdir()) / "pneumatic_cascade-ros-domains"
+)
 
-_held: Dict[int, int] = {}          # domain id -> fd of its lock file, in this process
-_taken_by_test: List[int] = []      # ids of new_domain_id() not yet given back (release_test_domains)
+_held: Dict[int, int] = {}  # domain id -> fd of its lock file, in this process
+_taken_by_test: List[int] = []  # ids of new_domain_id() not yet given back (release_test_domains)
 _cursor = [os.getpid() % len(DOMAIN_IDS)]
 _session: List[int] = []
 
@@ -51,16 +55,16 @@ def _try_take(domain: int) -> bool:
     if not DOMAIN_LOCK_DIR.is_dir():
         DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
         try:
-            DOMAIN_LOCK_DIR.chmod(0o1777)       # shared by every user's runs, like /tmp
+            DOMAIN_LOCK_DIR.chmod(0o1777)  # shared by every user's runs, like /tmp
         except OSError:
             pass
     try:
         fd = os.open(DOMAIN_LOCK_DIR / f"{domain}.lock", os.O_RDONLY | os.O_CREAT, 0o644)
-    except OSError:                             # another user's file we may not read
+    except OSError:  # another user's file we may not read
         return False
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:                             # held by another process (or by this one)
+    except OSError:  # held by another process (or by this one)
         os.close(fd)
         return False
     _held[domain] = fd
@@ -72,10 +76,12 @@ def _take() -> int:
     for step in range(n):
         i = (_cursor[0] + step) % n
         if _try_take(DOMAIN_IDS[i]):
-            _cursor[0] = (i + 1) % n            # onwards: the next test gets the next free id
+            _cursor[0] = (i + 1) % n  # onwards: the next test gets the next free id
             return DOMAIN_IDS[i]
-    raise RuntimeError(f"no free ROS domain id in {DOMAIN_IDS[0]}..{DOMAIN_IDS[-1]} "
-                       f"(all locked in {DOMAIN_LOCK_DIR})")
+    raise RuntimeError(
+        f"no free ROS domain id in {DOMAIN_IDS[0]}..{DOMAIN_IDS[-1]} "
+        f"(all locked in {DOMAIN_LOCK_DIR})"
+    )
 
 
 def new_domain_id() -> int:
@@ -126,8 +132,15 @@ class Proc:
 
     def __init__(self, argv, env, cwd=REPO, prefix: str = "proc-"):
         self.log = tempfile.NamedTemporaryFile(prefix=prefix, suffix=".log", delete=False)
-        self.p = subprocess.Popen(argv, env=env, cwd=str(cwd), stdout=self.log, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, start_new_session=True)
+        self.p = subprocess.Popen(
+            argv,
+            env=env,
+            cwd=str(cwd),
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
 
     def output(self) -> str:
         return Path(self.log.name).read_text(errors="replace")
@@ -142,7 +155,9 @@ class Proc:
                 m = re.search(pattern, self.output())
                 if m:
                     return m
-                raise AssertionError(f"process exited ({self.p.returncode}) before {pattern!r}:\n{self.output()}")
+                raise AssertionError(
+                    f"process exited ({self.p.returncode}) before {pattern!r}:\n{self.output()}"
+                )
             time.sleep(0.05)
         raise AssertionError(f"timeout waiting for {pattern!r}:\n{self.output()}")
 
@@ -165,8 +180,14 @@ class Proc:
 class NodeProcess:
     """One node in its own process; output goes to a log file (read with :meth:`output`)."""
 
-    def __init__(self, name: str, domain_id: int, params: Optional[Dict[str, object]] = None,
-                 param_files: Sequence[Path] = DEFAULT_PARAM_FILES, extra_args: Sequence[str] = ()):
+    def __init__(
+        self,
+        name: str,
+        domain_id: int,
+        params: Optional[Dict[str, object]] = None,
+        param_files: Sequence[Path] = DEFAULT_PARAM_FILES,
+        extra_args: Sequence[str] = (),
+    ):
         self.name = name
         cmd = [sys.executable, "-m", f"pneumatic_cascade.nodes.{name}", "--ros-args"]
         for f in param_files:
@@ -176,8 +197,14 @@ class NodeProcess:
         cmd += list(extra_args)
         self.cmd = cmd
         self.log = tempfile.NamedTemporaryFile(prefix=f"{name}-", suffix=".log", delete=False)
-        self.proc = subprocess.Popen(cmd, cwd=str(REPO), env=ros_env(domain_id), stdout=self.log,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
+        self.proc = subprocess.Popen(
+            cmd,
+            cwd=str(REPO),
+            env=ros_env(domain_id),
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
     @property
     def pid(self) -> int:
@@ -232,9 +259,8 @@ class Listener:
     def __init__(self, domain_id: int, name: str = "test_listener"):
         import rclpy
         from rclpy.context import Context
-        from rclpy.node import Node
-
         from rclpy.experimental.events_executor import EventsExecutor
+        from rclpy.node import Node
         from rclpy.task import Future
 
         self.context = Context()
@@ -242,7 +268,7 @@ class Listener:
         self.node = Node(name, context=self.context)
         # EventsExecutor: a fraction of the SingleThreadedExecutor's CPU for 1 kHz streams, so
         # the test process disturbs the nodes' timing less; spun with a stop Future (its
-        # spin() without a timeout dispatches nothing here, see pneumatic_cascade.nodes.common)
+        # spin() without a timeout dispatches nothing, see pneumatic_cascade.runtime.process)
         self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._stop = Future()
@@ -261,7 +287,8 @@ class Listener:
 
     # recording ---------------------------------------------------------------------------
     def subscribe(self, topic, key: Optional[str] = None, parse: Optional[Callable] = None):
-        """Record every message of ``topic`` (a pneumatic_cascade.core.topics.Topic) as (t_recv, msg).
+        """Record every message of ``topic`` (a pneumatic_cascade.core.topics.Topic) as
+        (t_recv, msg).
 
         With ``parse`` the subscription is raw and ``parse(cdr_bytes)`` is recorded instead of
         the message (cheap enough for a 1 kHz stream in this Python process)."""
@@ -277,8 +304,9 @@ class Listener:
                 self.msgs[key].append((time.monotonic(), msg))
                 self.counts[key] += 1
 
-        return self.node.create_subscription(cls, topic.name, cb, qos_profile(topic),
-                                             raw=parse is not None)
+        return self.node.create_subscription(
+            cls, topic.name, cb, qos_profile(topic), raw=parse is not None
+        )
 
     def latest(self, key: str):
         with self._lock:
@@ -315,9 +343,13 @@ class Listener:
                     return st
         return None
 
-    def wait_diag(self, node_name: str,
-                  predicate: Callable[[dict, object], bool] = lambda v, s: True,
-                  timeout: float = 15.0, since: Optional[float] = None):
+    def wait_diag(
+        self,
+        node_name: str,
+        predicate: Callable[[dict, object], bool] = lambda v, s: True,
+        timeout: float = 15.0,
+        since: Optional[float] = None,
+    ):
         """Wait for a diagnostics status of ``node_name`` (after ``since``) satisfying ``predicate``
         (called with the key/value dict and the status); returns (values, status)."""
         since = time.monotonic() if since is None else since
@@ -340,12 +372,18 @@ class Listener:
 
     # graph -------------------------------------------------------------------------------
     def wait_publishers(self, topic_name: str, n: int = 1, timeout: float = 15.0) -> None:
-        self.wait_for(lambda: self.node.count_publishers(topic_name) >= n, timeout,
-                      f"{n} publisher(s) on {topic_name}")
+        self.wait_for(
+            lambda: self.node.count_publishers(topic_name) >= n,
+            timeout,
+            f"{n} publisher(s) on {topic_name}",
+        )
 
     def wait_subscribers(self, topic_name: str, n: int = 1, timeout: float = 15.0) -> None:
-        self.wait_for(lambda: self.node.count_subscribers(topic_name) >= n, timeout,
-                      f"{n} subscriber(s) on {topic_name}")
+        self.wait_for(
+            lambda: self.node.count_subscribers(topic_name) >= n,
+            timeout,
+            f"{n} subscriber(s) on {topic_name}",
+        )
 
     # parameters --------------------------------------------------------------------------
     def param_client(self, node_name: str):

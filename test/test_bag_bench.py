@@ -1,7 +1,8 @@
 """The benchmark helpers run (tiny sizes) and report consistent figures."""
-from pneumatic_cascade import topics
+
 from pneumatic_cascade.bag import cdr, open_bag
 from pneumatic_cascade.bench.bag import SYNTH_TOPICS, bench_read, main, synthesize_contract_bag
+from pneumatic_cascade.core import topics
 
 
 def test_synthesize_contract_bag(tmp_path):
@@ -21,8 +22,14 @@ def test_bench_read(tmp_path):
     synthesize_contract_bag(path, duration_s=0.1)
     r = bench_read(path)
     assert r["messages"] == r["mcap_ros2_messages"] == 500
-    for key in ("ours_raw_msgs_per_s", "ours_decoded_msgs_per_s", "ours_batched_decoded_msgs_per_s",
-                "mcap_ros2_msgs_per_s", "decode_joint_state_msgs_per_s", "decode_fluid_pressure_msgs_per_s"):
+    for key in (
+        "ours_raw_msgs_per_s",
+        "ours_decoded_msgs_per_s",
+        "ours_batched_decoded_msgs_per_s",
+        "mcap_ros2_msgs_per_s",
+        "decode_joint_state_msgs_per_s",
+        "decode_fluid_pressure_msgs_per_s",
+    ):
         assert r[key] > 0
     assert r["report"].startswith("500 messages")
 
@@ -43,12 +50,16 @@ def test_baselines_do_the_same_work(tmp_path):
     r = bench_baselines(tmp_path / "d", repeat=1)
     for lib in ("ours", "mcap", "rosbags"):
         assert r[lib + "_raw_messages"] == 500 and r[lib + "_joint_states_numpy_messages"] == 100
-    assert {"ratio_raw_vs_mcap", "ratio_raw_vs_rosbags", "ratio_joint_states_numpy_vs_mcap",
-            "ratio_joint_states_numpy_vs_rosbags"} <= set(r)
+    assert {
+        "ratio_raw_vs_mcap",
+        "ratio_raw_vs_rosbags",
+        "ratio_joint_states_numpy_vs_mcap",
+        "ratio_joint_states_numpy_vs_rosbags",
+    } <= set(r)
     bag = open_bag(tmp_path / "d")
     raw = [d for _t, _lt, _pt, d in bag.iter_messages(topics.JOINT_STATES.name)]
     dec = [m for _t, _lt, _pt, m in bag.iter_messages(topics.JOINT_STATES.name, decode=True)]
-    other = cdr.encode(cdr.JointState(7, ("axis",), (1.0,), (), (), "frame"))   # another shape
+    other = cdr.encode(cdr.JointState(7, ("axis",), (1.0,), (), (), "frame"))  # another shape
     cols = joint_state_columns(raw + [other])
     np.testing.assert_array_equal(cols["stamp_ns"], [m.stamp for m in dec] + [7])
     np.testing.assert_array_equal(cols["velocity"], [m.velocity[0] for m in dec] + [np.nan])

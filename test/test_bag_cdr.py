@@ -6,6 +6,7 @@ bytes are masked with an independent layout walk over the rclpy message; every c
 equal, every padding byte of ours zero, and ours exactly as long as the content. No rclpy.init():
 serialization needs no node.
 """
+
 import math
 import random
 import struct
@@ -20,42 +21,62 @@ WORDS = ["", "axis", "valve", "a", "ab", "abc", "abcd", "chamber1", "αβγ", "Z
 
 
 def rand_floats(rng, n):
-    return tuple(rng.choice([0.0, -0.0, 1.0, -2.5, 1e-300, 1e300, math.pi, rng.uniform(-1e6, 1e6)])
-                 for _ in range(n))
+    return tuple(
+        rng.choice([0.0, -0.0, 1.0, -2.5, 1e-300, 1e300, math.pi, rng.uniform(-1e6, 1e6)])
+        for _ in range(n)
+    )
 
 
 def rand_stamp(rng):
-    return rng.randint(-(2 ** 31), 2 ** 31 - 1) * NS + rng.randint(0, NS - 1)
+    return rng.randint(-(2**31), 2**31 - 1) * NS + rng.randint(0, NS - 1)
 
 
 def rand_joint_state(rng):
     n = rng.randint(0, 4)
     return cdr.JointState(
-        rand_stamp(rng), tuple(rng.choice(WORDS) for _ in range(n)),
+        rand_stamp(rng),
+        tuple(rng.choice(WORDS) for _ in range(n)),
         rand_floats(rng, rng.choice([0, n, rng.randint(0, 5)])),
         rand_floats(rng, rng.choice([0, n, rng.randint(0, 5)])),
-        rand_floats(rng, rng.choice([0, n, rng.randint(0, 5)])), rng.choice(WORDS))
+        rand_floats(rng, rng.choice([0, n, rng.randint(0, 5)])),
+        rng.choice(WORDS),
+    )
 
 
 def rand_fluid_pressure(rng):
-    return cdr.FluidPressure(rand_stamp(rng), rng.uniform(0, 1e6), rng.uniform(0, 10), rng.choice(WORDS))
+    return cdr.FluidPressure(
+        rand_stamp(rng), rng.uniform(0, 1e6), rng.uniform(0, 10), rng.choice(WORDS)
+    )
 
 
 def rand_joint_trajectory(rng):
     points = tuple(
-        cdr.JointTrajectoryPoint(*(rand_floats(rng, rng.randint(0, 3)) for _ in range(4)),
-                                 rand_stamp(rng))
-        for _ in range(rng.randint(0, 3)))
-    return cdr.JointTrajectory(rand_stamp(rng), tuple(rng.choice(WORDS) for _ in range(rng.randint(0, 3))),
-                               points, rng.choice(WORDS))
+        cdr.JointTrajectoryPoint(
+            *(rand_floats(rng, rng.randint(0, 3)) for _ in range(4)), rand_stamp(rng)
+        )
+        for _ in range(rng.randint(0, 3))
+    )
+    return cdr.JointTrajectory(
+        rand_stamp(rng),
+        tuple(rng.choice(WORDS) for _ in range(rng.randint(0, 3))),
+        points,
+        rng.choice(WORDS),
+    )
 
 
 def rand_diagnostic_array(rng):
     status = tuple(
-        cdr.DiagnosticStatus(rng.randint(0, 3), rng.choice(WORDS), rng.choice(WORDS), rng.choice(WORDS),
-                             tuple(cdr.KeyValue(rng.choice(WORDS), rng.choice(WORDS))
-                                   for _ in range(rng.randint(0, 3))))
-        for _ in range(rng.randint(0, 3)))
+        cdr.DiagnosticStatus(
+            rng.randint(0, 3),
+            rng.choice(WORDS),
+            rng.choice(WORDS),
+            rng.choice(WORDS),
+            tuple(
+                cdr.KeyValue(rng.choice(WORDS), rng.choice(WORDS)) for _ in range(rng.randint(0, 3))
+            ),
+        )
+        for _ in range(rng.randint(0, 3))
+    )
     return cdr.DiagnosticArray(rand_stamp(rng), status, rng.choice(WORDS))
 
 
@@ -77,6 +98,7 @@ def cases(n=60, seed=1):
 
 # ------------------------------------------------------------------ rclpy conversion + oracle
 
+
 def to_rclpy(msg_type, m):
     from builtin_interfaces.msg import Duration, Time
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -91,7 +113,12 @@ def to_rclpy(msg_type, m):
 
     if msg_type == "sensor_msgs/msg/JointState":
         r = header(JointState(), m.stamp, m.frame_id)
-        r.name, r.position, r.velocity, r.effort = list(m.name), list(m.position), list(m.velocity), list(m.effort)
+        r.name, r.position, r.velocity, r.effort = (
+            list(m.name),
+            list(m.position),
+            list(m.velocity),
+            list(m.effort),
+        )
     elif msg_type == "sensor_msgs/msg/FluidPressure":
         r = header(FluidPressure(), m.stamp, m.frame_id)
         r.fluid_pressure, r.variance = m.fluid_pressure, m.variance
@@ -100,16 +127,27 @@ def to_rclpy(msg_type, m):
         r.joint_names = list(m.joint_names)
         for p in m.points:
             sec, nsec = divmod(p.time_from_start, NS)
-            r.points.append(JointTrajectoryPoint(
-                positions=list(p.positions), velocities=list(p.velocities),
-                accelerations=list(p.accelerations), effort=list(p.effort),
-                time_from_start=Duration(sec=sec, nanosec=nsec)))
+            r.points.append(
+                JointTrajectoryPoint(
+                    positions=list(p.positions),
+                    velocities=list(p.velocities),
+                    accelerations=list(p.accelerations),
+                    effort=list(p.effort),
+                    time_from_start=Duration(sec=sec, nanosec=nsec),
+                )
+            )
     else:
         r = header(DiagnosticArray(), m.stamp, m.frame_id)
         for s in m.status:
-            r.status.append(DiagnosticStatus(
-                level=bytes([s.level]), name=s.name, message=s.message, hardware_id=s.hardware_id,
-                values=[KeyValue(key=k, value=v) for k, v in s.values]))
+            r.status.append(
+                DiagnosticStatus(
+                    level=bytes([s.level]),
+                    name=s.name,
+                    message=s.message,
+                    hardware_id=s.hardware_id,
+                    values=[KeyValue(key=k, value=v) for k, v in s.values],
+                )
+            )
     return r
 
 
@@ -176,6 +214,7 @@ def oracle_mask(msg_type, r):
 
 # ------------------------------------------------------------------ tests against rclpy
 
+
 @pytest.mark.parametrize("msg_type,msg", cases())
 def test_bytes_equal_rclpy_serialize_message(msg_type, msg):
     pytest.importorskip("rclpy")
@@ -190,7 +229,11 @@ def test_bytes_equal_rclpy_serialize_message(msg_type, msg):
     assert len(theirs) >= len(mask)
     for i, content in enumerate(mask):
         if content:
-            assert ours[i] == theirs[i], "byte %d differs: ours %s theirs %s" % (i, ours.hex(), theirs.hex())
+            assert ours[i] == theirs[i], "byte %d differs: ours %s theirs %s" % (
+                i,
+                ours.hex(),
+                theirs.hex(),
+            )
         else:
             assert ours[i] == 0, "padding byte %d not zero" % i
 
@@ -226,30 +269,48 @@ def to_rosbags(msg_type, m):
 
     def hdr(stamp, frame_id):
         sec, nsec = divmod(stamp, NS)
-        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
-                                        frame_id=frame_id)
+        return T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=frame_id
+        )
 
     if msg_type == "sensor_msgs/msg/JointState":
-        return ts, T[msg_type](header=hdr(m.stamp, m.frame_id), name=list(m.name),
-                               position=np.array(m.position, dtype=np.float64),
-                               velocity=np.array(m.velocity, dtype=np.float64),
-                               effort=np.array(m.effort, dtype=np.float64))
+        return ts, T[msg_type](
+            header=hdr(m.stamp, m.frame_id),
+            name=list(m.name),
+            position=np.array(m.position, dtype=np.float64),
+            velocity=np.array(m.velocity, dtype=np.float64),
+            effort=np.array(m.effort, dtype=np.float64),
+        )
     if msg_type == "sensor_msgs/msg/FluidPressure":
-        return ts, T[msg_type](header=hdr(m.stamp, m.frame_id), fluid_pressure=m.fluid_pressure,
-                               variance=m.variance)
+        return ts, T[msg_type](
+            header=hdr(m.stamp, m.frame_id), fluid_pressure=m.fluid_pressure, variance=m.variance
+        )
     if msg_type == "trajectory_msgs/msg/JointTrajectory":
         pts = []
         for p in m.points:
             sec, nsec = divmod(p.time_from_start, NS)
-            pts.append(T["trajectory_msgs/msg/JointTrajectoryPoint"](
-                *(np.array(a, dtype=np.float64) for a in p[:4]),
-                time_from_start=T["builtin_interfaces/msg/Duration"](sec=sec, nanosec=nsec)))
-        return ts, T[msg_type](header=hdr(m.stamp, m.frame_id), joint_names=list(m.joint_names), points=pts)
-    return ts, T[msg_type](header=hdr(m.stamp, m.frame_id), status=[
-        T["diagnostic_msgs/msg/DiagnosticStatus"](
-            level=s.level, name=s.name, message=s.message, hardware_id=s.hardware_id,
-            values=[T["diagnostic_msgs/msg/KeyValue"](key=k, value=v) for k, v in s.values])
-        for s in m.status])
+            pts.append(
+                T["trajectory_msgs/msg/JointTrajectoryPoint"](
+                    *(np.array(a, dtype=np.float64) for a in p[:4]),
+                    time_from_start=T["builtin_interfaces/msg/Duration"](sec=sec, nanosec=nsec),
+                )
+            )
+        return ts, T[msg_type](
+            header=hdr(m.stamp, m.frame_id), joint_names=list(m.joint_names), points=pts
+        )
+    return ts, T[msg_type](
+        header=hdr(m.stamp, m.frame_id),
+        status=[
+            T["diagnostic_msgs/msg/DiagnosticStatus"](
+                level=s.level,
+                name=s.name,
+                message=s.message,
+                hardware_id=s.hardware_id,
+                values=[T["diagnostic_msgs/msg/KeyValue"](key=k, value=v) for k, v in s.values],
+            )
+            for s in m.status
+        ],
+    )
 
 
 def test_bytes_equal_rosbags_serializer():
@@ -304,7 +365,7 @@ def test_cut_or_corrupt_buffers_raise_cdr_error(msg_type, msg):
 
 def test_encode_errors():
     with pytest.raises(cdr.CdrError):
-        cdr.encode(cdr.JointState(2 ** 31 * NS, ("axis",), (1.0,)))  # sec does not fit int32
+        cdr.encode(cdr.JointState(2**31 * NS, ("axis",), (1.0,)))  # sec does not fit int32
     with pytest.raises(cdr.CdrError):
         cdr.encode((1, 2), "std_msgs/msg/String")
     with pytest.raises(cdr.CdrError):
@@ -317,8 +378,10 @@ def test_decoder_speed_report(capsys):
     js = memoryview(cdr.encode(cdr.JointState(1, ("axis",), (0.1,), (0.2,), (0.3,))))
     fp = memoryview(cdr.encode(cdr.FluidPressure(1, 3e5, 0.0)))
     rates = {}
-    for name, fn, data in (("JointState", cdr.make_decoder("sensor_msgs/msg/JointState"), js),
-                           ("FluidPressure", cdr.make_decoder("sensor_msgs/msg/FluidPressure"), fp)):
+    for name, fn, data in (
+        ("JointState", cdr.make_decoder("sensor_msgs/msg/JointState"), js),
+        ("FluidPressure", cdr.make_decoder("sensor_msgs/msg/FluidPressure"), fp),
+    ):
         best = 0.0
         for _ in range(5):
             c0 = time.process_time()
@@ -334,6 +397,7 @@ def test_decoder_speed_report(capsys):
 
 # ------------------------------------------------------------------ fixed-shape packers (nodes)
 
+
 def test_packers_equal_the_general_encoders():
     """The nodes' fixed-shape packers give the same bytes as the encoders tested above against
     rclpy and rosbags, for the shapes the nodes publish and a few others."""
@@ -342,28 +406,31 @@ def test_packers_equal_the_general_encoders():
         names = tuple("n" * rng.randint(0, 6) + str(k) for k in range(rng.randint(0, 14)))
         n_pos, n_vel, n_eff = rng.randint(0, 14), rng.randint(0, 3), rng.randint(0, 3)
         frame = "f" * rng.randint(0, 9)
-        sec, nsec = rng.randint(0, 2 ** 31 - 1), rng.randint(0, 999_999_999)
+        sec, nsec = rng.randint(0, 2**31 - 1), rng.randint(0, 999_999_999)
         pos, vel, eff = rand_floats(rng, n_pos), rand_floats(rng, n_vel), rand_floats(rng, n_eff)
         pack = cdr.joint_state_packer(names, n_pos, n_vel, n_eff, frame)
-        ref = cdr.encode_joint_state(cdr.JointState(sec * 10 ** 9 + nsec, names, tuple(pos),
-                                                    tuple(vel), tuple(eff), frame))
+        ref = cdr.encode_joint_state(
+            cdr.JointState(sec * 10**9 + nsec, names, tuple(pos), tuple(vel), tuple(eff), frame)
+        )
         assert pack(sec, nsec, *pos, *vel, *eff) == ref
 
         p, var = rng.uniform(0, 1e6), rng.uniform(0, 10)
-        assert (cdr.fluid_pressure_packer(frame)(sec, nsec, p, var) ==
-                cdr.encode_fluid_pressure(cdr.FluidPressure(sec * 10 ** 9 + nsec, p, var, frame)))
+        assert cdr.fluid_pressure_packer(frame)(sec, nsec, p, var) == cdr.encode_fluid_pressure(
+            cdr.FluidPressure(sec * 10**9 + nsec, p, var, frame)
+        )
 
         counts = [rng.randint(0, 3) for _ in range(4)]
         n_points = rng.randint(1, 4)
         points, args = [], []
         for _k in range(n_points):
             arrs = [rand_floats(rng, c) for c in counts]
-            tfs = rng.randint(0, 10 ** 12)
+            tfs = rng.randint(0, 10**12)
             points.append(cdr.JointTrajectoryPoint(*map(tuple, arrs), tfs))
-            args += [x for a in arrs for x in a] + list(divmod(tfs, 10 ** 9))
+            args += [x for a in arrs for x in a] + list(divmod(tfs, 10**9))
         pack = cdr.joint_trajectory_point_packer(names, *counts, frame_id=frame, n_points=n_points)
-        ref = cdr.encode_joint_trajectory(cdr.JointTrajectory(
-            sec * 10 ** 9 + nsec, names, tuple(points), frame))
+        ref = cdr.encode_joint_trajectory(
+            cdr.JointTrajectory(sec * 10**9 + nsec, names, tuple(points), frame)
+        )
         assert pack(sec, nsec, *args) == ref
 
 
@@ -377,6 +444,7 @@ def test_packer_rejects_a_wrong_value_count():
 
 # ------------------------------------------------------------------ node readers
 
+
 def _first(seq):
     return seq[0] if len(seq) else math.nan
 
@@ -388,9 +456,14 @@ def _reader_expectation(msg_type, m):
     if msg_type == "sensor_msgs/msg/FluidPressure":
         return m.stamp, m.fluid_pressure
     tfs0 = m.points[0].time_from_start if m.points else 0
-    return (m.stamp, [m.stamp + p.time_from_start - tfs0 for p in m.points],
-            *([_first(getattr(p, f)) for p in m.points]
-              for f in ("positions", "velocities", "accelerations", "effort")))
+    return (
+        m.stamp,
+        [m.stamp + p.time_from_start - tfs0 for p in m.points],
+        *(
+            [_first(getattr(p, f)) for p in m.points]
+            for f in ("positions", "velocities", "accelerations", "effort")
+        ),
+    )
 
 
 READERS = {
@@ -403,11 +476,19 @@ READERS = {
 def _reader_cases():
     out = [c for c in cases(40, seed=7) if c[0] in READERS]
     rng = random.Random(8)
-    for n_points in (1, 2, 5, 20):    # the trajectory node's shape: one value per field and point
-        pts = tuple(cdr.JointTrajectoryPoint(*((rng.uniform(-1, 1),) for _ in range(4)),
-                                             rng.randint(0, 10 ** 12)) for _ in range(n_points))
-        out.append(("trajectory_msgs/msg/JointTrajectory",
-                    cdr.JointTrajectory(rand_stamp(rng), ("axis",), pts, rng.choice(WORDS))))
+    for n_points in (1, 2, 5, 20):  # the trajectory node's shape: one value per field and point
+        pts = tuple(
+            cdr.JointTrajectoryPoint(
+                *((rng.uniform(-1, 1),) for _ in range(4)), rng.randint(0, 10**12)
+            )
+            for _ in range(n_points)
+        )
+        out.append(
+            (
+                "trajectory_msgs/msg/JointTrajectory",
+                cdr.JointTrajectory(rand_stamp(rng), ("axis",), pts, rng.choice(WORDS)),
+            )
+        )
     return out
 
 
@@ -427,7 +508,7 @@ def test_node_readers_match_the_decoder_in_both_byte_orders(little_endian):
 
 def test_node_readers_reject_other_encapsulations_and_cut_buffers():
     data = cdr.encode(cdr.JointState(5, ("axis",), (0.5,), (0.1,)))
-    for bad in (b"\x00\x07" + data[2:], b"\x01\x01" + data[2:]):   # XCDR2, not plain CDR
+    for bad in (b"\x00\x07" + data[2:], b"\x01\x01" + data[2:]):  # XCDR2, not plain CDR
         for read in READERS.values():
             with pytest.raises(struct.error, match="encapsulation"):
                 read(bad)
@@ -437,16 +518,29 @@ def test_node_readers_reject_other_encapsulations_and_cut_buffers():
 
 # ------------------------------------------------------------------ batch layouts (numpy)
 
+
 def _same_shape(rng, msg_type, m):
     """A message of ``m``'s shape (names, array sizes, frame_id) with other values."""
     if msg_type == "sensor_msgs/msg/JointState":
-        return m._replace(stamp=rand_stamp(rng), position=rand_floats(rng, len(m.position)),
-                          velocity=rand_floats(rng, len(m.velocity)), effort=rand_floats(rng, len(m.effort)))
+        return m._replace(
+            stamp=rand_stamp(rng),
+            position=rand_floats(rng, len(m.position)),
+            velocity=rand_floats(rng, len(m.velocity)),
+            effort=rand_floats(rng, len(m.effort)),
+        )
     if msg_type == "sensor_msgs/msg/FluidPressure":
         return m._replace(stamp=rand_stamp(rng), fluid_pressure=rng.uniform(0, 1e6))
-    return m._replace(stamp=rand_stamp(rng), points=tuple(
-        p._replace(positions=rand_floats(rng, len(p.positions)), effort=rand_floats(rng, len(p.effort)),
-                   time_from_start=rng.randint(0, 10 ** 12)) for p in m.points))
+    return m._replace(
+        stamp=rand_stamp(rng),
+        points=tuple(
+            p._replace(
+                positions=rand_floats(rng, len(p.positions)),
+                effort=rand_floats(rng, len(p.effort)),
+                time_from_start=rng.randint(0, 10**12),
+            )
+            for p in m.points
+        ),
+    )
 
 
 def test_batch_layout_reads_what_the_decoder_reads():
@@ -463,19 +557,26 @@ def test_batch_layout_reads_what_the_decoder_reads():
         np.testing.assert_array_equal(lay.stamp_ns(rec), [x.stamp for x in msgs])
         assert lay.frame_id == m.frame_id
         if msg_type == "sensor_msgs/msg/FluidPressure":
-            np.testing.assert_array_equal(lay.values(rec, "fluid_pressure"), [x.fluid_pressure for x in msgs])
+            np.testing.assert_array_equal(
+                lay.values(rec, "fluid_pressure"), [x.fluid_pressure for x in msgs]
+            )
             continue
         if msg_type == "sensor_msgs/msg/JointState":
             assert lay.names == m.name
-            fields = [(0, f, [getattr(x, f) for x in msgs]) for f in ("position", "velocity", "effort")]
+            fields = [
+                (0, f, [getattr(x, f) for x in msgs]) for f in ("position", "velocity", "effort")
+            ]
         else:
             assert lay.names == m.joint_names and lay.n_points == len(m.points)
-            fields = [(k, f, [getattr(x.points[k], f) for x in msgs])
-                      for k in range(len(m.points))
-                      for f in ("positions", "velocities", "accelerations", "effort")]
+            fields = [
+                (k, f, [getattr(x.points[k], f) for x in msgs])
+                for k in range(len(m.points))
+                for f in ("positions", "velocities", "accelerations", "effort")
+            ]
             for k in range(len(m.points)):
-                np.testing.assert_array_equal(lay.time_from_start_ns(rec, k),
-                                              [x.points[k].time_from_start for x in msgs])
+                np.testing.assert_array_equal(
+                    lay.time_from_start_ns(rec, k), [x.points[k].time_from_start for x in msgs]
+                )
         for k, f, want in fields:
             n = len(want[0])
             assert lay.count(f, k) == n and lay.values(rec, f, n, k) is None
@@ -485,16 +586,19 @@ def test_batch_layout_reads_what_the_decoder_reads():
 
 def test_batch_layout_tells_other_shapes_of_the_same_length():
     a = cdr.encode(cdr.JointState(1, ("axis", "jb"), (1.0, 2.0), (3.0,), ()))
-    others = [cdr.JointState(2, ("jb", "axis"), (1.0, 2.0), (3.0,), ()),      # names swapped
-              cdr.JointState(3, ("axis", "jb"), (1.0,), (2.0, 3.0), ()),      # counts moved
-              cdr.JointState(4, ("axis", "jb"), (1.0, 2.0), (3.0,), (), "")]
+    others = [
+        cdr.JointState(2, ("jb", "axis"), (1.0, 2.0), (3.0,), ()),  # names swapped
+        cdr.JointState(3, ("axis", "jb"), (1.0,), (2.0, 3.0), ()),  # counts moved
+        cdr.JointState(4, ("axis", "jb"), (1.0, 2.0), (3.0,), (), ""),
+    ]
     datas = [a] + [cdr.encode(m) for m in others]
     assert {len(d) for d in datas} == {len(a)}
     buf = b"".join(datas)
     lay = cdr.batch_layout("sensor_msgs/msg/JointState", a)
     assert lay.valid(lay.records(buf), buf).tolist() == [True, False, False, True]
     with pytest.raises(cdr.CdrError):
-        cdr.batch_layout("sensor_msgs/msg/JointState", b"\x00\x00" + a[2:])     # big endian
+        cdr.batch_layout("sensor_msgs/msg/JointState", b"\x00\x00" + a[2:])  # big endian
     with pytest.raises(cdr.CdrError):
-        cdr.batch_layout("diagnostic_msgs/msg/DiagnosticArray",
-                         cdr.encode(cdr.DiagnosticArray(1, ())))
+        cdr.batch_layout(
+            "diagnostic_msgs/msg/DiagnosticArray", cdr.encode(cdr.DiagnosticArray(1, ()))
+        )

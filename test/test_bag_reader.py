@@ -5,14 +5,15 @@ import numpy as np
 import pytest
 import yaml
 
-from pneumatic_cascade import topics
 from pneumatic_cascade.bag import BagError, BagWriter, cdr, open_bag, schemas
+from pneumatic_cascade.core import topics
 
 NS = 1_000_000_000
 T0 = 1_765_000_000 * NS
 
 
 # ------------------------------------------------------------------ bags written by rosbags
+
 
 def _rosbags_store():
     from rosbags.typesys import Stores, get_typestore
@@ -21,13 +22,27 @@ def _rosbags_store():
 
 
 def _qos(depth, reliable=True):
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
-                                    QosTime)
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
 
     inf = QosTime(9223372036, 854775807)
-    return Qos(QosHistory.KEEP_LAST, depth,
-               QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
-               QosDurability.VOLATILE, inf, inf, QosLiveliness.AUTOMATIC, inf, False)
+    return Qos(
+        QosHistory.KEEP_LAST,
+        depth,
+        QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+        QosDurability.VOLATILE,
+        inf,
+        inf,
+        QosLiveliness.AUTOMATIC,
+        inf,
+        False,
+    )
 
 
 def write_rosbags_bag(path, n=300, compress=False):
@@ -39,38 +54,68 @@ def write_rosbags_bag(path, n=300, compress=False):
 
     def header(stamp):
         sec, nsec = divmod(stamp, NS)
-        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
-                                        frame_id="base")
+        return T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="base"
+        )
 
     written = []
     w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     if compress:
         w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     with w:
-        c_js = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts,
-                                offered_qos_profiles=[_qos(10)])
-        c_p = w.add_connection("/chamber1/pressure", "sensor_msgs/msg/FluidPressure", typestore=ts,
-                               offered_qos_profiles=[_qos(5, reliable=False)])
+        c_js = w.add_connection(
+            "/joint_states",
+            "sensor_msgs/msg/JointState",
+            typestore=ts,
+            offered_qos_profiles=[_qos(10)],
+        )
+        c_p = w.add_connection(
+            "/chamber1/pressure",
+            "sensor_msgs/msg/FluidPressure",
+            typestore=ts,
+            offered_qos_profiles=[_qos(5, reliable=False)],
+        )
         c_ref = w.add_connection("/reference", "trajectory_msgs/msg/JointTrajectory", typestore=ts)
         c_s = w.add_connection("/rosout_like", "std_msgs/msg/String", typestore=ts)
         for k in range(n):
             stamp = T0 + k * 1_000_000
             js = T["sensor_msgs/msg/JointState"](
-                header=header(stamp), name=["axis"], position=np.array([0.001 * k]),
-                velocity=np.array([0.5]), effort=np.array([], dtype=np.float64))
-            p = T["sensor_msgs/msg/FluidPressure"](header=header(stamp), fluid_pressure=3e5 + k, variance=1.0)
-            ref = T["trajectory_msgs/msg/JointTrajectory"](header=header(stamp), joint_names=["axis"], points=[
-                T["trajectory_msgs/msg/JointTrajectoryPoint"](
-                    positions=np.array([0.1]), velocities=np.array([0.2]), accelerations=np.array([0.3]),
-                    effort=np.array([0.4]), time_from_start=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=k))])
-            for conn, msg, typ in ((c_js, js, "sensor_msgs/msg/JointState"),
-                                   (c_p, p, "sensor_msgs/msg/FluidPressure"),
-                                   (c_ref, ref, "trajectory_msgs/msg/JointTrajectory")):
+                header=header(stamp),
+                name=["axis"],
+                position=np.array([0.001 * k]),
+                velocity=np.array([0.5]),
+                effort=np.array([], dtype=np.float64),
+            )
+            p = T["sensor_msgs/msg/FluidPressure"](
+                header=header(stamp), fluid_pressure=3e5 + k, variance=1.0
+            )
+            ref = T["trajectory_msgs/msg/JointTrajectory"](
+                header=header(stamp),
+                joint_names=["axis"],
+                points=[
+                    T["trajectory_msgs/msg/JointTrajectoryPoint"](
+                        positions=np.array([0.1]),
+                        velocities=np.array([0.2]),
+                        accelerations=np.array([0.3]),
+                        effort=np.array([0.4]),
+                        time_from_start=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=k),
+                    )
+                ],
+            )
+            for conn, msg, typ in (
+                (c_js, js, "sensor_msgs/msg/JointState"),
+                (c_p, p, "sensor_msgs/msg/FluidPressure"),
+                (c_ref, ref, "trajectory_msgs/msg/JointTrajectory"),
+            ):
                 data = bytes(ts.serialize_cdr(msg, typ))
                 w.write(conn, stamp + 1000, data)
                 written.append((conn.topic, stamp + 1000, data))
             if k % 50 == 0:
-                data = bytes(ts.serialize_cdr(T["std_msgs/msg/String"](data="tick %d" % k), "std_msgs/msg/String"))
+                data = bytes(
+                    ts.serialize_cdr(
+                        T["std_msgs/msg/String"](data="tick %d" % k), "std_msgs/msg/String"
+                    )
+                )
                 w.write(c_s, stamp + 2000, data)
                 written.append((c_s.topic, stamp + 2000, data))
     return written
@@ -85,8 +130,11 @@ def test_reads_rosbags_written_bag(tmp_path, compress):
         assert bag.profile == "ros2" and bag.has_summary and not bag.truncated
         t = bag.topics
         assert {k: v.msg_type for k, v in t.items()} == {
-            "/joint_states": "sensor_msgs/msg/JointState", "/chamber1/pressure": "sensor_msgs/msg/FluidPressure",
-            "/reference": "trajectory_msgs/msg/JointTrajectory", "/rosout_like": "std_msgs/msg/String"}
+            "/joint_states": "sensor_msgs/msg/JointState",
+            "/chamber1/pressure": "sensor_msgs/msg/FluidPressure",
+            "/reference": "trajectory_msgs/msg/JointTrajectory",
+            "/rosout_like": "std_msgs/msg/String",
+        }
         assert t["/joint_states"].message_count == 300 and t["/rosout_like"].message_count == 6
         assert t["/joint_states"].qos_profiles[0]["depth"] == 10
         assert t["/chamber1/pressure"].qos_profiles[0]["reliability"] == "best_effort"
@@ -99,7 +147,9 @@ def test_reads_rosbags_written_bag(tmp_path, compress):
             assert bag.bag_metadata["version"] == 9 and bag.warnings == []
 
     bag = open_bag(path)
-    decoded = list(bag.iter_messages(topics=["/joint_states", "/reference", "/rosout_like"], decode=True))
+    decoded = list(
+        bag.iter_messages(topics=["/joint_states", "/reference", "/rosout_like"], decode=True)
+    )
     js = [m for topic, _lt, _pt, m in decoded if topic == "/joint_states"]
     assert js[7] == cdr.JointState(T0 + 7_000_000, ("axis",), (0.007,), (0.5,), (), "base")
     ref = [m for topic, _lt, _pt, m in decoded if topic == "/reference"]
@@ -116,12 +166,22 @@ def test_reads_mcap_ros2_writer_bag_records_in_chunks(tmp_path):
     path = tmp_path / "m.mcap"
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=2048)
-        schema = w.register_msgdef("sensor_msgs/msg/FluidPressure",
-                                   schemas.message_definition("sensor_msgs/msg/FluidPressure"))
+        schema = w.register_msgdef(
+            "sensor_msgs/msg/FluidPressure",
+            schemas.message_definition("sensor_msgs/msg/FluidPressure"),
+        )
         for k in range(500):
-            w.write_message("chamber2/pressure", schema, {
-                "header": {"stamp": {"sec": 10, "nanosec": k}, "frame_id": ""},
-                "fluid_pressure": 1e5 + k, "variance": 0.0}, log_time=T0 + k, publish_time=T0 + k)
+            w.write_message(
+                "chamber2/pressure",
+                schema,
+                {
+                    "header": {"stamp": {"sec": 10, "nanosec": k}, "frame_id": ""},
+                    "fluid_pressure": 1e5 + k,
+                    "variance": 0.0,
+                },
+                log_time=T0 + k,
+                publish_time=T0 + k,
+            )
         w.finish()
     bag = open_bag(path)
     assert bag.topics["chamber2/pressure"].message_count == 500
@@ -131,10 +191,10 @@ def test_reads_mcap_ros2_writer_bag_records_in_chunks(tmp_path):
     # and the same file cut in the middle: schemas/channels are found inside the chunks
     data = path.read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[:len(data) // 2])
+    cut.write_bytes(data[: len(data) // 2])
     bag = open_bag(cut)
     assert bag.truncated and 0 < bag.message_count < 500
-    assert [m for *_x, m in bag.iter_messages(decode=True)] == msgs[:bag.message_count]
+    assert [m for *_x, m in bag.iter_messages(decode=True)] == msgs[: bag.message_count]
 
 
 def test_reads_unchunked_file(tmp_path):
@@ -144,8 +204,11 @@ def test_reads_unchunked_file(tmp_path):
     with open(path, "wb") as f:
         w = Writer(f, use_chunking=False, compression=CompressionType.NONE)
         w.start(profile="ros2", library="test")
-        sid = w.register_schema("sensor_msgs/msg/JointState", "ros2msg",
-                                schemas.message_definition("sensor_msgs/msg/JointState").encode())
+        sid = w.register_schema(
+            "sensor_msgs/msg/JointState",
+            "ros2msg",
+            schemas.message_definition("sensor_msgs/msg/JointState").encode(),
+        )
         cid = w.register_channel("joint_states", "cdr", sid)
         msgs = [cdr.JointState(k, ("axis",), (float(k),)) for k in range(100)]
         for k, m in enumerate(msgs):
@@ -161,7 +224,7 @@ def test_reads_unchunked_file(tmp_path):
 
 def test_topics_filter_order_and_chunks(tmp_path):
     path = tmp_path / "o.mcap"
-    with BagWriter(path, chunk_size=10 ** 6) as w:
+    with BagWriter(path, chunk_size=10**6) as w:
         w.add_topic("joint_states", "sensor_msgs/msg/JointState")
         w.add_topic("chamber1/pressure", "sensor_msgs/msg/FluidPressure")
         times = [5, 3, 9, 1, 7]  # out of order inside one chunk
@@ -170,7 +233,9 @@ def test_topics_filter_order_and_chunks(tmp_path):
             w.write("chamber1/pressure", cdr.encode(cdr.FluidPressure(t, t * 1.0)), t)
     bag = open_bag(path)
     assert [lt for _t, lt, _p, _d in bag.iter_messages("joint_states")] == times
-    assert [lt for _t, lt, _p, _d in bag.iter_messages(["joint_states"], order="log_time")] == sorted(times)
+    assert [
+        lt for _t, lt, _p, _d in bag.iter_messages(["joint_states"], order="log_time")
+    ] == sorted(times)
     assert {t for t, *_ in bag.iter_messages(topics=["chamber1/pressure"])} == {"chamber1/pressure"}
     assert list(bag.iter_messages(topics=["nope"])) == []
     batches = list(bag.iter_chunks(decode=True))
@@ -187,7 +252,11 @@ def test_metadata_records_and_values(tmp_path):
         w.add_topic("joint_states", "sensor_msgs/msg/JointState")
     bag = open_bag(path)
     assert bag.metadata["config"]["note"] == "plain string"
-    assert bag.metadata_values("config") == {"kp": 2.0, "note": "plain string", "gains": {"a": [1, 2]}}
+    assert bag.metadata_values("config") == {
+        "kp": 2.0,
+        "note": "plain string",
+        "gains": {"a": [1, 2]},
+    }
     assert [n for n, _v in bag.metadata_records] == ["config", "rosbag2"]
     assert yaml.safe_load(bag.metadata["rosbag2"]["serialized_metadata"])["version"] == 9
 
@@ -203,7 +272,8 @@ def test_qos_mismatch_in_metadata_yaml_is_reported(tmp_path):
     meta = path / "metadata.yaml"
     doc = yaml.safe_load(meta.read_text())
     doc["rosbag2_bagfile_information"]["topics_with_message_count"][0]["topic_metadata"][
-        "offered_qos_profiles"][0]["reliability"] = "best_effort"
+        "offered_qos_profiles"
+    ][0]["reliability"] = "best_effort"
     meta.write_text(yaml.safe_dump(doc, sort_keys=False))
     with AnyReader([path]) as r:
         assert list(r.messages()) == []  # the pitfall
@@ -229,7 +299,9 @@ def test_bag_dir_without_metadata_yaml(tmp_path):
 def test_not_an_mcap_bag(tmp_path):
     text = tmp_path / "notes.mcap"
     text.write_text("hello, this is not a bag\n")
-    with pytest.raises(BagError, match="^%s is not an MCAP bag: " % str(text).replace("\\", "\\\\")):
+    with pytest.raises(
+        BagError, match="^%s is not an MCAP bag: " % str(text).replace("\\", "\\\\")
+    ):
         open_bag(text)
     db = tmp_path / "bag.db3"
     db.write_bytes(b"SQLite format 3\x00" + bytes(100))
@@ -241,8 +313,17 @@ def test_not_an_mcap_bag(tmp_path):
         open_bag(empty_dir)
     sqlite_dir = tmp_path / "sq"
     sqlite_dir.mkdir()
-    (sqlite_dir / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": {
-        "version": 9, "storage_identifier": "sqlite3", "relative_file_paths": ["sq_0.db3"]}}))
+    (sqlite_dir / "metadata.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "rosbag2_bagfile_information": {
+                    "version": 9,
+                    "storage_identifier": "sqlite3",
+                    "relative_file_paths": ["sq_0.db3"],
+                }
+            }
+        )
+    )
     with pytest.raises(BagError, match="is not an MCAP bag: .*sqlite3"):
         open_bag(sqlite_dir)
     broken = tmp_path / "broken"
@@ -259,9 +340,12 @@ def test_contract_bag_round_trip_all_types(tmp_path):
     msgs = {
         topics.JOINT_STATES.name: cdr.JointState(1, ("axis",), (0.1,), (0.2,), (0.3,)),
         topics.CHAMBER1_PRESSURE.name: cdr.FluidPressure(1, 3e5, 0.0),
-        topics.REFERENCE.name: cdr.JointTrajectory(1, ("axis",), (cdr.JointTrajectoryPoint(
-            (0.1,), (0.0,), (0.0,), (0.0,), 0),)),
-        topics.DIAGNOSTICS.name: cdr.DiagnosticArray(1, (cdr.DiagnosticStatus(2, "n", "m", "h", ()),)),
+        topics.REFERENCE.name: cdr.JointTrajectory(
+            1, ("axis",), (cdr.JointTrajectoryPoint((0.1,), (0.0,), (0.0,), (0.0,), 0),)
+        ),
+        topics.DIAGNOSTICS.name: cdr.DiagnosticArray(
+            1, (cdr.DiagnosticStatus(2, "n", "m", "h", ()),)
+        ),
     }
     with BagWriter(path, compression="zstd") as w:
         for name in msgs:

@@ -1,5 +1,6 @@
 """Crash tolerance: files cut at many byte positions, corrupted chunks, and a writer process killed
 with SIGKILL; the reader recovers every complete chunk, never raises, and reports the damage."""
+
 import os
 import random
 import signal
@@ -26,7 +27,10 @@ def write_reference_bag(path, n=2000, compression="none", chunk_size=4096):
             if k % 2:
                 topic, m = "chamber1/pressure", cdr.FluidPressure(T0 + k, 1e5 + k)
             else:
-                topic, m = "joint_states", cdr.JointState(T0 + k, ("axis",), (k * 1e-3,), (1.0,), (2.0,))
+                topic, m = (
+                    "joint_states",
+                    cdr.JointState(T0 + k, ("axis",), (k * 1e-3,), (1.0,), (2.0,)),
+                )
             data = cdr.encode(m)
             w.write(topic, data, T0 + k)
             msgs.append((topic, T0 + k, T0 + k, data))
@@ -36,8 +40,8 @@ def write_reference_bag(path, n=2000, compression="none", chunk_size=4096):
 def chunk_ends(path):
     """(end offset of each chunk record, messages in it) from the *mcap library*'s summary."""
     from mcap.reader import make_reader
-    from mcap.stream_reader import StreamReader, breakup_chunk
     from mcap.records import Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
 
     out = []
     with open(path, "rb") as f:
@@ -62,7 +66,20 @@ def test_cut_at_many_points(tmp_path, compression):
     ends = chunk_ends(full)
     assert len(ends) > 10
     rng = random.Random(7)
-    cuts = {0, 1, 7, 8, 9, 16, 40, 200, len(data) - 1, len(data) - 30, len(data) - 37, len(data) - 38}
+    cuts = {
+        0,
+        1,
+        7,
+        8,
+        9,
+        16,
+        40,
+        200,
+        len(data) - 1,
+        len(data) - 30,
+        len(data) - 37,
+        len(data) - 38,
+    }
     for end, _n in ends[:5] + ends[-3:]:
         cuts |= {end - 1, end, end + 1, end + 20}  # inside a chunk, at its end, inside its index
     cuts |= {rng.randrange(len(data)) for _ in range(40)}
@@ -111,8 +128,8 @@ def test_garbage_does_not_raise(tmp_path):
     for _ in range(30):
         junk = bytearray(data)
         start = rng.randrange(8, len(junk) - 64)
-        junk[start:start + rng.randrange(1, 64)] = bytes(rng.randrange(256) for _ in range(64))[:]
-        target.write_bytes(bytes(junk[:len(data)]))
+        junk[start : start + rng.randrange(1, 64)] = bytes(rng.randrange(256) for _ in range(64))[:]
+        target.write_bytes(bytes(junk[: len(data)]))
         bag = open_bag(target)
         n = sum(1 for _ in bag.iter_messages(decode=True))
         assert n <= 500
@@ -128,7 +145,8 @@ w.add_topic("joint_states", "sensor_msgs/msg/JointState")
 w.add_topic("chamber1/pressure", "sensor_msgs/msg/FluidPressure")
 k = 0
 while forever or k < n:
-    w.write("joint_states", cdr.encode(cdr.JointState(k, ("axis",), (float(k),), (0.0,), (0.0,))), k)
+    js = cdr.JointState(k, ("axis",), (float(k),), (0.0,), (0.0,))
+    w.write("joint_states", cdr.encode(js), k)
     w.write("chamber1/pressure", cdr.encode(cdr.FluidPressure(k, float(k))), k)
     k += 1
     if forever and k % 500 == 0:
@@ -142,8 +160,19 @@ def _spawn(tmp_path, path, n, bag_dir, forever):
     script = tmp_path / "writer.py"
     script.write_text(WRITER_SCRIPT)
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.Popen([sys.executable, str(script), str(path), str(n), "1" if bag_dir else "0",
-                             "1" if forever else "0"], stdout=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            str(script),
+            str(path),
+            str(n),
+            "1" if bag_dir else "0",
+            "1" if forever else "0",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
 
 
 def _check_prefix(bag):
@@ -178,7 +207,10 @@ def test_kill_9_loses_at_most_the_open_chunk(tmp_path, bag_dir, capsys):
     # at most the chunk that was still in memory: 32 KiB of ~107-byte records
     assert 0 <= lost <= 32 * 1024 // 100
     with capsys.disabled():
-        print("\nkill -9: %d of %d messages recovered (%d lost, open chunk)" % (recovered, written, lost))
+        print(
+            "\nkill -9: %d of %d messages recovered (%d lost, open chunk)"
+            % (recovered, written, lost)
+        )
 
 
 def test_kill_9_at_a_random_moment(tmp_path):

@@ -2,6 +2,7 @@
 right after DataEnd, inside the summary or footer) becomes a complete MCAP that ``rosbags`` (bag
 directory and bare file) and the ``mcap`` library (through its summary) read with exactly the
 messages the file holds; and a real recorder killed with ``kill -9`` is repaired the same way."""
+
 from __future__ import annotations
 
 import signal
@@ -21,7 +22,7 @@ from pneumatic_cascade.bag.repair import repair_bag
 
 NS = 1_000_000_000
 T0 = 1_765_000_000 * NS
-EXTRA_QOS = "- history: 1\n  depth: 5\n  reliability: 2\n  durability: 2\n"   # best effort, depth 5
+EXTRA_QOS = "- history: 1\n  depth: 5\n  reliability: 2\n  durability: 2\n"  # best effort, depth 5
 
 
 def write_bag(path, compression="none", n=2000, bag_dir=False):
@@ -30,17 +31,26 @@ def write_bag(path, compression="none", n=2000, bag_dir=False):
     with BagWriter(path, chunk_size=4096, compression=compression, bag_dir=bag_dir) as w:
         w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
         w.add_topic("/chamber1/pressure", "sensor_msgs/msg/FluidPressure")
-        w.add_topic("/valve_command", "sensor_msgs/msg/JointState")          # no message
+        w.add_topic("/valve_command", "sensor_msgs/msg/JointState")  # no message
         w.add_topic("/extra", "sensor_msgs/msg/FluidPressure", EXTRA_QOS)
         w.write_metadata({"mass_kg": 3.0, "label": "cut test"}, name="pneumatic_cascade")
         for k in range(n):
             if k % 3 == 0:
-                topic, m = "/joint_states", cdr.JointState(T0 + k, ("axis",), (k * 1e-3,), (1.0,), (2.0,))
+                topic, m = (
+                    "/joint_states",
+                    cdr.JointState(T0 + k, ("axis",), (k * 1e-3,), (1.0,), (2.0,)),
+                )
             else:
                 topic = "/chamber1/pressure" if k % 3 == 1 else "/extra"
                 m = cdr.FluidPressure(T0 + k, 1e5 + k)
             data = cdr.encode(m)
-            msg = (topic, T0 + k, T0 + k + 7, data, 1000 + k)   # sequences the writer would not choose
+            msg = (
+                topic,
+                T0 + k,
+                T0 + k + 7,
+                data,
+                1000 + k,
+            )  # sequences the writer would not choose
             w.write(topic, data, T0 + k, T0 + k + 7, 1000 + k)
             msgs.append(msg)
     return msgs
@@ -49,9 +59,10 @@ def write_bag(path, compression="none", n=2000, bag_dir=False):
 def layout(path):
     """From the full file, with the mcap library: per chunk (record start, record end, [(message
     record end or None, message index)]) (record ends for uncompressed chunks only: their data
-    starts at chunk start + 49), the summary start (footer) and the rosbag2 metadata record's offset."""
-    from mcap.records import Message
+    starts at chunk start + 49), the summary start (footer) and the rosbag2 metadata record's
+    offset."""
     from mcap.reader import make_reader
+    from mcap.records import Message
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     chunks, i = [], 0
@@ -68,7 +79,7 @@ def layout(path):
                 i += 1
             chunks.append((ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length, ends))
         rosbag2 = next(m.offset for m in summary.metadata_indexes if m.name == "rosbag2")
-        f.seek(-37 + 9, 2)                    # Footer: opcode, length, summary_start, ...
+        f.seek(-37 + 9, 2)  # Footer: opcode, length, summary_start, ...
         summary_start = struct.unpack("<Q", f.read(8))[0]
     return chunks, summary_start, rosbag2
 
@@ -76,7 +87,9 @@ def layout(path):
 def expected_after_cut(chunks, cut):
     """(indexes of the messages a repair recovers, how many of them from the cut chunk)."""
     whole = [i for _s, end, ends in chunks if end <= cut for _e, i in ends]
-    part = [i for _s, end, ends in chunks if end > cut for e, i in ends if e is not None and e <= cut]
+    part = [
+        i for _s, end, ends in chunks if end > cut for e, i in ends if e is not None and e <= cut
+    ]
     return whole + part, len(part)
 
 
@@ -112,8 +125,10 @@ def messages_mcap(path):
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        got = [(ch.topic, m.log_time, m.publish_time, bytes(m.data), m.sequence)
-               for _s, ch, m in reader.iter_messages()]
+        got = [
+            (ch.topic, m.log_time, m.publish_time, bytes(m.data), m.sequence)
+            for _s, ch, m in reader.iter_messages()
+        ]
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         channels = {ch.topic: ch.metadata for ch in summary.channels.values()}
         return got, summary.statistics, meta, channels
@@ -124,8 +139,9 @@ def check_metadata_yaml(bag_dir, channels, counts):
     entries = {e["topic_metadata"]["name"]: e for e in info["topics_with_message_count"]}
     assert set(entries) == set(channels)
     for name, meta in channels.items():
-        assert entries[name]["topic_metadata"]["offered_qos_profiles"] == \
-            parse_profiles(meta["offered_qos_profiles"]), name
+        assert entries[name]["topic_metadata"]["offered_qos_profiles"] == parse_profiles(
+            meta["offered_qos_profiles"]
+        ), name
         assert entries[name]["topic_metadata"]["type_description_hash"] == meta["topic_type_hash"]
         assert entries[name]["message_count"] == counts.get(name, 0)
     assert info["message_count"] == sum(counts.values())
@@ -152,7 +168,7 @@ def test_repair_cut_bags(tmp_path, compression, capsys):
         assert 0 < cut < len(data), name
         want_idx, salvaged = expected_after_cut(chunks, cut)
         want = [msgs[i] for i in want_idx]
-        if name == "inside_a_chunk":   # the uncompressed cut chunk gives its complete records
+        if name == "inside_a_chunk":  # the uncompressed cut chunk gives its complete records
             assert (salvaged > 0) == (compression == "none"), salvaged
         # the same cut file as a bag directory (no metadata.yaml) and as a bare .mcap
         bag_dir = tmp_path / f"dir_{compression}_{name}"
@@ -166,8 +182,8 @@ def test_repair_cut_bags(tmp_path, compression, capsys):
         cut_bag = open_bag(in_dir)
         assert cut_bag.truncated and not cut_bag.has_summary, name
         read = [m for m in cut_bag.iter_messages()]
-        assert read == [m[:4] for m in want[:len(want) - salvaged]], name
-        with pytest.raises(Exception, match="File end magic is invalid"):   # rosbags on the cut file
+        assert read == [m[:4] for m in want[: len(want) - salvaged]], name
+        with pytest.raises(Exception, match="File end magic is invalid"):  # rosbags on the cut file
             messages_rosbags(bare)
 
         assert cli.main(["bag", "repair", str(bag_dir)]) == 0
@@ -175,12 +191,20 @@ def test_repair_cut_bags(tmp_path, compression, capsys):
         assert f"recovered {len(want)} messages" in out and "lost: " in out, out
         res = repair_bag(bare)
         assert not res.complete and res.salvaged == salvaged
-        assert res.messages == {"/joint_states": 0, "/chamber1/pressure": 0, "/valve_command": 0,
-                                "/extra": 0, **per_topic(want)}
+        assert res.messages == {
+            "/joint_states": 0,
+            "/chamber1/pressure": 0,
+            "/valve_command": 0,
+            "/extra": 0,
+            **per_topic(want),
+        }
         assert sum(res.messages.values()) == len(read) + salvaged
         assert res.bytes_total == cut and 0 <= res.bytes_lost <= cut, name
-        lost = {"at_a_chunk_end": 0, "inside_a_message_index": 12,
-                "inside_a_chunk": 5 if compression == "none" else None}.get(name)
+        lost = {
+            "at_a_chunk_end": 0,
+            "inside_a_message_index": 12,
+            "inside_a_chunk": 5 if compression == "none" else None,
+        }.get(name)
         assert lost is None or res.bytes_lost == lost, (name, res.bytes_lost)
         assert (bag_dir / f"{in_dir.name}.orig").read_bytes() == data[:cut]
         assert Path(f"{bare}.orig").read_bytes() == data[:cut]
@@ -243,7 +267,10 @@ def test_out_leaves_the_input_alone(tmp_path, capsys):
     assert cli.main(["bag", "repair", str(src), "--out", str(tmp_path / "fixed.mcap")]) == 0
     capsys.readouterr()
     assert src.read_bytes() == data[:cut] and not Path(f"{src}.orig").exists()
-    assert sorted(p.name for p in (tmp_path / "fixed").iterdir()) == ["fixed_0.mcap", "metadata.yaml"]
+    assert sorted(p.name for p in (tmp_path / "fixed").iterdir()) == [
+        "fixed_0.mcap",
+        "metadata.yaml",
+    ]
     want = [(t, lt, d) for t, lt, _pt, d, _s in msgs[:n]]
     assert messages_rosbags(tmp_path / "fixed") == want
     assert messages_rosbags(tmp_path / "fixed.mcap") == want
@@ -262,8 +289,12 @@ def test_bad_input_is_a_one_line_error(tmp_path, capsys):
     empty_dir.mkdir()
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
-    for path, what in ((text, "is not an MCAP bag"), (empty_dir, "is not an MCAP bag"),
-                       (tmp_path / "missing", "does not exist"), (empty, "nothing to recover")):
+    for path, what in (
+        (text, "is not an MCAP bag"),
+        (empty_dir, "is not an MCAP bag"),
+        (tmp_path / "missing", "does not exist"),
+        (empty, "nothing to recover"),
+    ):
         assert cli.main(["bag", "repair", str(path)]) == 2, path
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and str(path) in err and what in err, err
@@ -290,7 +321,7 @@ def test_kill9_recorder_then_repair(tmp_path):
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import JointState
 
-    from pneumatic_cascade import topics as T
+    from pneumatic_cascade.core import topics as T
     from pneumatic_cascade.nodes.bag_recorder import READY_MARKER
 
     out = tmp_path / "bag"
@@ -299,15 +330,21 @@ def test_kill9_recorder_then_repair(tmp_path):
         rec = rig.start("bag_recorder", {"recorder.output_path": str(out)})
         rig.listener.wait_for(lambda: READY_MARKER in rec.output(), 60, "the recorder")
         rig.listener.subscribe(T.DIAGNOSTICS)
-        deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)   # nothing dropped
+        deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)  # nothing dropped
         pub = rig.listener.node.create_publisher(JointState, T.JOINT_STATES.name, deep)
         rig.listener.wait_subscribers(T.JOINT_STATES.name, 1, 30)
-        for i in range(1500):        # 1.5 s at about 1 kHz: several chunks
-            pub.publish(JointState(name=["axis"], position=[float(i)], velocity=[0.0], effort=[0.0]))
+        for i in range(1500):  # 1.5 s at about 1 kHz: several chunks
+            pub.publish(
+                JointState(name=["axis"], position=[float(i)], velocity=[0.0], effort=[0.0])
+            )
             time.sleep(0.001)
         rig.listener.wait_diag(
-            "bag_recorder", lambda v, _s: int(v.get("count:/joint_states", 0)) == 1500
-            and int(v["messages_on_disk"]) > 0, timeout=30)
+            "bag_recorder",
+            lambda v, _s: (
+                int(v.get("count:/joint_states", 0)) == 1500 and int(v["messages_on_disk"]) > 0
+            ),
+            timeout=30,
+        )
         rec.kill9()
         assert rec.proc.returncode == -signal.SIGKILL
     finally:
@@ -323,8 +360,12 @@ def test_kill9_recorder_then_repair(tmp_path):
     with pytest.raises(Exception, match="File end magic is invalid"):
         AnyReader([mcap]).open()
 
-    proc = subprocess.run([str(REPO / ".venv" / "bin" / "pneumatic-cascade"), "bag", "repair", str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [str(REPO / ".venv" / "bin" / "pneumatic-cascade"), "bag", "repair", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "recovered" in proc.stdout and "lost: " in proc.stdout, proc.stdout
     assert Path(f"{mcap}.orig").is_file() and (out / "metadata.yaml").is_file()
@@ -333,11 +374,16 @@ def test_kill9_recorder_then_repair(tmp_path):
     for batch in open_bag(Path(f"{mcap}.orig"))._salvage_batches():
         for topic, *_rest in batch:
             salvage[topic] = salvage.get(topic, 0) + 1
-    assert all(0 <= salvage[t] - counts.get(t, 0) < 32 * 1024 // 31 for t in salvage), (salvage, counts)
+    assert all(0 <= salvage[t] - counts.get(t, 0) < 32 * 1024 // 31 for t in salvage), (
+        salvage,
+        counts,
+    )
     repaired = open_bag(out)
     assert repaired.has_summary and repaired.report.ok and not repaired.warnings
     assert {t: n for t, n in repaired.message_counts.items() if n} == salvage
-    assert set(repaired.topics) == {t.name if t.name.startswith("/") else "/" + t.name for t in T.ALL_TOPICS}
+    assert set(repaired.topics) == {
+        t.name if t.name.startswith("/") else "/" + t.name for t in T.ALL_TOPICS
+    }
     with AnyReader([out]) as reader:
         got = {}
         js = []
@@ -347,7 +393,7 @@ def test_kill9_recorder_then_repair(tmp_path):
                 js.append(reader.deserialize(raw, conn.msgtype).position[0])
     assert got == {t: n for t, n in repaired.message_counts.items() if n}
     assert got["/joint_states"] >= counts["/joint_states"] > 0
-    assert js == [float(i) for i in range(len(js))]          # a gap-free prefix of what was sent
+    assert js == [float(i) for i in range(len(js))]  # a gap-free prefix of what was sent
 
 
 def test_cut_file_under_an_old_metadata_yaml(tmp_path, capsys):
@@ -357,7 +403,7 @@ def test_cut_file_under_an_old_metadata_yaml(tmp_path, capsys):
     mcap, meta = tmp_path / "b" / "b_0.mcap", tmp_path / "b" / "metadata.yaml"
     old_meta = meta.read_text()
     chunks, _s, _r = layout(mcap)
-    mcap.write_bytes(mcap.read_bytes()[:chunks[3][1]])
+    mcap.write_bytes(mcap.read_bytes()[: chunks[3][1]])
     n = sum(len(ends) for _s, _e, ends in chunks[:4])
     assert cli.main(["bag", "repair", str(tmp_path / "b")]) == 0
     assert f"recovered {n} messages" in capsys.readouterr().out

@@ -1,5 +1,6 @@
 """The bag subpackage imports and works without ROS: rclpy and the message packages blocked,
 no ament prefix with .msg files (embedded schema copies)."""
+
 import os
 import subprocess
 import sys
@@ -29,8 +30,13 @@ print("OK")
 
 def test_works_without_ros(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(REPO), AMENT_PREFIX_PATH="")
-    out = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path / "b"), str(tmp_path)],
-                         env=env, capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(tmp_path / "b"), str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().endswith("OK")
     from rosbags.highlevel import AnyReader

@@ -1,11 +1,12 @@
 """ros2msg schema texts: rosbag2's layout, embedded fallback, parsed by mcap_ros2 and rosbags."""
+
 import sys
 from pathlib import Path
 
 import pytest
 
-from pneumatic_cascade import topics
 from pneumatic_cascade.bag import _embedded_msgs, cdr, schemas
+from pneumatic_cascade.core import topics
 
 SEP = "=" * 80
 
@@ -29,21 +30,37 @@ def test_contract_types():
 
 
 def test_joint_state_layout_as_rosbag2():
-    expected = (_file("sensor_msgs/msg/JointState")
-                + "\n" + SEP + "\nMSG: std_msgs/Header\n" + _file("std_msgs/msg/Header")
-                + "\n" + SEP + "\nMSG: builtin_interfaces/Time\n" + _file("builtin_interfaces/msg/Time"))
+    expected = (
+        _file("sensor_msgs/msg/JointState")
+        + "\n"
+        + SEP
+        + "\nMSG: std_msgs/Header\n"
+        + _file("std_msgs/msg/Header")
+        + "\n"
+        + SEP
+        + "\nMSG: builtin_interfaces/Time\n"
+        + _file("builtin_interfaces/msg/Time")
+    )
     assert schemas.message_definition("sensor_msgs/msg/JointState") == expected
 
 
 def test_dependency_order_sorted_depth_first_each_once():
     text = schemas.message_definition("trajectory_msgs/msg/JointTrajectory")
     names = [line[5:] for line in text.splitlines() if line.startswith("MSG: ")]
-    assert names == ["std_msgs/Header", "builtin_interfaces/Time",
-                     "trajectory_msgs/JointTrajectoryPoint", "builtin_interfaces/Duration"]
+    assert names == [
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+        "trajectory_msgs/JointTrajectoryPoint",
+        "builtin_interfaces/Duration",
+    ]
     text = schemas.message_definition("diagnostic_msgs/msg/DiagnosticArray")
     names = [line[5:] for line in text.splitlines() if line.startswith("MSG: ")]
-    assert names == ["diagnostic_msgs/DiagnosticStatus", "diagnostic_msgs/KeyValue",
-                     "std_msgs/Header", "builtin_interfaces/Time"]
+    assert names == [
+        "diagnostic_msgs/DiagnosticStatus",
+        "diagnostic_msgs/KeyValue",
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+    ]
     assert text.count(SEP) == 4
 
 
@@ -86,7 +103,8 @@ def test_ament_prefix_path_is_searched_first(monkeypatch, tmp_path):
 
 def test_type_hash_from_json():
     assert schemas.type_hash("sensor_msgs/msg/JointState") == (
-        "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e")
+        "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
+    )
 
 
 def test_type_hashes_equal_the_installed_json_and_rosbags_jazzy():
@@ -103,8 +121,9 @@ def test_type_hashes_equal_the_installed_json_and_rosbags_jazzy():
         if path is None:
             continue
         entries = json.loads(path.read_text(encoding="utf-8"))["type_hashes"]
-        assert schemas.type_hash(name) == next(e["hash_string"] for e in entries
-                                               if e["type_name"] == name), name
+        assert schemas.type_hash(name) == next(
+            e["hash_string"] for e in entries if e["type_name"] == name
+        ), name
     assert schemas.type_hash("no_such_pkg/msg/Nothing") == ""
 
 
@@ -125,9 +144,11 @@ def _samples():
         "sensor_msgs/msg/JointState": cdr.JointState(12, ("axis",), (0.1,), (0.2,), (0.3,)),
         "sensor_msgs/msg/FluidPressure": cdr.FluidPressure(13, 3e5, 1.0, "f"),
         "trajectory_msgs/msg/JointTrajectory": cdr.JointTrajectory(
-            14, ("axis",), (cdr.JointTrajectoryPoint((1.0,), (2.0,), (3.0,), (4.0,), 5),)),
+            14, ("axis",), (cdr.JointTrajectoryPoint((1.0,), (2.0,), (3.0,), (4.0,), 5),)
+        ),
         "diagnostic_msgs/msg/DiagnosticArray": cdr.DiagnosticArray(
-            15, (cdr.DiagnosticStatus(1, "n", "m", "hw", (cdr.KeyValue("k", "v"),)),)),
+            15, (cdr.DiagnosticStatus(1, "n", "m", "hw", (cdr.KeyValue("k", "v"),)),)
+        ),
     }
 
 

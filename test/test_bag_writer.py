@@ -1,5 +1,6 @@
 """BagWriter output read by independent readers: rosbags AnyReader (bag dir and bare file),
 mcap_ros2, and the mcap library (CRCs, summary, metadata)."""
+
 import time
 import warnings
 from pathlib import Path
@@ -7,9 +8,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pneumatic_cascade import topics
 from pneumatic_cascade.bag import BagError, BagWriter, cdr, open_bag, schemas
 from pneumatic_cascade.bag.qos import to_v9_yaml
+from pneumatic_cascade.core import topics
 
 NS = 1_000_000_000
 T0 = 1_765_000_000 * NS
@@ -23,24 +24,70 @@ def contract_messages(n_ticks=400):
         recv = stamp + 50_000
         y = 0.1 + 1e-4 * k
         out += [
-            (topics.JOINT_STATES.name, recv, stamp, topics.JOINT_STATES.msg_type,
-             cdr.JointState(stamp, ("axis",), (y,), (0.01 * k,), (12.5,))),
-            (topics.CHAMBER1_PRESSURE.name, recv + 1, stamp, topics.CHAMBER1_PRESSURE.msg_type,
-             cdr.FluidPressure(stamp, 3e5 + k, 0.0)),
-            (topics.CHAMBER2_PRESSURE.name, recv + 2, stamp, topics.CHAMBER2_PRESSURE.msg_type,
-             cdr.FluidPressure(stamp, 2e5 - k, 4.0)),
-            (topics.REFERENCE.name, recv + 3, stamp, topics.REFERENCE.msg_type,
-             cdr.JointTrajectory(stamp, ("axis",), (cdr.JointTrajectoryPoint(
-                 (y,), (0.1,), (0.2,), (0.3,), k * 1_000_000),))),
-            (topics.VALVE_COMMAND.name, recv + 4, stamp, topics.VALVE_COMMAND.msg_type,
-             cdr.JointState(stamp, ("valve",), (5.0 + 1e-3 * k,))),
-            (topics.CONTROLLER_STATE.name, recv + 5, stamp, topics.CONTROLLER_STATE.msg_type,
-             cdr.JointState(stamp, ("e", "s", "g_d", "u_hat"), (1e-4, 2e-3, -1.5, 5.1))),
+            (
+                topics.JOINT_STATES.name,
+                recv,
+                stamp,
+                topics.JOINT_STATES.msg_type,
+                cdr.JointState(stamp, ("axis",), (y,), (0.01 * k,), (12.5,)),
+            ),
+            (
+                topics.CHAMBER1_PRESSURE.name,
+                recv + 1,
+                stamp,
+                topics.CHAMBER1_PRESSURE.msg_type,
+                cdr.FluidPressure(stamp, 3e5 + k, 0.0),
+            ),
+            (
+                topics.CHAMBER2_PRESSURE.name,
+                recv + 2,
+                stamp,
+                topics.CHAMBER2_PRESSURE.msg_type,
+                cdr.FluidPressure(stamp, 2e5 - k, 4.0),
+            ),
+            (
+                topics.REFERENCE.name,
+                recv + 3,
+                stamp,
+                topics.REFERENCE.msg_type,
+                cdr.JointTrajectory(
+                    stamp,
+                    ("axis",),
+                    (cdr.JointTrajectoryPoint((y,), (0.1,), (0.2,), (0.3,), k * 1_000_000),),
+                ),
+            ),
+            (
+                topics.VALVE_COMMAND.name,
+                recv + 4,
+                stamp,
+                topics.VALVE_COMMAND.msg_type,
+                cdr.JointState(stamp, ("valve",), (5.0 + 1e-3 * k,)),
+            ),
+            (
+                topics.CONTROLLER_STATE.name,
+                recv + 5,
+                stamp,
+                topics.CONTROLLER_STATE.msg_type,
+                cdr.JointState(stamp, ("e", "s", "g_d", "u_hat"), (1e-4, 2e-3, -1.5, 5.1)),
+            ),
         ]
         if k % 100 == 0:
-            out.append((topics.DIAGNOSTICS.name, recv + 6, stamp, topics.DIAGNOSTICS.msg_type,
-                        cdr.DiagnosticArray(stamp, (cdr.DiagnosticStatus(
-                            0, "controller", "ok", "axis", (cdr.KeyValue("tick_p99_ms", "1.1"),)),))))
+            out.append(
+                (
+                    topics.DIAGNOSTICS.name,
+                    recv + 6,
+                    stamp,
+                    topics.DIAGNOSTICS.msg_type,
+                    cdr.DiagnosticArray(
+                        stamp,
+                        (
+                            cdr.DiagnosticStatus(
+                                0, "controller", "ok", "axis", (cdr.KeyValue("tick_p99_ms", "1.1"),)
+                            ),
+                        ),
+                    ),
+                )
+            )
     return out
 
 
@@ -48,7 +95,9 @@ def write_bag(path, messages, **kw):
     with BagWriter(path, **kw) as w:
         for t in topics.ALL_TOPICS:
             w.add_topic(t.name, t.msg_type)
-        w.write_metadata({"gains": {"kp": 1.5, "lambda": 20.0}, "run": "test", "ticks": 400}, name="run")
+        w.write_metadata(
+            {"gains": {"kp": 1.5, "lambda": 20.0}, "run": "test", "ticks": 400}, name="run"
+        )
         for topic, lt, pt, _mt, m in messages:
             w.write(topic, cdr.encode(m), lt, pt)
     return w
@@ -60,19 +109,39 @@ def as_tuple(msg_type, o):
     frame = o.header.frame_id
     f = lambda a: tuple(float(x) for x in a)  # noqa: E731
     if msg_type == "sensor_msgs/msg/JointState":
-        return cdr.JointState(stamp, tuple(o.name), f(o.position), f(o.velocity), f(o.effort), frame)
+        return cdr.JointState(
+            stamp, tuple(o.name), f(o.position), f(o.velocity), f(o.effort), frame
+        )
     if msg_type == "sensor_msgs/msg/FluidPressure":
         return cdr.FluidPressure(stamp, o.fluid_pressure, o.variance, frame)
     if msg_type == "trajectory_msgs/msg/JointTrajectory":
-        return cdr.JointTrajectory(stamp, tuple(o.joint_names), tuple(
-            cdr.JointTrajectoryPoint(f(p.positions), f(p.velocities), f(p.accelerations), f(p.effort),
-                                     p.time_from_start.sec * NS + p.time_from_start.nanosec)
-            for p in o.points), frame)
+        return cdr.JointTrajectory(
+            stamp,
+            tuple(o.joint_names),
+            tuple(
+                cdr.JointTrajectoryPoint(
+                    f(p.positions),
+                    f(p.velocities),
+                    f(p.accelerations),
+                    f(p.effort),
+                    p.time_from_start.sec * NS + p.time_from_start.nanosec,
+                )
+                for p in o.points
+            ),
+            frame,
+        )
     status = []
     for s in o.status:
         level = s.level[0] if isinstance(s.level, (bytes, bytearray)) else int(s.level)
-        status.append(cdr.DiagnosticStatus(level, s.name, s.message, s.hardware_id,
-                                           tuple(cdr.KeyValue(v.key, v.value) for v in s.values)))
+        status.append(
+            cdr.DiagnosticStatus(
+                level,
+                s.name,
+                s.message,
+                s.hardware_id,
+                tuple(cdr.KeyValue(v.key, v.value) for v in s.values),
+            )
+        )
     return cdr.DiagnosticArray(stamp, tuple(status), frame)
 
 
@@ -109,9 +178,13 @@ def test_rosbags_anyreader_reads_our_bag(tmp_path, messages, bag_dir, compressio
             assert c.msgcount == len(expected[t.name])
             (q,) = c.ext.offered_qos_profiles
             assert q.depth == t.depth and q.history == QosHistory.KEEP_LAST
-            assert q.reliability == QosReliability.RELIABLE and q.durability == QosDurability.VOLATILE
-        got = by_topic((c.topic, ts, as_tuple(c.msgtype, r.deserialize(raw, c.msgtype)))
-                       for c, ts, raw in r.messages())
+            assert (
+                q.reliability == QosReliability.RELIABLE and q.durability == QosDurability.VOLATILE
+            )
+        got = by_topic(
+            (c.topic, ts, as_tuple(c.msgtype, r.deserialize(raw, c.msgtype)))
+            for c, ts, raw in r.messages()
+        )
     assert got == expected
 
 
@@ -121,10 +194,14 @@ def test_mcap_ros2_reads_our_bag(tmp_path, messages):
         from mcap_ros2.reader import read_ros2_messages
     path = tmp_path / "b.mcap"
     write_bag(path, messages, compression="zstd", chunk_size=8192)
-    got = by_topic((m.channel.topic, m.log_time_ns, as_tuple(m.schema.name, m.ros_msg))
-                   for m in read_ros2_messages(str(path)))
+    got = by_topic(
+        (m.channel.topic, m.log_time_ns, as_tuple(m.schema.name, m.ros_msg))
+        for m in read_ros2_messages(str(path))
+    )
     assert got == by_topic((t, lt, m) for t, lt, _pt, _mt, m in messages)
-    pub = {(m.channel.topic, m.log_time_ns): m.publish_time_ns for m in read_ros2_messages(str(path))}
+    pub = {
+        (m.channel.topic, m.log_time_ns): m.publish_time_ns for m in read_ros2_messages(str(path))
+    }
     assert all(pub[(t, lt)] == pt for t, lt, pt, _mt, _m in messages)
 
 
@@ -144,15 +221,19 @@ def test_mcap_library_validates_file(tmp_path, messages):
         s = r.get_summary()
         assert s.statistics.message_count == len(messages)
         assert {s.channels[c].topic: n for c, n in s.statistics.channel_message_counts.items()} == {
-            t.name: sum(1 for m in messages if m[0] == t.name) for t in topics.ALL_TOPICS}
+            t.name: sum(1 for m in messages if m[0] == t.name) for t in topics.ALL_TOPICS
+        }
         assert all(ci.compression == "lz4" for ci in s.chunk_indexes)
-        assert all(sc.encoding == "ros2msg" and sc.data.decode() == schemas.message_definition(sc.name)
-                   for sc in s.schemas.values())
+        assert all(
+            sc.encoding == "ros2msg" and sc.data.decode() == schemas.message_definition(sc.name)
+            for sc in s.schemas.values()
+        )
         for ch in s.channels.values():
             assert ch.message_encoding == "cdr"
             assert ch.metadata["topic_type_hash"] == schemas.type_hash(s.schemas[ch.schema_id].name)
             assert ch.metadata["offered_qos_profiles"] == to_v9_yaml(
-                topics.offered_qos_yaml(topics.BY_NAME[ch.topic]))
+                topics.offered_qos_yaml(topics.BY_NAME[ch.topic])
+            )
         meta = {m.name: m.metadata for m in r.iter_metadata()}
     assert set(meta) == {"run", "rosbag2"}
     assert meta["run"] == {"gains": '{"kp": 1.5, "lambda": 20.0}', "run": "test", "ticks": "400"}
@@ -189,11 +270,14 @@ def test_metadata_yaml(tmp_path, messages):
 def test_qos_handling(tmp_path):
     path = tmp_path / "q.mcap"
     with BagWriter(path) as w:
-        w.add_topic("/axis2/joint_states", "sensor_msgs/JointState")        # namespaced contract topic
-        w.add_topic("controller/state", "sensor_msgs/msg/JointState")      # depth 100
-        w.add_topic("other", "sensor_msgs/msg/FluidPressure")              # not in the contract
-        w.add_topic("ints", "sensor_msgs/msg/FluidPressure",
-                    qos_yaml=topics.offered_qos_yaml(topics.DIAGNOSTICS))  # integer (v8) form given
+        w.add_topic("/axis2/joint_states", "sensor_msgs/JointState")  # namespaced contract topic
+        w.add_topic("controller/state", "sensor_msgs/msg/JointState")  # depth 100
+        w.add_topic("other", "sensor_msgs/msg/FluidPressure")  # not in the contract
+        w.add_topic(
+            "ints",
+            "sensor_msgs/msg/FluidPressure",
+            qos_yaml=topics.offered_qos_yaml(topics.DIAGNOSTICS),
+        )  # integer (v8) form given
     t = open_bag(path).topics
     assert t["/axis2/joint_states"].msg_type == "sensor_msgs/msg/JointState"
     assert t["/axis2/joint_states"].qos_profiles[0]["depth"] == 10
@@ -201,7 +285,11 @@ def test_qos_handling(tmp_path):
     assert t["other"].qos == ""
     q = t["ints"].qos_profiles[0]
     assert (q["history"], q["reliability"], q["durability"], q["liveliness"]) == (
-        "keep_last", "reliable", "volatile", "automatic")
+        "keep_last",
+        "reliable",
+        "volatile",
+        "automatic",
+    )
 
 
 def test_writer_api_errors(tmp_path):

@@ -1,4 +1,5 @@
 """The pneumatic-cascade command line: outputs, and one clear line (no traceback) on user errors."""
+
 import json
 import subprocess
 import sys
@@ -9,21 +10,28 @@ from pneumatic_cascade.cli import main
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "pneumatic_cascade.cli", *args],
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "pneumatic_cascade.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
-@pytest.mark.parametrize("args,words", [
-    (["simulate", "--set", "plant.mass_kg=-3"], "plant.mass_kg"),
-    (["simulate", "--set", "plant.colour=red"], "unknown config key 'plant.colour'"),
-    (["simulate", "--config", "/nonexistent.yaml"], "/nonexistent.yaml"),
-    (["simulate", "--set", "trajectory.amplitude_m=0.7"], "leaves the stroke"),
-    (["simulate", "--set", "trajectory.omega_rad_s=20.0"], "axis limit"),
-    (["simulate", "--mass", "abc"], "--mass"),
-    (["sweep", "--masses", "1,x"], "--masses"),
-    (["sweep", "--variant", "fancy"], "--variant"),
-    (["fly"], "invalid choice"),
-])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["simulate", "--set", "plant.mass_kg=-3"], "plant.mass_kg"),
+        (["simulate", "--set", "plant.colour=red"], "unknown config key 'plant.colour'"),
+        (["simulate", "--config", "/nonexistent.yaml"], "/nonexistent.yaml"),
+        (["simulate", "--set", "trajectory.amplitude_m=0.7"], "leaves the stroke"),
+        (["simulate", "--set", "trajectory.omega_rad_s=20.0"], "axis limit"),
+        (["simulate", "--mass", "abc"], "--mass"),
+        (["sweep", "--masses", "1,x"], "--masses"),
+        (["sweep", "--variant", "fancy"], "--variant"),
+        (["fly"], "invalid choice"),
+    ],
+)
 def test_user_errors_are_one_clear_line(args, words):
     r = _cli(*args)
     assert r.returncode == 2
@@ -55,13 +63,33 @@ def test_simulate_writes_time_series_and_summary(tmp_path, capsys):
 
 def test_sweep_json_records_and_figures(tmp_path, capsys):
     j = tmp_path / "sweep.json"
-    rc = main(["sweep", "--masses", "3,10", "--out", str(tmp_path), "--json", str(j), "-q",
-               "--duration", "8.3", "--jobs", "2"])
+    rc = main(
+        [
+            "sweep",
+            "--masses",
+            "3,10",
+            "--out",
+            str(tmp_path),
+            "--json",
+            str(j),
+            "-q",
+            "--duration",
+            "8.3",
+            "--jobs",
+            "2",
+        ]
+    )
     assert rc == 0
     recs = json.loads(j.read_text())
     assert [r["mass_kg"] for r in recs] == [3.0, 10.0]
     for r in recs:
-        assert {"mass_kg", "peak_error_m", "rms_error_m", "valve_saturated_fraction", "window_s"} <= set(r)
+        assert {
+            "mass_kg",
+            "peak_error_m",
+            "rms_error_m",
+            "valve_saturated_fraction",
+            "window_s",
+        } <= set(r)
         assert 0 < r["rms_error_m"] <= r["peak_error_m"] < 2e-3
     for name in ("fig4_positions_tuned.png", "fig5_errors_tuned.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,11 +1,20 @@
-"""Who may command the valve (pneumatic_cascade.core.commander), without rclpy: the gate's states from
-the graph's writers and the reader's matched count, the per-message sequence detector, the latch
-and its reset by a handover, and the schema rule of ``simulator.commander_node``."""
+"""Who may command the valve (pneumatic_cascade.core.commander), without rclpy: the gate's states
+from the graph's writers and the reader's matched count, the per-message sequence detector, the
+latch and its reset by a handover, and the schema rule of ``simulator.commander_node``."""
+
 import pytest
 
-from pneumatic_cascade.core.commander import (ACCEPTING, FAULT, IDENTIFYING, NO_WRITER, UNKNOWN_NAMESPACE,
-                                         UNKNOWN_NODE_NAME, CommandGate, resolve_node_name,
-                                         writer_name)
+from pneumatic_cascade.core.commander import (
+    ACCEPTING,
+    FAULT,
+    IDENTIFYING,
+    NO_WRITER,
+    UNKNOWN_NAMESPACE,
+    UNKNOWN_NODE_NAME,
+    CommandGate,
+    resolve_node_name,
+    writer_name,
+)
 from pneumatic_cascade.core.config import AxisConfig, ConfigError, load_config
 
 CTRL = ("cascade_controller", "/")
@@ -15,8 +24,10 @@ UNNAMED = (UNKNOWN_NODE_NAME, UNKNOWN_NAMESPACE)
 
 def accepting_gate():
     g = CommandGate("/cascade_controller")
-    assert g.assess([CTRL], 1, 0.0, g.breaks) == (ACCEPTING, "valve_command from the commander "
-                                                  "/cascade_controller accepted")
+    assert g.assess([CTRL], 1, 0.0, g.breaks) == (
+        ACCEPTING,
+        "valve_command from the commander /cascade_controller accepted",
+    )
     assert g.open and g.state == ACCEPTING
     return g
 
@@ -37,12 +48,12 @@ def test_names_resolve_in_the_namespace():
 def test_closed_until_the_graph_names_the_commander():
     g = CommandGate("/cascade_controller")
     assert not g.open and g.state == NO_WRITER
-    assert feed(g, [1, 2]) == [False, False]            # before any check: not applied
+    assert feed(g, [1, 2]) == [False, False]  # before any check: not applied
     # matched but not in the graph yet / named unknown: not the commander
     assert g.assess([], 1, 0.0, g.breaks) is None and g.state == IDENTIFYING and g.recheck
     assert g.assess([UNNAMED], 1, 0.1, g.breaks) is None and not g.open
     assert g.assess([CTRL], 1, 0.2, g.breaks)[0] == ACCEPTING
-    assert feed(g, [3, 4, 5]) == [True, True, True]      # continues the tracked sequence
+    assert feed(g, [3, 4, 5]) == [True, True, True]  # continues the tracked sequence
     assert g.refused == 2
 
 
@@ -51,10 +62,10 @@ def test_interleaved_second_writer_is_refused_at_the_first_message():
     assert feed(g, [100, 101]) == [True, True]
     # a foreign writer's message before its match reached the graph check: jump back or ahead
     assert g.admit(7) is False and not g.open and g.state == IDENTIFYING and g.recheck
-    assert g.admit(102) is False                         # the commander's next: also refused
+    assert g.admit(102) is False  # the commander's next: also refused
     g2 = accepting_gate()
     feed(g2, [100])
-    assert g2.admit(5000) is False and g2.breaks == 1    # ahead of the commander
+    assert g2.admit(5000) is False and g2.breaks == 1  # ahead of the commander
 
 
 def test_foreign_writer_latches_until_named_commander_again():
@@ -63,7 +74,7 @@ def test_foreign_writer_latches_until_named_commander_again():
     ev = g.assess([CTRL, FOREIGN], 2, 1.0, g.breaks)
     assert ev[0] == FAULT and "/tools/rogue_pub" in ev[1] and "/cascade_controller" in ev[1]
     assert not g.open and g.latched and g.foreign == ("/tools/rogue_pub",)
-    assert g.assess([CTRL, FOREIGN], 2, 2.0, g.breaks) is None      # logged once
+    assert g.assess([CTRL, FOREIGN], 2, 2.0, g.breaks) is None  # logged once
     # the foreign writer leaves: still latched (no restart by itself), the text says so
     assert g.assess([CTRL], 1, 3.0, g.breaks) is None
     assert g.state == FAULT and not g.open and g.foreign == ()
@@ -81,27 +92,27 @@ def test_handover_refused_while_another_node_writes():
     g = accepting_gate()
     why = g.refusal("/tester", [CTRL, ("tester", "/")], 2)
     assert "/cascade_controller" in why and "stop it first" in why
-    assert "not name" in g.refusal("/tester", [("tester", "/")], 2)   # one matched, unlisted
+    assert "not name" in g.refusal("/tester", [("tester", "/")], 2)  # one matched, unlisted
     assert g.refusal("/tester", [("tester", "/")], 1) is None
-    assert g.open                                          # a refusal changes nothing
+    assert g.open  # a refusal changes nothing
 
 
 def test_handover_to_a_new_node():
     g = accepting_gate()
     feed(g, [500, 501])
-    g.hand_over("/tester")                                # the old commander has stopped
-    assert feed(g, [38, 39]) == [False, False]            # shut until confirmed
-    assert g.breaks == 0                                  # its own numbering: no break
+    g.hand_over("/tester")  # the old commander has stopped
+    assert feed(g, [38, 39]) == [False, False]  # shut until confirmed
+    assert g.breaks == 0  # its own numbering: no break
     assert g.assess([("tester", "/")], 1, 0.0, g.breaks)[0] == ACCEPTING
     assert feed(g, [40, 41]) == [True, True]
     assert g.assess([("tester", "/"), CTRL], 2, 1.0, g.breaks)[0] == FAULT
-    assert "/cascade_controller" in g.fault_text           # the old commander is foreign now
+    assert "/cascade_controller" in g.fault_text  # the old commander is foreign now
 
 
 def test_commander_restart_is_not_a_fault():
     g = accepting_gate()
     feed(g, [900, 901])
-    assert g.admit(1) is False and g.state == IDENTIFYING   # new writer numbers from 1
+    assert g.admit(1) is False and g.state == IDENTIFYING  # new writer numbers from 1
     # graph: the stale entry and the new one, both the commander's
     assert g.assess([CTRL, CTRL], 2, 0.5, g.breaks)[0] == ACCEPTING
     assert feed(g, [2, 3]) == [True, True]
@@ -112,7 +123,7 @@ def test_break_during_the_graph_query_keeps_the_gate_shut():
     g = accepting_gate()
     feed(g, [10])
     breaks = g.breaks
-    g.admit(3)                                             # between the graph read and assess
+    g.admit(3)  # between the graph read and assess
     assert g.assess([CTRL], 1, 0.0, breaks) is None and not g.open and g.recheck
     assert g.assess([CTRL], 1, 0.1, g.breaks)[0] == ACCEPTING
 
@@ -133,7 +144,7 @@ def test_unnamed_writer_becomes_a_fault_after_the_timeout():
 def test_commander_leaving_is_no_fault_and_listed_but_unmatched_is_not_accepted():
     g = accepting_gate()
     assert g.assess([], 0, 1.0, g.breaks) is None and g.state == NO_WRITER and not g.open
-    assert g.assess([CTRL], 0, 2.0, g.breaks) is None and g.state == NO_WRITER   # not matched
+    assert g.assess([CTRL], 0, 2.0, g.breaks) is None and g.state == NO_WRITER  # not matched
     assert g.assess([CTRL], 1, 3.0, g.breaks)[0] == ACCEPTING and not g.latched
 
 

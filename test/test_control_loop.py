@@ -1,25 +1,37 @@
-"""The controller side of the loop without ROS (pneumatic_cascade.core.control_loop): sample assembly,
-input checks, the reference rule, the fault policy, the trip, and that the node's step, the
-offline loop and the replay are one law call."""
+"""The controller side of the loop without ROS (pneumatic_cascade.core.control_loop): sample
+assembly, input checks, the reference rule, the fault policy, the trip, and that the node's step,
+the offline loop and the replay are one law call."""
+
 import math
 
 import pytest
 
 from pneumatic_cascade.core.config import AxisConfig, load_config
-from pneumatic_cascade.core.control_loop import (ERROR, EV_FAULT, EV_RECOVERED, EV_TRIPPED, NEW_FAULT,
-                                            NEW_SAMPLE, NOTHING, WARN, ControlLoop,
-                                            ReferenceBuffer, effective_config, out_of_range,
-                                            point_index)
+from pneumatic_cascade.core.control_loop import (
+    ERROR,
+    EV_FAULT,
+    EV_RECOVERED,
+    EV_TRIPPED,
+    NEW_FAULT,
+    NEW_SAMPLE,
+    NOTHING,
+    WARN,
+    ControlLoop,
+    ReferenceBuffer,
+    effective_config,
+    out_of_range,
+    point_index,
+)
 from pneumatic_cascade.core.controller import make_controller
 from pneumatic_cascade.core.trajectory import extrapolate
 
 MS = 1_000_000
-P = 3e5                                   # a plausible absolute chamber pressure [Pa]
+P = 3e5  # a plausible absolute chamber pressure [Pa]
 
 
 class Clock:
     def __init__(self):
-        self.ns = 10 ** 9
+        self.ns = 10**9
 
     def __call__(self):
         return self.ns
@@ -56,7 +68,7 @@ def test_invalid_input_faults_its_topic_once_until_a_valid_message():
     loop, _ = loop_of()
     assert loop.pressure(1, MS, math.nan) == NEW_FAULT
     assert loop.invalid_topic == "chamber1/pressure" and "nan" in loop.bad["chamber1/pressure"]
-    assert loop.pressure(1, MS, -1.0) == NOTHING              # still faulted: no new transition
+    assert loop.pressure(1, MS, -1.0) == NOTHING  # still faulted: no new transition
     assert loop.fault_reason(MS)[0] == ERROR
     assert "chamber1/pressure" in loop.fault_reason(MS)[1]
     assert loop.joint_state(MS, 0, 0.5, 1, 0.0) == NEW_FAULT
@@ -84,8 +96,8 @@ def test_reference_batches_are_checked():
 def test_point_rule_and_extrapolation():
     t = [10, 20, 30]
     assert [point_index(t, 0, s) for s in (5, 10, 19, 20, 35)] == [0, 0, 0, 1, 2]
-    assert point_index(t, 2, 15) == 0                        # a cursor past the stamp restarts
-    assert point_index([0, 1, 2, 3, 4], 1, 9, lo=1, hi=3) == 2   # within one message's slice
+    assert point_index(t, 2, 15) == 0  # a cursor past the stamp restarts
+    assert point_index([0, 1, 2, 3, 4], 1, 9, lo=1, hi=3) == 2  # within one message's slice
     buf = ReferenceBuffer()
     buf.take([0, MS], [0.1, 0.2], [1.0, 2.0], [3.0, 4.0], [5.0, 6.0])
     assert buf.at(MS // 2) == extrapolate(0.1, 1.0, 3.0, 5.0, 0.5e-3)
@@ -138,10 +150,10 @@ def test_the_law_runs_from_a_reset_state_after_a_fault():
 def test_following_error_trip_latches_until_activate():
     loop, _ = loop_of(**{"controller.max_following_error_m": 0.03})
     hold_reference(loop, 0)
-    sample(loop, 10 * MS, y=0.45)                            # 50 mm off
+    sample(loop, 10 * MS, y=0.45)  # 50 mm off
     assert loop.compute(10 * MS) == loop.safe_u and loop.event == EV_TRIPPED
     assert "following error -50.0 mm" in loop.tripped and loop.trip_stamp_ns == 10 * MS
-    sample(loop, 11 * MS, y=0.5)                             # back on the reference: still latched
+    sample(loop, 11 * MS, y=0.5)  # back on the reference: still latched
     assert loop.compute(11 * MS) == loop.safe_u and loop.fault_reason(11 * MS)[0] == ERROR
     loop.activate()
     assert not loop.tripped
@@ -151,15 +163,19 @@ def test_following_error_trip_latches_until_activate():
 
 
 def test_delay_compensation_acts_tau_ahead_clamped():
-    loop, _ = loop_of(**{"controller.delay_compensation": True,
-                         "controller.delay_compensation_extra_s": 0.0005,
-                         "controller.delay_compensation_max_s": 0.002})
+    loop, _ = loop_of(
+        **{
+            "controller.delay_compensation": True,
+            "controller.delay_compensation_extra_s": 0.0005,
+            "controller.delay_compensation_max_s": 0.002,
+        }
+    )
     hold_reference(loop, 0)
     sample(loop, 10 * MS)
-    loop.compute(10 * MS + MS // 2)                          # 0.5 ms old + 0.5 ms extra
+    loop.compute(10 * MS + MS // 2)  # 0.5 ms old + 0.5 ms extra
     assert loop.ctrl.prediction_s == pytest.approx(1e-3)
     sample(loop, 11 * MS)
-    loop.compute(20 * MS)                                    # 9.5 ms: clamped to the maximum
+    loop.compute(20 * MS)  # 9.5 ms: clamped to the maximum
     assert loop.ctrl.prediction_s == pytest.approx(2e-3)
 
 
@@ -167,9 +183,9 @@ def test_supervision_without_new_samples():
     loop, clock = loop_of()
     level, text = loop.supervise(clock.ns)
     assert level == WARN and text.startswith("no complete sensor sample yet")
-    sample(loop, 10 * MS)                                    # arrives at clock.ns
+    sample(loop, 10 * MS)  # arrives at clock.ns
     assert not loop.needs_drain()
-    assert loop.supervise(clock.ns) is None                  # a new sample this tick
+    assert loop.supervise(clock.ns) is None  # a new sample this tick
     assert loop.needs_drain()
     clock.ns += loop.sensor_timeout_ns + 1
     assert "no new sensor sample for" in loop.supervise(clock.ns)[1]
@@ -204,9 +220,20 @@ def test_offline_loop_runs_the_same_law_call():
     res = simulate(cfg)
     ctrl = make_controller(cfg)
     a = res.array
-    u = [ctrl.update(a("y_m")[k], a("v_m_s")[k], a("p1_pa")[k], a("p2_pa")[k], a("a_m_s2")[k],
-                     a("yd_m")[k], a("vd_m_s")[k], a("ad_m_s2")[k], a("jd_m_s3")[k])
-         for k in range(len(a("t_s")))]
+    u = [
+        ctrl.update(
+            a("y_m")[k],
+            a("v_m_s")[k],
+            a("p1_pa")[k],
+            a("p2_pa")[k],
+            a("a_m_s2")[k],
+            a("yd_m")[k],
+            a("vd_m_s")[k],
+            a("ad_m_s2")[k],
+            a("jd_m_s3")[k],
+        )
+        for k in range(len(a("t_s")))
+    ]
     assert u == a("voltage_v").tolist()
 
 

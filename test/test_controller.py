@@ -1,11 +1,17 @@
 """Cascade controller (paper eqs. 12-21): sign conventions, the ideal-case Lyapunov function,
 saturation, bad data, and the PID baseline interface."""
+
 import math
 
 import pytest
 
 from pneumatic_cascade.core.config import AxisConfig
-from pneumatic_cascade.core.controller import SIGNAL_NAMES, CascadeController, PidController, make_controller
+from pneumatic_cascade.core.controller import (
+    SIGNAL_NAMES,
+    CascadeController,
+    PidController,
+    make_controller,
+)
 from pneumatic_cascade.core.plant import PneumaticAxis
 from pneumatic_cascade.core.trajectory import Sinusoid
 
@@ -16,7 +22,7 @@ U0 = CFG.valve.null_voltage_v
 def test_position_below_reference_opens_valve_toward_plus_y():
     c = CascadeController(CFG)
     u = c.update(0.49, 0.0, 4e5, 4e5, 0.0, 0.50, 0.0, 0.0, 0.0)
-    assert c.y_err == pytest.approx(-0.01)            # ỹ = y - y_d
+    assert c.y_err == pytest.approx(-0.01)  # ỹ = y - y_d
     assert c.s < 0 and c.g_d > 0 and c.p_delta_d > 0  # wants force along +y
     assert u > U0
     c.reset()
@@ -24,8 +30,9 @@ def test_position_below_reference_opens_valve_toward_plus_y():
 
 
 def test_equations_16_to_21_by_hand():
-    cfg = AxisConfig().replace(**{"controller.acceleration_source": "measured",
-                                  "controller.pressure_demand_limit": False})
+    cfg = AxisConfig().replace(
+        **{"controller.acceleration_source": "measured", "controller.pressure_demand_limit": False}
+    )
     k = cfg.controller
     c = CascadeController(cfg)
     y, v, p1, p2, a = 0.4, 0.3, 4.2e5, 3.9e5, 1.0
@@ -53,9 +60,15 @@ def test_equations_16_to_21_by_hand():
 def test_lyapunov_function_does_not_increase_in_the_ideal_case():
     """No friction, exact mass (M = M̂), true acceleration, 10 kHz: V = V1 + V2 of eq. (27) falls
     monotonically from a perturbed start until it reaches the small residual set of the sampling."""
-    cfg = AxisConfig().replace(**{
-        "friction.enabled": False, "plant.mass_kg": 0.3, "controller.control_rate_hz": 10000.0,
-        "controller.acceleration_source": "measured", "controller.pressure_demand_limit": False})
+    cfg = AxisConfig().replace(
+        **{
+            "friction.enabled": False,
+            "plant.mass_kg": 0.3,
+            "controller.control_rate_hz": 10000.0,
+            "controller.acceleration_source": "measured",
+            "controller.pressure_demand_limit": False,
+        }
+    )
     traj = Sinusoid(0.5, 0.45, 2.0)
     plant = PneumaticAxis(cfg)
     plant.reset(y=0.502, v=0.9, p1=4.0e5, p2=4.0e5)
@@ -121,8 +134,12 @@ def test_acceleration_sources():
         cfg = AxisConfig().replace(**{"controller.acceleration_source": src})
         c = CascadeController(cfg)
         c.update(0.5, 0.1, 4.1e5, 4e5, 2.0, 0.5, 0.1, 1.0, 0.0)
-        expect = {"measured": 2.0, "model": cfg.cylinder.area_m2 * 1e4 / 0.3, "reference": 1.0,
-                  "differentiator": 1.0}[src]
+        expect = {
+            "measured": 2.0,
+            "model": cfg.cylinder.area_m2 * 1e4 / 0.3,
+            "reference": 1.0,
+            "differentiator": 1.0,
+        }[src]
         assert c.accel_used == pytest.approx(expect)
         assert math.isfinite(c.voltage)
 
@@ -131,9 +148,14 @@ def test_acceleration_sources():
 _SAMPLE = (0.49, 0.02, 4.2e5, 3.9e5, 0.0, 0.50, 0.0, 0.0, 0.0)
 
 
-@pytest.mark.parametrize("cls,key,attr", [(CascadeController, "controller.kd_n_s_per_m", "kd"),
-                                          (CascadeController, "controller.lambda_per_s", "lam"),
-                                          (PidController, "pid.kp_v_per_m", "kp")])
+@pytest.mark.parametrize(
+    "cls,key,attr",
+    [
+        (CascadeController, "controller.kd_n_s_per_m", "kd"),
+        (CascadeController, "controller.lambda_per_s", "lam"),
+        (PidController, "pid.kp_v_per_m", "kp"),
+    ],
+)
 def test_configure_takes_effect_between_samples_and_ramps(cls, key, attr):
     """configure() only stages: the controller's state is untouched (so a configure that runs
     while update() runs cannot change anything that update reads); the next update takes it at
@@ -141,7 +163,7 @@ def test_configure_takes_effect_between_samples_and_ramps(cls, key, attr):
     c = cls(CFG)
     c.update(*_SAMPLE)
     old = getattr(c, attr)
-    new_cfg = CFG.replace(**{key: 2.0 * old, "controller.gain_ramp_s": 0.01})    # 10 samples
+    new_cfg = CFG.replace(**{key: 2.0 * old, "controller.gain_ramp_s": 0.01})  # 10 samples
     before = {k: v for k, v in vars(c).items() if k != "_staged"}
     c.configure(new_cfg)
     assert {k: v for k, v in vars(c).items() if k != "_staged"} == before
@@ -162,8 +184,8 @@ def test_change_during_a_ramp_continues_from_where_it_is_and_reset_ends_it():
     assert c.kd == pytest.approx(2000.0)
     c.configure(CFG.replace(**{"controller.kd_n_s_per_m": 1000.0, **ramp}))
     c.update(*_SAMPLE)
-    assert c.kd == pytest.approx(2000.0 - 100.0)                  # from 2000, not from 2500
-    c.reset()                                                     # the law restarts: no ramp
+    assert c.kd == pytest.approx(2000.0 - 100.0)  # from 2000, not from 2500
+    c.reset()  # the law restarts: no ramp
     assert c.kd == 1000.0 and c.ramp.left == 0
 
 
@@ -187,13 +209,14 @@ def test_gain_ramp_keeps_the_valve_from_kicking():
             if not set_at and t >= t_set - 1e-9:
                 set_at.append(t)
                 ctrl.configure(new)
+
         res = simulate(base, on_tick=on_tick)
         t, pe, u = res.array("t_s"), res.array("p_delta_err_pa"), res.array("voltage_v")
         i = int(np.searchsorted(t, t_set))
-        return np.abs(pe[i:]).max(), np.abs(np.diff(u[i - 1:])).max()
+        return np.abs(pe[i:]).max(), np.abs(np.diff(u[i - 1 :])).max()
 
     phi = base.controller.boundary_layer_pa
     p_step, du_step = worst_after_set(0.0)
     p_ramp, du_ramp = worst_after_set(base.controller.gain_ramp_s)
-    assert p_step > 10.0 * phi                  # the kick the ramp is for
+    assert p_step > 10.0 * phi  # the kick the ramp is for
     assert p_ramp < 0.5 * phi and du_ramp < 0.25 * du_step, (p_ramp, du_ramp, du_step)

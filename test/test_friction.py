@@ -1,4 +1,5 @@
 """LuGre friction: steady-state curve, exact bristle update, presliding."""
+
 import math
 
 import pytest
@@ -16,14 +17,16 @@ def test_steady_state_curve(v):
     z = 0.0
     for _ in range(2000):
         z = F.advance_z(z, v, 1e-3)
-    g = P.coulomb_n + (P.static_n - P.coulomb_n) * math.exp(-(v / P.stribeck_velocity_m_s) ** 2)
+    g = P.coulomb_n + (P.static_n - P.coulomb_n) * math.exp(-((v / P.stribeck_velocity_m_s) ** 2))
     assert F.force(v, z) == pytest.approx(math.copysign(g, v) + P.sigma2_n_s_per_m * v, rel=1e-9)
     assert F.steady_state_force(v) == pytest.approx(F.force(v, z), rel=1e-9)
 
 
 def test_stribeck_effect_static_above_coulomb():
     assert F.steady_state_force(1e-6) == pytest.approx(P.static_n, rel=1e-3)
-    assert F.steady_state_force(0.2) == pytest.approx(P.coulomb_n + 0.2 * P.sigma2_n_s_per_m, rel=1e-6)
+    assert F.steady_state_force(0.2) == pytest.approx(
+        P.coulomb_n + 0.2 * P.sigma2_n_s_per_m, rel=1e-6
+    )
 
 
 def test_exact_bristle_update_matches_fine_integration():

@@ -1,8 +1,9 @@
-"""Static checks of launch/axis.launch.py (the ``launch`` package is not installed here).
+"""Static checks of launch/axis.launch.py, without the ``launch`` package.
 
 The launch file is parsed with ``ast`` only: every executable it names must be a console script of
 setup.py, every params file it names must exist in config/, and it must mirror what
 ``pneumatic-cascade up`` starts (same executables in the same order, same default params files)."""
+
 from __future__ import annotations
 
 import ast
@@ -18,7 +19,11 @@ def _module_constants(tree: ast.Module) -> dict:
     """Module-level ``NAME = <literal>`` assignments."""
     out = {}
     for node in tree.body:
-        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+        if (
+            isinstance(node, ast.Assign)
+            and len(node.targets) == 1
+            and isinstance(node.targets[0], ast.Name)
+        ):
             try:
                 out[node.targets[0].id] = ast.literal_eval(node.value)
             except ValueError:
@@ -30,7 +35,13 @@ def _calls(tree, func_name: str):
     for node in ast.walk(tree):
         if isinstance(node, ast.Call):
             f = node.func
-            name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+            name = (
+                f.id
+                if isinstance(f, ast.Name)
+                else f.attr
+                if isinstance(f, ast.Attribute)
+                else None
+            )
             if name == func_name:
                 yield node
 
@@ -73,7 +84,10 @@ def named_executables(tree) -> list:
                 if isinstance(it, ast.Subscript):
                     sl = it.slice
                     assert isinstance(sl, ast.Slice), "only slices of the executable tuple"
-                    bound = [None if b is None else ast.literal_eval(b) for b in (sl.lower, sl.upper, sl.step)]
+                    bound = [
+                        None if b is None else ast.literal_eval(b)
+                        for b in (sl.lower, sl.upper, sl.step)
+                    ]
                     seq = seq[slice(*bound)]
                 loops[node.target.id] = list(seq)
     out = []
@@ -85,15 +99,20 @@ def named_executables(tree) -> list:
         elif isinstance(value, ast.Name) and value.id in loops:
             out.extend(loops[value.id])
         else:
-            raise AssertionError(f"cannot resolve executable at line {call.lineno}: {ast.dump(value)}")
+            raise AssertionError(
+                f"cannot resolve executable at line {call.lineno}: {ast.dump(value)}"
+            )
     return out
 
 
 def test_launch_file_parses_and_declares_namespace(launch_tree):
     names = [n.name for n in launch_tree.body if isinstance(n, ast.FunctionDef)]
     assert "generate_launch_description" in names
-    declared = [c.args[0].value for c in _calls(launch_tree, "DeclareLaunchArgument")
-                if c.args and isinstance(c.args[0], ast.Constant)]
+    declared = [
+        c.args[0].value
+        for c in _calls(launch_tree, "DeclareLaunchArgument")
+        if c.args and isinstance(c.args[0], ast.Constant)
+    ]
     assert "namespace" in declared
     for call in _calls(launch_tree, "Node"):
         assert _kwarg(call, "namespace") is not None, f"Node at line {call.lineno} has no namespace"
@@ -110,12 +129,14 @@ def test_every_executable_is_a_console_script(launch_tree):
     for exe in exes:
         assert exe in scripts, f"launch names {exe!r}, which is not a console script of setup.py"
         module = scripts[exe].split(":")[0]
-        assert (REPO / (module.replace(".", "/") + ".py")).is_file(), f"{exe}: module {module} missing"
+        assert (REPO / (module.replace(".", "/") + ".py")).is_file(), (
+            f"{exe}: module {module} missing"
+        )
 
 
 def test_launch_mirrors_up(launch_tree):
-    from pneumatic_cascade.core.config import ROS_FILES
     from pneumatic_cascade.cli.up import NODES
+    from pneumatic_cascade.core.config import ROS_FILES
 
     exes = named_executables(launch_tree)
     assert sorted(set(exes)) == sorted(NODES)
@@ -128,7 +149,11 @@ def test_every_config_file_exists(launch_tree):
     consts = _module_constants(launch_tree)
     named = set(consts.get("CONFIG_FILES", ()))
     for node in ast.walk(launch_tree):
-        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.endswith(".yaml"):
+        if (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, str)
+            and node.value.endswith(".yaml")
+        ):
             named.add(node.value)
     assert named, "the launch file names no params file"
     for name in named:
@@ -144,14 +169,17 @@ def test_launch_file_is_installed():
 def test_launch_scheduling_mirrors_up(launch_tree):
     """``realtime:=true`` gives the control-loop nodes the SCHED_FIFO priorities of ``up
     --realtime``; the recorder gets the niceness ``up`` gives it; every node has a prefix."""
-    from pneumatic_cascade import runner
+    from pneumatic_cascade.cli import up as runner
 
     consts = _module_constants(launch_tree)
     assert consts["REALTIME_PRIORITIES"] == runner.REALTIME_PRIORITIES
     assert set(consts["REALTIME_PRIORITIES"]) == set(runner.NODES) - {"bag_recorder"}
     assert consts["RECORDER_NICE"] == runner.RECORDER_NICE
-    declared = [c.args[0].value for c in _calls(launch_tree, "DeclareLaunchArgument")
-                if c.args and isinstance(c.args[0], ast.Constant)]
+    declared = [
+        c.args[0].value
+        for c in _calls(launch_tree, "DeclareLaunchArgument")
+        if c.args and isinstance(c.args[0], ast.Constant)
+    ]
     assert "realtime" in declared
     for call in _calls(launch_tree, "Node"):
         assert _kwarg(call, "prefix") is not None, f"Node at line {call.lineno} has no prefix"
@@ -160,15 +188,20 @@ def test_launch_scheduling_mirrors_up(launch_tree):
 def test_realtime_prefix_expression_evaluates_as_launch_would(launch_tree):
     """The prefix PythonExpression, with the launch argument substituted as launch does (string
     concatenation, then eval), gives ``chrt -f N`` for true and an empty prefix for false."""
-    exprs = [c for c in _calls(launch_tree, "PythonExpression")
-             if isinstance(c.args[0], ast.List) and len(c.args[0].elts) == 3]
+    exprs = [
+        c
+        for c in _calls(launch_tree, "PythonExpression")
+        if isinstance(c.args[0], ast.List) and len(c.args[0].elts) == 3
+    ]
     prefix = [e for e in exprs if isinstance(e.args[0].elts[0], ast.JoinedStr)]
     assert len(prefix) == 1, "one prefix expression, inside the loop over the control nodes"
     first, _arg, last = prefix[0].args[0].elts
     consts = _module_constants(launch_tree)
     for exe, prio in consts["REALTIME_PRIORITIES"].items():
-        head = eval(compile(ast.Expression(first), "<launch>", "eval"),
-                    {"REALTIME_PRIORITIES": consts["REALTIME_PRIORITIES"], "exe": exe})
+        head = eval(
+            compile(ast.Expression(first), "<launch>", "eval"),
+            {"REALTIME_PRIORITIES": consts["REALTIME_PRIORITIES"], "exe": exe},
+        )
         tail = ast.literal_eval(last)
         assert eval(head + "true" + tail) == f"chrt -f {prio}"
         assert eval(head + "True" + tail) == f"chrt -f {prio}"
@@ -188,7 +221,7 @@ def test_composed_launch_mirrors_up_composed(composed_tree):
     """The one executable of ``up --composed`` (a console script whose module exists), the same
     params files as axis.launch.py and ``up``, a namespace and a realtime prefix on every Node,
     and the container's SCHED_FIFO priority."""
-    from pneumatic_cascade import runner
+    from pneumatic_cascade.cli import up as runner
     from pneumatic_cascade.core.config import ROS_FILES
 
     consts = _module_constants(composed_tree)
@@ -211,8 +244,11 @@ def test_composed_launch_mirrors_up_composed(composed_tree):
 
 
 def test_composed_realtime_prefix_evaluates_as_launch_would(composed_tree):
-    expr = [c for c in _calls(composed_tree, "PythonExpression")
-            if isinstance(c.args[0], ast.List) and isinstance(c.args[0].elts[0], ast.JoinedStr)]
+    expr = [
+        c
+        for c in _calls(composed_tree, "PythonExpression")
+        if isinstance(c.args[0], ast.List) and isinstance(c.args[0].elts[0], ast.JoinedStr)
+    ]
     assert len(expr) == 1
     first, _arg, last = expr[0].args[0].elts
     consts = _module_constants(composed_tree)

@@ -7,6 +7,7 @@
     with it stopped, setting the parameter to the new node clears the fault and its commands are
     applied.
 """
+
 from __future__ import annotations
 
 import time
@@ -14,8 +15,8 @@ import time
 import pytest
 from ros_helpers import CONFIG, DEFAULT_PARAM_FILES, message_class
 
-from pneumatic_cascade import topics as T
 from pneumatic_cascade.bag.cdr import read_joint_state
+from pneumatic_cascade.core import topics as T
 
 NULL_V = 5.0
 ERROR = b"\x02"
@@ -27,29 +28,39 @@ pytestmark = pytest.mark.ros
 def _publisher(lis, volts):
     """A 100 Hz valve_command publisher on the listener node, sending ``volts[0]`` (stamp 0)."""
     JointState = message_class(T.VALVE_COMMAND)
-    pub = lis.node.create_publisher(JointState, T.VALVE_COMMAND.name,
-                                    T.qos_profile(T.VALVE_COMMAND))
-    lis.node.create_timer(0.01, lambda: pub.publish(JointState(name=["valve"],
-                                                               position=[volts[0]])))
+    pub = lis.node.create_publisher(
+        JointState, T.VALVE_COMMAND.name, T.qos_profile(T.VALVE_COMMAND)
+    )
+    lis.node.create_timer(
+        0.01, lambda: pub.publish(JointState(name=["valve"], position=[volts[0]]))
+    )
 
 
 def _set_commander(lis, client, name):
     from rclpy.parameter import Parameter
 
-    return lis.call(client.set_parameters([Parameter("simulator.commander_node",
-                                                     value=name)])).results[0]
+    return lis.call(
+        client.set_parameters([Parameter("simulator.commander_node", value=name)])
+    ).results[0]
 
 
 def test_foreign_writer_nulls_the_valve_and_is_named(rig):
     lis = rig.listener
     lis.subscribe(T.DIAGNOSTICS)
-    lis.subscribe(T.VALVE_COMMAND, parse=read_joint_state)    # (stamp_ns, n, U, ...)
+    lis.subscribe(T.VALVE_COMMAND, parse=read_joint_state)  # (stamp_ns, n, U, ...)
     files = DEFAULT_PARAM_FILES + (CONFIG / "controller_robust.yaml",)
     sim = rig.start(SIM, param_files=files)
     rig.start("cascade_controller", param_files=files)
     rig.start("trajectory_generator", param_files=files)
-    lis.wait_diag(SIM, lambda v, s: v["command_source"] == "accepting"
-                  and int(v["commands_valid"]) > 200 and v["foreign_writers"] == "-", timeout=60)
+    lis.wait_diag(
+        SIM,
+        lambda v, s: (
+            v["command_source"] == "accepting"
+            and int(v["commands_valid"]) > 200
+            and v["foreign_writers"] == "-"
+        ),
+        timeout=60,
+    )
     _publisher(lis, [0.0])
     t0 = time.monotonic()
     vals, st = lis.wait_diag(SIM, lambda v, s: s.level == ERROR, timeout=20, since=t0)
@@ -57,8 +68,12 @@ def test_foreign_writer_nulls_the_valve_and_is_named(rig):
     assert vals["command_source"] == "fault" and vals["foreign_writers"] == FOREIGN
     # the controller keeps sending; none of it (nor the 0 V) is applied: the valve stays at null
     n_valid, n_refused = int(vals["commands_valid"]), int(vals["commands_refused"])
-    vals, st = lis.wait_diag(SIM, lambda v, s: int(v["commands_refused"]) > n_refused + 100,
-                             timeout=20, since=time.monotonic())
+    vals, st = lis.wait_diag(
+        SIM,
+        lambda v, s: int(v["commands_refused"]) > n_refused + 100,
+        timeout=20,
+        since=time.monotonic(),
+    )
     assert st.level == ERROR and FOREIGN in st.message
     assert int(vals["commands_valid"]) == n_valid
     assert float(vals["valve_applied_v"]) == NULL_V
@@ -79,8 +94,9 @@ def test_handover_by_the_parameter(rig):
     lis.wait_diag(SIM, lambda v, s: v["command_source"] == "accepting", timeout=30)
     # the new commander starts first: until the handover it is a foreign writer
     _publisher(lis, [6.5])
-    lis.wait_diag(SIM, lambda v, s: v["foreign_writers"] == FOREIGN and s.level == ERROR,
-                  timeout=20)
+    lis.wait_diag(
+        SIM, lambda v, s: v["foreign_writers"] == FOREIGN and s.level == ERROR, timeout=20
+    )
     r = _set_commander(lis, client, "test_listener")
     assert not r.successful and "/cascade_controller" in r.reason, r.reason
     r = _set_commander(lis, client, "2nd")
@@ -91,8 +107,11 @@ def test_handover_by_the_parameter(rig):
     assert st.level == ERROR and float(vals["valve_applied_v"]) == NULL_V
     r = _set_commander(lis, client, "test_listener")
     assert r.successful, r.reason
-    vals, st = lis.wait_diag(SIM, lambda v, s: v["command_source"] == "accepting"
-                             and float(v["valve_applied_v"]) == 6.5, timeout=20,
-                             since=time.monotonic())
+    vals, st = lis.wait_diag(
+        SIM,
+        lambda v, s: v["command_source"] == "accepting" and float(v["valve_applied_v"]) == 6.5,
+        timeout=20,
+        since=time.monotonic(),
+    )
     assert vals["commander"] == FOREIGN and vals["foreign_writers"] == "-"
     assert st.level != ERROR, st.message

@@ -1,14 +1,15 @@
 """(d) Closed loop of the real processes (simulator + controller + trajectory) and sign conventions.
 
 * Open loop, simulator only: U above the null voltage fills chamber 1 (p1 - p2 rises, effort > 0)
-  and moves the piston towards +y; below null the opposite (physics.md §1); the three sensor
+  and moves the piston towards +y; below null the opposite (docs/MODEL.md §1); the three sensor
   topics share each sample's stamp, and stamps lie on the simulator's step grid (no jitter).
 * Closed loop: the axis follows the paper's sinusoid. The bound is loose on purpose
-  (TRACKING_LIMIT_M): the shipped 1 kHz tuning needs a loop delay of essentially zero, and the ROS
-  loop here has 0.5-1 control periods of sensor-to-valve latency, which costs the default gains
-  tens of millimetres (see the node report); a sign error or a broken loop instead ends at an end
-  stop (hundreds of millimetres). The error figures are printed for the record.
+  (TRACKING_LIMIT_M): the shipped 1 kHz tuning needs a loop delay of essentially zero, and the
+  sensor-to-valve latency of separate processes costs the default gains tens of millimetres; a
+  sign error or a broken loop instead ends at an end stop (hundreds of millimetres). The error
+  figures are printed for the record.
 """
+
 from __future__ import annotations
 
 import math
@@ -18,15 +19,15 @@ import time
 import pytest
 from ros_helpers import message_class
 
-from pneumatic_cascade import topics as T
-from pneumatic_cascade.core.controller import SIGNAL_NAMES
 from pneumatic_cascade.bag.cdr import read_fluid_pressure, read_joint_state
+from pneumatic_cascade.core import topics as T
+from pneumatic_cascade.core.controller import SIGNAL_NAMES
 from pneumatic_cascade.runtime.clock import stamp_ns
 
 NODES = ("plant_simulator", "cascade_controller", "trajectory_generator")
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
-#: Loose bound on the rms of y - y_d after the soft start (a sign error gives > 0.3 m); measured
-#: here: 16-60 mm rms on a quiet-to-busy machine, 120 mm with other benchmarks running.
+#: Loose bound on the rms of y - y_d after the soft start (a sign error gives > 0.3 m; the loop
+#: delay and a busy machine give tens of millimetres).
 TRACKING_LIMIT_M = 0.2
 
 
@@ -36,11 +37,14 @@ def test_open_loop_sign_conventions(rig, voltage, sign):
     lis.subscribe(T.JOINT_STATES)
     lis.subscribe(T.CHAMBER1_PRESSURE, parse=read_fluid_pressure)
     lis.subscribe(T.CHAMBER2_PRESSURE, parse=read_fluid_pressure)
-    rig.start("plant_simulator", {"simulator.command_timeout_s": 5.0,
-                                   "simulator.commander_node": "test_listener"})
+    rig.start(
+        "plant_simulator",
+        {"simulator.command_timeout_s": 5.0, "simulator.commander_node": "test_listener"},
+    )
     JointState = message_class(T.VALVE_COMMAND)
-    pub = lis.node.create_publisher(JointState, T.VALVE_COMMAND.name,
-                                    T.qos_profile(T.VALVE_COMMAND))
+    pub = lis.node.create_publisher(
+        JointState, T.VALVE_COMMAND.name, T.qos_profile(T.VALVE_COMMAND)
+    )
     lis.wait_count("joint_states", 5, timeout=30)
     y0 = lis.latest("joint_states")[1].position[0]
     f0 = lis.latest("joint_states")[1].effort[0]
@@ -50,6 +54,7 @@ def test_open_loop_sign_conventions(rig, voltage, sign):
     def moved():
         m = lis.latest("joint_states")[1]
         return sign * (m.position[0] - y0) > 0.02
+
     lis.wait_for(moved, 15, f"the piston to move {'+' if sign > 0 else '-'}y at U = {voltage} V")
     m = lis.latest("joint_states")[1]
     assert sign * m.velocity[0] > 0
@@ -72,34 +77,39 @@ def test_open_loop_sign_conventions(rig, voltage, sign):
 
 def test_closed_loop_tracks_the_sinusoid(rig):
     lis = rig.listener
-    lis.subscribe(T.CONTROLLER_STATE, parse=read_joint_state)   # position[0] = y_err
+    lis.subscribe(T.CONTROLLER_STATE, parse=read_joint_state)  # position[0] = y_err
     lis.subscribe(T.JOINT_STATES, key="js_raw", parse=read_joint_state)
     lis.subscribe(T.DIAGNOSTICS)
     procs = [rig.start(n) for n in NODES]
     lis.wait_count("controller/state", 1, timeout=30)
     t_start = time.monotonic()
-    soft_start_s = 2.0                       # config/trajectory.yaml
+    soft_start_s = 2.0  # config/trajectory.yaml
     lis.wait_for(lambda: time.monotonic() - t_start > soft_start_s + 3.2, 20, "the run")
     assert SIGNAL_NAMES[0] == "y_err_m"
-    states = lis.since("controller/state", 0.0)      # (stamp_ns, n, y_err, n, v_err)
+    states = lis.since("controller/state", 0.0)  # (stamp_ns, n, y_err, n, v_err)
     y_of = {stamp: y for stamp, _n, y, _nv, _v in lis.since("js_raw", 0.0)}
     t0 = states[0][0]
-    pairs = [(y_of[stamp], y_of[stamp] - e) for stamp, _n, e, _nv, _v in states
-             if (stamp - t0) * 1e-9 > soft_start_s + 0.5 and stamp in y_of]   # (y, y_d)
+    pairs = [
+        (y_of[stamp], y_of[stamp] - e)
+        for stamp, _n, e, _nv, _v in states
+        if (stamp - t0) * 1e-9 > soft_start_s + 0.5 and stamp in y_of
+    ]  # (y, y_d)
     assert len(pairs) > 300, f"only {len(pairs)} matched samples after the soft start"
     errs = [y - yd for y, yd in pairs]
     peak = max(abs(e) for e in errs)
     rms = math.sqrt(sum(e * e for e in errs) / len(errs))
     ctrl, _ = lis.wait_diag("cascade_controller", timeout=5)
     sim, _ = lis.wait_diag("plant_simulator", timeout=5)
-    print(f"closed loop: peak |y_err| {peak * 1e3:.2f} mm, rms {rms * 1e3:.2f} mm over {len(errs)} "
-          f"samples; latency p50 {ctrl['latency_stamp_to_command_p50_ms']} ms p99 "
-          f"{ctrl['latency_stamp_to_command_p99_ms']} ms; controller timer p99 "
-          f"{ctrl['timer_period_p99_ms']} ms; simulator real-time factor "
-          f"{sim['real_time_factor']}; "
-          f"commands fresh/1 late/2 late/older {sim['command_for_last_sample']}/"
-          f"{sim['command_1_sample_late']}/{sim['command_2_samples_late']}/"
-          f"{sim['command_older_or_none']}")
+    print(
+        f"closed loop: peak |y_err| {peak * 1e3:.2f} mm, rms {rms * 1e3:.2f} mm over {len(errs)} "
+        f"samples; latency p50 {ctrl['latency_stamp_to_command_p50_ms']} ms p99 "
+        f"{ctrl['latency_stamp_to_command_p99_ms']} ms; controller timer p99 "
+        f"{ctrl['timer_period_p99_ms']} ms; simulator real-time factor "
+        f"{sim['real_time_factor']}; "
+        f"commands fresh/1 late/2 late/older {sim['command_for_last_sample']}/"
+        f"{sim['command_1_sample_late']}/{sim['command_2_samples_late']}/"
+        f"{sim['command_older_or_none']}"
+    )
     # the axis follows the sinusoid: y and y_d are strongly correlated and y swings over most of
     # the reference's range (a sign error ends at an end stop: no swing, no correlation)
     ys = [y for y, _ in pairs]
@@ -109,9 +119,14 @@ def test_closed_loop_tracks_the_sinusoid(rig):
     assert rms < TRACKING_LIMIT_M, f"rms tracking error {rms * 1e3:.1f} mm"
     # the compute-time split: per sample law <= until the command is out <= the whole, so the
     # same order holds for every percentile of the three series
-    law, to_cmd, whole = (float(ctrl[k]) for k in (
-        "compute_law_fraction_of_period_p99", "compute_to_command_fraction_of_period_p99",
-        "compute_fraction_of_period_p99"))
+    law, to_cmd, whole = (
+        float(ctrl[k])
+        for k in (
+            "compute_law_fraction_of_period_p99",
+            "compute_to_command_fraction_of_period_p99",
+            "compute_fraction_of_period_p99",
+        )
+    )
     assert 0.0 < law <= to_cmd <= whole, (law, to_cmd, whole)
     assert all(p.alive() for p in procs)
     for p in procs:

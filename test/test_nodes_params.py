@@ -5,6 +5,7 @@
 Start-up: a bad value in a params file or on the command line -> one error line naming key and
 value, exit code 2, no traceback. SIGINT and SIGTERM stop every node with exit code 0.
 """
+
 from __future__ import annotations
 
 import signal
@@ -13,8 +14,7 @@ import time
 import pytest
 from ros_helpers import CONFIG, DEFAULT_PARAM_FILES, NodeProcess, message_class, new_domain_id
 
-from pneumatic_cascade import topics as T
-
+from pneumatic_cascade.core import topics as T
 
 NODES = ("plant_simulator", "cascade_controller", "trajectory_generator")
 pytestmark = pytest.mark.ros
@@ -28,8 +28,7 @@ def _param(name, value):
 
 def _get(lis, client, *names):
     # a get is idempotent: asked once more if the first response never came (a request sent just
-    # after wait_for_services can lose its response while the client's reader is still matching;
-    # seen once in CI on this machine)
+    # after wait_for_services can lose its response while the client's reader is still matching)
     try:
         res = lis.call(client.get_parameters(list(names)))
     except AssertionError:
@@ -69,9 +68,11 @@ def test_controller_rejects_bad_gain_and_applies_good_one(rig):
     # 'measured' acceleration is not available over the contract: differentiator, said so
     r = _set(lis, client, "controller.acceleration_source", "measured")
     assert r.successful, r.reason
-    vals, _ = lis.wait_diag("cascade_controller",
-                            lambda v, s: v["acceleration_source_used"] == "differentiator",
-                            timeout=10)
+    vals, _ = lis.wait_diag(
+        "cascade_controller",
+        lambda v, s: v["acceleration_source_used"] == "differentiator",
+        timeout=10,
+    )
     assert "not available" in vals["acceleration_source_note"]
     # read-only node parameter
     r = _set(lis, client, "autostart", False)
@@ -94,10 +95,10 @@ def test_controller_refuses_absurd_gain_with_the_schema_bound_and_describes_it(r
         r = _set(lis, client, key, 1e30)
         assert not r.successful
         assert f"'{key}' = 1e+30: {bound}" in r.reason and schema()[key].metadata["why"] in r.reason
-    r = _set(lis, client, phi, 3.0e6)                     # beyond a closed range [0, 2e6]
+    r = _set(lis, client, phi, 3.0e6)  # beyond a closed range [0, 2e6]
     assert not r.successful and "out of range" not in r.reason
     assert f"'{phi}' = 3000000.0: must be <= 2e6 Pa" in r.reason, r.reason
-    r = _set(lis, client, kd, 40000.0)                    # a cross rule with the control period
+    r = _set(lis, client, kd, 40000.0)  # a cross rule with the control period
     assert not r.successful and "K_D·T_s/M̂" in r.reason, r.reason
     assert _get(lis, client, kd, phi, "controller.lambda_per_s") == [1500.0, 5000.0, 60.0]
 
@@ -106,11 +107,11 @@ def test_controller_refuses_absurd_gain_with_the_schema_bound_and_describes_it(r
     assert d_kd.additional_constraints.startswith("(0, 1e7] N s/m: ")
     assert schema()[kd].metadata["why"] in d_kd.additional_constraints
     assert "valid: (0, 1e7]" in d_kd.description
-    assert list(d_kd.floating_point_range) == []          # > 0 is no closed range (would admit 0)
+    assert list(d_kd.floating_point_range) == []  # > 0 is no closed range (would admit 0)
     assert d_phi.additional_constraints.startswith("[0, 2e6] Pa: ")
     (rng,) = d_phi.floating_point_range
     assert (rng.from_value, rng.to_value, rng.step) == (0.0, 2.0e6, 0.0)
-    r = _set(lis, client, phi, 2.0e6)                     # the closed end itself: accepted
+    r = _set(lis, client, phi, 2.0e6)  # the closed end itself: accepted
     assert r.successful, r.reason
     assert _get(lis, client, phi) == [2.0e6]
 
@@ -119,21 +120,25 @@ def test_trajectory_rejects_infeasible_and_restarts_on_feasible(rig):
     lis = rig.listener
     lis.subscribe(T.DIAGNOSTICS)
     lis.subscribe(T.REFERENCE)
-    rig.start("trajectory_generator", {"trajectory.wait_for_controller": False})   # no controller
+    rig.start("trajectory_generator", {"trajectory.wait_for_controller": False})  # no controller
     JointState = message_class(T.JOINT_STATES)
     pub = lis.node.create_publisher(JointState, T.JOINT_STATES.name, T.qos_profile(T.JOINT_STATES))
-    lis.node.create_timer(0.02, lambda: pub.publish(
-        JointState(name=["axis"], position=[0.4], velocity=[0.0], effort=[0.0])))
+    lis.node.create_timer(
+        0.02,
+        lambda: pub.publish(
+            JointState(name=["axis"], position=[0.4], velocity=[0.0], effort=[0.0])
+        ),
+    )
     lis.wait_count("reference", 20, timeout=30)
     ref = lis.latest("reference")[1]
-    assert abs(ref.points[0].positions[0] - 0.4) < 0.01      # starts from the axis position
+    assert abs(ref.points[0].positions[0] - 0.4) < 0.01  # starts from the axis position
     client = lis.param_client("trajectory_generator")
     assert client.wait_for_services(timeout_sec=20.0)
-    r = _set(lis, client, "trajectory.amplitude_m", 0.6)         # leaves the 1 m stroke
+    r = _set(lis, client, "trajectory.amplitude_m", 0.6)  # leaves the 1 m stroke
     assert not r.successful
     assert "trajectory.amplitude_m" in r.reason and "leaves the stroke" in r.reason
     assert _get(lis, client, "trajectory.amplitude_m") == [0.45]
-    r = _set(lis, client, "trajectory.omega_rad_s", -2.0)        # schema rule
+    r = _set(lis, client, "trajectory.omega_rad_s", -2.0)  # schema rule
     assert not r.successful and "trajectory.omega_rad_s" in r.reason
     r = _set(lis, client, "trajectory.amplitude_m", 0.2)
     assert r.successful, r.reason
@@ -154,13 +159,20 @@ def test_simulator_mass_and_force_live(rig):
     assert r.successful, r.reason
     r = _set(lis, client, "plant.external_force_n", -20.0)
     assert r.successful, r.reason
-    lis.wait_diag("plant_simulator", lambda v, s: float(v["mass_kg"]) == 3.0
-                  and float(v["external_force_n"]) == -20.0, timeout=10)
+    lis.wait_diag(
+        "plant_simulator",
+        lambda v, s: float(v["mass_kg"]) == 3.0 and float(v["external_force_n"]) == -20.0,
+        timeout=10,
+    )
     # a model parameter rebuilds the model and keeps running
     r = _set(lis, client, "friction.coulomb_n", 35.0)
     assert r.successful, r.reason
-    lis.wait_diag("plant_simulator", lambda v, s: float(v["mass_kg"]) == 3.0, timeout=10,
-                  since=time.monotonic())
+    lis.wait_diag(
+        "plant_simulator",
+        lambda v, s: float(v["mass_kg"]) == 3.0,
+        timeout=10,
+        since=time.monotonic(),
+    )
 
 
 def test_simulator_publish_rate_live(rig):
@@ -184,11 +196,13 @@ def test_simulator_publish_rate_live(rig):
     r = _set(lis, client, "simulator.publish_rate_hz", 250.0)
     assert r.successful, r.reason
     t = time.monotonic()
-    lis.wait_diag("plant_simulator", lambda v, s: float(v["publish_rate_hz"]) == 250.0,
-                  timeout=10, since=t)
+    lis.wait_diag(
+        "plant_simulator", lambda v, s: float(v["publish_rate_hz"]) == 250.0, timeout=10, since=t
+    )
     t = time.monotonic()
-    lis.wait_for(lambda: len(lis.since("joint_states", t)) >= 100, timeout=30,
-                 what="100 samples at 250 Hz")
+    lis.wait_for(
+        lambda: len(lis.since("joint_states", t)) >= 100, timeout=30, what="100 samples at 250 Hz"
+    )
     per = periods_ms(t)
     # on the 4 ms grid: a late tick catches up whole steps and publishes the newest sample only
     assert all(abs(p / 4.0 - round(p / 4.0)) < 0.02 and p > 3.9 for p in per), per[:20]
@@ -209,13 +223,18 @@ def test_simulator_sensor_noise_quantisation_delay(rig):
     lis.subscribe(T.DIAGNOSTICS)
     lis.subscribe(T.JOINT_STATES, parse=read_joint_state)
     q = 5e-4
-    rig.start("plant_simulator", {"simulator.position_noise_m": 1e-3,
-                                  "simulator.position_quantum_m": q,
-                                  "simulator.sensor_delay_s": 0.005})
+    rig.start(
+        "plant_simulator",
+        {
+            "simulator.position_noise_m": 1e-3,
+            "simulator.position_quantum_m": q,
+            "simulator.sensor_delay_s": 0.005,
+        },
+    )
     lis.wait_count("joint_states", 200, timeout=30)
     ys = [y for _st, _n, y, _nv, _v in lis.since("joint_states", 0.0)]
-    assert all(abs(y / q - round(y / q)) < 1e-6 for y in ys)      # quantised
-    assert len(set(ys)) > 3                                         # noisy (the plant is at rest)
+    assert all(abs(y / q - round(y / q)) < 1e-6 for y in ys)  # quantised
+    assert len(set(ys)) > 3  # noisy (the plant is at rest)
     vals, _ = lis.wait_diag("plant_simulator", timeout=10, since=0.0)
     assert vals["sensor_delay_steps"] == "5"
 
@@ -233,11 +252,14 @@ def test_controller_lifecycle_deactivate_publishes_safe_voltage(rig):
     change = lis.node.create_client(ChangeState, "cascade_controller/change_state")
     assert get_state.wait_for_service(timeout_sec=20.0)
     assert lis.call(get_state.call_async(GetState.Request())).current_state.label == "active"
-    lis.wait_subscribers(T.VALVE_COMMAND.name, 1, timeout=20)   # our subscription matched
+    lis.wait_subscribers(T.VALVE_COMMAND.name, 1, timeout=20)  # our subscription matched
     lis.wait_publishers(T.VALVE_COMMAND.name, 1, timeout=20)
     t0 = time.monotonic()
-    r = lis.call(change.call_async(ChangeState.Request(transition=Transition(
-        id=Transition.TRANSITION_DEACTIVATE))))
+    r = lis.call(
+        change.call_async(
+            ChangeState.Request(transition=Transition(id=Transition.TRANSITION_DEACTIVATE))
+        )
+    )
     assert r.success
     lis.wait_for(lambda: lis.since("valve_command", t0), 10, "the safe voltage on deactivate")
     lis.wait_diag("cascade_controller", lambda v, s: v["state"] == "inactive", timeout=10)
@@ -246,8 +268,11 @@ def test_controller_lifecycle_deactivate_publishes_safe_voltage(rig):
     assert all(m.position[0] == 5.0 for m in lis.since("valve_command", t0))
     lis.wait_diag("cascade_controller", timeout=10, since=t1)
     assert lis.since("valve_command", t1) == []
-    r = lis.call(change.call_async(ChangeState.Request(transition=Transition(
-        id=Transition.TRANSITION_ACTIVATE))))
+    r = lis.call(
+        change.call_async(
+            ChangeState.Request(transition=Transition(id=Transition.TRANSITION_ACTIVATE))
+        )
+    )
     assert r.success
     assert lis.call(get_state.call_async(GetState.Request())).current_state.label == "active"
 
@@ -262,23 +287,28 @@ def _run_to_exit(name, params=None, param_files=DEFAULT_PARAM_FILES, timeout=30.
     return rc, p.output()
 
 
-@pytest.mark.parametrize("name,key,value", [
-    ("plant_simulator", "plant.mass_kg", -3.0),
-    ("cascade_controller", "controller.kd_n_s_per_m", 0.0),
-    ("trajectory_generator", "trajectory.amplitude_m", 0.7),
-])
+@pytest.mark.parametrize(
+    "name,key,value",
+    [
+        ("plant_simulator", "plant.mass_kg", -3.0),
+        ("cascade_controller", "controller.kd_n_s_per_m", 0.0),
+        ("trajectory_generator", "trajectory.amplitude_m", 0.7),
+    ],
+)
 def test_bad_start_value_exits_2_naming_key(name, key, value):
     rc, out = _run_to_exit(name, {key: value})
     assert rc == 2, out
     assert key in out and str(value) in out, out
     assert "Traceback" not in out, out
-    assert len([l for l in out.splitlines() if "ERROR" in l]) == 1, out
+    assert len([line for line in out.splitlines() if "ERROR" in line]) == 1, out
 
 
 def test_bad_value_in_params_file(tmp_path):
     bad = tmp_path / "bad.yaml"
-    bad.write_text("/**:\n  ros__parameters:\n    controller:\n      lambda_per_s: -60.0\n"
-                   "    plant:\n      mas_kg: 2.0\n")
+    bad.write_text(
+        "/**:\n  ros__parameters:\n    controller:\n      lambda_per_s: -60.0\n"
+        "    plant:\n      mas_kg: 2.0\n"
+    )
     rc, out = _run_to_exit("cascade_controller", param_files=DEFAULT_PARAM_FILES + (bad,))
     assert rc == 2 and "Traceback" not in out, out
     assert "plant.mas_kg" in out or "controller.lambda_per_s" in out, out
@@ -326,11 +356,16 @@ def test_signal_stops_a_process_whose_executor_never_calls_back(sig):
 
     from ros_helpers import ros_env
 
-    p = subprocess.Popen([sys.executable, "-c", _QUIET_NODE], env=ros_env(new_domain_id()),
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", _QUIET_NODE],
+        env=ros_env(new_domain_id()),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         assert p.stdout.readline().strip() == "made"
-        time.sleep(0.5)                       # into the spin loop
+        time.sleep(0.5)  # into the spin loop
         p.send_signal(sig)
         rc = p.wait(timeout=20)
     finally:
@@ -347,16 +382,17 @@ def test_trajectory_waits_for_a_controller_that_computes_on_current_samples(rig)
     from builtin_interfaces.msg import Time
 
     lis = rig.listener
-    lis.subscribe(T.REFERENCE)            # with the command publisher below: a controller
+    lis.subscribe(T.REFERENCE)  # with the command publisher below: a controller
     lis.subscribe(T.DIAGNOSTICS)
     rig.start("trajectory_generator")
     JointState = message_class(T.JOINT_STATES)
     js = lis.node.create_publisher(JointState, T.JOINT_STATES.name, T.qos_profile(T.JOINT_STATES))
-    cmd = lis.node.create_publisher(JointState, T.VALVE_COMMAND.name,
-                                    T.qos_profile(T.VALVE_COMMAND))
+    cmd = lis.node.create_publisher(
+        JointState, T.VALVE_COMMAND.name, T.qos_profile(T.VALVE_COMMAND)
+    )
     current = []
 
-    def tick():                  # a sample on a 1 ms grid and a command on another stamp or on it
+    def tick():  # a sample on a 1 ms grid and a command on another stamp or on it
         ns = lis.node.get_clock().now().nanoseconds // 1_000_000 * 1_000_000
         sample = JointState(name=["axis"], position=[0.4], velocity=[0.0], effort=[0.0])
         sample.header.stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
@@ -365,11 +401,18 @@ def test_trajectory_waits_for_a_controller_that_computes_on_current_samples(rig)
         off = ns if current else ns + 123_457
         c.header.stamp = Time(sec=off // 10**9, nanosec=off % 10**9)
         cmd.publish(c)
+
     lis.node.create_timer(0.01, tick)
-    lis.wait_diag("trajectory_generator",
-                  lambda v, s: "computed from a complete sample" in s.message, timeout=30)
-    lis.wait_diag("trajectory_generator",                # a second window: still waiting
-                  lambda v, s: "computed from a complete sample" in s.message, timeout=30)
+    lis.wait_diag(
+        "trajectory_generator",
+        lambda v, s: "computed from a complete sample" in s.message,
+        timeout=30,
+    )
+    lis.wait_diag(
+        "trajectory_generator",  # a second window: still waiting
+        lambda v, s: "computed from a complete sample" in s.message,
+        timeout=30,
+    )
     assert lis.counts["reference"] == 0
     current.append(True)
     lis.wait_count("reference", 1, timeout=20)

@@ -8,6 +8,7 @@
 Waiting is for conditions with timeouts; the timing-dependent parameters (timeouts, control rate)
 are relaxed where a loaded 2-core machine could otherwise trip them by accident.
 """
+
 from __future__ import annotations
 
 import math
@@ -17,7 +18,7 @@ import time
 import pytest
 from ros_helpers import message_class
 
-from pneumatic_cascade import topics as T
+from pneumatic_cascade.core import topics as T
 
 NULL_V = 5.0
 pytestmark = pytest.mark.ros
@@ -37,10 +38,13 @@ def test_kill9_controller_puts_valve_at_null(rig):
     ctrl.kill9()
     t_kill = time.monotonic()
     assert ctrl.proc.returncode == -signal.SIGKILL
-    timeout_s = 0.05                      # simulator.command_timeout_s in config/axis.yaml
+    timeout_s = 0.05  # simulator.command_timeout_s in config/axis.yaml
     vals, st = lis.wait_diag(
-        "plant_simulator", lambda v, s: v["watchdog"] == "tripped", timeout=10,
-        since=t_kill + timeout_s + 0.2)
+        "plant_simulator",
+        lambda v, s: v["watchdog"] == "tripped",
+        timeout=10,
+        since=t_kill + timeout_s + 0.2,
+    )
     assert float(vals["valve_applied_v"]) == NULL_V
     assert st.level == b"\x01"
     assert "watchdog" in st.message
@@ -51,8 +55,10 @@ def test_kill9_controller_puts_valve_at_null(rig):
         if stalled_ms >= trip_ms - 1e3 * timeout_s - 100.0:
             # known, rare (README: "Not yet safe"): the killed process left the simulator's sends
             # blocked, its sample clock with them, so the watchdog could only act afterwards
-            pytest.xfail(f"the simulator's own tick was blocked for {stalled_ms:.0f} ms after the "
-                         "kill (its sends to the killed reader process)")
+            pytest.xfail(
+                f"the simulator's own tick was blocked for {stalled_ms:.0f} ms after the "
+                "kill (its sends to the killed reader process)"
+            )
     assert trip_ms < 1e3 * timeout_s + 500.0, f"tripped {trip_ms} ms after the last command"
     # and it stays there: no valid command arrives any more
     n = int(vals["commands_valid"])
@@ -77,11 +83,14 @@ def test_simulator_rejects_invalid_commands(rig):
     lis = rig.listener
     lis.subscribe(T.DIAGNOSTICS)
     lis.subscribe(T.JOINT_STATES)
-    sim = rig.start("plant_simulator", {"simulator.command_timeout_s": 2.0,
-                                        "simulator.commander_node": "test_listener"})
+    sim = rig.start(
+        "plant_simulator",
+        {"simulator.command_timeout_s": 2.0, "simulator.commander_node": "test_listener"},
+    )
     JointState = message_class(T.VALVE_COMMAND)
-    pub = lis.node.create_publisher(JointState, T.VALVE_COMMAND.name,
-                                    T.qos_profile(T.VALVE_COMMAND))
+    pub = lis.node.create_publisher(
+        JointState, T.VALVE_COMMAND.name, T.qos_profile(T.VALVE_COMMAND)
+    )
     current = {"pos": [6.5]}
 
     def send():
@@ -89,15 +98,24 @@ def test_simulator_rejects_invalid_commands(rig):
 
     lis.node.create_timer(0.01, send)
     lis.wait_subscribers(T.VALVE_COMMAND.name, 1, timeout=20)
-    lis.wait_diag("plant_simulator", lambda v, s: v["watchdog"] == "ok"
-                  and float(v["valve_applied_v"]) == 6.5, timeout=15)
+    lis.wait_diag(
+        "plant_simulator",
+        lambda v, s: v["watchdog"] == "ok" and float(v["valve_applied_v"]) == 6.5,
+        timeout=15,
+    )
     for label, pos, text in BAD_COMMANDS:
         current["pos"] = pos
         t0 = time.monotonic()
         vals, st = lis.wait_diag(
-            "plant_simulator", lambda v, s: int(v["commands_rejected_window"]) > 0
-            and text in v["last_rejected"] and float(v["valve_applied_v"]) == NULL_V,
-            timeout=10, since=t0)
+            "plant_simulator",
+            lambda v, s: (
+                int(v["commands_rejected_window"]) > 0
+                and text in v["last_rejected"]
+                and float(v["valve_applied_v"]) == NULL_V
+            ),
+            timeout=10,
+            since=t0,
+        )
         assert st.level == b"\x01", label
         assert "rejected" in st.message, label
         assert sim.alive(), label
@@ -105,24 +123,39 @@ def test_simulator_rejects_invalid_commands(rig):
     assert n_rej >= len(BAD_COMMANDS)
     # a valid command again: the valve follows
     current["pos"] = [4.0]
-    vals, st = lis.wait_diag("plant_simulator", lambda v, s: float(v["valve_applied_v"]) == 4.0
-                             and int(v["commands_rejected_window"]) == 0, timeout=10)
+    vals, st = lis.wait_diag(
+        "plant_simulator",
+        lambda v, s: float(v["valve_applied_v"]) == 4.0 and int(v["commands_rejected_window"]) == 0,
+        timeout=10,
+    )
     assert st.level == b"\x00"
-    lis.wait_count("joint_states", 10, timeout=10)      # still publishing
+    lis.wait_count("joint_states", 10, timeout=10)  # still publishing
     assert sim.stop(signal.SIGTERM) == 0
 
 
 # ------------------------------------------------------------------------------ (b) controller
 # (topic, field, bad value, text expected in the fault)
 BAD_INPUTS = {
-    "joint_states": [("position", math.nan, "nan"), ("velocity", math.inf, "inf"),
-                     ("position", 7.5, "outside")],
-    "chamber1/pressure": [("pressure", math.nan, "nan"), ("pressure", -math.inf, "inf"),
-                          ("pressure", -2.0e5, "outside")],
-    "chamber2/pressure": [("pressure", math.inf, "inf"), ("pressure", math.nan, "nan"),
-                          ("pressure", 5.0e7, "outside")],
-    "reference": [("position", math.nan, "nan"), ("velocity", math.inf, "non-finite"),
-                  ("position", 3.0, "outside")],
+    "joint_states": [
+        ("position", math.nan, "nan"),
+        ("velocity", math.inf, "inf"),
+        ("position", 7.5, "outside"),
+    ],
+    "chamber1/pressure": [
+        ("pressure", math.nan, "nan"),
+        ("pressure", -math.inf, "inf"),
+        ("pressure", -2.0e5, "outside"),
+    ],
+    "chamber2/pressure": [
+        ("pressure", math.inf, "inf"),
+        ("pressure", math.nan, "nan"),
+        ("pressure", 5.0e7, "outside"),
+    ],
+    "reference": [
+        ("position", math.nan, "nan"),
+        ("velocity", math.inf, "non-finite"),
+        ("position", 3.0, "outside"),
+    ],
 }
 
 
@@ -140,20 +173,22 @@ class FakeAxis:
         self.Point = JointTrajectoryPoint
         q = T.qos_profile
         self.pub_js = node.create_publisher(self.JointState, T.JOINT_STATES.name, q(T.JOINT_STATES))
-        self.pub_p1 = node.create_publisher(self.FluidPressure, T.CHAMBER1_PRESSURE.name,
-                                            q(T.CHAMBER1_PRESSURE))
-        self.pub_p2 = node.create_publisher(self.FluidPressure, T.CHAMBER2_PRESSURE.name,
-                                            q(T.CHAMBER2_PRESSURE))
+        self.pub_p1 = node.create_publisher(
+            self.FluidPressure, T.CHAMBER1_PRESSURE.name, q(T.CHAMBER1_PRESSURE)
+        )
+        self.pub_p2 = node.create_publisher(
+            self.FluidPressure, T.CHAMBER2_PRESSURE.name, q(T.CHAMBER2_PRESSURE)
+        )
         self.pub_ref = node.create_publisher(self.JointTrajectory, T.REFERENCE.name, q(T.REFERENCE))
-        self.bad = None            # (topic, field, value)
-        self.silent = set()        # topics not published
-        self.yd = yd               # reference position [m] (y = 0.5 m)
+        self.bad = None  # (topic, field, value)
+        self.silent = set()  # topics not published
+        self.yd = yd  # reference position [m] (y = 0.5 m)
         node.create_timer(0.005, self.publish)
 
     def publish(self):
         stamp = self.node.get_clock().now().to_msg()
         y, v, p1, p2 = 0.5, 0.0, 4.0e5, 4.0e5
-        yd, vd = self.yd, 0.0        # 0.55: 50 mm away, the law's command is far from the null voltage
+        yd, vd = self.yd, 0.0  # 0.55: 50 mm away, the law's command is far from the null voltage
         bad = self.bad
         if bad:
             topic, field, value = bad
@@ -171,12 +206,17 @@ class FakeAxis:
         m1.header.stamp = stamp
         m2 = self.FluidPressure(fluid_pressure=p2)
         m2.header.stamp = stamp
-        ref = self.JointTrajectory(joint_names=["axis"], points=[self.Point(
-            positions=[yd], velocities=[vd], accelerations=[0.0], effort=[0.0])])
+        ref = self.JointTrajectory(
+            joint_names=["axis"],
+            points=[self.Point(positions=[yd], velocities=[vd], accelerations=[0.0], effort=[0.0])],
+        )
         ref.header.stamp = stamp
-        for name, pub, msg in (("reference", self.pub_ref, ref), ("joint_states", self.pub_js, js),
-                               ("chamber1/pressure", self.pub_p1, m1),
-                               ("chamber2/pressure", self.pub_p2, m2)):
+        for name, pub, msg in (
+            ("reference", self.pub_ref, ref),
+            ("joint_states", self.pub_js, js),
+            ("chamber1/pressure", self.pub_p1, m1),
+            ("chamber2/pressure", self.pub_p2, m2),
+        ):
             if name not in self.silent:
                 pub.publish(msg)
 
@@ -189,23 +229,34 @@ def test_controller_safe_voltage_on_invalid_input(rig, topic):
     lis.subscribe(T.CONTROLLER_STATE)
     # relaxed timing so that a loaded machine does not trip the staleness checks by accident:
     # 100 Hz -> the reference may be 100 ms old; the sensor sample 0.5 s
-    ctrl = rig.start("cascade_controller", {"controller.control_rate_hz": 100.0,
-                                            "controller.sensor_timeout_s": 0.5})
+    ctrl = rig.start(
+        "cascade_controller",
+        {"controller.control_rate_hz": 100.0, "controller.sensor_timeout_s": 0.5},
+    )
     fake = FakeAxis(lis)
-    lis.wait_count("controller/state", 20, timeout=30)      # the law runs on valid data
+    lis.wait_count("controller/state", 20, timeout=30)  # the law runs on valid data
     cmd = lis.latest("valve_command")[1]
     assert abs(cmd.position[0] - NULL_V) > 0.5
     for field, value, text in BAD_INPUTS[topic]:
         fake.bad = (topic, field, value)
         t0 = time.monotonic()
         # the command becomes the safe voltage ...
-        lis.wait_for(lambda: any(m.position[0] == NULL_V for m in lis.since("valve_command", t0)),
-                     10, f"safe voltage after {topic} {field} = {value}")
+        lis.wait_for(
+            lambda: any(m.position[0] == NULL_V for m in lis.since("valve_command", t0)),
+            10,
+            f"safe voltage after {topic} {field} = {value}",
+        )
         # ... and /diagnostics names the input and the reason
         vals, st = lis.wait_diag(
             "cascade_controller",
-            lambda v, s: topic in v["last_fault"] and text in v["last_fault"]
-            and int(v["safe_voltage_window"]) > 0, timeout=10, since=t0)
+            lambda v, s: (
+                topic in v["last_fault"]
+                and text in v["last_fault"]
+                and int(v["safe_voltage_window"]) > 0
+            ),
+            timeout=10,
+            since=t0,
+        )
         assert st.level == b"\x02", (topic, field, value, st.message)
         assert topic in st.message
         # while the input stays bad, every command is the safe voltage
@@ -217,8 +268,11 @@ def test_controller_safe_voltage_on_invalid_input(rig, topic):
         fake.bad = None
         t2 = time.monotonic()
         lis.wait_for(lambda: len(lis.since("controller/state", t2)) >= 5, 10, "recovery")
-        lis.wait_for(lambda: abs(lis.latest("valve_command")[1].position[0] - NULL_V) > 0.5, 10,
-                     "a computed command after recovery")
+        lis.wait_for(
+            lambda: abs(lis.latest("valve_command")[1].position[0] - NULL_V) > 0.5,
+            10,
+            "a computed command after recovery",
+        )
     vals, st = lis.wait_diag("cascade_controller", timeout=5)
     assert int(vals["invalid_input_messages"]) > 0
     assert ctrl.stop(signal.SIGINT) == 0
@@ -230,15 +284,20 @@ def test_controller_safe_voltage_when_sensors_stop(rig):
     lis.subscribe(T.DIAGNOSTICS)
     lis.subscribe(T.VALVE_COMMAND)
     lis.subscribe(T.CONTROLLER_STATE)
-    rig.start("cascade_controller", {"controller.control_rate_hz": 100.0,
-                                     "controller.sensor_timeout_s": 0.2})
+    rig.start(
+        "cascade_controller",
+        {"controller.control_rate_hz": 100.0, "controller.sensor_timeout_s": 0.2},
+    )
     fake = FakeAxis(lis)
     lis.wait_count("controller/state", 20, timeout=30)
-    fake.silent.add("joint_states")            # no complete sample any more
+    fake.silent.add("joint_states")  # no complete sample any more
     t0 = time.monotonic()
-    vals, st = lis.wait_diag("cascade_controller",
-                             lambda v, s: "no new sensor sample" in v["last_fault"]
-                             and v["faulted"] == "true", timeout=10, since=t0)
+    vals, st = lis.wait_diag(
+        "cascade_controller",
+        lambda v, s: "no new sensor sample" in v["last_fault"] and v["faulted"] == "true",
+        timeout=10,
+        since=t0,
+    )
     assert st.level == b"\x01"
     assert lis.latest("valve_command")[1].position[0] == NULL_V
 
@@ -273,15 +332,22 @@ def test_following_error_trip_latches_the_safe_voltage_until_reactivation(rig):
     lis.subscribe(T.DIAGNOSTICS)
     lis.subscribe(T.VALVE_COMMAND)
     lis.subscribe(T.CONTROLLER_STATE)
-    ctrl = rig.start("cascade_controller", {"controller.control_rate_hz": 100.0,
-                                            "controller.sensor_timeout_s": 0.5,
-                                            "controller.max_following_error_m": 0.03})
+    ctrl = rig.start(
+        "cascade_controller",
+        {
+            "controller.control_rate_hz": 100.0,
+            "controller.sensor_timeout_s": 0.5,
+            "controller.max_following_error_m": 0.03,
+        },
+    )
     fake = FakeAxis(lis)
-    vals, st = lis.wait_diag("cascade_controller",
-                             lambda v, s: "following error -50.0 mm" in v["following_error_trip"],
-                             timeout=30)
+    vals, st = lis.wait_diag(
+        "cascade_controller",
+        lambda v, s: "following error -50.0 mm" in v["following_error_trip"],
+        timeout=30,
+    )
     assert st.level == b"\x02" and "following error" in st.message
-    assert lis.since("controller/state", 0.0) == []        # the law's output never went out
+    assert lis.since("controller/state", 0.0) == []  # the law's output never went out
     assert int(vals["following_error_trip_stamp_ns"]) > 0
     lis.wait_for(lambda: _error_lines(ctrl), 10, "the trip's log line")
     errors = _error_lines(ctrl)
@@ -289,15 +355,20 @@ def test_following_error_trip_latches_the_safe_voltage_until_reactivation(rig):
     # still ERROR, naming the trip, while no sample comes (the stale input does not mask it)
     fake.silent.update(("joint_states", "chamber1/pressure", "chamber2/pressure"))
     t_silent = time.monotonic()
-    lis.wait_diag("cascade_controller", lambda v, s: "no new sensor sample" in v["last_fault"],
-                  timeout=10, since=t_silent)
+    lis.wait_diag(
+        "cascade_controller",
+        lambda v, s: "no new sensor sample" in v["last_fault"],
+        timeout=10,
+        since=t_silent,
+    )
     vals, st = lis.wait_diag("cascade_controller", timeout=5, since=time.monotonic())
     assert st.level == b"\x02" and "following error -50.0 mm" in st.message, (st.message, vals)
     fake.silent.clear()
     client = lis.param_client("cascade_controller")
     assert client.wait_for_services(timeout_sec=20.0)
-    res = lis.call(client.set_parameters([Parameter("controller.max_following_error_m",
-                                                    value=0.1)])).results[0]
+    res = lis.call(
+        client.set_parameters([Parameter("controller.max_following_error_m", value=0.1)])
+    ).results[0]
     assert res.successful, res.reason
     t0 = time.monotonic()
     lis.wait_for(lambda: len(lis.since("valve_command", t0)) >= 20, 10, "commands while tripped")
@@ -306,10 +377,15 @@ def test_following_error_trip_latches_the_safe_voltage_until_reactivation(rig):
     change = lis.node.create_client(ChangeState, "cascade_controller/change_state")
     assert change.wait_for_service(timeout_sec=20.0)
     for tr in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE):
-        assert lis.call(change.call_async(ChangeState.Request(transition=Transition(id=tr)))).success
-    lis.wait_count("controller/state", 5, timeout=10)      # 50 mm < 100 mm: the law runs
-    lis.wait_for(lambda: abs(lis.latest("valve_command")[1].position[0] - NULL_V) > 0.5, 10,
-                 "a computed command after the reset")
+        assert lis.call(
+            change.call_async(ChangeState.Request(transition=Transition(id=tr)))
+        ).success
+    lis.wait_count("controller/state", 5, timeout=10)  # 50 mm < 100 mm: the law runs
+    lis.wait_for(
+        lambda: abs(lis.latest("valve_command")[1].position[0] - NULL_V) > 0.5,
+        10,
+        "a computed command after the reset",
+    )
     vals, st = lis.wait_diag("cascade_controller", timeout=5)
     assert vals["following_error_trip"] == "-" and st.level == b"\x00", (st.message, vals)
     assert ctrl.alive()
@@ -326,18 +402,27 @@ def test_a_trip_right_after_a_throttled_warning_is_logged(rig):
     lis = rig.listener
     lis.subscribe(T.DIAGNOSTICS)
     lis.subscribe(T.CONTROLLER_STATE)
-    ctrl = rig.start("cascade_controller", {"controller.control_rate_hz": 100.0,
-                                            "controller.sensor_timeout_s": 0.2,
-                                            "controller.max_following_error_m": 0.03})
-    fake = FakeAxis(lis, yd=0.5)                           # no following error yet
-    lis.wait_count("controller/state", 20, timeout=30)     # the law runs
+    ctrl = rig.start(
+        "cascade_controller",
+        {
+            "controller.control_rate_hz": 100.0,
+            "controller.sensor_timeout_s": 0.2,
+            "controller.max_following_error_m": 0.03,
+        },
+    )
+    fake = FakeAxis(lis, yd=0.5)  # no following error yet
+    lis.wait_count("controller/state", 20, timeout=30)  # the law runs
     fake.silent.add("joint_states")
     lis.wait_for(lambda: "no new sensor sample" in ctrl.output(), 10, "the stale-sample WARN line")
     fake.yd = 0.55
     fake.silent.clear()
     t0 = time.monotonic()
-    lis.wait_diag("cascade_controller", lambda v, s: "following error" in v["following_error_trip"],
-                  timeout=10, since=t0)
+    lis.wait_diag(
+        "cascade_controller",
+        lambda v, s: "following error" in v["following_error_trip"],
+        timeout=10,
+        since=t0,
+    )
     lis.wait_for(lambda: _error_lines(ctrl), 10, "the trip's ERROR line")
     errors = _error_lines(ctrl)
     assert len(errors) == 1 and "following error -50.0 mm" in errors[0], ctrl.output()

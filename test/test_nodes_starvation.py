@@ -5,18 +5,16 @@
 Checked from the bag (the recorder is its own process and keeps recording):
 
 * the simulator keeps sampling while the controller is stopped (a stopped process can block the
-  processes that write to it: Fast DDS shared-memory ports; then no watchdog acts);
-* the simulator's watchdog puts the valve at null within ``simulator.command_timeout_s`` (plus a
-  scheduling margin) of the controller's last command: its diagnostics count one watchdog trip
-  with the time since that command, and both chambers are sealed (p·V^γ constant: no flow through
-  a valve at null, adiabatic chambers) from then on;
-* the axis, held by the sealed air, moves no further than the energy it had allows, so the
-  error |y − y_d| is the reference's own travel plus that: bounded, not an end-stop crash;
-* after SIGCONT the controller trips (following error beyond ``controller.max_following_error_m``)
-  and latches the safe voltage: the reference ran on during the stop, so the axis is far off it,
-  and the trip holds until the controller is reset (README, "Delay compensation and
-  following-error trip").
+  processes that write to it through Fast DDS shared-memory ports; then no watchdog acts);
+* its watchdog puts the valve at null within ``simulator.command_timeout_s`` (plus a scheduling
+  margin) of the last command: one watchdog trip in its diagnostics, and both chambers sealed
+  (p·V^γ constant) from then on;
+* the axis, held by the sealed air, moves no further than its energy allows: |y − y_d| stays
+  bounded, no end-stop crash;
+* after SIGCONT the controller trips (``controller.max_following_error_m``: the reference ran on)
+  and latches the safe voltage until it is reset.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,9 +27,9 @@ import numpy as np
 import pytest
 from ros_helpers import Listener, NodeProcess, new_domain_id
 
-from pneumatic_cascade import topics as T
-from pneumatic_cascade.core.config import load_config, ros_default_paths
 from pneumatic_cascade.cli.up import REALTIME_PRIORITIES, Runner
+from pneumatic_cascade.core import topics as T
+from pneumatic_cascade.core.config import load_config, ros_default_paths
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -56,18 +54,25 @@ def _seconds(ns):
 @pytest.fixture
 def axis(tmp_path):
     domain = new_domain_id()
-    lis = Listener(domain)                # before the nodes: it never joins a running axis
+    lis = Listener(domain)  # before the nodes: it never joins a running axis
     lis.subscribe(T.REFERENCE)
     lis.subscribe(T.DIAGNOSTICS)
-    runner = Runner(ros_default_paths(), {}, tmp_path / "bag", domain, output=None,
-                    nodes=LOOP_NODES, realtime=True)
+    runner = Runner(
+        ros_default_paths(),
+        {},
+        tmp_path / "bag",
+        domain,
+        output=None,
+        nodes=LOOP_NODES,
+        realtime=True,
+    )
     procs = []
     yield lis, runner, procs
     # a stopped controller would never end: continue it before the ordered stop
     for p in runner.procs:
         if p.returncode is None:
             os.kill(p.pid, signal.SIGCONT)
-    for p in procs:                       # the trajectory first, as runner.STOP_ORDER
+    for p in procs:  # the trajectory first, as runner.STOP_ORDER
         p.stop(signal.SIGINT)
     codes = runner.stop()
     lis.close()
@@ -90,9 +95,10 @@ def start_axis(lis, runner, procs):
     lis.wait_diag("cascade_controller", lambda v, s: int(v["samples"]) > 100, timeout=90)
     traj = NodeProcess("trajectory_generator", runner.domain_id, param_files=ros_default_paths())
     procs.append(traj)
-    try:                                  # the scheduling `up` gives it, where permitted
-        os.sched_setscheduler(traj.pid, os.SCHED_FIFO,
-                              os.sched_param(REALTIME_PRIORITIES["trajectory_generator"]))
+    try:  # the scheduling `up` gives it, where permitted
+        os.sched_setscheduler(
+            traj.pid, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITIES["trajectory_generator"])
+        )
     except OSError:
         pass
     ctrl = runner.proc("cascade_controller")
@@ -103,7 +109,7 @@ def start_axis(lis, runner, procs):
 def test_stopped_controller_is_caught_by_the_watchdog_and_latches_the_trip(axis):
     lis, runner, procs = axis
     cfg = load_config(ros_default_paths())
-    assert cfg.controller.max_following_error_m > 0.0       # test_safe_defaults.py
+    assert cfg.controller.max_following_error_m > 0.0  # test_safe_defaults.py
     ctrl = start_axis(lis, runner, procs)
 
     def trajectory_time():
@@ -119,13 +125,17 @@ def test_stopped_controller_is_caught_by_the_watchdog_and_latches_the_trip(axis)
     assert newest["following_error_trip"] == "-", "tripped before the stop: " + str(newest)
     os.kill(ctrl.pid, signal.SIGSTOP)
     t_stop_ns = time.time_ns()
-    time.sleep(STOP_S)                    # the stimulus
+    time.sleep(STOP_S)  # the stimulus
     t_cont_ns = time.time_ns()
     os.kill(ctrl.pid, signal.SIGCONT)
     t_cont = time.monotonic()
     # after SIGCONT: the controller trips (documented: latched until reset) ...
-    vals, st = lis.wait_diag("cascade_controller", lambda v, s: v["following_error_trip"] != "-",
-                             timeout=30, since=t_cont)
+    vals, st = lis.wait_diag(
+        "cascade_controller",
+        lambda v, s: v["following_error_trip"] != "-",
+        timeout=30,
+        since=t_cont,
+    )
     t_tripped = time.monotonic()
     # ... and stays tripped, the valve at null, over a later window of both nodes' diagnostics
     later, st_later = lis.wait_diag("cascade_controller", timeout=30, since=t_tripped + 1.5)
@@ -162,7 +172,7 @@ def reachable_interval(cfg, y_m, v_m_s, p1_pa, p2_pa, step_m=1e-5):
     u = (c1 * vol[:, 0] ** (1.0 - g) + c2 * vol[:, 1] ** (1.0 - g)) / (g - 1.0)
     u, u0 = u[:-1], u[-1]
     f = cfg.friction
-    budget = 0.5 * cfg.plant.mass_kg * v_m_s ** 2 + f.static_n ** 2 / (2.0 * f.sigma0_n_per_m)
+    budget = 0.5 * cfg.plant.mass_kg * v_m_s**2 + f.static_n**2 / (2.0 * f.sigma0_n_per_m)
     ok = u <= u0 + budget
     i0 = int(np.argmin(np.abs(grid - y_m)))
     lo, hi = i0, i0
@@ -175,8 +185,12 @@ def reachable_interval(cfg, y_m, v_m_s, p1_pa, p2_pa, step_m=1e-5):
 
 def _statuses(run, node):
     """``(log_ns, {key: value})`` of every /diagnostics status of ``node`` in the bag."""
-    return [(lt, {kv.key: kv.value for kv in s.values})
-            for lt, d in run.diagnostics for s in d.status if s.name == node]
+    return [
+        (lt, {kv.key: kv.value for kv in s.values})
+        for lt, d in run.diagnostics
+        for s in d.status
+        if s.name == node
+    ]
 
 
 def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
@@ -189,9 +203,11 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
     t0 = time_origin_ns(run)
     bag = open_bag(bag_path)
 
-    def publish_times(contract_name):         # DDS source timestamps of the writer
+    def publish_times(contract_name):  # DDS source timestamps of the writer
         topic = run.topic_map[contract_name]
-        return np.sort(np.array([p for _n, _l, p, _d in bag.iter_messages(topics={topic})], np.int64))
+        return np.sort(
+            np.array([p for _n, _l, p, _d in bag.iter_messages(topics={topic})], np.int64)
+        )
 
     pub = publish_times(T.VALVE_COMMAND.name)
     before = pub[pub <= t_stop_ns]
@@ -199,8 +215,10 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
     t_last_ns = int(before[-1])
     nxt = pub[pub > t_last_ns]
     assert nxt.size and _seconds(int(nxt[0]) - t_last_ns) >= 0.9 * STOP_S, "the stop silenced it"
-    print(f"last command {1e3 * _seconds(t_stop_ns - t_last_ns):.1f} ms before SIGSTOP, the next "
-          f"{1e3 * _seconds(int(nxt[0]) - t_cont_ns):.1f} ms after SIGCONT")
+    print(
+        f"last command {1e3 * _seconds(t_stop_ns - t_last_ns):.1f} ms before SIGSTOP, the next "
+        f"{1e3 * _seconds(int(nxt[0]) - t_cont_ns):.1f} ms after SIGCONT"
+    )
 
     # the simulator kept its clock while the controller was stopped (else its watchdog cannot act)
     js_pub = publish_times(T.JOINT_STATES.name)
@@ -211,8 +229,10 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
         # known, rare (README: "Not yet safe"): the stopped process blocked every writer to it,
         # the simulator's sample clock included, so its watchdog could not act; the checks below
         # need a running simulator
-        pytest.xfail(f"the simulator published nothing for {1e3 * silent_s:.0f} ms while the "
-                     "controller was stopped (its sends blocked by the stopped reader process)")
+        pytest.xfail(
+            f"the simulator published nothing for {1e3 * silent_s:.0f} ms while the "
+            "controller was stopped (its sends blocked by the stopped reader process)"
+        )
 
     # the watchdog: one trip between the stop and the first status after SIGCONT + margin, the
     # valve at null (the watchdog's own measure) within the timeout + margin of the last command
@@ -223,8 +243,10 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
     assert pre and post, "simulator diagnostics before and after the stop"
     trips = int(post[0]["watchdog_trips"]) - int(pre[-1]["watchdog_trips"])
     trip_after_s = 1e-3 * float(post[0]["watchdog_trip_after_ms"])
-    print(f"watchdog: {trips} trip, {1e3 * trip_after_s:.1f} ms after the last command it took "
-          f"(simulator.command_timeout_s = {1e3 * timeout_s:g} ms)")
+    print(
+        f"watchdog: {trips} trip, {1e3 * trip_after_s:.1f} ms after the last command it took "
+        f"(simulator.command_timeout_s = {1e3 * timeout_s:g} ms)"
+    )
     assert trips == 1
     assert timeout_s <= trip_after_s <= timeout_s + SCHEDULING_MARGIN_S
     assert all(float(v["valve_applied_v"]) == cfg.valve.null_voltage_v for v in post)
@@ -232,10 +254,16 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
     # ... and in the physics: from then on to the end of the run both chambers are sealed
     js = run.stream(T.JOINT_STATES.name)
     ts, y, v = js.stamp_ns, js.cols["y"], js.cols["v"]
-    p1 = np.interp(ts, run.stream(T.CHAMBER1_PRESSURE.name).stamp_ns,
-                   run.stream(T.CHAMBER1_PRESSURE.name).cols["p"])
-    p2 = np.interp(ts, run.stream(T.CHAMBER2_PRESSURE.name).stamp_ns,
-                   run.stream(T.CHAMBER2_PRESSURE.name).cols["p"])
+    p1 = np.interp(
+        ts,
+        run.stream(T.CHAMBER1_PRESSURE.name).stamp_ns,
+        run.stream(T.CHAMBER1_PRESSURE.name).cols["p"],
+    )
+    p2 = np.interp(
+        ts,
+        run.stream(T.CHAMBER2_PRESSURE.name).stamp_ns,
+        run.stream(T.CHAMBER2_PRESSURE.name).cols["p"],
+    )
     from pneumatic_cascade.core.plant import PneumaticAxis
 
     q1, q2 = adiabatic_constants(PneumaticAxis(cfg), cfg.gas.heat_ratio, y, p1, p2)
@@ -247,16 +275,20 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
         assert spread < SEALED_REL, f"{name} is not sealed: the valve is not at null"
     moving = np.flatnonzero(~sealed[:-1] & (np.abs(q1[:-1] / q1[sealed][0] - 1.0) > SEALED_REL))
     i_seal = int(moving[-1]) + 1 if moving.size else 0
-    print(f"sealed (measured) {1e3 * _seconds(int(ts[i_seal]) - t_last_ns):.1f} ms after the last "
-          "command")
+    print(
+        f"sealed (measured) {1e3 * _seconds(int(ts[i_seal]) - t_last_ns):.1f} ms after the last "
+        "command"
+    )
     assert ts[i_seal] <= t_last_ns + int(1e9 * (timeout_s + SCHEDULING_MARGIN_S))
 
     # the excursion: the sealed axis stays within what its energy reaches (clear of the end
     # stops), so |y - y_d| is bounded by the reference's distance to that interval's far end
     y_lo, y_hi = reachable_interval(cfg, y[i_seal], v[i_seal], p1[i_seal], p2[i_seal])
     rest = ts >= ts[i_seal]
-    print(f"axis at the seal: y {y[i_seal]:.4f} m, v {v[i_seal]:.3f} m/s; reachable "
-          f"[{y_lo:.4f}, {y_hi:.4f}] m, went over [{y[rest].min():.4f}, {y[rest].max():.4f}] m")
+    print(
+        f"axis at the seal: y {y[i_seal]:.4f} m, v {v[i_seal]:.3f} m/s; reachable "
+        f"[{y_lo:.4f}, {y_hi:.4f}] m, went over [{y[rest].min():.4f}, {y[rest].max():.4f}] m"
+    )
     assert 0.0 < y_lo and y_hi < cfg.cylinder.stroke_m, "the sealed axis could reach an end stop"
     assert y_lo <= y[rest].min() and y[rest].max() <= y_hi
     es = error_series(run, t0)
@@ -266,11 +298,15 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
     bound = np.maximum(np.abs(yd - y_lo), np.abs(yd - y_hi))
     before_stop = (te >= t_stop_ns - 10**9) & (te < t_stop_ns)
     print(f"|y - y_d| max in the second before the stop: {1e3 * err[before_stop].max():.1f} mm")
-    for label, m in (("during the stop", (te >= t_stop_ns) & (te <= t_cont_ns)),
-                     ("after it", te > t_cont_ns)):
+    for label, m in (
+        ("during the stop", (te >= t_stop_ns) & (te <= t_cont_ns)),
+        ("after it", te > t_cont_ns),
+    ):
         k = int(np.argmax(err[m]))
-        print(f"|y - y_d| max {label}: {1e3 * err[m][k]:.1f} mm (bound there "
-              f"{1e3 * bound[m][k]:.1f} mm)")
+        print(
+            f"|y - y_d| max {label}: {1e3 * err[m][k]:.1f} mm (bound there "
+            f"{1e3 * bound[m][k]:.1f} mm)"
+        )
     after_seal = te >= ts[i_seal]
     assert np.all(err[after_seal] <= bound[after_seal] + 1e-6)
 
@@ -279,7 +315,9 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
     t_cont_rel = _seconds(t_cont_ns - t0)
     assert f["tripped"], f
     assert "following error" in f["trip"]["reason"]
-    print(f"trip {1e3 * (f['trip']['t_s'] - t_cont_rel):.1f} ms after SIGCONT: {f['trip']['reason']}")
+    print(
+        f"trip {1e3 * (f['trip']['t_s'] - t_cont_rel):.1f} ms after SIGCONT: {f['trip']['reason']}"
+    )
     assert t_cont_rel <= f["trip"]["t_s"] <= t_cont_rel + 5.0
     last = f["spans"][-1]
     assert last["trip"] and last["until_end"], f["spans"]

@@ -1,5 +1,6 @@
 """Unit tests of the node helpers that need no running node: CDR readers, reference
 extrapolation, loop statistics, plausibility texts, parameter descriptors."""
+
 from __future__ import annotations
 
 import math
@@ -7,16 +8,16 @@ import random
 
 import pytest
 
+from pneumatic_cascade.bag.cdr import read_fluid_pressure, read_joint_state, read_reference_points
 from pneumatic_cascade.core.config import schema
 from pneumatic_cascade.core.trajectory import extrapolate
-from pneumatic_cascade.bag.cdr import read_fluid_pressure, read_joint_state, read_reference_points
 from pneumatic_cascade.runtime.clock import stamp_ns
 from pneumatic_cascade.runtime.params import descriptor, schema_keys
 from pneumatic_cascade.runtime.stats import RingStats
 
 
 def _stamp(msg, rng):
-    msg.header.stamp.sec = rng.randint(0, 2 ** 31 - 1)
+    msg.header.stamp.sec = rng.randint(0, 2**31 - 1)
     msg.header.stamp.nanosec = rng.randint(0, 999_999_999)
     msg.header.frame_id = "f" * rng.randint(0, 9)
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -35,8 +36,12 @@ def test_cdr_readers_match_rclpy_serialisation():
     rng = random.Random(7)
     vals = lambda: [rng.uniform(-1e6, 1e6) for _ in range(rng.randint(0, 3))]  # noqa: E731
     for _ in range(500):
-        m = JointState(name=["n" * rng.randint(0, 6) for _ in range(rng.randint(0, 3))],
-                       position=vals(), velocity=vals(), effort=vals())
+        m = JointState(
+            name=["n" * rng.randint(0, 6) for _ in range(rng.randint(0, 3))],
+            position=vals(),
+            velocity=vals(),
+            effort=vals(),
+        )
         st = _stamp(m, rng)
         got = read_joint_state(serialize_message(m))
         exp = (st, len(m.position), _first(m.position), len(m.velocity), _first(m.velocity))
@@ -44,18 +49,27 @@ def test_cdr_readers_match_rclpy_serialisation():
         f = FluidPressure(fluid_pressure=rng.uniform(0, 1e6), variance=rng.random())
         st = _stamp(f, rng)
         assert read_fluid_pressure(serialize_message(f)) == (st, f.fluid_pressure)
-        pts = [JointTrajectoryPoint(positions=vals(), velocities=vals(), accelerations=vals(),
-                                    effort=vals()) for _ in range(rng.randint(0, 4))]
+        pts = [
+            JointTrajectoryPoint(
+                positions=vals(), velocities=vals(), accelerations=vals(), effort=vals()
+            )
+            for _ in range(rng.randint(0, 4))
+        ]
         for p in pts:
             p.time_from_start.sec = rng.randint(0, 100)
             p.time_from_start.nanosec = rng.randint(0, 999_999_999)
         t = JointTrajectory(joint_names=["axis"] * rng.randint(0, 2), points=pts)
         st = _stamp(t, rng)
         got = read_reference_points(serialize_message(t))
-        tfs = [p.time_from_start.sec * 10 ** 9 + p.time_from_start.nanosec for p in pts]
-        exp = (st, [st + x - tfs[0] for x in tfs],
-               *([_first(getattr(p, f)) for p in pts]
-                 for f in ("positions", "velocities", "accelerations", "effort")))
+        tfs = [p.time_from_start.sec * 10**9 + p.time_from_start.nanosec for p in pts]
+        exp = (
+            st,
+            [st + x - tfs[0] for x in tfs],
+            *(
+                [_first(getattr(p, f)) for p in pts]
+                for f in ("positions", "velocities", "accelerations", "effort")
+            ),
+        )
         assert repr(got) == repr(exp)
 
 
@@ -73,7 +87,7 @@ def test_cdr_reader_rejects_truncated_message():
 
 def test_extrapolate_is_exact_for_a_cubic():
     # y(t) = 0.3 + 0.9 t - 2 t^2 + 5 t^3 (constant jerk 30)
-    y = lambda t: 0.3 + 0.9 * t - 2 * t * t + 5 * t ** 3  # noqa: E731
+    y = lambda t: 0.3 + 0.9 * t - 2 * t * t + 5 * t**3  # noqa: E731
     v = lambda t: 0.9 - 4 * t + 15 * t * t  # noqa: E731
     a = lambda t: -4 + 30 * t  # noqa: E731
     for dt in (-2e-3, -5e-4, 0.0, 7e-4, 0.01):
@@ -88,8 +102,12 @@ def test_extrapolation_matters_for_the_paper_sinusoid():
     # 0.5 ms stale at 0.9 m/s is 0.45 mm; Taylor from the stale sample recovers it to < 1 um
     w, A = 2.0, 0.45
     t = 0.0
-    yd, vd, ad, jd = (0.5 + A * math.sin(w * t), A * w * math.cos(w * t),
-                      -A * w * w * math.sin(w * t), -A * w ** 3 * math.cos(w * t))
+    yd, vd, ad, jd = (
+        0.5 + A * math.sin(w * t),
+        A * w * math.cos(w * t),
+        -A * w * w * math.sin(w * t),
+        -A * w**3 * math.cos(w * t),
+    )
     exact = 0.5 + A * math.sin(w * 5e-4)
     assert abs(yd - exact) > 4e-4
     assert abs(extrapolate(yd, vd, ad, jd, 5e-4)[0] - exact) < 1e-6
@@ -137,10 +155,16 @@ def _run_loop(fn_of, period_s=1e-3):
         gate.wait()
         fn_of(box["loop"], clock)
 
-    box["loop"] = loop = SteadyLoop(period_s, fn, threading.Lock(), on_error=errors.append,
-                                    clock_ns=clock.now, sleep=clock.sleep)
+    box["loop"] = loop = SteadyLoop(
+        period_s,
+        fn,
+        threading.Lock(),
+        on_error=errors.append,
+        clock_ns=clock.now,
+        sleep=clock.sleep,
+    )
     gate.set()
-    loop._thread.join(timeout=5.0)          # the loop ends itself (cancel or exception)
+    loop._thread.join(timeout=5.0)  # the loop ends itself (cancel or exception)
     assert not loop._thread.is_alive()
     return clock, errors
 
@@ -152,14 +176,14 @@ def test_steady_loop_calls_on_the_deadline_grid_and_reports_the_next_one():
     def fn(loop, clock):
         calls.append(clock.now() - t0)
         left.append(loop.time_until_next_call())
-        clock.t += 150_000                      # 0.15 ms of work
+        clock.t += 150_000  # 0.15 ms of work
         if len(calls) == 5:
             loop.cancel()
 
     _clock, errors = _run_loop(fn)
     assert not errors
     assert calls == [1_000_000, 2_000_000, 3_000_000, 4_000_000, 5_000_000]
-    assert left == [1_000_000] * 5              # as an rclpy timer inside its callback
+    assert left == [1_000_000] * 5  # as an rclpy timer inside its callback
 
 
 def test_steady_loop_skips_missed_deadlines_instead_of_queueing_them():
@@ -169,7 +193,7 @@ def test_steady_loop_skips_missed_deadlines_instead_of_queueing_them():
     def fn(loop, clock):
         calls.append(clock.now() - t0)
         if len(calls) == 2:
-            clock.t += 3_500_000                # a 3.5-period stall
+            clock.t += 3_500_000  # a 3.5-period stall
         if len(calls) == 4:
             loop.cancel()
 
@@ -206,7 +230,7 @@ def test_steady_loop_cancel_with_the_lock_held_means_no_further_call():
 
     loop = SteadyLoop(1e-3, fn, lock)
     assert first.wait(5.0)
-    with lock:                 # as a parameter callback that retires the loop
+    with lock:  # as a parameter callback that retires the loop
         loop.cancel()
         n = len(calls)
     loop.join(timeout=5.0)
@@ -275,7 +299,7 @@ def test_polled_subscription_takes_queued_messages_in_order():
         assert got[-1] == 1e5 + 7 and got == sorted(set(got)), got
         assert sub.take() is None
         sub.destroy()
-        assert sub.take() is None                # destroyed: nothing, no error
+        assert sub.take() is None  # destroyed: nothing, no error
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)

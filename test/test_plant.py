@@ -1,4 +1,5 @@
 """The plant: thermodynamic invariants, directions, end stops, and accuracy against scipy Radau."""
+
 import math
 
 import pytest
@@ -15,19 +16,26 @@ def _cfg(**kw):
 
 
 def test_sealed_chambers_are_adiabatic():
-    """Valve at null, no friction: the piston oscillates on two gas springs and p·V^r stays constant."""
-    cfg = _cfg(**{"friction.enabled": False, "plant.initial_velocity_m_s": 0.5,
-                  "plant.initial_pressure_1_pa": 3.0e5, "plant.initial_pressure_2_pa": 5.0e5})
+    """Valve at null, no friction: the piston oscillates on two gas springs and p·V^r stays
+    constant."""
+    cfg = _cfg(
+        **{
+            "friction.enabled": False,
+            "plant.initial_velocity_m_s": 0.5,
+            "plant.initial_pressure_1_pa": 3.0e5,
+            "plant.initial_pressure_2_pa": 5.0e5,
+        }
+    )
     plant = PneumaticAxis(cfg)
     r = cfg.gas.heat_ratio
     v1, v2 = plant.volumes(plant.y)
-    inv1, inv2 = plant.p1 * v1 ** r, plant.p2 * v2 ** r
+    inv1, inv2 = plant.p1 * v1**r, plant.p2 * v2**r
     ys = []
     for _ in range(2000):
         plant.step(cfg.valve.null_voltage_v, 1e-3)
         v1, v2 = plant.volumes(plant.y)
-        assert plant.p1 * v1 ** r == pytest.approx(inv1, rel=1e-6)
-        assert plant.p2 * v2 ** r == pytest.approx(inv2, rel=1e-6)
+        assert plant.p1 * v1**r == pytest.approx(inv1, rel=1e-6)
+        assert plant.p2 * v2**r == pytest.approx(inv2, rel=1e-6)
         ys.append(plant.y)
     assert max(ys) - min(ys) > 0.05  # it really moved
 
@@ -56,10 +64,12 @@ def test_plant_stays_inside_the_stroke(voltage):
         lo, hi = min(lo, plant.y), max(hi, plant.y)
         v1, v2 = plant.volumes(plant.y)
         assert v1 > 0 and v2 > 0
-        # the bounce off the stop compresses the filling chamber a little above supply, then it vents back
+        # the bounce off the stop compresses the filling chamber a little above supply, then it
+        # vents back
         assert 0.5 * cfg.gas.atmosphere_pressure_pa < plant.p1 < 1.05 * cfg.gas.supply_pressure_pa
     L = cfg.cylinder.stroke_m
-    # 1e7 N/m stop hit at ~2 m/s by 30 kg: penetration v*sqrt(M/k) of a few mm, never the dead volume
+    # 1e7 N/m stop hit at ~2 m/s by 30 kg: penetration v*sqrt(M/k) of a few mm, never the dead
+    # volume
     assert -5e-3 < lo and hi < L + 5e-3
     assert (plant.y > L - 1e-3) if voltage > 5 else (plant.y < 1e-3)
     assert abs(plant.v) < 1e-3  # at rest on the stop
@@ -67,8 +77,12 @@ def test_plant_stays_inside_the_stroke(voltage):
 
 def test_static_friction_holds_the_piston():
     """A pneumatic force below F_C only deflects the bristles (presliding, micrometres)."""
-    cfg = _cfg(**{"plant.initial_pressure_1_pa": 4.0e5 + 0.5 * 40.0 / 4.19e-4,
-                  "plant.initial_pressure_2_pa": 4.0e5})
+    cfg = _cfg(
+        **{
+            "plant.initial_pressure_1_pa": 4.0e5 + 0.5 * 40.0 / 4.19e-4,
+            "plant.initial_pressure_2_pa": 4.0e5,
+        }
+    )
     plant = PneumaticAxis(cfg)
     y0 = plant.y
     for _ in range(250):
@@ -76,10 +90,12 @@ def test_static_friction_holds_the_piston():
     y_half = plant.y
     for _ in range(250):
         plant.step(cfg.valve.null_voltage_v, 1e-3)
-    assert abs(plant.y - y0) < 0.2e-3          # a lightly damped bristle transient, then stuck
-    assert abs(plant.y - y_half) < 1e-8        # no creep while stuck
+    assert abs(plant.y - y0) < 0.2e-3  # a lightly damped bristle transient, then stuck
+    assert abs(plant.y - y_half) < 1e-8  # no creep while stuck
     assert abs(plant.v) < 1e-6
-    assert plant.friction.sigma0 * plant.z == pytest.approx(20.0, rel=0.02)  # bristles carry the load
+    assert plant.friction.sigma0 * plant.z == pytest.approx(
+        20.0, rel=0.02
+    )  # bristles carry the load
 
 
 def test_inlined_flows_match_the_valve_model():
@@ -105,8 +121,14 @@ def _radau_reference(cfg, duration, dt=1e-3):
     ys = []
     for k in range(int(round(duration / dt))):
         u = _profile(k * dt)
-        sol = solve_ivp(lambda t, s: plant.rhs(t, s, u), (0.0, dt), x, method="Radau", rtol=1e-9,
-                        atol=[1e-3, 1e-3, 1e-12, 1e-10, 1e-14])
+        sol = solve_ivp(
+            lambda t, s: plant.rhs(t, s, u),
+            (0.0, dt),
+            x,
+            method="Radau",
+            rtol=1e-9,
+            atol=[1e-3, 1e-3, 1e-12, 1e-10, 1e-14],
+        )
         x = sol.y[:, -1]
         ys.append(x[2])
     return ys
@@ -123,7 +145,8 @@ def _ours(cfg, duration, dt=1e-3):
 
 @pytest.mark.slow
 def test_integrator_matches_radau_over_2s_open_loop():
-    """Default integrator (1 ms ZOH, adaptive Strang/RK4 sub-steps) within 0.01 mm of Radau rtol 1e-9."""
+    """Default integrator (1 ms ZOH, adaptive Strang/RK4 sub-steps) within 0.01 mm of Radau
+    rtol 1e-9."""
     cfg = _cfg(**{"plant.mass_kg": 1.0})
     ref = _radau_reference(cfg, 2.0)
     ours = _ours(cfg, 2.0)
@@ -173,9 +196,10 @@ def test_a_command_acts_from_the_moment_it_arrives_not_from_the_interval_start()
     from collections import deque
 
     from pneumatic_cascade.core.plant import hold_interval
+
     held, ref = _held_pair()
     u0, u1 = 5.0, 7.5
-    pend = deque([(400_000, u1, 11)])                    # arrives 0.4 ms into [0, 1 ms]
+    pend = deque([(400_000, u1, 11)])  # arrives 0.4 ms into [0, 1 ms]
     u, stamp = hold_interval(held.step, u0, 10, 0, 1_000_000, pend)
     assert (u, stamp) == (u1, 11) and not pend
     ref.step(u0, 400_000 * 1e-9)
@@ -193,12 +217,13 @@ def test_a_command_received_after_the_interval_waits_and_earlier_ones_act_from_i
     from collections import deque
 
     from pneumatic_cascade.core.plant import hold_interval
+
     held, ref = _held_pair()
     pend = deque([(-300_000, 6.0, 1), (250_000, 6.5, 2), (700_000, 4.0, 3), (1_000_000, 9.0, 4)])
     u, stamp = hold_interval(held.step, 5.0, 0, 0, 1_000_000, pend)
     assert (u, stamp) == (4.0, 3)
-    assert list(pend) == [(1_000_000, 9.0, 4)]          # received at the interval's end: next one
-    ref.step(6.0, 0.25e-3)                               # the late-taken one acts from a, not before
+    assert list(pend) == [(1_000_000, 9.0, 4)]  # received at the interval's end: next one
+    ref.step(6.0, 0.25e-3)  # the late-taken one acts from a, not before
     ref.step(6.5, 0.45e-3)
     ref.step(4.0, 0.3e-3)
     assert abs(held.t - 1e-3) < 1e-12

@@ -7,6 +7,7 @@ parameters in the MCAP metadata, an independent reader (``rosbags``) reads the b
 output, a namespace, clean close on SIGINT and SIGTERM, and ``kill -9`` losing exactly the open
 chunk and nothing else.
 """
+
 from __future__ import annotations
 
 import signal
@@ -17,8 +18,8 @@ from ros_helpers import DEFAULT_PARAM_FILES as PARAMS
 from ros_helpers import Proc, ros_env
 from ros_helpers import new_domain_id as domain_id
 
-from pneumatic_cascade import topics as T
 from pneumatic_cascade.bag import open_bag
+from pneumatic_cascade.core import topics as T
 
 pytestmark = pytest.mark.ros
 
@@ -45,12 +46,12 @@ def start_recorder(procs, domain, out, extra=()):
 #: does; once they show at least N received and an open chunk (not all on disk) it stops and prints
 #: ``READY on_disk=<n> total=<m> published=<k>``. Streaming until then means the recorder's idle
 #: flush (a chunk that stayed open a whole 1 Hz period) cannot have emptied the open chunk.
-PUBLISHER = r'''
+PUBLISHER = r"""
 import sys, time
 import rclpy
 from rclpy.node import Node
 from rclpy.executors import SingleThreadedExecutor
-from pneumatic_cascade import topics as T
+from pneumatic_cascade.core import topics as T
 from pneumatic_cascade.nodes.bag_recorder import message_class
 from sensor_msgs.msg import JointState, FluidPressure
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -60,11 +61,12 @@ mode, n = sys.argv[1], int(sys.argv[2])
 rclpy.init()
 node = Node("test_publisher")
 ex = SingleThreadedExecutor(); ex.add_node(node)
-pubs = {t.name: node.create_publisher(message_class(t.msg_type), t.name, T.qos_profile(t)) for t in T.ALL_TOPICS}
+pubs = {t.name: node.create_publisher(message_class(t.msg_type), t.name, T.qos_profile(t))
+        for t in T.ALL_TOPICS}
 if mode == "stream":   # deep publisher queue: nothing dropped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    pubs = {T.JOINT_STATES.name: node.create_publisher(
-        JointState, T.JOINT_STATES.name, QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))}
+    deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    pubs = {T.JOINT_STATES.name: node.create_publisher(JointState, T.JOINT_STATES.name, deep)}
 end = time.time() + 60
 while any(p.get_subscription_count() == 0 for p in pubs.values()) and time.time() < end:
     time.sleep(0.01)
@@ -114,13 +116,14 @@ else:
             if seen and int(seen["count:/joint_states"]) >= n and \
                     int(seen["messages_on_disk"]) < int(seen["messages"]):
                 print("READY on_disk=%s total=%s joint_states=%s published=%d"
-                      % (seen["messages_on_disk"], seen["messages"], seen["count:/joint_states"], i),
+                      % (seen["messages_on_disk"], seen["messages"],
+                         seen["count:/joint_states"], i),
                       flush=True)
                 break
     else:
         print("never ready; last diagnostics:", seen, flush=True)
     time.sleep(20)
-'''
+"""
 
 
 def run_publisher(procs, domain, mode, n):
@@ -153,7 +156,9 @@ def test_records_every_contract_topic(procs, tmp_path):
         info = topics[name]
         assert info.msg_type == t.msg_type
         q = info.qos_profiles[0]
-        assert q["depth"] == t.depth and q["reliability"] == "reliable" and q["history"] == "keep_last"
+        assert (
+            q["depth"] == t.depth and q["reliability"] == "reliable" and q["history"] == "keep_last"
+        )
         if t is not T.DIAGNOSTICS:
             assert info.message_count == n, (name, info.message_count)
     # the recorder's own diagnostics are recorded too
@@ -182,7 +187,7 @@ def test_records_every_contract_topic(procs, tmp_path):
     # the configuration it was given
     given = bag.metadata_values(PARAMETERS_RECORD)
     assert given["plant.mass_kg"] == 3.0 and given["test.extra"] == "hello"
-    assert given["controller.kd_n_s_per_m"] == 1500.0          # from the params files
+    assert given["controller.kd_n_s_per_m"] == 1500.0  # from the params files
     cfg = bag.metadata_values(CONFIG_RECORD)
     assert cfg["source"] == "bag_recorder" and cfg["plant.mass_kg"] == 3.0
     assert cfg["recorder.output_path"] == str(out)
@@ -205,11 +210,17 @@ def test_records_every_contract_topic(procs, tmp_path):
 def test_bare_mcap_namespace_callback_mode_and_sigterm(procs, tmp_path):
     dom = domain_id()
     out = tmp_path / "run.mcap"
-    rec = start_recorder(procs, dom, out, ["-r", "__ns:=/axis2", "-p", "recorder.compression:=zstd",
-                                           "-p", "receive_mode:=callback"])
+    rec = start_recorder(
+        procs,
+        dom,
+        out,
+        ["-r", "__ns:=/axis2", "-p", "recorder.compression:=zstd", "-p", "receive_mode:=callback"],
+    )
     assert "receive mode callback" in rec.output()
-    pub = Proc([sys.executable, "-c", PUBLISHER, "all", "50", "--ros-args", "-r", "__ns:=/axis2"],
-               ros_env(dom))
+    pub = Proc(
+        [sys.executable, "-c", PUBLISHER, "all", "50", "--ros-args", "-r", "__ns:=/axis2"],
+        ros_env(dom),
+    )
     procs.append(pub)
     pub.wait_for("published", timeout=90)
     assert pub.p.wait(30) == 0, pub.output()
@@ -218,25 +229,39 @@ def test_bare_mcap_namespace_callback_mode_and_sigterm(procs, tmp_path):
     bag = open_bag(out)
     assert bag.message_counts["/axis2/joint_states"] == 50
     for _t, log_ns, pub_ns, msg in bag.iter_messages(topics=["/axis2/valve_command"], decode=True):
-        assert pub_ns == log_ns >= msg.stamp          # callback mode: no message info
+        assert pub_ns == log_ns >= msg.stamp  # callback mode: no message info
     assert bag.has_summary and not bag.truncated
     names = set(bag.topics)
     assert "/axis2/joint_states" in names and "/axis2/controller/state" in names
-    assert "/diagnostics" in names            # absolute: not namespaced
+    assert "/diagnostics" in names  # absolute: not namespaced
     assert all(n.startswith("/axis2/") for n in names - {"/diagnostics"})
 
 
 def test_bad_recorder_parameter_is_a_clean_error(procs, tmp_path):
     dom = domain_id()
-    argv = [sys.executable, "-m", "pneumatic_cascade.nodes.bag_recorder", "--ros-args",
-            "-p", f"recorder.output_path:={tmp_path / 'b'}", "-p", "recorder.compression:=rar"]
+    argv = [
+        sys.executable,
+        "-m",
+        "pneumatic_cascade.nodes.bag_recorder",
+        "--ros-args",
+        "-p",
+        f"recorder.output_path:={tmp_path / 'b'}",
+        "-p",
+        "recorder.compression:=rar",
+    ]
     p = Proc(argv, ros_env(dom))
     procs.append(p)
     assert p.p.wait(60) == 2, p.output()
     assert "recorder.compression" in p.output() and "Traceback" not in p.output()
     (tmp_path / "file").write_text("x")
-    argv = [sys.executable, "-m", "pneumatic_cascade.nodes.bag_recorder", "--ros-args",
-            "-p", f"recorder.output_path:={tmp_path / 'file'}"]
+    argv = [
+        sys.executable,
+        "-m",
+        "pneumatic_cascade.nodes.bag_recorder",
+        "--ros-args",
+        "-p",
+        f"recorder.output_path:={tmp_path / 'file'}",
+    ]
     p = Proc(argv, ros_env(dom))
     procs.append(p)
     assert p.p.wait(60) == 2, p.output()
@@ -248,15 +273,21 @@ def test_kill9_loses_only_the_open_chunk(procs, tmp_path):
     out = tmp_path / "bag"
     rec = start_recorder(procs, dom, out)
     pub = run_publisher(procs, dom, "stream", 1500)
-    m = pub.wait_for(r"READY on_disk=(\d+) total=(\d+) joint_states=(\d+) published=(\d+)", timeout=150)
-    rec.kill()                                          # SIGKILL, no chance to finish the file
+    m = pub.wait_for(
+        r"READY on_disk=(\d+) total=(\d+) joint_states=(\d+) published=(\d+)", timeout=150
+    )
+    rec.kill()  # SIGKILL, no chance to finish the file
     on_disk, total, received, published = (int(g) for g in m.groups())
     assert on_disk < total and received <= published
 
     assert not (out / "metadata.yaml").exists()
-    bag = open_bag(out)                                 # a bag directory without metadata.yaml
+    bag = open_bag(out)  # a bag directory without metadata.yaml
     assert bag.truncated and not bag.has_summary
-    js = [msg.position[0] for topic, _l, _p, msg in bag.iter_messages(decode=True) if topic == "/joint_states"]
+    js = [
+        msg.position[0]
+        for topic, _l, _p, msg in bag.iter_messages(decode=True)
+        if topic == "/joint_states"
+    ]
     report = bag.report
     assert report.bad_chunks == 0 and report.chunks >= 1
     # at least what the recorder had on disk when it said so, and a contiguous prefix of what it
@@ -266,9 +297,8 @@ def test_kill9_loses_only_the_open_chunk(procs, tmp_path):
     # the loss is at most the open chunk: of the `total` messages (all topics) received when it
     # reported, all but less than one chunk's worth are on disk after the kill (a joint_states
     # record is the smallest, so it bounds the messages in a chunk)
-    from pneumatic_cascade.core.config import load_config
-
     from pneumatic_cascade.bag.cdr import JointState, encode_joint_state
+    from pneumatic_cascade.core.config import load_config
 
     chunk = load_config(PARAMS).recorder.chunk_size_bytes
     record = 31 + len(encode_joint_state(JointState(0, ("axis",), (0.0,), (0.0,), (0.0,), "")))

@@ -3,6 +3,7 @@ recorded ones with the recorded gains (also with the stateful differentiator and
 acceleration), differ with other gains; a bag laid out as the ROS controller node writes it
 (reference extrapolated to the sensor stamp, safe-voltage ticks and the reset after them) replays
 exactly too."""
+
 from __future__ import annotations
 
 import json
@@ -13,15 +14,20 @@ import numpy as np
 import pytest
 from ros_helpers import REPO
 
-from pneumatic_cascade import topics as T
 from pneumatic_cascade.analysis import load_run
-from pneumatic_cascade.cli import main
 from pneumatic_cascade.analysis.replay import extrapolate, replay, replay_config
+from pneumatic_cascade.cli import main
+from pneumatic_cascade.core import topics as T
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "pneumatic_cascade.cli", *args], capture_output=True,
-                          text=True, timeout=300, cwd=str(REPO))
+    return subprocess.run(
+        [sys.executable, "-m", "pneumatic_cascade.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=str(REPO),
+    )
 
 
 def _sim_bag(tmp_path_factory, name, *sets, duration="3"):
@@ -50,14 +56,25 @@ def test_recorded_gains_replay_with_zero_deviation(sim_bag, tmp_path):
 
 def test_other_gains_give_a_deviation(sim_bag, tmp_path):
     png = tmp_path / "cmp.png"
-    r = _cli("replay", str(sim_bag), "--set", "controller.kd_n_s_per_m=800", "--check", "--plot", str(png),
-             "--json", str(tmp_path / "r.json"))
+    r = _cli(
+        "replay",
+        str(sim_bag),
+        "--set",
+        "controller.kd_n_s_per_m=800",
+        "--check",
+        "--plot",
+        str(png),
+        "--json",
+        str(tmp_path / "r.json"),
+    )
     assert r.returncode == 1, r.stdout + r.stderr
     assert "check: FAIL" in r.stdout and "controller.kd_n_s_per_m 1500.0 -> 800.0" in r.stdout
     s = json.loads((tmp_path / "r.json").read_text())
     assert s["max_abs_du_v"] > 0.1 and s["fraction_differing"] > 0.5 and s["rms_du_v"] > 0.01
     assert png.stat().st_size > 10_000
-    r = _cli("replay", str(sim_bag), "--params-file", str(REPO / "config" / "controller_paper.yaml"))
+    r = _cli(
+        "replay", str(sim_bag), "--params-file", str(REPO / "config" / "controller_paper.yaml")
+    )
     assert r.returncode == 0 and "max |dU| = 0 V" not in r.stdout
     r = _cli("replay", str(sim_bag), "--set", "controller.nonsense=1")
     assert r.returncode == 2 and "unknown config key" in r.stderr and "Traceback" not in r.stderr
@@ -65,8 +82,9 @@ def test_other_gains_give_a_deviation(sim_bag, tmp_path):
 
 @pytest.mark.parametrize("source", ["differentiator", "measured"])
 def test_stateful_and_measured_acceleration_replay_exactly(tmp_path_factory, source):
-    bag = _sim_bag(tmp_path_factory, "acc_" + source, f"controller.acceleration_source={source}",
-                   duration="2")
+    bag = _sim_bag(
+        tmp_path_factory, "acc_" + source, f"controller.acceleration_source={source}", duration="2"
+    )
     run = load_run(bag)
     cfg, changes, _ = replay_config(run)
     assert cfg.controller.acceleration_source == source and not changes
@@ -84,7 +102,7 @@ def test_stateful_and_measured_acceleration_replay_exactly(tmp_path_factory, sou
         js.stamp_ns, js.log_ns = js.stamp_ns[keep], js.log_ns[keep]
         s2 = replay(run, cfg).stats()
         assert s2["skipped_no_sensor_sample"] == 1 and s2["ticks_differing"] > 10
-        assert 0.7005 < s2["first_difference_s"] < 0.75     # from the tick after the gap on
+        assert 0.7005 < s2["first_difference_s"] < 0.75  # from the tick after the gap on
         assert len(cmd) == 2000
 
 
@@ -102,15 +120,27 @@ def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None, compensat
     ``compensate``: the node's loop-delay compensation with a horizon tau of 0.3-2.5 ms (whole ns,
     varying per sample as the measured sample age does), recorded as ``prediction_s``."""
     from pneumatic_cascade.bag import BagWriter
-    from pneumatic_cascade.bag.cdr import (FluidPressure, JointState, JointTrajectory, JointTrajectoryPoint,
-                                           encode_fluid_pressure, encode_joint_state, encode_joint_trajectory)
+    from pneumatic_cascade.bag.cdr import (
+        FluidPressure,
+        JointState,
+        JointTrajectory,
+        JointTrajectoryPoint,
+        encode_fluid_pressure,
+        encode_joint_state,
+        encode_joint_trajectory,
+    )
     from pneumatic_cascade.core.config import default_paths, load_config
     from pneumatic_cascade.core.controller import SIGNAL_NAMES, DelayCompensator, make_controller
     from pneumatic_cascade.core.simulation import build_trajectory, simulate
 
-    cfg = load_config(default_paths(), {"simulation.duration_s": 2.0,
-                                        "controller.acceleration_source": "differentiator",
-                                        "controller.delay_compensation": compensate})
+    cfg = load_config(
+        default_paths(),
+        {
+            "simulation.duration_s": 2.0,
+            "controller.acceleration_source": "differentiator",
+            "controller.delay_compensation": compensate,
+        },
+    )
     comp = DelayCompensator(max_gap_s=cfg.controller.sensor_timeout_s) if compensate else None
     prev = 0
 
@@ -125,13 +155,24 @@ def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None, compensat
     for t, *_ in rows:
         tr = t - 2e-4
         refs.append((t0 + int(round(t * 1e9)) - 200_000, traj.sample(max(tr, 0.0)), tr))
-    msgs = []      # batch mode: (first sample index, [(point time ns, values)])
+    msgs = []  # batch mode: (first sample index, [(point time ns, values)])
     if batch is not None:
         K, N = batch
         for k0 in range(0, len(rows), K):
             rs, _, tr = refs[k0]
-            msgs.append((k0, [(rs + i * 1_000_000, traj.sample(max(tr + i * 1e-3, 0.0)),
-                               int(round(max(tr, 0) * 1e9)) + i * 1_000_000) for i in range(N)]))
+            msgs.append(
+                (
+                    k0,
+                    [
+                        (
+                            rs + i * 1_000_000,
+                            traj.sample(max(tr + i * 1e-3, 0.0)),
+                            int(round(max(tr, 0) * 1e9)) + i * 1_000_000,
+                        )
+                        for i in range(N)
+                    ],
+                )
+            )
 
     def batch_ref(m, stamp):
         pts = msgs[m][1]
@@ -139,32 +180,79 @@ def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None, compensat
         while i + 1 < len(pts) and pts[i + 1][0] <= stamp:
             i += 1
         return extrapolate(*pts[i][1], (stamp - pts[i][0]) * 1e-9)
+
     faulted = True
     with BagWriter(path, bag_dir=True, overwrite=True) as w:
-        for tpc in (T.JOINT_STATES, T.CHAMBER1_PRESSURE, T.CHAMBER2_PRESSURE, T.REFERENCE, T.VALVE_COMMAND,
-                    T.CONTROLLER_STATE):
+        for tpc in (
+            T.JOINT_STATES,
+            T.CHAMBER1_PRESSURE,
+            T.CHAMBER2_PRESSURE,
+            T.REFERENCE,
+            T.VALVE_COMMAND,
+            T.CONTROLLER_STATE,
+        ):
             w.add_topic("/" + tpc.name, tpc.msg_type)
         w.write_metadata({"source": "bag_recorder", **cfg.to_flat()})
         for k, (t, y, v, p1, p2) in enumerate(rows):
             stamp = t0 + int(round(t * 1e9))
             rs, (yd, vd, ad, jd), tr = refs[k]
             if batch is None:
-                w.write("/reference", encode_joint_trajectory(JointTrajectory(rs, ("axis",), (
-                    JointTrajectoryPoint((yd,), (vd,), (ad,), (jd,), int(round(max(tr, 0) * 1e9))),))),
-                    rs + 100_000)
+                w.write(
+                    "/reference",
+                    encode_joint_trajectory(
+                        JointTrajectory(
+                            rs,
+                            ("axis",),
+                            (
+                                JointTrajectoryPoint(
+                                    (yd,), (vd,), (ad,), (jd,), int(round(max(tr, 0) * 1e9))
+                                ),
+                            ),
+                        )
+                    ),
+                    rs + 100_000,
+                )
             elif k % batch[0] == 0:
                 pts = msgs[k // batch[0]][1]
-                w.write("/reference", encode_joint_trajectory(JointTrajectory(pts[0][0], ("axis",), tuple(
-                    JointTrajectoryPoint((a,), (b,), (c,), (d,), tfs) for _t, (a, b, c, d), tfs in pts))),
-                    rs + 100_000)
-            if k not in drop_samples:   # the recorder lost this sensor sample (the controller had it)
-                w.write("/joint_states", encode_joint_state(JointState(stamp, ("axis",), (y,), (v,), (0.0,))),
-                        stamp + 50_000)
-            w.write("/chamber1/pressure", encode_fluid_pressure(FluidPressure(stamp, p1)), stamp + 60_000)
-            w.write("/chamber2/pressure", encode_fluid_pressure(FluidPressure(stamp, p2)), stamp + 70_000)
+                w.write(
+                    "/reference",
+                    encode_joint_trajectory(
+                        JointTrajectory(
+                            pts[0][0],
+                            ("axis",),
+                            tuple(
+                                JointTrajectoryPoint((a,), (b,), (c,), (d,), tfs)
+                                for _t, (a, b, c, d), tfs in pts
+                            ),
+                        )
+                    ),
+                    rs + 100_000,
+                )
+            if (
+                k not in drop_samples
+            ):  # the recorder lost this sensor sample (the controller had it)
+                w.write(
+                    "/joint_states",
+                    encode_joint_state(JointState(stamp, ("axis",), (y,), (v,), (0.0,))),
+                    stamp + 50_000,
+                )
+            w.write(
+                "/chamber1/pressure",
+                encode_fluid_pressure(FluidPressure(stamp, p1)),
+                stamp + 60_000,
+            )
+            w.write(
+                "/chamber2/pressure",
+                encode_fluid_pressure(FluidPressure(stamp, p2)),
+                stamp + 70_000,
+            )
             if 1000 <= k < 1050:
                 faulted = True
-                w.write("/valve_command", encode_joint_state(JointState(stamp, ("valve",), (5.0,))), stamp + 300_000)
+                w.write(
+                    "/valve_command",
+                    encode_joint_state(JointState(stamp, ("valve",), (5.0,))),
+                    stamp + 300_000,
+                )
                 continue
             if faulted:
                 ctrl.reset()
@@ -180,19 +268,36 @@ def _ros_like_bag(path, drop_state=False, drop_samples=(), batch=None, compensat
             else:
                 m = k // batch[0]
                 if m > 0 and k % batch[0] == 0 and rng.random() < 0.3:
-                    m -= 1        # the new message had not arrived yet
+                    m -= 1  # the new message had not arrived yet
                 yd, vd, ad, jd = batch_ref(m, stamp)
                 ahead = batch_ref(m, stamp + tau)
             if comp is None:
                 u = ctrl.update(y, v, p1, p2, 0.0, yd, vd, ad, jd)
             else:
-                u = comp.update(ctrl, y, v, p1, p2, 0.0, (stamp - prev) * 1e-9, tau * 1e-9,
-                                (yd, vd, ad, jd), ahead)
+                u = comp.update(
+                    ctrl,
+                    y,
+                    v,
+                    p1,
+                    p2,
+                    0.0,
+                    (stamp - prev) * 1e-9,
+                    tau * 1e-9,
+                    (yd, vd, ad, jd),
+                    ahead,
+                )
                 prev = stamp
-            w.write("/valve_command", encode_joint_state(JointState(stamp, ("valve",), (u,))), stamp + 300_000)
+            w.write(
+                "/valve_command",
+                encode_joint_state(JointState(stamp, ("valve",), (u,))),
+                stamp + 300_000,
+            )
             if not drop_state:
-                w.write("/controller/state", encode_joint_state(JointState(stamp, SIGNAL_NAMES, ctrl.signals())),
-                        stamp + 310_000)
+                w.write(
+                    "/controller/state",
+                    encode_joint_state(JointState(stamp, SIGNAL_NAMES, ctrl.signals())),
+                    stamp + 310_000,
+                )
     return cfg
 
 
@@ -246,11 +351,12 @@ def test_batched_reference_replays_exactly_and_reads_as_one_time_line(tmp_path):
     run = load_run(path)
     ref = run.stream(T.REFERENCE.name)
     assert ref.points["point"].size == 200 * 20 and (ref.points["point"] == 0).sum() == 200
-    assert len(ref) == 2000 + 10          # 10 ms per message, the last one's whole preview
+    assert len(ref) == 2000 + 10  # 10 ms per message, the last one's whole preview
     assert np.all(np.diff(ref.stamp_ns) == 1_000_000)
     from pneumatic_cascade.core.simulation import build_trajectory
+
     traj = build_trajectory(cfg, start_position_m=cfg.plant.initial_position_m)
-    yd = [traj.sample(max(t, 0.0))[0] for t in ref.cols["tfs"]]   # tfs [s]: rounded, not exact
+    yd = [traj.sample(max(t, 0.0))[0] for t in ref.cols["tfs"]]  # tfs [s]: rounded, not exact
     np.testing.assert_allclose(ref.cols["yd"], yd, rtol=0, atol=1e-9)
 
 
@@ -266,7 +372,7 @@ def test_samples_missing_from_the_bag_are_not_checked_until_a_reset(tmp_path):
     assert s["skipped_no_sensor_sample"] == 6
     assert s["ticks_after_a_gap"] == (1000 - 503) + (2000 - 1053)
     assert s["ticks_checkable"] == 500 + 50 and s["ticks_differing_checkable"] == 0
-    assert s["ticks_differing"] > 0          # the unchecked ticks do differ
+    assert s["ticks_differing"] > 0  # the unchecked ticks do differ
     assert "not checked" in r.stdout
 
 
@@ -277,5 +383,5 @@ def test_ros_layout_without_controller_state_guesses_the_reference(tmp_path):
     cfg, _, _ = replay_config(run)
     s = replay(run, cfg).stats()
     assert s["reference_guessed"] == 2000 and s["reference_identified"] == 0
-    assert s["law_ticks"] == 2000                 # no state: every command taken as computed
-    assert s["max_abs_du_v"] > 0                  # the 30 % older references (and the fault window)
+    assert s["law_ticks"] == 2000  # no state: every command taken as computed
+    assert s["max_abs_du_v"] > 0  # the 30 % older references (and the fault window)

@@ -1,13 +1,23 @@
-"""The sampling side of the loop without ROS (pneumatic_cascade.core.sampling): command intake, gate,
-watchdog, the sample grid with catch-up, the causal hold and the sensor model."""
+"""The sampling side of the loop without ROS (pneumatic_cascade.core.sampling): command intake,
+gate, watchdog, the sample grid with catch-up, the causal hold and the sensor model."""
+
 import math
 from collections import deque
 
 from pneumatic_cascade.core.commander import CommandGate
 from pneumatic_cascade.core.config import AxisConfig
 from pneumatic_cascade.core.plant import PneumaticAxis, hold_interval
-from pneumatic_cascade.core.sampling import (FOLLOWS, MAX_CATCHUP_S, NOTHING, REFUSED, REJECTED,
-                                        WATCHDOG, CommandIntake, PlantSampler, grid_start)
+from pneumatic_cascade.core.sampling import (
+    FOLLOWS,
+    MAX_CATCHUP_S,
+    NOTHING,
+    REFUSED,
+    REJECTED,
+    WATCHDOG,
+    CommandIntake,
+    PlantSampler,
+    grid_start,
+)
 
 MS = 1_000_000
 
@@ -50,7 +60,7 @@ def test_a_refused_or_closed_gate_holds_null_once():
     assert c.command(1, 1, 6.0, 5, 5, 1) == REFUSED
     assert c.command(2, 1, 6.0, 6, 6, 2) == REFUSED
     assert list(c.pend) == [(5, c.u_null, -1)]
-    g = CommandGate("/cascade_controller")                  # closed: never assessed
+    g = CommandGate("/cascade_controller")  # closed: never assessed
     c = CommandIntake(AxisConfig(), g)
     c.tick(9)
     assert list(c.pend) == [(9, c.u_null, -1)] and c.refusing
@@ -68,14 +78,14 @@ def test_watchdog_trips_after_the_timeout_and_follows_again():
 
 def test_grid_start_follows_the_timer_schedule():
     assert grid_start(100, None, 10) == 90
-    assert grid_start(100, 4, 10) == 84            # scheduled at 94: one step before is 84
-    assert grid_start(100, 11, 10) == 90           # not plausible: from now
+    assert grid_start(100, 4, 10) == 84  # scheduled at 94: one step before is 84
+    assert grid_start(100, 11, 10) == 90  # not plausible: from now
 
 
 def test_steps_on_the_grid_catch_up_and_drop_only_beyond_the_maximum():
     s = PlantSampler(AxisConfig())
     pend = deque()
-    assert s.advance(10 * MS, pend) == 1           # aligned: one step before the first tick
+    assert s.advance(10 * MS, pend) == 1  # aligned: one step before the first tick
     assert s.advance(10 * MS + MS // 2, pend) == 0 and s.idle_ticks == 1
     assert s.advance(14 * MS, pend) == 4 and s.catchup_steps == 3
     n_max = int(MAX_CATCHUP_S * 1000)
@@ -91,15 +101,17 @@ def test_the_plant_holds_each_command_from_its_receive_time():
     pend = deque([(int(10.4 * MS), 7.0, 42)])
     ref = PneumaticAxis(cfg)
     ref.step(cfg.valve.null_voltage_v, 1e-3)
-    hold_interval(ref.step, cfg.valve.null_voltage_v, -1, 10 * MS, 11 * MS,
-                  deque([(int(10.4 * MS), 7.0, 42)]))
+    hold_interval(
+        ref.step, cfg.valve.null_voltage_v, -1, 10 * MS, 11 * MS, deque([(int(10.4 * MS), 7.0, 42)])
+    )
     assert s.advance(11 * MS, pend) == 1
     assert (s.plant.y, s.plant.p1, s.u, s.u_stamp) == (ref.y, ref.p1, 7.0, 42)
 
 
 def test_sensor_delay_quantisation_and_stamp():
-    cfg = AxisConfig().replace(**{"simulator.sensor_delay_s": 0.002,
-                                  "simulator.position_quantum_m": 1e-3})
+    cfg = AxisConfig().replace(
+        **{"simulator.sensor_delay_s": 0.002, "simulator.position_quantum_m": 1e-3}
+    )
     s = PlantSampler(cfg)
     assert s.delay_steps == 2
     pend = deque([(0, 9.0, 1)])
@@ -110,5 +122,5 @@ def test_sensor_delay_quantisation_and_stamp():
         t_ns, y, _v, _p1, _p2 = s.sample(off_ns=5)
         assert t_ns == s.plant_ns + 5
         if k > 2:
-            assert y == round(ys[-3] / 1e-3) * 1e-3        # two steps old, quantised
+            assert y == round(ys[-3] / 1e-3) * 1e-3  # two steps old, quantised
     assert s.pub_stamps[0] == t_ns

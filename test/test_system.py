@@ -14,6 +14,7 @@ These need CPU: on a loaded (or CPU-stolen) machine the 1 kHz loops miss ticks. 
 measures the machine's steal time in every run and tells a stolen machine from a broken loop (see
 its docstring); the acceptance test does not.
 """
+
 from __future__ import annotations
 
 import os
@@ -26,16 +27,15 @@ import time
 from pathlib import Path
 
 import pytest
-
 from ros_helpers import REPO
 from ros_helpers import group_alive as _group_alive
 from ros_helpers import new_domain_id as domain_id
 from ros_helpers import process_alive as _alive
 from ros_helpers import ros_env as env
 
-from pneumatic_cascade import runner as R
-from pneumatic_cascade.bag import open_bag
 from pneumatic_cascade.analysis.summary import format_summary, summarize_run
+from pneumatic_cascade.bag import open_bag
+from pneumatic_cascade.cli import up as R
 from pneumatic_cascade.core.config import load_config, ros_default_paths
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -46,11 +46,9 @@ def _steal() -> list:
         return [int(x) for x in f.readline().split()[1:]]
 
 
-
-
 #: Machine CPU steal (share of all CPU time, /proc/stat) above which a run does not measure the
-#: loop: quiet runs here had 0-2.5 %; at 6 % the loop already missed 3 % of its ticks, at 20-56 % it
-#: lost 17-71 % of them and the controller (ROS preset) tripped on its following error.
+#: loop: under such steal the 1 kHz loop misses ticks and the controller may trip on its following
+#: error (docs/performance.md).
 STEAL_LIMIT_PERCENT = 3.0
 #: Wall-clock budget of the regression test's repeats (each run takes 20-40 s).
 REPEAT_BUDGET_S = 600.0
@@ -58,7 +56,8 @@ REPEAT_BUDGET_S = 600.0
 
 def _paper_run(tmp_path, extra=()):
     """`pneumatic-cascade up --duration 10 [extra]` (default ROS config), its bag summary, and the
-    offline simulation of the same config. Returns (summary, ros_peak, offline_peak, steal_percent, text).
+    offline simulation of the same config. Returns (summary, ros_peak, offline_peak,
+    steal_percent, text).
     Asserts what must hold on any machine: ``up`` exits 0 (3 over a tripped axis) and leaves a
     complete bag."""
     from pneumatic_cascade.core.simulation import simulate, steady_window
@@ -67,9 +66,27 @@ def _paper_run(tmp_path, extra=()):
     bag = tmp_path / "bag"
     dom = domain_id()
     s0 = _steal()
-    p = subprocess.run([sys.executable, "-m", "pneumatic_cascade.cli", "up", "--duration", "10",
-                        "--bag", str(bag), "--domain-id", str(dom), "--quiet", *extra],
-                       cwd=str(REPO), env=env(dom), capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pneumatic_cascade.cli",
+            "up",
+            "--duration",
+            "10",
+            "--bag",
+            str(bag),
+            "--domain-id",
+            str(dom),
+            "--quiet",
+            *extra,
+        ],
+        cwd=str(REPO),
+        env=env(dom),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     s1 = _steal()
     d = [b - a for a, b in zip(s0, s1)]
     steal = 100.0 * d[7] / max(1, sum(d[:8]))
@@ -81,9 +98,11 @@ def _paper_run(tmp_path, extra=()):
     cfg = load_config(ros_default_paths())
     off = simulate(cfg).metrics(steady_window(cfg))["peak_error_m"]
     ros = s["peak_error_m"]
-    text = (format_summary(s) + f"\n(machine CPU steal during the run: {steal:.1f} %, idle "
-                                f"{idle:.0f} %; the four nodes alone leave about 45 % idle)"
-            f"\npeak error ROS {ros * 1e3:.3f} mm vs offline {off * 1e3:.3f} mm (same config)")
+    text = (
+        format_summary(s) + f"\n(machine CPU steal during the run: {steal:.1f} %, idle "
+        f"{idle:.0f} %; the four nodes alone leave about 45 % idle)"
+        f"\npeak error ROS {ros * 1e3:.3f} mm vs offline {off * 1e3:.3f} mm (same config)"
+    )
     print(text)
     assert s["bag_complete"], text
     return s, ros, off, steal, text
@@ -103,13 +122,11 @@ def test_paper_scenario_over_dds(tmp_path, extra):
     """Four nodes over DDS for 10 s of the paper scenario track the reference like the offline loop,
     as four processes and as one (``up --composed``: the same nodes on one executor).
 
-    The issue's peak-error criterion (within 25 % of the offline run) with a looser tick bound
-    (95 %); measured on a quiet machine: ROS 1.68-1.70 mm vs offline 1.68 mm peak, 99.8-99.9 % of
-    the ticks with SCHED_FIFO (the default of `up`), 99.3-99.7 % without. The strict tick figure is
-    test_acceptance_* below.
+    The peak-error criterion (within 25 % of the offline run) with a looser tick bound (95 %);
+    the strict tick figure is test_acceptance_* below (figures: docs/performance.md).
 
-    This shared VM has periods of heavy CPU steal (host contention: 20-56 % measured), in which no
-    1 kHz loop keeps its ticks. So: a run that misses the bounds is repeated; up to 3 runs on a
+    On a shared VM, periods of heavy CPU steal (host contention) let no 1 kHz loop keep its
+    ticks. So: a run that misses the bounds is repeated; up to 3 runs on a
     quiet machine (steal <= STEAL_LIMIT_PERCENT) must give one within the bounds, else the test
     fails. A run under steal is not a measurement of the loop, but it must still have failed *safe*
     (:func:`_failed_safe`), else the test fails. If the repeat budget ends with no quiet run, the
@@ -127,23 +144,25 @@ def test_paper_scenario_over_dds(tmp_path, extra):
         if steal <= STEAL_LIMIT_PERCENT:
             quiet_runs += 1
         else:
-            assert _failed_safe(s), "a run under CPU steal lost its tracking without the " \
-                                    "following-error trip:\n" + text
+            assert _failed_safe(s), (
+                "a run under CPU steal lost its tracking without the following-error trip:\n" + text
+            )
     runs = "\n\n".join(texts)
     if quiet_runs:
-        pytest.fail(f"no run within the regression bounds ({quiet_runs} on a quiet machine):\n\n"
-                    + runs)
-    pytest.skip(f"tracking not checked: CPU steal above {STEAL_LIMIT_PERCENT} % in all {attempt} "
-                f"runs (each failed safe):\n\n" + runs)
+        pytest.fail(
+            f"no run within the regression bounds ({quiet_runs} on a quiet machine):\n\n" + runs
+        )
+    pytest.skip(
+        f"tracking not checked: CPU steal above {STEAL_LIMIT_PERCENT} % in all {attempt} "
+        f"runs (each failed safe):\n\n" + runs
+    )
 
 
 @pytest.mark.acceptance
 def test_acceptance_paper_scenario_matches_offline(tmp_path):
-    """Issue 3 acceptance: >= 99.5 % of the ticks, peak error within 25 % of the offline run, in
-    one run. Measured on a quiet machine with SCHED_FIFO (the default of `up`): 99.78-99.86 % of the
-    ticks and 1.681 mm vs 1.680 mm offline in 3 of 3 runs (99.3-99.7 %, 4 of 5, with normal
-    scheduling). One run, no repeat: the host's CPU steal fails it, so it is left out of `make
-    test`: `pytest -m acceptance`."""
+    """Acceptance: >= 99.5 % of the ticks, peak error within 25 % of the offline run, in one run
+    (figures: docs/performance.md). One run, no repeat: the host's CPU steal fails it, so it is
+    left out of `make test`: `pytest -m acceptance`."""
     s, ros, off, _steal_percent, text = _paper_run(tmp_path)
     assert s["window_covered"], text
     assert s["ticks_fraction"] >= 0.995, text
@@ -177,13 +196,15 @@ def test_kill9_recorder_leaves_a_readable_bag(tmp_path):
         last = max(last, log_ns)
     rep = b.report
     assert rep.bad_chunks == 0 and rep.chunks >= 10, rep
-    assert rep.bytes_read == rep.bytes_total, "every chunk is written whole: the file ends at a record boundary"
+    assert rep.bytes_read == rep.bytes_total, (
+        "every chunk is written whole: the file ends at a record boundary"
+    )
     assert rep.messages > 5000, rep
     # the lost tail is at most the open chunk: the time it takes the recorded streams to fill one
     # chunk (their byte rate over the last recovered second), plus the kill's own latency
     chunk = load_config(ros_default_paths()).recorder.chunk_size_bytes
     tail = [n for t, n in sizes if t > last - 1_000_000_000]
-    rate = sum(tail) / 1.0                                   # bytes per second
+    rate = sum(tail) / 1.0  # bytes per second
     lost_s = (t_kill - last) * 1e-9
     assert lost_s <= chunk / rate + 0.25, (lost_s, chunk / rate)
 
@@ -192,10 +213,25 @@ def _start_up(tmp_path, extra=()):
     bag = tmp_path / "bag"
     dom = domain_id()
     log = open(tmp_path / "up.log", "w+")
-    p = subprocess.Popen([sys.executable, "-m", "pneumatic_cascade.cli", "up", "--bag", str(bag),
-                          "--domain-id", str(dom), "--no-composed", *extra], cwd=str(REPO),
-                         env=env(dom), stdout=log,
-                         stderr=subprocess.STDOUT, start_new_session=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pneumatic_cascade.cli",
+            "up",
+            "--bag",
+            str(bag),
+            "--domain-id",
+            str(dom),
+            "--no-composed",
+            *extra,
+        ],
+        cwd=str(REPO),
+        env=env(dom),
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     end = time.monotonic() + 120
     text = ""
     while time.monotonic() < end:
@@ -215,7 +251,7 @@ def _start_up(tmp_path, extra=()):
 def test_ctrl_c_leaves_no_process(tmp_path):
     p, log, pids, bag = _start_up(tmp_path, ["--quiet"])
     time.sleep(2.0)
-    os.killpg(p.pid, signal.SIGINT)             # what a terminal does: the foreground group
+    os.killpg(p.pid, signal.SIGINT)  # what a terminal does: the foreground group
     try:
         rc = p.wait(90)
     finally:
@@ -234,7 +270,7 @@ def test_ctrl_c_leaves_no_process(tmp_path):
 
 def test_sigkill_of_the_runner_leaves_no_process(tmp_path):
     p, log, pids, _bag = _start_up(tmp_path, ["--quiet"])
-    os.kill(p.pid, signal.SIGKILL)              # no ordered stop possible: PR_SET_PDEATHSIG
+    os.kill(p.pid, signal.SIGKILL)  # no ordered stop possible: PR_SET_PDEATHSIG
     p.wait(10)
     end = time.monotonic() + 60
     while time.monotonic() < end and any(_alive(pid) for pid in pids.values()):

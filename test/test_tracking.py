@@ -1,9 +1,10 @@
-"""Closed-loop tracking on the paper's trajectory (offline, 1 kHz control): the figures issue 2 promises."""
+"""Closed-loop tracking on the paper's trajectory (offline, 1 kHz control): the promised figures."""
+
 import math
 
 import pytest
 
-from pneumatic_cascade.core.config import AxisConfig, config_dir, default_paths, load_config
+from pneumatic_cascade.core.config import config_dir, default_paths, load_config
 from pneumatic_cascade.core.simulation import simulate, steady_window
 
 BASE = load_config(default_paths())
@@ -12,7 +13,9 @@ DURATION = W1 + 0.02
 
 
 def _run(cfg, mass):
-    return simulate(cfg.replace(**{"plant.mass_kg": mass, "simulation.duration_s": DURATION})).metrics()
+    return simulate(
+        cfg.replace(**{"plant.mass_kg": mass, "simulation.duration_s": DURATION})
+    ).metrics()
 
 
 def test_window_is_two_periods_after_2s():
@@ -41,23 +44,28 @@ def test_light_payload_preset_removes_the_chatter_at_0p3kg():
 
 
 def test_paper_gains_at_10khz_reproduce_the_paper():
-    cfg = load_config([*default_paths(), config_dir() / "controller_paper.yaml"],
-                      {"controller.control_rate_hz": 10000.0})
+    cfg = load_config(
+        [*default_paths(), config_dir() / "controller_paper.yaml"],
+        {"controller.control_rate_hz": 10000.0},
+    )
     m = _run(cfg, 1.0)
     assert m["peak_error_m"] <= 1.5e-3, m
 
 
 def test_error_is_the_unmodelled_friction_bound():
-    """physics.md §2.7: |ỹ| ≈ D/(λ K_D); without friction the error nearly vanishes."""
+    """docs/MODEL.md §2.7: |ỹ| ≈ D/(λ K_D); without friction the error nearly vanishes."""
     m_fric = _run(BASE, 3.0)
     m_free = _run(BASE.replace(**{"friction.enabled": False}), 3.0)
     assert m_free["peak_error_m"] < 0.25 * m_fric["peak_error_m"]
-    bound = (30.0 + 60.0 * 0.9 + 2.7 * 1.8) / (BASE.controller.lambda_per_s * BASE.controller.kd_n_s_per_m)
+    bound = (30.0 + 60.0 * 0.9 + 2.7 * 1.8) / (
+        BASE.controller.lambda_per_s * BASE.controller.kd_n_s_per_m
+    )
     assert m_fric["peak_error_m"] <= 1.25 * bound
 
 
 def test_cascade_beats_the_tuned_pid_baseline():
-    """The PID gains were grid-searched (config/controller.yaml); it is a fair, not a straw-man, baseline."""
+    """The PID gains were grid-searched (config/controller.yaml); it is a fair, not a straw-man,
+    baseline."""
     cfg = BASE.replace(**{"simulation.controller": "pid"})
     pid, cascade = _run(cfg, 10.0), _run(BASE, 10.0)
     assert pid["peak_error_m"] > 1.5 * cascade["peak_error_m"]
@@ -76,6 +84,7 @@ def test_delay_compensation_keeps_the_ros_preset_stable_with_a_late_valve(mass, 
     compensation its mechanical loop oscillates (tens of mm); with it (the preset's default) the
     error stays at the zero-delay figure; the recorded y_err stays the error at the sample."""
     from pneumatic_cascade.core.config import ros_default_paths
+
     ros = load_config(ros_default_paths())
     assert ros.controller.delay_compensation
     zero = _run(ros, mass)["peak_error_m"]

@@ -1,5 +1,6 @@
-"""Tests of pneumatic_cascade.core.trajectory: analytic derivatives, C3 junctions, soft start, factory,
-feasibility. Pure Python, fast (no timing asserts)."""
+"""Tests of pneumatic_cascade.core.trajectory: analytic derivatives, C3 junctions, soft start,
+factory, feasibility. Pure Python, fast (no timing asserts)."""
+
 from __future__ import annotations
 
 import math
@@ -46,13 +47,15 @@ def _left_right(traj: Trajectory, tj: float, eps: float = 1e-7):
 def _assert_c3_at(traj: Trajectory, tj: float, eps: float = 1e-7) -> None:
     left, right = _left_right(traj, tj, eps)
     b = traj.bounds()
-    # |f_k(t+eps) - f_k(t-eps)| <= 2 eps max|f_{k+1}|; use the next bound (snap ~ j_max/T-ish) generously.
+    # |f_k(t+eps) - f_k(t-eps)| <= 2 eps max|f_{k+1}|; use the next bound (snap ~ j_max/T-ish)
+    # generously.
     scales = (b["v_max"], b["a_max"], b["j_max"], 1e3 * max(1.0, b["j_max"]))
     for k in range(4):
         assert abs(left[k] - right[k]) <= 2 * eps * scales[k] + 1e-12, (tj, k, left[k], right[k])
 
 
-# ------------------------------------------------------------------------------------------- smoothstep
+# --------------------------------------------------------------------------------------- smoothstep
+
 
 def test_smoothstep7_endpoints_and_derivatives():
     assert smoothstep7(0.0) == (0.0, 0.0, 0.0, 0.0)
@@ -75,7 +78,8 @@ def test_smoothstep7_endpoints_and_derivatives():
         assert v == pytest.approx(0.0, abs=1e-6)
 
 
-# ------------------------------------------------------------------------------------------- sinusoid
+# ----------------------------------------------------------------------------------------- sinusoid
+
 
 def test_paper_sinusoid_without_soft_start_is_paper_formula():
     traj = Sinusoid.paper(L)
@@ -88,8 +92,9 @@ def test_paper_sinusoid_without_soft_start_is_paper_formula():
         assert a == pytest.approx(-1.8 * math.sin(2 * t), abs=1e-15)
         assert j == pytest.approx(-3.6 * math.cos(2 * t), abs=1e-15)
     b = traj.bounds()
-    assert b == pytest.approx({"y_min": 0.05, "y_max": 0.95, "v_max": 0.9, "a_max": 1.8,
-                               "j_max": 3.6})
+    assert b == pytest.approx(
+        {"y_min": 0.05, "y_max": 0.95, "v_max": 0.9, "a_max": 1.8, "j_max": 3.6}
+    )
 
 
 @pytest.mark.parametrize("start", [None, 0.5, 0.2, 0.93])
@@ -135,12 +140,18 @@ def test_soft_start_envelope_product_rule_matches_explicit_formula():
         t = float(t)
         e, e1, e2, e3 = smoothstep7(t / T)
         e1, e2, e3 = e1 / T, e2 / T**2, e3 / T**3
-        m, m1, m2, m3 = (a * math.sin(w * t), a * w * math.cos(w * t),
-                         -a * w**2 * math.sin(w * t), -a * w**3 * math.cos(w * t))
-        ref = (s0 + (c - s0) * e + m * e,
-               (c - s0) * e1 + m1 * e + m * e1,
-               (c - s0) * e2 + m2 * e + 2 * m1 * e1 + m * e2,
-               (c - s0) * e3 + m3 * e + 3 * m2 * e1 + 3 * m1 * e2 + m * e3)
+        m, m1, m2, m3 = (
+            a * math.sin(w * t),
+            a * w * math.cos(w * t),
+            -a * w**2 * math.sin(w * t),
+            -a * w**3 * math.cos(w * t),
+        )
+        ref = (
+            s0 + (c - s0) * e + m * e,
+            (c - s0) * e1 + m1 * e + m * e1,
+            (c - s0) * e2 + m2 * e + 2 * m1 * e1 + m * e2,
+            (c - s0) * e3 + m3 * e + 3 * m2 * e1 + 3 * m1 * e2 + m * e3,
+        )
         assert traj.sample(t) == pytest.approx(ref, rel=1e-12, abs=1e-12)
 
 
@@ -167,7 +178,8 @@ def test_sinusoid_bounds_cover_dense_sampling_and_position_hull():
     assert traj.bounds() is not traj.bounds()  # a copy each time
 
 
-# ------------------------------------------------------------------------------------------- point to point
+# ----------------------------------------------------------------------------------- point to point
+
 
 def test_point_to_point_reaches_goal_and_stays():
     traj = PointToPoint(0.1, 0.8, 1.5)
@@ -221,7 +233,8 @@ def test_point_to_point_zero_length_move_is_a_hold():
     assert traj.sample(2.5) == (0.6, 0.0, 0.0, 0.0)
 
 
-# ------------------------------------------------------------------------------------------- filtered step
+# ------------------------------------------------------------------------------------ filtered step
+
 
 def test_filtered_step_converges_to_goal_and_is_monotone():
     traj = FilteredStep(0.2, 0.7, time_constant_s=0.1, t_step_s=0.5)
@@ -255,10 +268,12 @@ def test_filtered_step_analytic_bounds_match_dense_sampling():
         assert np.abs(s[:, k]).max() == pytest.approx(b[key], rel=1e-5)
 
 
-# ------------------------------------------------------------------------------------------- sample API
+# --------------------------------------------------------------------------------------- sample API
 
-@pytest.mark.parametrize("traj", [Sinusoid.paper(L, 1.0, 0.3), PointToPoint(0.1, 0.4, 1.0),
-                                  FilteredStep(0.1, 0.4, 0.1)])
+
+@pytest.mark.parametrize(
+    "traj", [Sinusoid.paper(L, 1.0, 0.3), PointToPoint(0.1, 0.4, 1.0), FilteredStep(0.1, 0.4, 0.1)]
+)
 def test_sample_returns_plain_floats_and_rejects_nan(traj):
     for t in (0.3, np.float64(0.3), 2):
         out = traj.sample(t)
@@ -274,30 +289,67 @@ def test_sinusoid_rejects_infinite_time():
         Sinusoid.paper().sample(math.inf)
 
 
-# ------------------------------------------------------------------------------------------- factory
+# ------------------------------------------------------------------------------------------ factory
+
 
 def test_make_trajectory_builds_each_type():
-    s = make_trajectory({"type": "sinusoid", "center_m": 0.5, "amplitude_m": 0.45,
-                         "omega_rad_s": 2.0, "soft_start_s": 2.0, "start_m": 0.3})
+    s = make_trajectory(
+        {
+            "type": "sinusoid",
+            "center_m": 0.5,
+            "amplitude_m": 0.45,
+            "omega_rad_s": 2.0,
+            "soft_start_s": 2.0,
+            "start_m": 0.3,
+        }
+    )
     assert isinstance(s, Sinusoid) and s.start_position_m == 0.3 and s.soft_start_s == 2.0
     assert s.sample(0.0) == (0.3, 0.0, 0.0, 0.0)
-    s2 = make_trajectory({"type": "sinusoid", "center_m": 0.5, "amplitude_m": 0.45,
-                          "omega_rad_s": 2, "start_m": None})
+    s2 = make_trajectory(
+        {
+            "type": "sinusoid",
+            "center_m": 0.5,
+            "amplitude_m": 0.45,
+            "omega_rad_s": 2,
+            "start_m": None,
+        }
+    )
     assert s2.sample(1.0)[0] == 0.5 + 0.45 * math.sin(2.0)
-    p = make_trajectory({"type": "point_to_point", "start_m": 0.1, "goal_m": 0.9,
-                         "move_time_s": 2.0})
+    p = make_trajectory(
+        {"type": "point_to_point", "start_m": 0.1, "goal_m": 0.9, "move_time_s": 2.0}
+    )
     assert isinstance(p, PointToPoint) and p.sample(5.0)[0] == 0.9
-    w = make_trajectory({"type": "point_to_point", "start_m": 0.1, "waypoints_m": [0.9, 0.5],
-                         "move_time_s": [2.0, 1.0], "dwell_s": 0.5})
+    w = make_trajectory(
+        {
+            "type": "point_to_point",
+            "start_m": 0.1,
+            "waypoints_m": [0.9, 0.5],
+            "move_time_s": [2.0, 1.0],
+            "dwell_s": 0.5,
+        }
+    )
     assert w.waypoints_m == (0.9, 0.5) and w.duration_s == pytest.approx(4.0)
-    f = make_trajectory({"type": "filtered_step", "start_m": 0.1, "goal_m": 0.6,
-                         "time_constant_s": 0.05, "t_step_s": 0.1})
+    f = make_trajectory(
+        {
+            "type": "filtered_step",
+            "start_m": 0.1,
+            "goal_m": 0.6,
+            "time_constant_s": 0.05,
+            "t_step_s": 0.1,
+        }
+    )
     assert isinstance(f, FilteredStep) and f.sample(0.05) == (0.1, 0.0, 0.0, 0.0)
 
 
 def test_make_trajectory_non_strict_ignores_other_types_keys():
-    params = {"type": "filtered_step", "start_m": 0.1, "goal_m": 0.6, "time_constant_s": 0.05,
-              "amplitude_m": 0.45, "waypoints_m": [0.2]}
+    params = {
+        "type": "filtered_step",
+        "start_m": 0.1,
+        "goal_m": 0.6,
+        "time_constant_s": 0.05,
+        "amplitude_m": 0.45,
+        "waypoints_m": [0.2],
+    }
     with pytest.raises(TrajectoryError, match="amplitude_m"):
         make_trajectory(params)
     assert isinstance(make_trajectory(params, strict=False), FilteredStep)
@@ -305,48 +357,163 @@ def test_make_trajectory_non_strict_ignores_other_types_keys():
         make_trajectory({**params, "goal_mm": 3.0}, strict=False)
 
 
-@pytest.mark.parametrize("params, key, value", [
-    ({"type": "spline"}, "type", "spline"),
-    ({}, "type", "None"),
-    ({"type": "sinusoid", "center_m": 0.5, "amplitude_m": -0.1, "omega_rad_s": 2.0},
-     "amplitude_m", "-0.1"),
-    ({"type": "sinusoid", "center_m": 0.5, "amplitude_m": 0.1, "omega_rad_s": 0.0},
-     "omega_rad_s", "0.0"),
-    ({"type": "sinusoid", "center_m": float("nan"), "amplitude_m": 0.1, "omega_rad_s": 1.0},
-     "center_m", "nan"),
-    ({"type": "sinusoid", "center_m": 0.5, "amplitude_m": 0.1, "omega_rad_s": 1.0,
-      "soft_start_s": -1.0}, "soft_start_s", "-1.0"),
-    ({"type": "sinusoid", "center_m": 0.5, "amplitude_m": 0.1, "omega_rad_s": 1.0,
-      "phase_rad": float("inf")}, "phase_rad", "inf"),
-    ({"type": "sinusoid", "center_m": 0.5, "amplitude_m": 0.1, "omega_rad_s": 1.0,
-      "start_m": "0.2"}, "start_m", "'0.2'"),
-    ({"type": "sinusoid", "center_m": 0.5, "amplitude_m": True, "omega_rad_s": 1.0},
-     "amplitude_m", "True"),
-    ({"type": "sinusoid", "amplitude_m": 0.1, "omega_rad_s": 1.0}, "center_m", "missing"),
-    ({"type": "point_to_point", "start_m": 0.1, "goal_m": 0.5, "move_time_s": -2.0},
-     "move_time_s", "-2.0"),
-    ({"type": "point_to_point", "start_m": 0.1, "goal_m": 0.5, "move_time_s": 1.0,
-      "dwell_s": -0.1}, "dwell_s", "-0.1"),
-    ({"type": "point_to_point", "start_m": 0.1, "waypoints_m": [0.2, float("inf")],
-      "move_time_s": 1.0}, "waypoints_m[1]", "inf"),
-    ({"type": "point_to_point", "start_m": 0.1, "waypoints_m": [], "move_time_s": 1.0},
-     "waypoints_m", "[]"),
-    ({"type": "point_to_point", "start_m": 0.1, "waypoints_m": [0.2, 0.3],
-      "move_time_s": [1.0, 2.0, 3.0]}, "move_time_s", "[1.0, 2.0, 3.0]"),
-    ({"type": "point_to_point", "start_m": 0.1, "goal_m": 0.3, "waypoints_m": [0.2],
-      "move_time_s": 1.0}, "goal_m", "0.3"),
-    ({"type": "point_to_point", "start_m": 0.1, "move_time_s": 1.0}, "waypoints_m", "None"),
-    ({"type": "filtered_step", "start_m": 0.1, "goal_m": 0.5, "time_constant_s": 0.0},
-     "time_constant_s", "0.0"),
-    ({"type": "filtered_step", "start_m": 0.1, "goal_m": 0.5, "time_constant_s": -0.1},
-     "time_constant_s", "-0.1"),
-    ({"type": "filtered_step", "start_m": 0.1, "goal_m": 0.5, "time_constant_s": 0.1,
-      "t_step_s": -1.0}, "t_step_s", "-1.0"),
-    ({"type": "filtered_step", "start_m": 0.1, "goal_m": 0.5, "time_constant_s": 0.1,
-      "omega_rad_s": 2.0}, "omega_rad_s", "2.0"),
-    ({"type": "filtered_step", "start_m": 0.1, "goal_m": 0.5, "time_constant_s": 0.1,
-      "tau_s": 2.0}, "tau_s", "2.0"),
-])
+@pytest.mark.parametrize(
+    "params, key, value",
+    [
+        ({"type": "spline"}, "type", "spline"),
+        ({}, "type", "None"),
+        (
+            {"type": "sinusoid", "center_m": 0.5, "amplitude_m": -0.1, "omega_rad_s": 2.0},
+            "amplitude_m",
+            "-0.1",
+        ),
+        (
+            {"type": "sinusoid", "center_m": 0.5, "amplitude_m": 0.1, "omega_rad_s": 0.0},
+            "omega_rad_s",
+            "0.0",
+        ),
+        (
+            {"type": "sinusoid", "center_m": float("nan"), "amplitude_m": 0.1, "omega_rad_s": 1.0},
+            "center_m",
+            "nan",
+        ),
+        (
+            {
+                "type": "sinusoid",
+                "center_m": 0.5,
+                "amplitude_m": 0.1,
+                "omega_rad_s": 1.0,
+                "soft_start_s": -1.0,
+            },
+            "soft_start_s",
+            "-1.0",
+        ),
+        (
+            {
+                "type": "sinusoid",
+                "center_m": 0.5,
+                "amplitude_m": 0.1,
+                "omega_rad_s": 1.0,
+                "phase_rad": float("inf"),
+            },
+            "phase_rad",
+            "inf",
+        ),
+        (
+            {
+                "type": "sinusoid",
+                "center_m": 0.5,
+                "amplitude_m": 0.1,
+                "omega_rad_s": 1.0,
+                "start_m": "0.2",
+            },
+            "start_m",
+            "'0.2'",
+        ),
+        (
+            {"type": "sinusoid", "center_m": 0.5, "amplitude_m": True, "omega_rad_s": 1.0},
+            "amplitude_m",
+            "True",
+        ),
+        ({"type": "sinusoid", "amplitude_m": 0.1, "omega_rad_s": 1.0}, "center_m", "missing"),
+        (
+            {"type": "point_to_point", "start_m": 0.1, "goal_m": 0.5, "move_time_s": -2.0},
+            "move_time_s",
+            "-2.0",
+        ),
+        (
+            {
+                "type": "point_to_point",
+                "start_m": 0.1,
+                "goal_m": 0.5,
+                "move_time_s": 1.0,
+                "dwell_s": -0.1,
+            },
+            "dwell_s",
+            "-0.1",
+        ),
+        (
+            {
+                "type": "point_to_point",
+                "start_m": 0.1,
+                "waypoints_m": [0.2, float("inf")],
+                "move_time_s": 1.0,
+            },
+            "waypoints_m[1]",
+            "inf",
+        ),
+        (
+            {"type": "point_to_point", "start_m": 0.1, "waypoints_m": [], "move_time_s": 1.0},
+            "waypoints_m",
+            "[]",
+        ),
+        (
+            {
+                "type": "point_to_point",
+                "start_m": 0.1,
+                "waypoints_m": [0.2, 0.3],
+                "move_time_s": [1.0, 2.0, 3.0],
+            },
+            "move_time_s",
+            "[1.0, 2.0, 3.0]",
+        ),
+        (
+            {
+                "type": "point_to_point",
+                "start_m": 0.1,
+                "goal_m": 0.3,
+                "waypoints_m": [0.2],
+                "move_time_s": 1.0,
+            },
+            "goal_m",
+            "0.3",
+        ),
+        ({"type": "point_to_point", "start_m": 0.1, "move_time_s": 1.0}, "waypoints_m", "None"),
+        (
+            {"type": "filtered_step", "start_m": 0.1, "goal_m": 0.5, "time_constant_s": 0.0},
+            "time_constant_s",
+            "0.0",
+        ),
+        (
+            {"type": "filtered_step", "start_m": 0.1, "goal_m": 0.5, "time_constant_s": -0.1},
+            "time_constant_s",
+            "-0.1",
+        ),
+        (
+            {
+                "type": "filtered_step",
+                "start_m": 0.1,
+                "goal_m": 0.5,
+                "time_constant_s": 0.1,
+                "t_step_s": -1.0,
+            },
+            "t_step_s",
+            "-1.0",
+        ),
+        (
+            {
+                "type": "filtered_step",
+                "start_m": 0.1,
+                "goal_m": 0.5,
+                "time_constant_s": 0.1,
+                "omega_rad_s": 2.0,
+            },
+            "omega_rad_s",
+            "2.0",
+        ),
+        (
+            {
+                "type": "filtered_step",
+                "start_m": 0.1,
+                "goal_m": 0.5,
+                "time_constant_s": 0.1,
+                "tau_s": 2.0,
+            },
+            "tau_s",
+            "2.0",
+        ),
+    ],
+)
 def test_make_trajectory_bad_parameters_name_key_and_value(params, key, value):
     with pytest.raises(TrajectoryError) as err:
         make_trajectory(params)
@@ -368,7 +535,8 @@ def test_constructors_validate_inputs():
     assert isinstance(TrajectoryError("x"), ValueError)
 
 
-# ------------------------------------------------------------------------------------------- feasibility
+# -------------------------------------------------------------------------------------- feasibility
+
 
 def test_check_feasible_accepts_paper_reference_touching_the_margin():
     b = check_feasible(Sinusoid.paper(L), L, v_max_m_s=1.5, a_max_m_s2=10.0, margin_m=0.05)
@@ -399,16 +567,22 @@ def test_check_feasible_refuses_too_fast():
     # a 1 s soft start of the paper's reference needs more than the steady 0.9 m/s
     with pytest.raises(TrajectoryError, match=r"needs 1\.1\d* m/s > axis limit 1 m/s"):
         check_feasible(Sinusoid.paper(L, soft_start_s=1.0, start_position_m=0.5), L, 1.0, 10.0)
-    check_feasible(Sinusoid.paper(L, soft_start_s=3.0, start_position_m=0.5), L, 1.0, 2.5,
-                   margin_m=0.05)
+    check_feasible(
+        Sinusoid.paper(L, soft_start_s=3.0, start_position_m=0.5), L, 1.0, 2.5, margin_m=0.05
+    )
     check_feasible(traj, L, math.inf, math.inf)
 
 
-@pytest.mark.parametrize("kwargs, key", [
-    ({"stroke_m": -1.0}, "stroke_m"), ({"v_max_m_s": 0.0}, "v_max_m_s"),
-    ({"a_max_m_s2": float("nan")}, "a_max_m_s2"), ({"margin_m": -0.1}, "margin_m"),
-    ({"margin_m": 0.5}, "margin_m"),
-])
+@pytest.mark.parametrize(
+    "kwargs, key",
+    [
+        ({"stroke_m": -1.0}, "stroke_m"),
+        ({"v_max_m_s": 0.0}, "v_max_m_s"),
+        ({"a_max_m_s2": float("nan")}, "a_max_m_s2"),
+        ({"margin_m": -0.1}, "margin_m"),
+        ({"margin_m": 0.5}, "margin_m"),
+    ],
+)
 def test_check_feasible_validates_limits(kwargs, key):
     args = {"stroke_m": L, "v_max_m_s": 1.0, "a_max_m_s2": 1.0, "margin_m": 0.0, **kwargs}
     with pytest.raises(TrajectoryError, match=key):

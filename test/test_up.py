@@ -5,6 +5,7 @@ mistake (exit code 2, one line, no process started). With ROS (one short real ru
 reach the nodes with their schema types, all four nodes exit 0 after the ordered stop, the bag is
 closed and no process of the run is left.
 """
+
 from __future__ import annotations
 
 import os
@@ -15,12 +16,12 @@ import time
 from pathlib import Path
 
 import pytest
-
 from ros_helpers import REPO, new_domain_id, ros_env
 from ros_helpers import group_alive as _group_alive
 from ros_helpers import process_alive as _alive
 
-from pneumatic_cascade import cli, runner
+from pneumatic_cascade import cli
+from pneumatic_cascade.cli import up as runner
 from pneumatic_cascade.core.config import default_paths
 
 
@@ -28,27 +29,35 @@ def test_ros_param_values_keep_their_types():
     v = runner.ros_param_value
     assert v(True) == "true" and v(False) == "false"
     assert v(3) == "3"
-    assert v(3.0) == "3.0" and v(1e-05) == "1.0e-05" and v(2.5e-7) == "2.5e-07" and v(7e5) == "700000.0"
+    assert (
+        v(3.0) == "3.0"
+        and v(1e-05) == "1.0e-05"
+        and v(2.5e-7) == "2.5e-07"
+        and v(7e5) == "700000.0"
+    )
     assert v("point_to_point") == "'point_to_point'"
     assert v("it's") == "'it''s'"
-    assert v("true") == "'true'"        # a string stays a string
+    assert v("true") == "'true'"  # a string stays a string
 
 
 def test_argv_and_env(tmp_path):
     files = default_paths()
-    r = runner.Runner(files, {"plant.mass_kg": 3.0, "trajectory.type": "sinusoid"}, tmp_path / "bag", 42)
+    r = runner.Runner(
+        files, {"plant.mass_kg": 3.0, "trajectory.type": "sinusoid"}, tmp_path / "bag", 42
+    )
     for name in runner.NODES:
         argv = r.argv(name)
         assert argv[:4] == [sys.executable, "-m", f"pneumatic_cascade.nodes.{name}", "--ros-args"]
         pf = [argv[i + 1] for i, a in enumerate(argv) if a == "--params-file"]
         assert pf[:-1] == [str(Path(f).resolve()) for f in files]
-        assert "overrides_" in pf[-1]   # the overrides again as the last file (rcl precedence)
+        assert "overrides_" in pf[-1]  # the overrides again as the last file (rcl precedence)
         ps = [argv[i + 1] for i, a in enumerate(argv) if a == "-p"]
         assert "plant.mass_kg:=3.0" in ps and "trajectory.type:='sinusoid'" in ps
         has_out = any(p.startswith("recorder.output_path:=") for p in ps)
         assert has_out == (name == "bag_recorder")
-        assert argv.index("-p") > max(i for i, a in enumerate(argv) if a == "--params-file"), \
+        assert argv.index("-p") > max(i for i, a in enumerate(argv) if a == "--params-file"), (
             "overrides come after the files (the later wins)"
+        )
     assert f"recorder.output_path:='{(tmp_path / 'bag').resolve()}'" in r.argv("bag_recorder")
     env = r.env()
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"] == "42"
@@ -77,23 +86,28 @@ def test_default_bag_path_is_new(tmp_path):
     assert a != b and not b.exists() and b.parent == tmp_path
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--set", "plant.mass_kg=-1"], ["plant.mass_kg", "-1"]),
-    (["--set", "plant.nope=1"], ["plant.nope"]),
-    (["--set", "plant.mass_kg"], ["section.key=value"]),
-    (["--mass", "0"], ["plant.mass_kg"]),
-    (["--set", "trajectory.type=zigzag"], ["trajectory.type", "zigzag"]),
-    (["--config", "/nonexistent/axis.yaml"], ["/nonexistent/axis.yaml"]),
-    (["--duration", "0"], ["--duration"]),
-    (["--domain-id", "400"], ["400"]),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--set", "plant.mass_kg=-1"], ["plant.mass_kg", "-1"]),
+        (["--set", "plant.nope=1"], ["plant.nope"]),
+        (["--set", "plant.mass_kg"], ["section.key=value"]),
+        (["--mass", "0"], ["plant.mass_kg"]),
+        (["--set", "trajectory.type=zigzag"], ["trajectory.type", "zigzag"]),
+        (["--config", "/nonexistent/axis.yaml"], ["/nonexistent/axis.yaml"]),
+        (["--duration", "0"], ["--duration"]),
+        (["--domain-id", "400"], ["400"]),
+    ],
+)
 def test_user_errors_exit_2_before_starting(args, words, capsys, monkeypatch, tmp_path):
     started = []
     monkeypatch.setattr(runner.Runner, "_spawn", lambda self, name: started.append(name))
     rc = cli.main(["up", "--bag", str(tmp_path / "b")] + args)
     err = capsys.readouterr().err.strip()
     assert rc == 2, err
-    assert err.startswith("pneumatic-cascade: error:") and "\n" not in err and "Traceback" not in err
+    assert (
+        err.startswith("pneumatic-cascade: error:") and "\n" not in err and "Traceback" not in err
+    )
     for w in words:
         assert w in err
     assert not started
@@ -116,8 +130,6 @@ def test_help_lists_the_options(capsys):
         assert opt in out
 
 
-
-
 def _last_diagnostics(bag) -> dict:
     """``{node: {key: value}}`` of the last DiagnosticStatus of every node in ``bag``."""
     diags = {}
@@ -130,15 +142,33 @@ def _last_diagnostics(bag) -> dict:
 @pytest.mark.ros
 @pytest.mark.slow
 def test_short_run(tmp_path):
-    """3 s of the real system with overrides: typed parameters, exit codes, closed bag, no leftovers."""
+    """3 s of the real system with overrides: typed parameters, exit codes, closed bag, no
+    leftovers."""
     bag = tmp_path / "bag"
     dom = new_domain_id()
     env = ros_env(dom)
     # plumbing, not control: an integer for a float gain, and the trip off (exit 3 on a tripped
     # axis is test_a_tripped_axis_fails_the_run's; a starved machine could trip this run)
-    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--no-composed", "--duration", "3",
-           "--bag", str(bag), "--mass", "3", "--set", "controller.kd_n_s_per_m=250", "--set",
-           "trajectory.type=sinusoid", "--set", "controller.max_following_error_m=0", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pneumatic_cascade.cli",
+        "up",
+        "--no-composed",
+        "--duration",
+        "3",
+        "--bag",
+        str(bag),
+        "--mass",
+        "3",
+        "--set",
+        "controller.kd_n_s_per_m=250",
+        "--set",
+        "trajectory.type=sinusoid",
+        "--set",
+        "controller.max_following_error_m=0",
+        "--quiet",
+    ]
     p = subprocess.run(cmd, cwd=str(REPO), env=env, capture_output=True, text=True, timeout=240)
     out = p.stdout + p.stderr
     assert p.returncode == 0, out
@@ -178,9 +208,24 @@ def test_composed_run_is_one_process_with_the_same_contract(tmp_path):
     bag = tmp_path / "bag"
     dom = new_domain_id()
     env = ros_env(dom)
-    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--composed", "--duration", "3",
-           "--bag", str(bag), "--mass", "3", "--set", "controller.kd_n_s_per_m=250", "--set",
-           "controller.max_following_error_m=0", "--quiet"]       # the trip off: as test_short_run
+    cmd = [
+        sys.executable,
+        "-m",
+        "pneumatic_cascade.cli",
+        "up",
+        "--composed",
+        "--duration",
+        "3",
+        "--bag",
+        str(bag),
+        "--mass",
+        "3",
+        "--set",
+        "controller.kd_n_s_per_m=250",
+        "--set",
+        "controller.max_following_error_m=0",
+        "--quiet",
+    ]  # the trip off: as test_short_run
     p = subprocess.run(cmd, cwd=str(REPO), env=env, capture_output=True, text=True, timeout=240)
     out = p.stdout + p.stderr
     assert p.returncode == 0, out
@@ -204,8 +249,9 @@ def test_composed_run_is_one_process_with_the_same_contract(tmp_path):
     first = {}
     for topic, log_ns, _p, _d in b.iter_messages():
         first.setdefault(topic, log_ns)
-    assert first["/reference"] > max(first["/joint_states"], first["/valve_command"]), \
+    assert first["/reference"] > max(first["/joint_states"], first["/valve_command"]), (
         "the trajectory starts after the loop's streams are recorded"
+    )
     diags = _last_diagnostics(b)
     assert set(diags) >= set(runner.NODES), "every node published diagnostics"
     assert float(diags["plant_simulator"]["mass_kg"]) == 3.0
@@ -238,8 +284,8 @@ def test_composed_config_error_is_one_line_and_closes_the_bag(tmp_path):
 @pytest.fixture(scope="module")
 def offline_bag(tmp_path_factory):
     """``simulate --bag``'s bag of 8.5 s of the default configuration, and the simulation."""
-    from pneumatic_cascade.core.config import load_config
     from pneumatic_cascade.bag.offline import OfflineBagWriter
+    from pneumatic_cascade.core.config import load_config
     from pneumatic_cascade.core.simulation import simulate
 
     cfg = load_config(default_paths(), {"simulation.duration_s": 8.5})
@@ -254,19 +300,19 @@ def test_summary_separates_sent_from_received_commands(tmp_path):
     """A bag with source timestamps: the as-sent period and latency come from ``publish_time``
     (when the controller sent each command), the received ones from ``log_time`` (the recorder's
     reception, with its own jitter); the two are not mixed up."""
-    from pneumatic_cascade import topics as T
+    from pneumatic_cascade.analysis.summary import format_summary, summarize_run
     from pneumatic_cascade.bag import BagWriter
     from pneumatic_cascade.bag.cdr import JointState, encode_joint_state
-    from pneumatic_cascade.analysis.summary import format_summary, summarize_run
+    from pneumatic_cascade.core import topics as T
 
     p = tmp_path / "sent.mcap"
     t0 = 1_800_000_000 * 10**9
     with BagWriter(p) as w:
         w.add_topic("/valve_command", T.VALVE_COMMAND.msg_type)
         for k in range(1000):
-            stamp = t0 + k * 10**6                      # the sample's time, 1 ms grid
-            sent = stamp + 300_000                      # sent 0.3 ms after the sample, always
-            rx = sent + (900_000 if k % 10 == 5 else 50_000)   # the recorder late on 1 in 10
+            stamp = t0 + k * 10**6  # the sample's time, 1 ms grid
+            sent = stamp + 300_000  # sent 0.3 ms after the sample, always
+            rx = sent + (900_000 if k % 10 == 5 else 50_000)  # the recorder late on 1 in 10
             m = JointState(stamp, ("valve",), (5.0,), (), (), "")
             w.write("/valve_command", encode_joint_state(m), rx, publish_time_ns=sent)
     s = summarize_run(p)
@@ -286,13 +332,15 @@ def test_summary_of_an_offline_run_matches_the_simulation(offline_bag):
     m = res.metrics()
     assert s["bag_complete"] and s["window_covered"]
     assert s["window_s"] == m["window_s"]
-    assert s["commands"] == res.ticks and s["ticks_fraction"] == pytest.approx(1.0) and s["ticks_ok"]
+    assert (
+        s["commands"] == res.ticks and s["ticks_fraction"] == pytest.approx(1.0) and s["ticks_ok"]
+    )
     assert s["missed_ticks"] == 0
     assert s["peak_error_m"] == pytest.approx(m["peak_error_m"], rel=1e-12)
     assert s["rms_error_m"] == pytest.approx(m["rms_error_m"], rel=1e-12)
     assert s["command_period_ms"]["p99"] == pytest.approx(1.0, abs=1e-6)
-    assert s["latency_ms"]["max"] == 0.0            # offline: command stamp = log time
-    assert s["latency_sent_ms"] is None              # and no source timestamps
+    assert s["latency_ms"]["max"] == 0.0  # offline: command stamp = log time
+    assert s["latency_sent_ms"] is None  # and no source timestamps
     assert s["error_source"].startswith("controller/state")
     assert s["config_source"] == "pneumatic_cascade" and s["mass_kg"] == 1.0
     text = format_summary(s)
@@ -300,8 +348,8 @@ def test_summary_of_an_offline_run_matches_the_simulation(offline_bag):
 
 
 def test_summary_without_controller_state_uses_joint_states(offline_bag, tmp_path):
-    from pneumatic_cascade.bag import BagWriter, open_bag
     from pneumatic_cascade.analysis.summary import summarize_run
+    from pneumatic_cascade.bag import BagWriter, open_bag
 
     path, res = offline_bag
     src = open_bag(path)
@@ -322,8 +370,8 @@ def test_summary_without_controller_state_uses_joint_states(offline_bag, tmp_pat
 
 
 def test_summary_of_a_bag_with_a_time_window(offline_bag):
-    from pneumatic_cascade.bag import open_bag
     from pneumatic_cascade.analysis.summary import summarize_run
+    from pneumatic_cascade.bag import open_bag
 
     path, _res = offline_bag
     t0 = open_bag(path).start_time
@@ -339,7 +387,9 @@ def test_realtime_gives_the_child_sched_fifo_or_says_why(tmp_path):
     pre = runner._preexec(0, runner.REALTIME_PRIORITIES["cascade_controller"])
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)"], preexec_fn=pre)
     try:
-        r._check_realtime("cascade_controller", child.pid, runner.REALTIME_PRIORITIES["cascade_controller"])
+        r._check_realtime(
+            "cascade_controller", child.pid, runner.REALTIME_PRIORITIES["cascade_controller"]
+        )
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
@@ -348,8 +398,11 @@ def test_realtime_gives_the_child_sched_fifo_or_says_why(tmp_path):
             permitted = False
         if permitted:
             assert os.sched_getscheduler(child.pid) == os.SCHED_FIFO
-            assert r.realtime_applied == {
-                "cascade_controller": runner.REALTIME_PRIORITIES["cascade_controller"]} and not logs
+            assert (
+                r.realtime_applied
+                == {"cascade_controller": runner.REALTIME_PRIORITIES["cascade_controller"]}
+                and not logs
+            )
         else:
             assert r.realtime_applied == {} and "not permitted" in logs[0]
     finally:
@@ -358,16 +411,16 @@ def test_realtime_gives_the_child_sched_fifo_or_says_why(tmp_path):
 
 
 def test_controller_runs_above_the_simulator_and_the_trajectory():
-    """The measured order (runner.REALTIME_PRIORITIES): a simulator (or valve driver) above the
-    controller pre-empted it mid-computation through its DDS receive thread."""
+    """The order of runner.REALTIME_PRIORITIES: a simulator (or valve driver) above the controller
+    pre-empts it mid-computation through its DDS receive thread (docs/performance.md)."""
     p = runner.REALTIME_PRIORITIES
     assert p["cascade_controller"] > p["plant_simulator"] > p["trajectory_generator"] > 0
     assert runner.CONTAINER_PRIORITY == p["cascade_controller"]
 
 
 def test_up_asks_for_realtime_scheduling_by_default():
-    """``up`` runs the control loop SCHED_FIFO where permitted unless ``--no-realtime`` (measured:
-    it kept the ticks under CPU load where normal scheduling lost 8-11 %)."""
+    """``up`` runs the control loop SCHED_FIFO where permitted unless ``--no-realtime`` (it keeps
+    the ticks under CPU load, docs/performance.md)."""
     from pneumatic_cascade.cli import build_parser
 
     p = build_parser()
@@ -386,23 +439,57 @@ def test_a_tripped_axis_fails_the_run(tmp_path, mode):
     import json
 
     bag = tmp_path / "bag"
-    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", mode, "--duration", "3", "--bag",
-           str(bag), "--set", "controller.max_following_error_m=0.0001"]
-    p = subprocess.run(cmd, cwd=str(REPO), env=ros_env(new_domain_id()), capture_output=True,
-                       text=True, timeout=240)
+    cmd = [
+        sys.executable,
+        "-m",
+        "pneumatic_cascade.cli",
+        "up",
+        mode,
+        "--duration",
+        "3",
+        "--bag",
+        str(bag),
+        "--set",
+        "controller.max_following_error_m=0.0001",
+    ]
+    p = subprocess.run(
+        cmd,
+        cwd=str(REPO),
+        env=ros_env(new_domain_id()),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     out = p.stdout + p.stderr
     assert p.returncode == runner.EXIT_TRIPPED, out
-    m = re.search(r"^tripped at t = (\d+\.\d+) s: following error (-?\d+\.\d) mm beyond "
-                  r"controller\.max_following_error_m = 0\.0001 m", p.stdout, re.M)
+    m = re.search(
+        r"^tripped at t = (\d+\.\d+) s: following error (-?\d+\.\d) mm beyond "
+        r"controller\.max_following_error_m = 0\.0001 m",
+        p.stdout,
+        re.M,
+    )
     assert m, out
     t_trip = float(m.group(1))
     assert 0.0 < t_trip < 10.0 and abs(float(m.group(2))) >= 0.1, out
     errors = [ln for ln in p.stderr.splitlines() if "ERROR" in ln and "[cascade_controller]" in ln]
     assert len(errors) == 1 and "following error" in errors[0], out
     assert f"bag: {bag.resolve()}" in out
-    r = subprocess.run([sys.executable, "-m", "pneumatic_cascade.cli", "analyze", str(bag),
-                        "--no-plots", "--json", str(tmp_path / "a.json")], cwd=str(REPO),
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pneumatic_cascade.cli",
+            "analyze",
+            str(bag),
+            "--no-plots",
+            "--json",
+            str(tmp_path / "a.json"),
+        ],
+        cwd=str(REPO),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     f = json.loads((tmp_path / "a.json").read_text())[0]["faults"]
     assert f["tripped"] and f"{f['trip']['t_s']:.3f}" == m.group(1), f
@@ -420,10 +507,28 @@ def test_a_transient_safe_voltage_span_is_reported_and_the_run_succeeds(tmp_path
     import threading
 
     bag = tmp_path / "bag"
-    cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--no-composed", "--duration", "3",
-           "--bag", str(bag), "--quiet", "--set", "controller.max_following_error_m=0"]
-    p = subprocess.Popen(cmd, cwd=str(REPO), env=ros_env(new_domain_id()), stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "pneumatic_cascade.cli",
+        "up",
+        "--no-composed",
+        "--duration",
+        "3",
+        "--bag",
+        str(bag),
+        "--quiet",
+        "--set",
+        "controller.max_following_error_m=0",
+    ]
+    p = subprocess.Popen(
+        cmd,
+        cwd=str(REPO),
+        env=ros_env(new_domain_id()),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: "queue.Queue[str]" = queue.Queue()
     out: list = []
 
@@ -444,18 +549,22 @@ def test_a_transient_safe_voltage_span_is_reported_and_the_run_succeeds(tmp_path
                 break
         assert sim_pid is not None, "".join(out)
         os.kill(sim_pid, signal.SIGSTOP)
-        time.sleep(0.06)                 # the stall injected, not a wait for a condition
+        time.sleep(0.06)  # the stall injected, not a wait for a condition
         os.kill(sim_pid, signal.SIGCONT)
         rc = p.wait(timeout=120)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
-    time.sleep(0.1)                      # let the pump thread take the last lines
+    time.sleep(0.1)  # let the pump thread take the last lines
     text = "".join(out)
     assert rc == 0, text
     assert "tripped at" not in text, text
     from pneumatic_cascade.analysis.faults import faults_of_bag
 
-    assert re.search(r"^safe voltage t = \d+\.\d{3} s \.\. \d+\.\d{3} s \(\d+\.\d{3} s, \d+ commands\): "
-                     r".*sensor sample", text, re.M), (text, faults_of_bag(bag))
+    assert re.search(
+        r"^safe voltage t = \d+\.\d{3} s \.\. \d+\.\d{3} s \(\d+\.\d{3} s, \d+ commands\): "
+        r".*sensor sample",
+        text,
+        re.M,
+    ), (text, faults_of_bag(bag))

@@ -1,4 +1,5 @@
 """Valve flow map (ISO 6358) and its inversion: physics invariants and sign conventions."""
+
 import math
 import random
 

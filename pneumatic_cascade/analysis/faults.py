@@ -1,30 +1,20 @@
 """Following-error trips and safe-voltage spans of a run, from its bag (ROS-free).
 
-The one owner of this logic: ``up`` (its exit status and summary), ``bag_summary`` and
-``analyze`` all call :func:`find_faults`.
+The one owner of this logic: ``up``, ``bag_summary`` and ``analyze`` all call :func:`find_faults`.
 
-* **safe-voltage command**: a ``valve_command`` at exactly ``controller.safe_voltage_v`` with no
-  ``controller/state`` of the same stamp (the controller publishes its state only with a command
-  the law computed; a bag without ``controller/state``: the voltage alone decides).
-* **span**: consecutive safe-voltage commands (in the order received, i.e. sent), from the first
-  one's stamp to the next computed command's (at least the span's last stamp), or to the last
-  command of the bag (``until_end``). Reported if it starts while the law runs: after the first
-  computed command and at or before the last reference message (the wait for the first reference
-  and the end after the trajectory stopped are no faults). A
-  following-error trip (the tripping sample's stamp, ``following_error_trip_stamp_ns`` of the
-  controller's diagnostics) always starts a span of its own, reason: the trip.
-* **reason** of another span: the fault the controller's ``/diagnostics`` (the statuses with
-  ``safe_voltage_window``) list with the span's first command stamp (``fault_<i>``,
-  ``fault_<i>_stamp_ns``: each fault its 1 s window entered); beyond the listed ones, the
-  ``last_fault`` of the status stamped first after the start (the window holding it).
-* **command_fault**: the sampling side's last status holds a latched command-source fault (a
-  foreign writer on ``valve_command``, :mod:`pneumatic_cascade.core.commander`).
-* **tripped**: the run *ended latched*: the controller's last status holds a following-error trip
-  (the controller publishes a status at once when it trips). The trip time is that status'
-  ``following_error_trip_stamp_ns`` (else the start of the span running to the end).
+* **safe-voltage command**: a ``valve_command`` at exactly ``controller.safe_voltage_v`` without a
+  ``controller/state`` of its stamp (no ``controller/state`` in the bag: the voltage decides).
+* **span**: consecutive safe-voltage commands in send order, up to the next computed command or
+  the bag's end (``until_end``); counted only between the first computed command and the last
+  reference message. A following-error trip always starts a span of its own.
+* **reason**: the trip, else the fault the controller's ``/diagnostics`` list for the span's start
+  (``fault_<i>``, ``fault_<i>_stamp_ns``, else the next status' ``last_fault``).
+* **command_fault**: the last status holds a latched command-source fault (a foreign writer).
+* **tripped**: the run ended latched (``following_error_trip_stamp_ns`` of the last status).
 
 Times are seconds from ``t0_ns`` (the trajectory start, as in the rest of the analysis).
 """
+
 from __future__ import annotations
 
 import math
@@ -61,10 +51,17 @@ def _int(text: Any) -> Optional[int]:
         return None
 
 
-def find_faults(cmd_stamp_ns: Sequence[int], cmd_log_ns: Sequence[int], cmd_u_v: Sequence[float],
-                state_stamp_ns: Optional[Sequence[int]], diagnostics: Iterable[Any], *,
-                t0_ns: Optional[int], last_reference_ns: Optional[int],
-                safe_voltage_v: float) -> Dict[str, Any]:
+def find_faults(
+    cmd_stamp_ns: Sequence[int],
+    cmd_log_ns: Sequence[int],
+    cmd_u_v: Sequence[float],
+    state_stamp_ns: Optional[Sequence[int]],
+    diagnostics: Iterable[Any],
+    *,
+    t0_ns: Optional[int],
+    last_reference_ns: Optional[int],
+    safe_voltage_v: float,
+) -> Dict[str, Any]:
     """Trips and safe-voltage spans (module doc) as a JSON-ready dict.
 
     ``cmd_stamp_ns``/``cmd_log_ns``/``cmd_u_v``: every ``valve_command``'s stamp and log
@@ -82,8 +79,7 @@ def find_faults(cmd_stamp_ns: Sequence[int], cmd_log_ns: Sequence[int], cmd_u_v:
     safe = u == safe_voltage_v
     if state_stamp_ns is not None and len(state_stamp_ns):
         safe &= ~np.isin(cs, np.asarray(state_stamp_ns, dtype=np.int64))
-        basis = ("valve_command at controller.safe_voltage_v without a controller/state of its "
-                 "stamp")
+        basis = "valve_command at controller.safe_voltage_v without a controller/state of its stamp"
     else:
         basis = "valve_command at controller.safe_voltage_v (no controller/state in the bag)"
     if t0_ns is None:
@@ -91,8 +87,8 @@ def find_faults(cmd_stamp_ns: Sequence[int], cmd_log_ns: Sequence[int], cmd_u_v:
     diagnostics = list(diagnostics)
     statuses = _controller_statuses(diagnostics)
     stamps = [s[0] for s in statuses]
-    trips: Dict[int, str] = {}              # stamp of the tripping sample -> the trip's text
-    entries: Dict[int, tuple] = {}          # stamp of a fault's first safe command -> (text, level)
+    trips: Dict[int, str] = {}  # stamp of the tripping sample -> the trip's text
+    entries: Dict[int, tuple] = {}  # stamp of a fault's first safe command -> (text, level)
     for _st, level, _msg, values in statuses:
         text = values.get("following_error_trip", EMPTY_TRIP)
         at = _int(values.get("following_error_trip_stamp_ns"))
@@ -106,14 +102,18 @@ def find_faults(cmd_stamp_ns: Sequence[int], cmd_log_ns: Sequence[int], cmd_u_v:
             i += 1
     last = statuses[-1] if statuses else None
     trip_text = last[3].get("following_error_trip", EMPTY_TRIP) if last else EMPTY_TRIP
-    tripped = bool(trip_text and trip_text != EMPTY_TRIP and last[3].get("state", "active") == "active")
+    tripped = bool(
+        trip_text and trip_text != EMPTY_TRIP and last[3].get("state", "active") == "active"
+    )
     trip_ns = _int(last[3].get("following_error_trip_stamp_ns")) if tripped else None
 
     # span starts: the first of a run of safe commands, and every tripping sample (a trip right
     # after another fault, or at the first computed sample, starts a span of its own)
     law = np.flatnonzero(~safe)
     first_law = int(law[0]) if law.size else cs.size
-    end_bound = last_reference_ns if last_reference_ns is not None else (int(cs[-1]) if cs.size else 0)
+    end_bound = (
+        last_reference_ns if last_reference_ns is not None else (int(cs[-1]) if cs.size else 0)
+    )
     runs = np.flatnonzero(safe & np.concatenate(([True], ~safe[:-1]))) if cs.size else law
     runs = runs[(runs > first_law) & (cs[runs] <= end_bound)]
     at_trip = np.flatnonzero(safe & np.isin(cs, np.fromiter(trips, np.int64, len(trips))))
@@ -128,7 +128,7 @@ def find_faults(cmd_stamp_ns: Sequence[int], cmd_log_ns: Sequence[int], cmd_u_v:
         start = int(cs[i])
         end = max(int(cs[i:j].max()), int(cs[-1]) if until_end else int(cs[j]))
         trip = start in trips
-        level: Optional[int] = 2 if trip else None      # of the status that named the reason
+        level: Optional[int] = 2 if trip else None  # of the status that named the reason
         if trip:
             reason = trips[start]
         elif start in entries:
@@ -138,12 +138,21 @@ def find_faults(cmd_stamp_ns: Sequence[int], cmd_log_ns: Sequence[int], cmd_u_v:
             k = int(np.searchsorted(stamps, start))
             if k < len(statuses):
                 _st, level, _msg, values = statuses[k]
-                reason = (f"{values.get('last_fault', '-')} (the last fault of its diagnostics "
-                          "window)")
-        spans.append({"start_s": (start - t0_ns) * _NS, "end_s": (end - t0_ns) * _NS,
-                      "duration_s": (end - start) * _NS, "commands": j - int(i),
-                      "until_end": bool(until_end), "trip": trip, "diagnostics_level": level,
-                      "reason": reason})
+                reason = (
+                    f"{values.get('last_fault', '-')} (the last fault of its diagnostics window)"
+                )
+        spans.append(
+            {
+                "start_s": (start - t0_ns) * _NS,
+                "end_s": (end - t0_ns) * _NS,
+                "duration_s": (end - start) * _NS,
+                "commands": j - int(i),
+                "until_end": bool(until_end),
+                "trip": trip,
+                "diagnostics_level": level,
+                "reason": reason,
+            }
+        )
     trip = None
     if tripped:
         if trip_ns is None:
@@ -152,14 +161,19 @@ def find_faults(cmd_stamp_ns: Sequence[int], cmd_log_ns: Sequence[int], cmd_u_v:
         else:
             t_s = (trip_ns - t0_ns) * _NS
         trip = {"t_s": t_s, "reason": trip_text}
-    return {"tripped": tripped, "trip": trip, "command_fault": _command_fault(diagnostics),
-            "spans": spans,
-            "trips": sum(1 for s in spans if s["trip"]),
-            "safe_voltage_spans": len(spans),
-            "safe_voltage_s": float(sum(s["duration_s"] for s in spans)),
-            "safe_voltage_commands": int(sum(s["commands"] for s in spans)),
-            "safe_voltage_v": safe_voltage_v, "basis": basis,
-            "controller_statuses": len(statuses)}
+    return {
+        "tripped": tripped,
+        "trip": trip,
+        "command_fault": _command_fault(diagnostics),
+        "spans": spans,
+        "trips": sum(1 for s in spans if s["trip"]),
+        "safe_voltage_spans": len(spans),
+        "safe_voltage_s": float(sum(s["duration_s"] for s in spans)),
+        "safe_voltage_commands": int(sum(s["commands"] for s in spans)),
+        "safe_voltage_v": safe_voltage_v,
+        "basis": basis,
+        "controller_statuses": len(statuses),
+    }
 
 
 def _command_fault(diagnostics: Sequence[Any]) -> Optional[Dict[str, Any]]:
@@ -188,15 +202,22 @@ def run_faults(run, t0_ns: Optional[int]) -> Dict[str, Any]:
         first = ref.cols["point"] == 0 if "point" in ref.cols else np.ones(len(ref), bool)
         last_ref = int(ref.stamp_ns[first].max()) if first.any() else int(ref.stamp_ns.max())
     cfg, flat = run.config, run.config_flat or {}
-    safe_v = (cfg.controller.safe_voltage_v if cfg is not None
-              else float(flat.get("controller.safe_voltage_v", 5.0)))
+    safe_v = (
+        cfg.controller.safe_voltage_v
+        if cfg is not None
+        else float(flat.get("controller.safe_voltage_v", 5.0))
+    )
     empty = np.zeros(0, np.int64)
-    return find_faults(cmd.stamp_ns if cmd is not None else empty,
-                       cmd.log_ns if cmd is not None else empty,
-                       cmd.cols["u"] if cmd is not None else np.zeros(0),
-                       st.stamp_ns if st is not None else None,
-                       (d for _lt, d in run.diagnostics), t0_ns=t0_ns, last_reference_ns=last_ref,
-                       safe_voltage_v=safe_v)
+    return find_faults(
+        cmd.stamp_ns if cmd is not None else empty,
+        cmd.log_ns if cmd is not None else empty,
+        cmd.cols["u"] if cmd is not None else np.zeros(0),
+        st.stamp_ns if st is not None else None,
+        (d for _lt, d in run.diagnostics),
+        t0_ns=t0_ns,
+        last_reference_ns=last_ref,
+        safe_voltage_v=safe_v,
+    )
 
 
 def faults_of_bag(path) -> Dict[str, Any]:
@@ -205,8 +226,15 @@ def faults_of_bag(path) -> Dict[str, Any]:
     from .figures import time_origin_ns
     from .reading import load_run
 
-    run = load_run(path, streams=(T.VALVE_COMMAND.name, T.CONTROLLER_STATE.name,
-                                  T.REFERENCE.name, T.DIAGNOSTICS.name))
+    run = load_run(
+        path,
+        streams=(
+            T.VALVE_COMMAND.name,
+            T.CONTROLLER_STATE.name,
+            T.REFERENCE.name,
+            T.DIAGNOSTICS.name,
+        ),
+    )
     return run_faults(run, time_origin_ns(run))
 
 
@@ -224,9 +252,13 @@ def format_faults(f: Dict[str, Any]) -> List[str]:
     for s in spans[:FORMAT_MAX_SPANS]:
         end = "end of run" if s["until_end"] else f"{s['end_s']:.3f} s"
         what = "trip" if s["trip"] else "safe voltage"
-        lines.append(f"{what} t = {s['start_s']:.3f} s .. {end} ({s['duration_s']:.3f} s, "
-                     f"{s['commands']} commands): {s['reason']}")
+        lines.append(
+            f"{what} t = {s['start_s']:.3f} s .. {end} ({s['duration_s']:.3f} s, "
+            f"{s['commands']} commands): {s['reason']}"
+        )
     if len(spans) > FORMAT_MAX_SPANS:
-        lines.append(f"... and {len(spans) - FORMAT_MAX_SPANS} more safe-voltage spans "
-                     f"({f['safe_voltage_s']:.3f} s of safe voltage in all)")
+        lines.append(
+            f"... and {len(spans) - FORMAT_MAX_SPANS} more safe-voltage spans "
+            f"({f['safe_voltage_s']:.3f} s of safe voltage in all)"
+        )
     return lines

@@ -1,22 +1,19 @@
 """The figures of one run from its bag columns (:class:`~.reading.RunData`); no ROS, no matplotlib.
 
-Time origin: t = 0 at the trajectory start, i.e. the stamp of the first reference message minus its
-``time_from_start`` (for a recording that holds the start, that is the first reference message).
-All times below are seconds on that axis, computed from the messages' ``header.stamp``.
+Time origin: t = 0 at the trajectory start (the first reference message's stamp minus its
+``time_from_start``); all times are seconds on that axis, from the messages' ``header.stamp``.
 
-* tracking: ỹ = y − y_d at the same instant — the controller's own ``y_err_m`` from
-  ``controller/state`` when the bag has it, else the reference interpolated (cubic Hermite with its
-  velocity, linear without) at the sensor stamps; peak and RMS over the steady-state window and the
-  whole run (:func:`pneumatic_cascade.core.metrics.peak_rms`).
-* pressure: p̃Δ = (p1 − p2) − pΔd from ``controller/state`` or recomputed from the sensors, the
-  reference and the recorded gains (eqs. 12, 16, 17).
-* valve: saturation fraction, chattering of U: total variation per second and sign-flip fraction
-  (:mod:`pneumatic_cascade.core.metrics`), RMS and power fraction of U above a cut-off frequency.
-* timing: :func:`command_timing` (command period and sensor-to-command latency as sent, as received
-  alongside), missed ticks against the control rate, commands per sensor sample.
+* tracking: ỹ = y − y_d, the controller's ``y_err_m`` when the bag has ``controller/state``, else
+  the reference interpolated at the sensor stamps; peak and RMS over the steady-state window and
+  the whole run.
+* pressure: p̃Δ = (p1 − p2) − pΔd, recorded or recomputed (eqs. 12, 16, 17).
+* valve: saturation fraction, chattering of U (total variation per second, sign-flip fraction,
+  RMS and power fraction above a cut-off frequency).
+* timing: :func:`command_timing`, missed ticks against the control rate, commands per sample.
 * run: config, mass, gains, where/how recorded, message counts, what a damaged file lost.
 * faults: following-error trips and safe-voltage spans (:mod:`.faults`; each also a note).
 """
+
 from __future__ import annotations
 
 import datetime as _dt
@@ -30,16 +27,32 @@ from ..core import topics as T
 from .faults import format_faults, run_faults
 from .reading import RunData
 
-__all__ = ["compute_metrics", "steady_window", "time_origin_ns", "error_series", "GAIN_KEYS",
-           "percentiles", "command_timing", "send_times"]
+__all__ = [
+    "compute_metrics",
+    "steady_window",
+    "time_origin_ns",
+    "error_series",
+    "GAIN_KEYS",
+    "percentiles",
+    "command_timing",
+    "send_times",
+]
 
 _NS = 1e-9
 
 #: Config keys shown as "gains" of a run.
-GAIN_KEYS = ("simulation.controller", "controller.control_rate_hz", "controller.mass_estimate_kg",
-             "controller.kd_n_s_per_m", "controller.lambda_per_s", "controller.k_pa_per_s",
-             "controller.boundary_layer_pa", "controller.kp_pressure_per_s",
-             "controller.acceleration_source", "controller.pressure_demand_limit")
+GAIN_KEYS = (
+    "simulation.controller",
+    "controller.control_rate_hz",
+    "controller.mass_estimate_kg",
+    "controller.kd_n_s_per_m",
+    "controller.lambda_per_s",
+    "controller.k_pa_per_s",
+    "controller.boundary_layer_pa",
+    "controller.kp_pressure_per_s",
+    "controller.acceleration_source",
+    "controller.pressure_demand_limit",
+)
 
 
 def _nan() -> float:
@@ -57,9 +70,16 @@ def percentiles(x, scale: float = 1.0) -> Dict[str, float]:
         out["n"] = 0
         return out
     q = np.percentile(x, [50.0, 90.0, 99.0, 99.9])
-    return {"n": int(x.size), "mean": float(np.mean(x)) * scale, "min": float(np.min(x)) * scale,
-            "p50": float(q[0]) * scale, "p90": float(q[1]) * scale, "p99": float(q[2]) * scale,
-            "p99.9": float(q[3]) * scale, "max": float(np.max(x)) * scale}
+    return {
+        "n": int(x.size),
+        "mean": float(np.mean(x)) * scale,
+        "min": float(np.min(x)) * scale,
+        "p50": float(q[0]) * scale,
+        "p90": float(q[1]) * scale,
+        "p99": float(q[2]) * scale,
+        "p99.9": float(q[3]) * scale,
+        "max": float(np.max(x)) * scale,
+    }
 
 
 def send_times(log_ns, pub_ns) -> Tuple[np.ndarray, bool]:
@@ -75,8 +95,9 @@ def send_times(log_ns, pub_ns) -> Tuple[np.ndarray, bool]:
     return (pub if sent else log), sent
 
 
-def command_timing(stamp_ns, log_ns, pub_ns=None, sample_stamps_ns=None,
-                   scale: float = 1e-9) -> Dict[str, Any]:
+def command_timing(
+    stamp_ns, log_ns, pub_ns=None, sample_stamps_ns=None, scale: float = 1e-9
+) -> Dict[str, Any]:
     """Command period and sensor-to-command latency of ``valve_command``: the one definition of
     these figures for ``analyze``, ``bag_summary`` and the benchmarks.
 
@@ -110,8 +131,11 @@ def command_timing(stamp_ns, log_ns, pub_ns=None, sample_stamps_ns=None,
         "period_received": percentiles(np.diff(np.sort(log)), scale),
         "latency_received": percentiles(lat(log), scale),
         "sent": sent,
-        "basis": ("sent: bag publish time (DDS source timestamp)" if sent
-                  else "received: bag log time (the bag has no separate publish times)"),
+        "basis": (
+            "sent: bag publish time (DDS source timestamp)"
+            if sent
+            else "received: bag log time (the bag has no separate publish times)"
+        ),
         "latency_basis": basis,
     }
 
@@ -133,9 +157,15 @@ def time_origin_ns(run: RunData) -> Optional[int]:
     return None
 
 
-def steady_window(run: RunData, t_end: float, *, window: Optional[Tuple[float, float]] = None,
-                  start_s: Optional[float] = None, length_s: Optional[float] = None,
-                  periods: Optional[float] = None) -> Tuple[Tuple[float, float], str]:
+def steady_window(
+    run: RunData,
+    t_end: float,
+    *,
+    window: Optional[Tuple[float, float]] = None,
+    start_s: Optional[float] = None,
+    length_s: Optional[float] = None,
+    periods: Optional[float] = None,
+) -> Tuple[Tuple[float, float], str]:
     """The steady-state statistics window (t0, t1) [s] and a sentence saying where it comes from.
 
     Default: from ``simulation.window_start_s`` (2 s) after the trajectory start over
@@ -147,17 +177,25 @@ def steady_window(run: RunData, t_end: float, *, window: Optional[Tuple[float, f
     cfg = run.config
     start = start_s if start_s is not None else (cfg.simulation.window_start_s if cfg else 2.0)
     if length_s is not None:
-        return (start, start + length_s), "%.3g s after the trajectory start, %.3g s long (user)" % (start, length_s)
+        return (
+            start,
+            start + length_s,
+        ), "%.3g s after the trajectory start, %.3g s long (user)" % (start, length_s)
     flat = run.config_flat or {}
     ttype = cfg.trajectory.type if cfg else flat.get("trajectory.type")
     omega = cfg.trajectory.omega_rad_s if cfg else flat.get("trajectory.omega_rad_s")
     if ttype == "sinusoid" and omega:
         n = periods if periods is not None else (cfg.simulation.window_periods if cfg else 2.0)
         period = 2.0 * math.pi / float(omega)
-        return (start, start + n * period), ("%.3g s after the trajectory start over %g periods of the "
-                                             "sinusoid (%.3f s each)" % (start, n, period))
+        return (start, start + n * period), (
+            "%.3g s after the trajectory start over %g periods of the "
+            "sinusoid (%.3f s each)" % (start, n, period)
+        )
     why = "no recorded config" if not flat else "trajectory %s" % ttype
-    return (start, max(start, t_end)), "%.3g s after the trajectory start to the end of the run (%s)" % (start, why)
+    return (
+        start,
+        max(start, t_end),
+    ), "%.3g s after the trajectory start to the end of the run (%s)" % (start, why)
 
 
 def _match(a: np.ndarray, b: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -200,41 +238,76 @@ def error_series(run: RunData, t0_ns: int) -> Dict[str, Any]:
         ok = np.isfinite(e)
         # only where the controller computed (almost) every sample inside the reference's span:
         # a stretch of safe voltage (fault, following-error trip, dead controller) has no y_err
-        if js is None or ref is None or M.state_covers(st.stamp_ns[ok], js.stamp_ns,
-                                                       ref.stamp_ns[0], ref.stamp_ns[-1]):
-            return {"t": (st.stamp_ns[ok] - t0_ns) * _NS, "e": e[ok],
-                    "source": "controller/state y_err_m (the controller's y - y_d at the sensor stamp)"}
+        if (
+            js is None
+            or ref is None
+            or M.state_covers(st.stamp_ns[ok], js.stamp_ns, ref.stamp_ns[0], ref.stamp_ns[-1])
+        ):
+            return {
+                "t": (st.stamp_ns[ok] - t0_ns) * _NS,
+                "e": e[ok],
+                "source": "controller/state y_err_m (the controller's y - y_d at the sensor stamp)",
+            }
         note = "; controller/state has a gap > 0.1 s (safe voltage)"
     if js is None or ref is None:
-        return {"t": np.zeros(0), "e": np.zeros(0),
-                "source": "none: the bag has neither controller/state nor joint_states + reference"}
+        return {
+            "t": np.zeros(0),
+            "e": np.zeros(0),
+            "source": "none: the bag has neither controller/state nor joint_states + reference",
+        }
     ia, ib = _match(js.stamp_ns, ref.stamp_ns)
     ts = (js.stamp_ns - t0_ns) * _NS
     tr = (ref.stamp_ns - t0_ns) * _NS
     if ia.size >= 0.99 * js.stamp_ns.size and ia.size:
-        return {"t": ts[ia], "e": js.cols["y"][ia] - ref.cols["yd"][ib],
-                "source": "joint_states y - reference y_d with the same stamp" + note}
+        return {
+            "t": ts[ia],
+            "e": js.cols["y"][ia] - ref.cols["yd"][ib],
+            "source": "joint_states y - reference y_d with the same stamp" + note,
+        }
     inside = (ts >= tr[0]) & (ts <= tr[-1])
     vr = ref.cols.get("vd")
     yd = _hermite(ts[inside], tr, ref.cols["yd"], vr)
     how = "cubic Hermite with v_d" if vr is not None and np.all(np.isfinite(vr)) else "linear"
-    return {"t": ts[inside], "e": js.cols["y"][inside] - yd,
-            "source": "joint_states y - reference interpolated (%s) at the sensor stamps%s" % (how, note)}
+    return {
+        "t": ts[inside],
+        "e": js.cols["y"][inside] - yd,
+        "source": "joint_states y - reference interpolated (%s) at the sensor stamps%s"
+        % (how, note),
+    }
 
 
 def _pressure_error(run: RunData, t0_ns: int) -> Dict[str, Any]:
     """p̃Δ [Pa] and pΔd [Pa] on their time base, from controller/state or recomputed."""
     st = run.stream(T.CONTROLLER_STATE.name)
-    if st is not None and "p_delta_err_pa" in st.cols and np.isfinite(st.cols["p_delta_err_pa"]).any():
-        return {"t": (st.stamp_ns - t0_ns) * _NS, "err": st.cols["p_delta_err_pa"],
-                "pd": st.cols.get("p_delta_d_pa"), "source": "controller/state p_delta_err_pa"}
-    js, p1, p2, ref = (run.stream(k) for k in (T.JOINT_STATES.name, T.CHAMBER1_PRESSURE.name,
-                                                T.CHAMBER2_PRESSURE.name, T.REFERENCE.name))
+    if (
+        st is not None
+        and "p_delta_err_pa" in st.cols
+        and np.isfinite(st.cols["p_delta_err_pa"]).any()
+    ):
+        return {
+            "t": (st.stamp_ns - t0_ns) * _NS,
+            "err": st.cols["p_delta_err_pa"],
+            "pd": st.cols.get("p_delta_d_pa"),
+            "source": "controller/state p_delta_err_pa",
+        }
+    js, p1, p2, ref = (
+        run.stream(k)
+        for k in (
+            T.JOINT_STATES.name,
+            T.CHAMBER1_PRESSURE.name,
+            T.CHAMBER2_PRESSURE.name,
+            T.REFERENCE.name,
+        )
+    )
     cfg = run.config
     if js is None or p1 is None or p2 is None or ref is None or cfg is None:
         missing = "the recorded config" if cfg is None else "a sensor or reference stream"
-        return {"t": np.zeros(0), "err": np.zeros(0), "pd": None,
-                "source": "none: no controller/state and %s missing to recompute it" % missing}
+        return {
+            "t": np.zeros(0),
+            "err": np.zeros(0),
+            "pd": None,
+            "source": "none: no controller/state and %s missing to recompute it" % missing,
+        }
     i1, j1 = _match(js.stamp_ns, p1.stamp_ns)
     i2, j2 = _match(js.stamp_ns[i1], p2.stamp_ns)
     idx, k1, k2 = i1[i2], j1[i2], j2
@@ -259,11 +332,17 @@ def _pressure_error(run: RunData, t0_ns: int) -> Dict[str, Any]:
             lim = cfg.gas.supply_pressure_pa - cfg.gas.atmosphere_pressure_pa
             pd = np.clip(pd, -lim, lim)
     err = p1.cols["p"][k1] - p2.cols["p"][k2] - pd
-    return {"t": ts, "err": err, "pd": pd,
-            "source": "recomputed: (p1 - p2) - pΔd(sensors, interpolated reference, recorded gains)"}
+    return {
+        "t": ts,
+        "err": err,
+        "pd": pd,
+        "source": "recomputed: (p1 - p2) - pΔd(sensors, interpolated reference, recorded gains)",
+    }
 
 
-def hf_content(u: np.ndarray, t: np.ndarray, cutoff_hz: float, rate_hz: float) -> Tuple[float, float]:
+def hf_content(
+    u: np.ndarray, t: np.ndarray, cutoff_hz: float, rate_hz: float
+) -> Tuple[float, float]:
     """(RMS [V], fraction of the variance) of ``u`` above ``cutoff_hz``: ``u`` resampled on a
     uniform ``rate_hz`` grid, mean removed, the FFT bins up to the cut-off zeroed (Parseval)."""
     if u.size < 16 or not rate_hz > 2 * cutoff_hz or t[-1] <= t[0]:
@@ -321,7 +400,9 @@ def _timing(run: RunData, rate_hz: Optional[float], rate_source: str) -> Dict[st
         ic, _ = _match(cmd.stamp_ns, np.unique(js.stamp_ns))
         out["commands_without_sensor_sample"] = int(n - ic.size)
         out["commands_reusing_a_sample"] = int(n - np.unique(cmd.stamp_ns).size)
-        out["sensor_period_s"] = percentiles(np.diff(np.sort(send_times(js.log_ns, js.pub_ns)[0])), _NS)
+        out["sensor_period_s"] = percentiles(
+            np.diff(np.sort(send_times(js.log_ns, js.pub_ns)[0])), _NS
+        )
     return out
 
 
@@ -331,30 +412,44 @@ def _lost(run: RunData) -> Dict[str, Any]:
     streams written; without any of them the loss after a cut is unknown and only the part of the
     last record that was cut is estimated from the bytes."""
     rep = run.report
-    out: Dict[str, Any] = {"complete": bool(rep.ok and run.decode_errors == 0),
-                           "truncated": bool(rep.truncated), "error": rep.error,
-                           "bytes_total": rep.bytes_total, "bytes_read": rep.bytes_read,
-                           "bytes_unread": max(0, rep.bytes_total - rep.bytes_read),
-                           "bad_chunks": rep.bad_chunks, "messages_recovered": rep.messages,
-                           "decode_errors": run.decode_errors + rep.decode_errors}
+    out: Dict[str, Any] = {
+        "complete": bool(rep.ok and run.decode_errors == 0),
+        "truncated": bool(rep.truncated),
+        "error": rep.error,
+        "bytes_total": rep.bytes_total,
+        "bytes_read": rep.bytes_read,
+        "bytes_unread": max(0, rep.bytes_total - rep.bytes_read),
+        "bad_chunks": rep.bad_chunks,
+        "messages_recovered": rep.messages,
+        "decode_errors": run.decode_errors + rep.decode_errors,
+    }
     expected, basis = None, None
     flat = run.config_flat or {}
     if run.has_summary:
         expected, basis = sum(c for _t, c in run.bag_topics.values()), "summary"
     elif run.bag_metadata and isinstance(run.bag_metadata.get("message_count"), int):
         expected, basis = run.bag_metadata["message_count"], "metadata.yaml"
-    elif (str(run.recording.get("source", "")).startswith("pneumatic-cascade simulate")
-          and "simulation.duration_s" in flat and "controller.control_rate_hz" in flat):
-        ticks = int(round(float(flat["simulation.duration_s"]) * float(flat["controller.control_rate_hz"])))
+    elif (
+        str(run.recording.get("source", "")).startswith("pneumatic-cascade simulate")
+        and "simulation.duration_s" in flat
+        and "controller.control_rate_hz" in flat
+    ):
+        ticks = int(
+            round(float(flat["simulation.duration_s"]) * float(flat["controller.control_rate_hz"]))
+        )
         streams = len([n for n in run.bag_topics if n.lstrip("/") != "diagnostics"])
-        expected, basis = ticks * streams, "recorded config: simulation.duration_s x control rate x streams"
+        expected, basis = (
+            ticks * streams,
+            "recorded config: simulation.duration_s x control rate x streams",
+        )
     elif rep.ok:
         expected, basis = rep.messages, "complete pass"
     out["messages_expected"], out["messages_expected_basis"] = expected, basis
     per_byte = rep.messages / rep.bytes_read if rep.bytes_read else 0.0
     per_chunk = rep.messages / rep.chunks if rep.chunks else 0.0
-    out["messages_in_cut_or_bad_records_estimate"] = int(round(out["bytes_unread"] * per_byte
-                                                               + rep.bad_chunks * per_chunk))
+    out["messages_in_cut_or_bad_records_estimate"] = int(
+        round(out["bytes_unread"] * per_byte + rep.bad_chunks * per_chunk)
+    )
     out["messages_lost"] = max(0, expected - rep.messages) if expected is not None else None
     return out
 
@@ -365,26 +460,41 @@ def _iso(ns: Optional[int]) -> Optional[str]:
     return _dt.datetime.fromtimestamp(ns * _NS, _dt.timezone.utc).isoformat(timespec="milliseconds")
 
 
-def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = None,
-                    window_start_s: Optional[float] = None, window_length_s: Optional[float] = None,
-                    window_periods: Optional[float] = None, cutoff_hz: float = 50.0,
-                    flip_threshold_v: float = 1.0) -> Dict[str, Any]:
+def compute_metrics(
+    run: RunData,
+    *,
+    window: Optional[Tuple[float, float]] = None,
+    window_start_s: Optional[float] = None,
+    window_length_s: Optional[float] = None,
+    window_periods: Optional[float] = None,
+    cutoff_hz: float = 50.0,
+    flip_threshold_v: float = 1.0,
+) -> Dict[str, Any]:
     """All figures of one run as a JSON-ready dict (SI units; keys name their unit).
 
     Sections: ``run`` (label, path, recording, config summary, message counts, ``read`` = what was
     lost), ``window_s``/``window_source``/``time_origin``, ``tracking``, ``pressure``, ``valve``,
-    ``timing``, ``diagnostics``, ``faults``, ``notes``. The window options are those of :func:`steady_window`;
-    ``cutoff_hz`` is the chattering cut-off, ``flip_threshold_v`` that of the sign-flip count."""
+    ``timing``, ``diagnostics``, ``faults``, ``notes``. The window options are those of
+    :func:`steady_window`; ``cutoff_hz`` is the chattering cut-off, ``flip_threshold_v`` that of
+    the sign-flip count."""
     notes: List[str] = list(run.notes)
     cfg = run.config
     flat = run.config_flat or {}
     t0 = time_origin_ns(run)
     out: Dict[str, Any] = {"label": run.label, "path": run.path}
     counts = {k: len(s) for k, s in run.streams.items()}
-    end_stamps = [int(s.stamp_ns[-1]) for s in run.streams.values() if len(s) and s.key != T.DIAGNOSTICS.name]
+    end_stamps = [
+        int(s.stamp_ns[-1]) for s in run.streams.values() if len(s) and s.key != T.DIAGNOSTICS.name
+    ]
     t_end = ((max(end_stamps) - t0) * _NS) if (end_stamps and t0 is not None) else 0.0
-    recording = {"library": run.library, "profile": run.profile, "files": run.files,
-                 "bytes": run.bytes_total, "config_record": run.config_record, **run.recording}
+    recording = {
+        "library": run.library,
+        "profile": run.profile,
+        "files": run.files,
+        "bytes": run.bytes_total,
+        "config_record": run.config_record,
+        **run.recording,
+    }
     if run.bag_metadata:
         recording["rosbag2_metadata_version"] = run.bag_metadata.get("version")
     starts = [int(s.log_ns.min()) for s in run.streams.values() if len(s)]
@@ -404,21 +514,41 @@ def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = Non
         "config": flat or None,
     }
     if not flat:
-        notes.append("the bag holds no run configuration (metadata record): mass, gains and the "
-                     "sinusoid window are unknown")
+        notes.append(
+            "the bag holds no run configuration (metadata record): mass, gains and the "
+            "sinusoid window are unknown"
+        )
     if t0 is None:
-        out.update(window_s=[_nan(), _nan()], window_source="no data", time_origin=None,
-                   tracking={}, pressure={}, valve={}, timing=_timing(run, None, ""), diagnostics={},
-                   faults=run_faults(run, None),
-                   notes=notes + ["the bag holds none of the contract's data streams"])
+        out.update(
+            window_s=[_nan(), _nan()],
+            window_source="no data",
+            time_origin=None,
+            tracking={},
+            pressure={},
+            valve={},
+            timing=_timing(run, None, ""),
+            diagnostics={},
+            faults=run_faults(run, None),
+            notes=notes + ["the bag holds none of the contract's data streams"],
+        )
         return out
-    (w0, w1), wsrc = steady_window(run, t_end, window=window, start_s=window_start_s,
-                                   length_s=window_length_s, periods=window_periods)
+    (w0, w1), wsrc = steady_window(
+        run,
+        t_end,
+        window=window,
+        start_s=window_start_s,
+        length_s=window_length_s,
+        periods=window_periods,
+    )
     out["window_s"] = [w0, w1]
     out["window_source"] = wsrc
-    out["time_origin"] = {"stamp_ns": t0, "utc": _iso(t0),
-                          "definition": "trajectory start: first reference stamp - its time_from_start"
-                          if run.stream(T.REFERENCE.name) else "first sensor/command stamp (no reference)"}
+    out["time_origin"] = {
+        "stamp_ns": t0,
+        "utc": _iso(t0),
+        "definition": "trajectory start: first reference stamp - its time_from_start"
+        if run.stream(T.REFERENCE.name)
+        else "first sensor/command stamp (no reference)",
+    }
 
     # tracking
     es = error_series(run, t0)
@@ -429,12 +559,20 @@ def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = Non
     dt_nom = (t[1] - t[0]) if t.size > 1 else 0.0
     covered = bool(m.any() and t[m][-1] >= w1 - 2 * dt_nom)
     if not covered and t.size:
-        notes.append("the run ends (t = %.2f s) before the steady-state window does (%.2f s): the "
-                     "window figures cover part of it" % (float(t[-1]), w1))
-    out["tracking"] = {"peak_error_m": peak, "rms_error_m": rms, "peak_error_whole_run_m": peak_all,
-                       "rms_error_whole_run_m": rms_all, "window_covered": covered,
-                       "samples_in_window": int(m.sum()), "samples": int(t.size),
-                       "error_source": es["source"]}
+        notes.append(
+            "the run ends (t = %.2f s) before the steady-state window does (%.2f s): the "
+            "window figures cover part of it" % (float(t[-1]), w1)
+        )
+    out["tracking"] = {
+        "peak_error_m": peak,
+        "rms_error_m": rms,
+        "peak_error_whole_run_m": peak_all,
+        "rms_error_whole_run_m": rms_all,
+        "window_covered": covered,
+        "samples_in_window": int(m.sum()),
+        "samples": int(t.size),
+        "error_source": es["source"],
+    }
 
     # pressure
     ps = _pressure_error(run, t0)
@@ -442,9 +580,13 @@ def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = Non
     pe = ps["err"]
     ppk, prms = M.peak_rms(pe[pm][np.isfinite(pe[pm])])
     ppk_all, prms_all = M.peak_rms(pe[np.isfinite(pe)])
-    out["pressure"] = {"peak_pressure_error_pa": ppk, "rms_pressure_error_pa": prms,
-                       "peak_pressure_error_whole_run_pa": ppk_all, "rms_pressure_error_whole_run_pa": prms_all,
-                       "source": ps["source"]}
+    out["pressure"] = {
+        "peak_pressure_error_pa": ppk,
+        "rms_pressure_error_pa": prms,
+        "peak_pressure_error_whole_run_pa": ppk_all,
+        "rms_pressure_error_whole_run_pa": prms_all,
+        "source": ps["source"],
+    }
 
     # valve
     valve: Dict[str, Any] = {"cutoff_hz": cutoff_hz}
@@ -470,11 +612,17 @@ def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = Non
         sm = M.window_mask(ts_, (w0, w1))
         valve["saturated_fraction"] = float(np.mean(sat[sm])) if sm.any() else _nan()
         valve["saturated_fraction_whole_run"] = float(np.mean(sat)) if sat.size else _nan()
-        valve["total_variation_v_per_s"] = M.total_variation_per_s(u[um], tu[um]) if um.sum() > 1 else _nan()
-        valve["sign_flip_fraction"] = M.sign_flip_fraction(u[um], null_v, flip_threshold_v) if um.any() else _nan()
+        valve["total_variation_v_per_s"] = (
+            M.total_variation_per_s(u[um], tu[um]) if um.sum() > 1 else _nan()
+        )
+        valve["sign_flip_fraction"] = (
+            M.sign_flip_fraction(u[um], null_v, flip_threshold_v) if um.any() else _nan()
+        )
         valve["sign_flip_threshold_v"] = flip_threshold_v
         valve["null_voltage_v"] = null_v
-        hf_rms, hf_frac = hf_content(u[um], tu[um], cutoff_hz, rate or 0.0) if um.sum() > 16 else (_nan(), _nan())
+        hf_rms, hf_frac = (
+            hf_content(u[um], tu[um], cutoff_hz, rate or 0.0) if um.sum() > 16 else (_nan(), _nan())
+        )
         valve["rms_above_cutoff_v"] = hf_rms
         valve["power_fraction_above_cutoff"] = hf_frac
         valve["mean_v"] = float(np.mean(u[um])) if um.any() else _nan()
@@ -488,8 +636,11 @@ def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = Non
         for s in d.status:
             worst[s.name] = max(worst.get(s.name, 0), int(s.level))
             non_ok += s.level != 0
-    out["diagnostics"] = {"messages": len(run.diagnostics), "non_ok_statuses": non_ok,
-                          "worst_level": worst}
+    out["diagnostics"] = {
+        "messages": len(run.diagnostics),
+        "non_ok_statuses": non_ok,
+        "worst_level": worst,
+    }
 
     # following-error trips and safe-voltage spans
     out["faults"] = f = run_faults(run, t0)
@@ -497,11 +648,22 @@ def compute_metrics(run: RunData, *, window: Optional[Tuple[float, float]] = Non
     if run.report is not None and not out["run"]["read"]["complete"]:
         r = out["run"]["read"]
         lost = r.get("messages_lost")
-        notes.append("damaged/cut bag: read %d of %d bytes, %d messages recovered (up to t = %.3f s), %s%s" % (
-            r["bytes_read"], r["bytes_total"], r["messages_recovered"], t_end,
-            ("%d lost (expected from the %s)" % (lost, r["messages_expected_basis"])) if lost is not None
-            else "the loss after the cut is unknown (no summary, no metadata.yaml); about %d in the cut "
-                 "record" % r["messages_in_cut_or_bad_records_estimate"],
-            (": " + r["error"]) if r["error"] else ""))
+        notes.append(
+            "damaged/cut bag: read %d of %d bytes, %d messages recovered (up to t = %.3f s), %s%s"
+            % (
+                r["bytes_read"],
+                r["bytes_total"],
+                r["messages_recovered"],
+                t_end,
+                ("%d lost (expected from the %s)" % (lost, r["messages_expected_basis"]))
+                if lost is not None
+                else (
+                    "the loss after the cut is unknown (no summary, no metadata.yaml); "
+                    "about %d in the cut record"
+                )
+                % r["messages_in_cut_or_bad_records_estimate"],
+                (": " + r["error"]) if r["error"] else "",
+            )
+        )
     out["notes"] = notes
     return out

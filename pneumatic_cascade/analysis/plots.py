@@ -8,6 +8,7 @@
 * ``valve_voltage.png``   valve command U [V]
 * ``control_periods.png`` histogram of the command periods (log times) [ms]
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -60,8 +61,9 @@ def _legend(ax, **kw) -> None:
         ax.legend(**kw)
 
 
-def plot_runs(runs: Sequence[Tuple[RunData, Dict[str, Any]]], out_dir, prefix: str = "",
-              dpi: int = 110) -> List[Path]:
+def plot_runs(
+    runs: Sequence[Tuple[RunData, Dict[str, Any]]], out_dir, prefix: str = "", dpi: int = 110
+) -> List[Path]:
     """Write the figures of ``runs`` (pairs of :class:`RunData` and its
     :func:`~.figures.compute_metrics` dict) into ``out_dir``; returns the PNG paths."""
     import matplotlib
@@ -150,7 +152,9 @@ def plot_runs(runs: Sequence[Tuple[RunData, Dict[str, Any]]], out_dir, prefix: s
             a2.plot(t, pdd, color=c, lw=1.8, alpha=0.4, ls="--", label="pΔd %s" % run.label)
         elif p1 is not None and p2 is not None:
             n = min(len(p1), len(p2))
-            t, dp = _dec((p1.stamp_ns[:n] - t0) * 1e-9, (p1.cols["p"][:n] - p2.cols["p"][:n]) * 1e-5)
+            t, dp = _dec(
+                (p1.stamp_ns[:n] - t0) * 1e-9, (p1.cols["p"][:n] - p2.cols["p"][:n]) * 1e-5
+            )
             a2.plot(t, dp, color=c, lw=1.0, label="pΔ %s" % run.label)
     a1.set_ylabel("chamber pressure [bar abs]")
     a1.set_title(FIGURES["pressures.png"])
@@ -185,7 +189,9 @@ def plot_runs(runs: Sequence[Tuple[RunData, Dict[str, Any]]], out_dir, prefix: s
         if cmd is not None and len(cmd) >= 2:
             pers.append((run, m, c, np.diff(np.sort(cmd.log_ns)) * 1e-6))
     if pers:
-        hi = max(max(float(np.percentile(p, 99.9)) * 1.5, 2.0 * float(np.median(p))) for *_, p in pers)
+        hi = max(
+            max(float(np.percentile(p, 99.9)) * 1.5, 2.0 * float(np.median(p))) for *_, p in pers
+        )
         bins = np.linspace(0.0, hi, 120)
         for run, m, c, per in pers:
             ax.hist(np.clip(per, 0.0, hi), bins=bins, color=c, alpha=0.5, label=run.label, log=True)

@@ -1,23 +1,18 @@
 """Read one bag into numpy columns, streaming and with bounded memory (no ROS import).
 
-:func:`load_run` opens a bag with :func:`pneumatic_cascade.bag.open_bag` (our bags, ``simulate
---bag`` bags, ``ros2 bag record -s mcap`` bags, ``rosbags`` bags; directory or bare ``.mcap``;
-chunks compressed or not), maps the contract topics (:mod:`pneumatic_cascade.core.topics`) to the bag's
-topic names (namespace / remapping), and reads every message of those topics once, front to back,
-one chunk at a time, into per-stream numpy columns (:class:`Stream`).
+:func:`load_run` opens a bag with :func:`pneumatic_cascade.bag.open_bag` (any rosbag2 MCAP bag,
+directory or bare ``.mcap``, chunks compressed or not), maps the contract topics
+(:mod:`pneumatic_cascade.core.topics`) to the bag's topic names (namespace / remapping) and reads
+each of their messages once, chunk by chunk, into per-stream numpy columns (:class:`Stream`).
 
-Fast path: the reader yields raw CDR per chunk; the messages of one topic and one byte length in a
-chunk are joined and read with one structured ``np.frombuffer`` whose field offsets come from the
-layout of the first message of that length (:func:`pneumatic_cascade.bag.cdr.batch_layout`).
-Every message of the group is checked against that layout (encapsulation header, every
-string-length / sequence-count field, the bytes of the name strings), so a message with another
-shape never gets mis-read: such a group goes through the per-message decoder of
-:mod:`pneumatic_cascade.bag.cdr`.
-Columns are preallocated from the message counts of the summary (and grow if a bag without summary
-holds more), so memory is a few float64 per message, never a list of decoded messages.
+Fast path: the messages of one topic and one byte length in a chunk are read with one structured
+``np.frombuffer`` (:func:`pneumatic_cascade.bag.cdr.batch_layout`); each is checked against that
+layout, and a group with another shape goes through the per-message decoder. Columns are
+preallocated from the summary's message counts, so memory is a few float64 per message.
 
 Units: stamps and log times are integer nanoseconds (``int64``); values SI (m, m/s, Pa, V, ...).
 """
+
 from __future__ import annotations
 
 import json
@@ -32,12 +27,20 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from ..bag import BagError, cdr, open_bag
 from ..core import topics as T
-from ..bag import BagError, open_bag
-from ..bag import cdr
 
-__all__ = ["AnalysisError", "Stream", "RunData", "load_run", "opened_bag", "resolve_topics", "parse_remaps",
-           "find_config", "STREAMS"]
+__all__ = [
+    "AnalysisError",
+    "Stream",
+    "RunData",
+    "load_run",
+    "opened_bag",
+    "resolve_topics",
+    "parse_remaps",
+    "find_config",
+    "STREAMS",
+]
 
 
 class AnalysisError(BagError):
@@ -64,6 +67,7 @@ _LOG, _PUB, _DATA = itemgetter(1), itemgetter(2), itemgetter(3)
 
 # ------------------------------------------------------------------------------- topic names
 
+
 def parse_remaps(items: Iterable[str]) -> List[Tuple[str, str]]:
     """``["old=new", ...]`` (also ``old:=new``, the ROS spelling) -> list of pairs."""
     out = []
@@ -83,8 +87,11 @@ def _join(ns: str, name: str) -> str:
     return ns + "/" + name.lstrip("/")
 
 
-def resolve_topics(bag_topics: Iterable[str], namespace: Optional[str] = None,
-                   remaps: Sequence[Tuple[str, str]] = ()) -> Tuple[Dict[str, str], List[str]]:
+def resolve_topics(
+    bag_topics: Iterable[str],
+    namespace: Optional[str] = None,
+    remaps: Sequence[Tuple[str, str]] = (),
+) -> Tuple[Dict[str, str], List[str]]:
     """Map contract topic names to the bag's topic names.
 
     A relative contract name ``joint_states`` matches ``/joint_states`` or ``joint_states`` (ROS
@@ -101,8 +108,10 @@ def resolve_topics(bag_topics: Iterable[str], namespace: Optional[str] = None,
         if key.lstrip("/") in _CONTRACT:
             key = key.lstrip("/")
         elif key not in _CONTRACT:
-            raise AnalysisError("--remap %s=%s: %r is not a contract topic (%s)"
-                                % (old, new, old, ", ".join(_CONTRACT)))
+            raise AnalysisError(
+                "--remap %s=%s: %r is not a contract topic (%s)"
+                % (old, new, old, ", ".join(_CONTRACT))
+            )
         remap[key] = new
 
     def lookup(ns: str) -> Dict[str, str]:
@@ -136,18 +145,25 @@ def resolve_topics(bag_topics: Iterable[str], namespace: Optional[str] = None,
         if len(prefixes) == 1:
             ns = prefixes.pop()
             found = lookup(ns)
-            notes.append("no contract topic at the root: using the namespace %s found in the bag" % ns)
+            notes.append(
+                "no contract topic at the root: using the namespace %s found in the bag" % ns
+            )
         elif len(prefixes) > 1:
-            raise AnalysisError("the bag holds the contract topics under several namespaces (%s): "
-                                "choose one with --namespace" % ", ".join(sorted(prefixes)))
+            raise AnalysisError(
+                "the bag holds the contract topics under several namespaces (%s): "
+                "choose one with --namespace" % ", ".join(sorted(prefixes))
+            )
     for c, new in remap.items():
         if c not in found:
-            raise AnalysisError("--remap %s=%s: the bag has no topic %s (it has: %s)"
-                                % (c, new, new, ", ".join(sorted(names)) or "none"))
+            raise AnalysisError(
+                "--remap %s=%s: the bag has no topic %s (it has: %s)"
+                % (c, new, new, ", ".join(sorted(names)) or "none")
+            )
     return found, notes
 
 
 # ------------------------------------------------------------------------------- config record
+
 
 def _flatten(prefix: str, tree: Any, out: Dict[str, Any]) -> None:
     if isinstance(tree, dict):
@@ -212,17 +228,24 @@ def find_config(records: Sequence[Tuple[str, Dict[str, str]]]):
         flat = _as_flat(values, keys)
         if flat is None:
             continue
-        info = {k: v for k, v in values.items() if k not in keys and not (isinstance(v, str) and len(v) > 400)}
+        info = {
+            k: v
+            for k, v in values.items()
+            if k not in keys and not (isinstance(v, str) and len(v) > 400)
+        }
         try:
             cfg = from_flat(flat)
         except ConfigError as exc:
-            notes.append("metadata record %r: config not valid (%s); gains shown as recorded" % (name, exc))
+            notes.append(
+                "metadata record %r: config not valid (%s); gains shown as recorded" % (name, exc)
+            )
             cfg = None
         return cfg, flat, name, info, notes
     return None, None, None, {}, notes
 
 
 # ------------------------------------------------------------------------------- columns
+
 
 class _Col:
     """A growable float64/int64 column (preallocated; doubles when full)."""
@@ -242,7 +265,7 @@ class _Col:
             new = np.empty(max(need, 2 * len(self.a)), self.a.dtype)
             new[: self.n] = self.a[: self.n]
             self.a = new
-        self.a[self.n: need] = x
+        self.a[self.n : need] = x
         self.n = need
 
     def get(self) -> np.ndarray:
@@ -271,8 +294,8 @@ class Stream:
     #: messages of other types or undecodable ones (not in the columns)
     skipped: int = 0
     #: ``reference`` only: every point of every message (``stamp_ns``, ``log_ns``, ``pub_ns``,
-    #: ``msg``, ``point`` and the value columns) in message then point order. The stream rows above keep
-    #: one time line: each message's points before the next message's point 0.
+    #: ``msg``, ``point`` and the value columns) in message then point order. The stream rows
+    #: above keep one time line: each message's points before the next message's point 0.
     points: Optional[Dict[str, np.ndarray]] = None
     pub_ns: Optional[np.ndarray] = None
 
@@ -302,7 +325,7 @@ class _Builder:
         self.fast = 0
         self.slow = 0
         self.diag: List[Any] = []
-        self.n_msgs = 0            # reference messages seen (their ``msg`` column)
+        self.n_msgs = 0  # reference messages seen (their ``msg`` column)
         if msg_type != _CONTRACT[key].msg_type:
             self.kind = "other"
 
@@ -339,7 +362,9 @@ class _Builder:
         for i, L in enumerate(lens):
             groups.setdefault(L, []).append(i)
         for L, idx in groups.items():
-            self._add_group(L, [lts[i] for i in idx], [pts[i] for i in idx], [datas[i] for i in idx])
+            self._add_group(
+                L, [lts[i] for i in idx], [pts[i] for i in idx], [datas[i] for i in idx]
+            )
 
     def _add_group(self, length: int, lts, pts, datas) -> None:
         """Messages of one byte length: one vectorised read (:func:`cdr.batch_layout` of the first
@@ -370,32 +395,50 @@ class _Builder:
 
         if self.kind == "motion":
             j = _index(lay.names, T.AXIS_JOINT)
-            self._store(stamps, logs, pubs, {"y": col("position", j), "v": col("velocity", j),
-                                             "f": col("effort", j)})
+            self._store(
+                stamps,
+                logs,
+                pubs,
+                {"y": col("position", j), "v": col("velocity", j), "f": col("effort", j)},
+            )
         elif self.kind == "command":
             self._store(stamps, logs, pubs, {"u": col("position", _index(lay.names, "valve"))})
         elif self.kind == "state":
-            self._store(stamps, logs, pubs, {name: lay.values(rec, "position", i)
-                                             for i, name in enumerate(lay.names)
-                                             if name and i < lay.count("position")})
+            self._store(
+                stamps,
+                logs,
+                pubs,
+                {
+                    name: lay.values(rec, "position", i)
+                    for i, name in enumerate(lay.names)
+                    if name and i < lay.count("position")
+                },
+            )
         elif self.kind == "pressure":
             self._store(stamps, logs, pubs, {"p": col("fluid_pressure", 0)})
-        elif lay.n_points == 0:   # a reference without points: one row of NaN at its stamp
+        elif lay.n_points == 0:  # a reference without points: one row of NaN at its stamp
             msg = np.arange(self.n_msgs, self.n_msgs + n, dtype=np.float64)
             self.n_msgs += n
             values = {c: np.full(n, np.nan) for c in ("yd", "vd", "ad", "jd", "tfs")}
             values["msg"], values["point"] = msg, np.zeros(n)
             self._store(stamps, logs, pubs, values)
-        else:                     # reference: point k applies at stamp + tfs_k - tfs_0
+        else:  # reference: point k applies at stamp + tfs_k - tfs_0
             j = _index(lay.names, T.AXIS_JOINT)
             msg = np.arange(self.n_msgs, self.n_msgs + n, dtype=np.float64)
             self.n_msgs += n
             tfs0 = lay.time_from_start_ns(rec, 0)
             for k in range(lay.n_points):
                 tfs = tfs0 if k == 0 else lay.time_from_start_ns(rec, k)
-                values = {c: col(f, j, k) for c, f in (("yd", "positions"), ("vd", "velocities"),
-                                                       ("ad", "accelerations"), ("jd", "effort"))}
-                values["tfs"] = tfs * 1e-9           # as the decoder: ns * 1e-9
+                values = {
+                    c: col(f, j, k)
+                    for c, f in (
+                        ("yd", "positions"),
+                        ("vd", "velocities"),
+                        ("ad", "accelerations"),
+                        ("jd", "effort"),
+                    )
+                }
+                values["tfs"] = tfs * 1e-9  # as the decoder: ns * 1e-9
                 values["msg"], values["point"] = msg, np.full(n, float(k))
                 self._store(stamps if k == 0 else stamps + (tfs - tfs0), logs, pubs, values)
 
@@ -443,7 +486,9 @@ class _Builder:
                 if k not in names:
                     names.append(k)
         values = {k: np.array([r.get(k, np.nan) for r in rows], dtype=np.float64) for k in names}
-        self._store(np.array(stamps, np.int64), np.array(logs, np.int64), np.array(pubs, np.int64), values)
+        self._store(
+            np.array(stamps, np.int64), np.array(logs, np.int64), np.array(pubs, np.int64), values
+        )
 
     def finish(self) -> Stream:
         stamp, log, pub = self.stamp.get(), self.log.get(), self.pub.get()
@@ -456,8 +501,17 @@ class _Builder:
             stamp, log, pub = stamp[order], log[order], pub[order]
             cols = {k: v[order] for k, v in cols.items()}
         # views of the preallocated buffers (no copy: the capacity came from the message counts)
-        return Stream(self.key, self.topic, self.msg_type, stamp, log, cols,
-                      self.skipped + self.decode_errors, points, pub)
+        return Stream(
+            self.key,
+            self.topic,
+            self.msg_type,
+            stamp,
+            log,
+            cols,
+            self.skipped + self.decode_errors,
+            points,
+            pub,
+        )
 
 
 def _index(names, name: str) -> int:
@@ -475,12 +529,13 @@ def _trim_batches(stamp, log, pub, cols):
     full["stamp_ns"], full["log_ns"], full["pub_ns"] = stamp[order], log[order], pub[order]
     m = msg[order]
     first = full["point"] == 0
-    firsts = full["stamp_ns"][first]                 # point-0 stamp per message (message order)
+    firsts = full["stamp_ns"][first]  # point-0 stamp per message (message order)
     by_time = np.sort(firsts)
     # the first point-0 stamp after each row's message start: rows at or beyond it are superseded
     nxt_i = np.searchsorted(by_time, firsts, side="right")
-    nxt = np.where(nxt_i < by_time.size, by_time[np.minimum(nxt_i, by_time.size - 1)],
-                   np.iinfo(np.int64).max)
+    nxt = np.where(
+        nxt_i < by_time.size, by_time[np.minimum(nxt_i, by_time.size - 1)], np.iinfo(np.int64).max
+    )
     starts = np.flatnonzero(first)
     limit = nxt[np.searchsorted(starts, np.arange(m.size), side="right") - 1]
     keep = first | (full["stamp_ns"] < limit)
@@ -499,10 +554,19 @@ def _reference_rows(d) -> List[Tuple[int, Dict[str, float]]]:
         return [(d.stamp, {"yd": np.nan, "vd": np.nan, "ad": np.nan, "jd": np.nan, "tfs": np.nan})]
     j = d.joint_names.index(T.AXIS_JOINT) if T.AXIS_JOINT in d.joint_names else 0
     tfs0 = d.points[0].time_from_start
-    return [(d.stamp + p.time_from_start - tfs0,
-             {"yd": _first(p.positions, j), "vd": _first(p.velocities, j),
-              "ad": _first(p.accelerations, j), "jd": _first(p.effort, j),
-              "tfs": p.time_from_start * 1e-9}) for p in d.points]
+    return [
+        (
+            d.stamp + p.time_from_start - tfs0,
+            {
+                "yd": _first(p.positions, j),
+                "vd": _first(p.velocities, j),
+                "ad": _first(p.accelerations, j),
+                "jd": _first(p.effort, j),
+                "tfs": p.time_from_start * 1e-9,
+            },
+        )
+        for p in d.points
+    ]
 
 
 def _values_of(kind: str, d) -> Dict[str, float]:
@@ -524,6 +588,7 @@ def _values_of(kind: str, d) -> Dict[str, float]:
 
 # ------------------------------------------------------------------------------- opening
 
+
 def _zstd_decompressor():
     """f(bytes) -> bytes for one zstd frame (with or without the content size in its header)."""
     from ..bag._mcap import _zstd_module
@@ -542,6 +607,7 @@ def _zstd_decompressor():
             return raw(data)
         except Exception:  # noqa: BLE001 - a damaged payload: counted as undecodable later
             return b""
+
     return decompress
 
 
@@ -574,11 +640,16 @@ def opened_bag(path):
         return
     fmt = str(info.get("compression_format") or "").lower()
     if fmt != "zstd":
-        raise AnalysisError("%s: rosbag2 compression format %r is not supported (only zstd)" % (p, fmt))
+        raise AnalysisError(
+            "%s: rosbag2 compression format %r is not supported (only zstd)" % (p, fmt)
+        )
     names = [Path(n).name for n in info.get("relative_file_paths") or []]
     missing = [n for n in names if not (p / n).is_file()]
     if missing or not names:
-        raise AnalysisError("%s: files listed in metadata.yaml are missing: %s" % (p, ", ".join(missing) or "none listed"))
+        raise AnalysisError(
+            "%s: files listed in metadata.yaml are missing: %s"
+            % (p, ", ".join(missing) or "none listed")
+        )
     tmp = Path(tempfile.mkdtemp(prefix="pneumatic-cascade-bag-"))
     try:
         decomp = _zstd_decompressor()
@@ -610,6 +681,7 @@ def opened_bag(path):
 
 # ------------------------------------------------------------------------------- the run
 
+
 @dataclass
 class RunData:
     """Everything :func:`load_run` read from one bag."""
@@ -620,7 +692,7 @@ class RunData:
     streams: Dict[str, Stream]
     #: contract name -> bag topic name
     topic_map: Dict[str, str]
-    config: Any = None                       # AxisConfig or None
+    config: Any = None  # AxisConfig or None
     config_flat: Optional[Dict[str, Any]] = None
     config_record: Optional[str] = None
     recording: Dict[str, Any] = field(default_factory=dict)
@@ -633,7 +705,7 @@ class RunData:
     bag_metadata: Optional[Dict[str, Any]] = None
     #: every file had an intact summary (so bag_topics counts are what was written)
     has_summary: bool = False
-    report: Any = None                       # pneumatic_cascade.bag.ReadReport
+    report: Any = None  # pneumatic_cascade.bag.ReadReport
     diagnostics: List[Any] = field(default_factory=list)
     notes: List[str] = field(default_factory=list)
     read_seconds: float = 0.0
@@ -663,14 +735,24 @@ class _Progress:
         if frac >= self.next:
             self.next = (int(frac * 10) + 1) / 10.0
             rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
-            print("  reading %s: %3d %% (%d msgs, %.0f msgs/s)" % (self.label, min(100, int(frac * 100)),
-                                                                  self.done, rate),
-                  file=self.stream, flush=True)
+            print(
+                "  reading %s: %3d %% (%d msgs, %.0f msgs/s)"
+                % (self.label, min(100, int(frac * 100)), self.done, rate),
+                file=self.stream,
+                flush=True,
+            )
 
 
-def load_run(path, *, namespace: Optional[str] = None, remaps: Sequence[Tuple[str, str]] = (),
-             label: Optional[str] = None, streams: Optional[Iterable[str]] = None,
-             progress: Optional[bool] = None, progress_stream=None) -> RunData:
+def load_run(
+    path,
+    *,
+    namespace: Optional[str] = None,
+    remaps: Sequence[Tuple[str, str]] = (),
+    label: Optional[str] = None,
+    streams: Optional[Iterable[str]] = None,
+    progress: Optional[bool] = None,
+    progress_stream=None,
+) -> RunData:
     """Read the contract streams of the bag at ``path`` into a :class:`RunData`.
 
     ``streams`` restricts to some contract names (default all of :data:`STREAMS`). ``progress``:
@@ -690,13 +772,21 @@ def load_run(path, *, namespace: Optional[str] = None, remaps: Sequence[Tuple[st
     return run
 
 
-def _load(bag, path, namespace, remaps, label, streams, progress, progress_stream, decomp) -> RunData:
+def _load(
+    bag, path, namespace, remaps, label, streams, progress, progress_stream, decomp
+) -> RunData:
     infos = bag.topics
     topic_map, notes = resolve_topics(infos, namespace, remaps)
     if not topic_map:
-        raise AnalysisError("%s: no topic of the contract found%s (the bag has: %s); use --namespace "
-                            "or --remap" % (path, " under the namespace %s" % namespace if namespace else "",
-                                            ", ".join(sorted(infos)) or "no topics"))
+        raise AnalysisError(
+            "%s: no topic of the contract found%s (the bag has: %s); use --namespace "
+            "or --remap"
+            % (
+                path,
+                " under the namespace %s" % namespace if namespace else "",
+                ", ".join(sorted(infos)) or "no topics",
+            )
+        )
     if streams is not None:
         want = set(streams)
         topic_map = {k: v for k, v in topic_map.items() if k in want}
@@ -705,8 +795,10 @@ def _load(bag, path, namespace, remaps, label, streams, progress, progress_strea
         info = infos[name]
         b = builders[name] = _Builder(key, name, info.msg_type, info.message_count)
         if b.kind == "other":
-            notes.append("%s has type %s, not %s as the contract says: ignored"
-                         % (name, info.msg_type, _CONTRACT[key].msg_type))
+            notes.append(
+                "%s has type %s, not %s as the contract says: ignored"
+                % (name, info.msg_type, _CONTRACT[key].msg_type)
+            )
     total = sum(infos[n].message_count for n in builders)
     if progress is None:
         progress = total > 300_000
@@ -721,26 +813,44 @@ def _load(bag, path, namespace, remaps, label, streams, progress, progress_strea
         for name, lst in pend.items():
             if len(lst) >= _BLOCK:
                 datas = list(map(_DATA, lst))
-                builders[name].add(list(map(_LOG, lst)), list(map(_PUB, lst)),
-                                   datas if decomp is None else list(map(decomp, datas)))
+                builders[name].add(
+                    list(map(_LOG, lst)),
+                    list(map(_PUB, lst)),
+                    datas if decomp is None else list(map(decomp, datas)),
+                )
                 lst.clear()
         if prog is not None:
             prog(len(batch))
     for name, lst in pend.items():
         if lst:
             datas = list(map(_DATA, lst))
-            builders[name].add(list(map(_LOG, lst)), list(map(_PUB, lst)),
-                               datas if decomp is None else list(map(decomp, datas)))
+            builders[name].add(
+                list(map(_LOG, lst)),
+                list(map(_PUB, lst)),
+                datas if decomp is None else list(map(decomp, datas)),
+            )
     report = bag.report
     cfg, flat, rec_name, info, cnotes = find_config(bag.metadata_records)
     notes += cnotes + list(bag.warnings)
     run = RunData(
-        path=str(path), label=label or "", streams={b.key: b.finish() for b in builders.values()},
-        topic_map=topic_map, config=cfg, config_flat=flat, config_record=rec_name, recording=info,
-        library=bag.library, profile=bag.profile, files=[str(f) for f in bag.files],
+        path=str(path),
+        label=label or "",
+        streams={b.key: b.finish() for b in builders.values()},
+        topic_map=topic_map,
+        config=cfg,
+        config_flat=flat,
+        config_record=rec_name,
+        recording=info,
+        library=bag.library,
+        profile=bag.profile,
+        files=[str(f) for f in bag.files],
         bytes_total=sum(os.path.getsize(f) for f in bag.files),
         bag_topics={n: (t.msg_type, t.message_count) for n, t in infos.items()},
-        bag_metadata=bag.bag_metadata, has_summary=bag.has_summary, report=report, notes=notes)
+        bag_metadata=bag.bag_metadata,
+        has_summary=bag.has_summary,
+        report=report,
+        notes=notes,
+    )
     for b in builders.values():
         run.fast_decoded += b.fast
         run.decode_errors += b.decode_errors

@@ -1,34 +1,20 @@
 """Offline replay of a recorded run's controller (ROS-free): recompute every valve command from the
 recorded sensor and reference streams, sample by sample, and compare with the recorded commands.
 
-Per recorded ``valve_command`` (in the order it was published, i.e. by log time):
+Per recorded ``valve_command`` (in log-time order): the sensor sample is the one with the
+command's stamp; the reference is the message of that stamp (``stamp``, ``simulate --bag``) or, as
+the ROS node does (``extrapolate``), the newest reference message Taylor-extrapolated to the stamp,
+identified bit for bit with ``controller/state`` (else the newest one recorded before the command,
+counted as a guess). ``controller.delay_compensation`` uses the recorded ``prediction_s``. A
+command without a ``controller/state`` of its stamp was a safe-voltage command: the law did not
+run, and the next computed sample starts from a reset controller, as in the node.
 
-* the sensor sample it was computed from is the one whose ``header.stamp`` equals the command's
-  stamp (``joint_states`` y, ẏ; ``chamber1/2/pressure`` p1, p2);
-* the reference the controller used:
-  - ``stamp`` (``simulate --bag``): the reference message with that same stamp;
-  - ``extrapolate`` (a ROS run, as ``nodes/cascade_controller.py`` does): the newest reference
-    message the controller had, its last point at or before the sensor stamp (point 0 if none)
-    Taylor-extrapolated to the stamp (:func:`extrapolate`). Which message
-    that was is not in the bag; it is identified exactly with ``controller/state`` (the candidate
-    near the command's log time whose extrapolation reproduces the recorded ỹ and dỹ bit for bit),
-    else the newest reference recorded before the command is taken (counted as a guess);
-* with ``controller.delay_compensation`` the law acted on the state predicted over the horizon
-  recorded in ``controller/state prediction_s`` (reference at stamp + τ by the same point rule);
-* a command with no ``controller/state`` of its stamp was a safe-voltage command (the node's fault
-  path): the law did not run; the next computed sample starts from a reset controller, as the node
-  does on recovering from a fault.
-
-The controller (:func:`pneumatic_cascade.core.controller.make_controller`) keeps its internal state
-(differentiator filter) across the ticks in that order. With the recorded gains, a bag of this
-package's controller replays with zero deviation (a regression check); with other gains it shows
-what that controller would have commanded *on the recorded data* (open loop: the plant does not
-react to the new commands).
-
-``acceleration_source = measured``: offline bags take ÿ from ``controller/state accel_used_m_s2``
-(the plant's true acceleration the simulation used); a ROS run used ``differentiator`` instead
-(the node's rule: JointState carries no acceleration), and so does the replay.
+With the recorded gains a bag of this package's controller replays with zero deviation; other
+gains show what that controller would have commanded on the recorded data (open loop).
+``acceleration_source = measured``: offline bags take ÿ from ``controller/state accel_used_m_s2``;
+a ROS run used ``differentiator`` (JointState carries no acceleration), and so does the replay.
 """
+
 from __future__ import annotations
 
 import math
@@ -38,11 +24,11 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from ..core import topics as T
-from .figures import _match, time_origin_ns
-from .reading import AnalysisError, RunData
 from ..core.config import AxisConfig, from_flat, parse_override, read_params_file, schema
 from ..core.control_loop import ControlLoop, point_index
 from ..core.trajectory import extrapolate
+from .figures import _match, time_origin_ns
+from .reading import AnalysisError, RunData
 
 __all__ = ["ReplayResult", "replay", "replay_config", "extrapolate", "reference_mode_of"]
 
@@ -118,8 +104,11 @@ class ReplayResult:
         }
 
 
-def replay_config(run: RunData, params_files: Sequence[str] = (), overrides: Sequence[str] = (),
-                  ) -> tuple:
+def replay_config(
+    run: RunData,
+    params_files: Sequence[str] = (),
+    overrides: Sequence[str] = (),
+) -> tuple:
     """The controller config: the bag's recorded config (or the defaults, noted), then each params
     file, then ``key=value`` overrides. Returns ``(AxisConfig, {key: (recorded, new)}, notes)``."""
     keys = schema()
@@ -127,11 +116,18 @@ def replay_config(run: RunData, params_files: Sequence[str] = (), overrides: Seq
     if run.config is not None:
         base = run.config.to_flat()
     else:
-        base = from_flat({k: v for k, v in (run.config_flat or {}).items() if k in keys}).to_flat() \
-            if run.config_flat else AxisConfig().to_flat()
-        notes.append("the bag holds %s: the replay uses %s" % (
-            "an invalid config" if run.config_flat else "no config",
-            "its valid keys over the defaults" if run.config_flat else "the package defaults"))
+        base = (
+            from_flat({k: v for k, v in (run.config_flat or {}).items() if k in keys}).to_flat()
+            if run.config_flat
+            else AxisConfig().to_flat()
+        )
+        notes.append(
+            "the bag holds %s: the replay uses %s"
+            % (
+                "an invalid config" if run.config_flat else "no config",
+                "its valid keys over the defaults" if run.config_flat else "the package defaults",
+            )
+        )
     flat = dict(base)
     for f in params_files:
         flat.update({k: v for k, v in read_params_file(f).items() if k in keys})
@@ -152,8 +148,14 @@ def reference_mode_of(run: RunData) -> str:
     return "stamp" if src.startswith("pneumatic-cascade simulate") else "extrapolate"
 
 
-def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_v: float = 1e-9,
-           config_changes: Optional[Dict[str, Any]] = None) -> ReplayResult:
+def replay(
+    run: RunData,
+    cfg: AxisConfig,
+    *,
+    reference: str = "auto",
+    tolerance_v: float = 1e-9,
+    config_changes: Optional[Dict[str, Any]] = None,
+) -> ReplayResult:
     """Re-run the controller of ``cfg`` over the recorded commands of ``run`` (see module doc).
 
     ``reference``: ``auto`` (:func:`reference_mode_of`), ``stamp`` or ``extrapolate``;
@@ -162,9 +164,17 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     js = run.stream(T.JOINT_STATES.name)
     s1, s2 = run.stream(T.CHAMBER1_PRESSURE.name), run.stream(T.CHAMBER2_PRESSURE.name)
     ref = run.stream(T.REFERENCE.name)
-    missing = [k for k, s in ((T.VALVE_COMMAND.name, cmd), (T.JOINT_STATES.name, js),
-                              (T.CHAMBER1_PRESSURE.name, s1), (T.CHAMBER2_PRESSURE.name, s2),
-                              (T.REFERENCE.name, ref)) if s is None]
+    missing = [
+        k
+        for k, s in (
+            (T.VALVE_COMMAND.name, cmd),
+            (T.JOINT_STATES.name, js),
+            (T.CHAMBER1_PRESSURE.name, s1),
+            (T.CHAMBER2_PRESSURE.name, s2),
+            (T.REFERENCE.name, ref),
+        )
+        if s is None
+    ]
     if missing:
         raise AnalysisError("%s: cannot replay, the bag has no %s" % (run.path, ", ".join(missing)))
     mode = reference_mode_of(run) if reference == "auto" else reference
@@ -180,8 +190,10 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
         notes.append("acceleration_source measured -> differentiator, as the ROS node does")
     use_meas = eff.controller.acceleration_source == "measured"
     if use_meas and (st is None or "accel_used_m_s2" not in st.cols):
-        notes.append("acceleration_source measured but no controller/state accel_used_m_s2: ÿ = NaN "
-                     "(the law then outputs the safe voltage)")
+        notes.append(
+            "acceleration_source measured but no controller/state accel_used_m_s2: ÿ = NaN "
+            "(the law then outputs the safe voltage)"
+        )
     safe_u = loop.safe_u
 
     order = np.argsort(cmd.log_ns, kind="stable")
@@ -208,37 +220,62 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     else:
         computed = np.ones(n, bool)
         if not offline:
-            notes.append("no controller/state in the bag: every command is taken as computed by the law")
+            notes.append(
+                "no controller/state in the bag: every command is taken as computed by the law"
+            )
     y, v = js.cols["y"].tolist(), js.cols["v"].tolist()
     p1, p2 = s1.cols["p"].tolist(), s2.cols["p"].tolist()
     st_e = st.cols["y_err_m"].tolist() if st is not None and "y_err_m" in st.cols else None
     st_de = st.cols["v_err_m_s"].tolist() if st is not None and "v_err_m_s" in st.cols else None
-    st_a = st.cols["accel_used_m_s2"].tolist() if st is not None and "accel_used_m_s2" in st.cols else None
+    st_a = (
+        st.cols["accel_used_m_s2"].tolist()
+        if st is not None and "accel_used_m_s2" in st.cols
+        else None
+    )
     # loop-delay compensation: the horizon tau the node used is recorded per sample
     comp = loop.comp
-    st_tau = st.cols["prediction_s"].tolist() if st is not None and "prediction_s" in st.cols else None
+    st_tau = (
+        st.cols["prediction_s"].tolist() if st is not None and "prediction_s" in st.cols else None
+    )
     if comp is not None and st_tau is None:
-        notes.append("delay_compensation on but no controller/state prediction_s: tau = %g s "
-                     "(simulation.command_delay_s)" % eff.simulation.command_delay_s)
+        notes.append(
+            "delay_compensation on but no controller/state prediction_s: tau = %g s "
+            "(simulation.command_delay_s)" % eff.simulation.command_delay_s
+        )
     if mode == "stamp":
         ia, ir = _match(c_stamp, ref.stamp_ns)
         j_ref = np.full(n, -1)
         j_ref[ia] = ir
-        r_vals = list(zip(ref.cols["yd"].tolist(), ref.cols["vd"].tolist(),
-                          ref.cols["ad"].tolist(), ref.cols["jd"].tolist()))
+        r_vals = list(
+            zip(
+                ref.cols["yd"].tolist(),
+                ref.cols["vd"].tolist(),
+                ref.cols["ad"].tolist(),
+                ref.cols["jd"].tolist(),
+            )
+        )
     else:
         # reference messages (batches of points) in the order the recorder got them; the newest
         # before each command
-        pts = ref.points if ref.points is not None else dict(
-            ref.cols, stamp_ns=ref.stamp_ns, log_ns=ref.log_ns, msg=np.arange(len(ref)),
-            point=np.zeros(len(ref)))
+        pts = (
+            ref.points
+            if ref.points is not None
+            else dict(
+                ref.cols,
+                stamp_ns=ref.stamp_ns,
+                log_ns=ref.log_ns,
+                msg=np.arange(len(ref)),
+                point=np.zeros(len(ref)),
+            )
+        )
         starts = np.flatnonzero(pts["point"] == 0)
         ends = np.append(starts[1:], pts["point"].size)
         m_order = np.argsort(pts["log_ns"][starts], kind="stable")
         k_last = np.searchsorted(pts["log_ns"][starts][m_order], c_log, side="right") - 1
         p_t = pts["stamp_ns"].tolist()
-        p_vals = list(zip(pts["yd"].tolist(), pts["vd"].tolist(), pts["ad"].tolist(),
-                          pts["jd"].tolist()))
+        p_vals = list(
+            zip(pts["yd"].tolist(), pts["vd"].tolist(), pts["ad"].tolist(), pts["jd"].tolist())
+        )
         msgs = [(int(starts[m]), int(ends[m])) for m in m_order]
         nref = len(msgs)
 
@@ -247,18 +284,27 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
             lo, hi = msgs[m]
             i = point_index(p_t, lo, stamp, lo, hi)
             return extrapolate(*p_vals[i], (stamp - p_t[i]) * 1e-9)
+
     u_new = np.full(n, np.nan)
-    res = ReplayResult(t_s=np.zeros(0), u_recorded=u_rec, u_replayed=u_new, computed=computed,
-                       reference_mode=mode, tolerance_v=tolerance_v,
-                       config_changes=dict(config_changes or {}), notes=notes)
+    res = ReplayResult(
+        t_s=np.zeros(0),
+        u_recorded=u_rec,
+        u_replayed=u_new,
+        computed=computed,
+        reference_mode=mode,
+        tolerance_v=tolerance_v,
+        config_changes=dict(config_changes or {}),
+        notes=notes,
+    )
     law = loop.law
     kind = eff.simulation.controller
-    stateful = ((kind == "cascade" and eff.controller.acceleration_source == "differentiator")
-                or (kind == "pid" and eff.pid.ki_v_per_m_s > 0.0))
+    stateful = (kind == "cascade" and eff.controller.acceleration_source == "differentiator") or (
+        kind == "pid" and eff.pid.ki_v_per_m_s > 0.0
+    )
     checkable = np.ones(n, bool)
     res.checkable = checkable
     tainted = False
-    loop.faulted = not offline      # a ROS run's node starts from a reset law (its activation)
+    loop.faulted = not offline  # a ROS run's node starts from a reset law (its activation)
     nan = float("nan")
     c_stamp_l = c_stamp.tolist()
     j_js_l, j_p1_l, j_p2_l, j_st_l = j_js.tolist(), j_p1.tolist(), j_p2.tolist(), j_st.tolist()
@@ -266,9 +312,9 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
         if not computed[i]:
             u_new[i] = safe_u
             if not offline:
-                loop.faulted = True   # the node resets the law on the next computed sample
+                loop.faulted = True  # the node resets the law on the next computed sample
             continue
-        if loop.faulted:      # the node's first computed sample after a fault, even if not in the bag
+        if loop.faulted:  # the node's first computed sample after a fault, even if not in the bag
             loop.recover()
             tainted = False
         a, b1, b2 = j_js_l[i], j_p1_l[i], j_p2_l[i]
@@ -313,7 +359,11 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
                     unrecorded = True
             yd, vd, ad, jd = pick
         checkable[i] = not tainted and not unrecorded
-        am = st_a[j_st_l[i]] if (use_meas and st_a is not None and j_st_l[i] >= 0) else (0.0 if not use_meas else nan)
+        am = (
+            st_a[j_st_l[i]]
+            if (use_meas and st_a is not None and j_st_l[i] >= 0)
+            else (0.0 if not use_meas else nan)
+        )
         if comp is None:
             u_new[i] = law(stamp, yy, vv, p1[b1], p2[b2], am, (yd, vd, ad, jd), None, 0.0)
             continue
@@ -321,7 +371,7 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
         tau_s = st_tau[js_] if st_tau is not None and js_ >= 0 else eff.simulation.command_delay_s
         if mode == "stamp":
             ahead = extrapolate(yd, vd, ad, jd, tau_s)
-        else:   # the node: tau in whole ns, the message's point rule at stamp + tau
+        else:  # the node: tau in whole ns, the message's point rule at stamp + tau
             tau_ns = int(round(tau_s * 1e9))
             tau_s = tau_ns * 1e-9
             ahead = at(k, stamp + tau_ns)
@@ -329,17 +379,27 @@ def replay(run: RunData, cfg: AxisConfig, *, reference: str = "auto", tolerance_
     t0 = time_origin_ns(run) or (int(c_stamp[0]) if n else 0)
     res.t_s = (c_stamp - t0) * _NS
     if res.reference_guessed:
-        notes.append("%d tick(s): the reference used could not be identified from controller/state; "
-                     "took the newest one recorded before the command" % res.reference_guessed)
+        notes.append(
+            "%d tick(s): the reference used could not be identified from controller/state; "
+            "took the newest one recorded before the command" % res.reference_guessed
+        )
     if res.reference_unrecorded:
-        notes.append("%d of them: controller/state shows the reference used is not in the bag; "
-                     "not checked" % res.reference_unrecorded)
+        notes.append(
+            "%d of them: controller/state shows the reference used is not in the bag; "
+            "not checked" % res.reference_unrecorded
+        )
     if res.skipped_no_sample:
-        notes.append("%d command(s) without their sensor sample in the bag (not replayed)%s" % (
-            res.skipped_no_sample, "; the controller's internal state (%s) misses those ticks, so the "
-            "%d ticks after such a gap (until a reset) are not checkable" % (
-                "differentiator" if kind == "cascade" else "integral", int(n - checkable.sum()))
-            if stateful else ""))
+        notes.append(
+            "%d command(s) without their sensor sample in the bag (not replayed)%s"
+            % (
+                res.skipped_no_sample,
+                "; the controller's internal state (%s) misses those ticks, so the "
+                "%d ticks after such a gap (until a reset) are not checkable"
+                % ("differentiator" if kind == "cascade" else "integral", int(n - checkable.sum()))
+                if stateful
+                else "",
+            )
+        )
     if config_changes:
         notes.append("open loop: the recorded plant did not react to the new commands")
     return res
@@ -357,7 +417,9 @@ def plot_replay(res: ReplayResult, path, label: str = "") -> None:
     a1.plot(res.t_s[::k], res.u_recorded[::k], lw=1.2, label="recorded U")
     a1.plot(res.t_s[::k], res.u_replayed[::k], lw=0.8, ls="--", label="replayed U")
     a1.set_ylabel("valve voltage U [V]")
-    changes = ", ".join("%s = %s" % (kk.split(".", 1)[-1], vv[1]) for kk, vv in res.config_changes.items())
+    changes = ", ".join(
+        "%s = %s" % (kk.split(".", 1)[-1], vv[1]) for kk, vv in res.config_changes.items()
+    )
     a1.set_title("Replay %s: %s" % (label, changes or "recorded gains"))
     a1.legend(loc="upper right", fontsize=8)
     a2.plot(res.t_s[::k], res.du[::k], lw=0.8, color="C3")
@@ -372,24 +434,52 @@ def plot_replay(res: ReplayResult, path, label: str = "") -> None:
 
 def format_stats(s: Dict[str, Any]) -> str:
     """Human-readable lines of :meth:`ReplayResult.stats`."""
+
     def v(x, fmt="%.3g"):
         return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else fmt % x
-    lines = ["%d commands: %d replayed (%d by the law, %d safe voltage), %d without their sensor "
-             "sample, %d without a reference" % (s["commands"], s["replayed"], s["law_ticks"],
-                                                  s["safe_voltage_ticks"], s["skipped_no_sensor_sample"],
-                                                  s["skipped_no_reference"])]
-    ref = {"stamp": "the reference message with the sensor sample's stamp",
-           "extrapolate": "newest reference extrapolated to the sensor stamp (%d identified from "
-                          "controller/state, %d guessed)" % (s["reference_identified"], s["reference_guessed"])}
+
+    lines = [
+        "%d commands: %d replayed (%d by the law, %d safe voltage), %d without their sensor "
+        "sample, %d without a reference"
+        % (
+            s["commands"],
+            s["replayed"],
+            s["law_ticks"],
+            s["safe_voltage_ticks"],
+            s["skipped_no_sensor_sample"],
+            s["skipped_no_reference"],
+        )
+    ]
+    ref = {
+        "stamp": "the reference message with the sensor sample's stamp",
+        "extrapolate": "newest reference extrapolated to the sensor stamp (%d identified from "
+        "controller/state, %d guessed)" % (s["reference_identified"], s["reference_guessed"]),
+    }
     lines.append("reference: " + ref.get(s["reference_mode"], s["reference_mode"]))
     ch = s["config_changes"]
-    lines.append("gains: " + ("recorded" if not ch else ", ".join("%s %s -> %s" % (k, a, b) for k, (a, b) in ch.items())))
-    lines.append("max |dU| = %s V, RMS dU = %s V, ticks differing by > %g V: %d (%s %%)" % (
-        v(s["max_abs_du_v"]), v(s["rms_du_v"]), s["tolerance_v"], s["ticks_differing"],
-        v(100 * s["fraction_differing"] if s["replayed"] else float("nan"), "%.2f")))
+    lines.append(
+        "gains: "
+        + (
+            "recorded"
+            if not ch
+            else ", ".join("%s %s -> %s" % (k, a, b) for k, (a, b) in ch.items())
+        )
+    )
+    lines.append(
+        "max |dU| = %s V, RMS dU = %s V, ticks differing by > %g V: %d (%s %%)"
+        % (
+            v(s["max_abs_du_v"]),
+            v(s["rms_du_v"]),
+            s["tolerance_v"],
+            s["ticks_differing"],
+            v(100 * s["fraction_differing"] if s["replayed"] else float("nan"), "%.2f"),
+        )
+    )
     if s["ticks_after_a_gap"]:
-        lines.append("checkable ticks (no missing sample since the last reset): %d, differing: %d"
-                     % (s["ticks_checkable"], s["ticks_differing_checkable"]))
+        lines.append(
+            "checkable ticks (no missing sample since the last reset): %d, differing: %d"
+            % (s["ticks_checkable"], s["ticks_differing_checkable"])
+        )
     if s["ticks_checkable"] < s["replayed"]:
         lines.append("max |dU| over the checkable ticks = %s V" % v(s["max_abs_du_checkable_v"]))
     if s["first_difference_s"] is not None:

@@ -1,4 +1,5 @@
 """Text table, JSON and a self-contained HTML / Markdown report of analysed runs."""
+
 from __future__ import annotations
 
 import base64
@@ -63,6 +64,7 @@ def _trip_cell(f: Optional[Dict[str, Any]]) -> str:
 
 def table_rows(records: Sequence[Dict[str, Any]]) -> List[List[str]]:
     """Rows ``[name, value per run...]`` of the summary table (the first row: the labels)."""
+
     def g(m, *path):
         for p in path:
             if not isinstance(m, dict):
@@ -75,31 +77,73 @@ def table_rows(records: Sequence[Dict[str, Any]]) -> List[List[str]]:
         ("mass [kg]", lambda m: _f(g(m, "run", "mass_kg"), fmt="%g")),
         ("controller", lambda m: str(g(m, "run", "controller") or "-")),
         ("control rate [Hz]", lambda m: _f(g(m, "timing", "control_rate_hz"), fmt="%.0f")),
-        ("window [s]", lambda m: "%s .. %s" % (_f(m["window_s"][0], fmt="%.2f"), _f(m["window_s"][1], fmt="%.2f"))),
+        (
+            "window [s]",
+            lambda m: (
+                "%s .. %s" % (_f(m["window_s"][0], fmt="%.2f"), _f(m["window_s"][1], fmt="%.2f"))
+            ),
+        ),
         ("peak |y-yd| window [mm]", lambda m: _f(g(m, "tracking", "peak_error_m"), 1e3)),
         ("RMS y-yd window [mm]", lambda m: _f(g(m, "tracking", "rms_error_m"), 1e3)),
-        ("peak |y-yd| whole run [mm]", lambda m: _f(g(m, "tracking", "peak_error_whole_run_m"), 1e3)),
+        (
+            "peak |y-yd| whole run [mm]",
+            lambda m: _f(g(m, "tracking", "peak_error_whole_run_m"), 1e3),
+        ),
         ("RMS y-yd whole run [mm]", lambda m: _f(g(m, "tracking", "rms_error_whole_run_m"), 1e3)),
         ("error from", lambda m: _src(g(m, "tracking", "error_source"))),
-        ("peak |p~delta| window [kPa]", lambda m: _f(g(m, "pressure", "peak_pressure_error_pa"), 1e-3, "%.1f")),
-        ("RMS p~delta window [kPa]", lambda m: _f(g(m, "pressure", "rms_pressure_error_pa"), 1e-3, "%.1f")),
+        (
+            "peak |p~delta| window [kPa]",
+            lambda m: _f(g(m, "pressure", "peak_pressure_error_pa"), 1e-3, "%.1f"),
+        ),
+        (
+            "RMS p~delta window [kPa]",
+            lambda m: _f(g(m, "pressure", "rms_pressure_error_pa"), 1e-3, "%.1f"),
+        ),
         ("p~delta from", lambda m: _src(g(m, "pressure", "source"))),
-        ("valve saturated window [%]", lambda m: _f(g(m, "valve", "saturated_fraction"), 100, "%.2f")),
-        ("U total variation [V/s]", lambda m: _f(g(m, "valve", "total_variation_v_per_s"), fmt="%.1f")),
-        ("U sign flips [% of ticks]", lambda m: _f(g(m, "valve", "sign_flip_fraction"), 100, "%.2f")),
+        (
+            "valve saturated window [%]",
+            lambda m: _f(g(m, "valve", "saturated_fraction"), 100, "%.2f"),
+        ),
+        (
+            "U total variation [V/s]",
+            lambda m: _f(g(m, "valve", "total_variation_v_per_s"), fmt="%.1f"),
+        ),
+        (
+            "U sign flips [% of ticks]",
+            lambda m: _f(g(m, "valve", "sign_flip_fraction"), 100, "%.2f"),
+        ),
         ("U RMS above cut-off [V]", lambda m: _f(g(m, "valve", "rms_above_cutoff_v"), fmt="%.4f")),
-        ("U power above cut-off [%]", lambda m: _f(g(m, "valve", "power_fraction_above_cutoff"), 100, "%.2f")),
+        (
+            "U power above cut-off [%]",
+            lambda m: _f(g(m, "valve", "power_fraction_above_cutoff"), 100, "%.2f"),
+        ),
         ("commands", lambda m: _f(g(m, "timing", "commands"), fmt="%d")),
         ("missed ticks", lambda m: _f(g(m, "timing", "missed_ticks"), fmt="%d")),
         ("periods > 1.5 T", lambda m: _f(g(m, "timing", "late_periods"), fmt="%d")),
-        ("period p50/p99/max [ms]", lambda m: "/".join(_f(g(m, "timing", "command_period_s", k), 1e3)
-                                                       for k in ("p50", "p99", "max"))),
-        ("latency p50/p99/max [ms]", lambda m: "/".join(_f(g(m, "timing", "latency_s", k), 1e3)
-                                                        for k in ("p50", "p99", "max"))),
-        ("samples without command", lambda m: _f(g(m, "timing", "sensor_samples_without_command"), fmt="%d")),
+        (
+            "period p50/p99/max [ms]",
+            lambda m: "/".join(
+                _f(g(m, "timing", "command_period_s", k), 1e3) for k in ("p50", "p99", "max")
+            ),
+        ),
+        (
+            "latency p50/p99/max [ms]",
+            lambda m: "/".join(
+                _f(g(m, "timing", "latency_s", k), 1e3) for k in ("p50", "p99", "max")
+            ),
+        ),
+        (
+            "samples without command",
+            lambda m: _f(g(m, "timing", "sensor_samples_without_command"), fmt="%d"),
+        ),
         ("tripped (latched at the end)", lambda m: _trip_cell(g(m, "faults"))),
-        ("safe-voltage spans / time [s]", lambda m: "%d / %s" % (
-            g(m, "faults", "safe_voltage_spans"), _f(g(m, "faults", "safe_voltage_s")))),
+        (
+            "safe-voltage spans / time [s]",
+            lambda m: (
+                "%d / %s"
+                % (g(m, "faults", "safe_voltage_spans"), _f(g(m, "faults", "safe_voltage_s")))
+            ),
+        ),
     ]
     rows = [["run"] + [m.get("label", "") for m in records]]
     for name, fn in spec:
@@ -124,7 +168,11 @@ def format_table(records: Sequence[Dict[str, Any]], cutoff_hz: Optional[float] =
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = []
     for k, r in enumerate(rows):
-        lines.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip())
+        lines.append(
+            "  ".join(
+                c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))
+            ).rstrip()
+        )
         if k == 0:
             lines.append("-" * len(lines[0]))
     return "\n".join(lines)
@@ -159,8 +207,15 @@ def write_report(path, records: Sequence[Dict[str, Any]], figures: Sequence[Path
     p.parent.mkdir(parents=True, exist_ok=True)
     rows = table_rows(records)
     notes = [(m.get("label", ""), n) for m in records for n in m.get("notes", [])]
-    sources = [(m.get("label", ""), m.get("window_source", ""), m.get("tracking", {}).get("error_source", ""),
-                m.get("pressure", {}).get("source", "")) for m in records]
+    sources = [
+        (
+            m.get("label", ""),
+            m.get("window_source", ""),
+            m.get("tracking", {}).get("error_source", ""),
+            m.get("pressure", {}).get("source", ""),
+        )
+        for m in records
+    ]
     title = "pneumatic-cascade bag analysis"
     if p.suffix.lower() in (".md", ".markdown"):
         out = ["# " + title, ""]
@@ -170,7 +225,9 @@ def write_report(path, records: Sequence[Dict[str, Any]], figures: Sequence[Path
             out.append("| " + " | ".join(c.replace("|", "/") for c in r) + " |")
         out.append("")
         for label, w, e, ps in sources:
-            out.append("- **%s**: window %s; position error from %s; p̃Δ from %s" % (label, w, e, ps))
+            out.append(
+                "- **%s**: window %s; position error from %s; p̃Δ from %s" % (label, w, e, ps)
+            )
         if notes:
             out += ["", "## Notes", ""] + ["- **%s**: %s" % (label, n) for label, n in notes]
         out += ["", "## Figures", ""]
@@ -186,20 +243,30 @@ def write_report(path, records: Sequence[Dict[str, Any]], figures: Sequence[Path
         p.write_text("\n".join(out) + "\n", encoding="utf-8")
         return p
     e = html.escape
-    out = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>%s</title>" % e(title),
-           "<style>body{font-family:sans-serif;margin:2em;max-width:1100px}"
-           "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}"
-           "td:first-child,th:first-child{text-align:left}img{max-width:100%}</style></head><body>",
-           "<h1>%s</h1>" % e(title), "<table><tr>" + "".join("<th>%s</th>" % e(c) for c in rows[0]) + "</tr>"]
+    out = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>%s</title>" % e(title),
+        "<style>body{font-family:sans-serif;margin:2em;max-width:1100px}"
+        "table{border-collapse:collapse}"
+        "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}"
+        "td:first-child,th:first-child{text-align:left}img{max-width:100%}</style></head><body>",
+        "<h1>%s</h1>" % e(title),
+        "<table><tr>" + "".join("<th>%s</th>" % e(c) for c in rows[0]) + "</tr>",
+    ]
     for r in rows[1:]:
         out.append("<tr>" + "".join("<td>%s</td>" % e(c) for c in r) + "</tr>")
     out.append("</table><ul>")
     for label, w, es, ps in sources:
-        out.append("<li><b>%s</b>: window %s; position error from %s; p̃Δ from %s</li>"
-                   % (e(label), e(w), e(es), e(ps)))
+        out.append(
+            "<li><b>%s</b>: window %s; position error from %s; p̃Δ from %s</li>"
+            % (e(label), e(w), e(es), e(ps))
+        )
     out.append("</ul>")
     if notes:
-        out.append("<h2>Notes</h2><ul>" + "".join("<li><b>%s</b>: %s</li>" % (e(a), e(b)) for a, b in notes) + "</ul>")
+        out.append(
+            "<h2>Notes</h2><ul>"
+            + "".join("<li><b>%s</b>: %s</li>" % (e(a), e(b)) for a, b in notes)
+            + "</ul>"
+        )
     out.append("<h2>Figures</h2>")
     for f in figures:
         data = base64.b64encode(Path(f).read_bytes()).decode("ascii")

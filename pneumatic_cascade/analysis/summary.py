@@ -1,36 +1,22 @@
 """A short summary of one recorded run (a bag of ``pneumatic-cascade up``), ROS-free.
 
-:func:`summarize_run` reads the bag once with :func:`pneumatic_cascade.bag.open_bag` and returns a
-dict; :func:`format_summary` prints it. ``python -m pneumatic_cascade.analysis.summary BAG`` does both.
-The full analysis (``analyze``) is elsewhere; this is the small, checked subset the demo and the
-system test need. Definitions:
+:func:`summarize_run` reads the bag once and returns a dict; :func:`format_summary` prints it;
+``python -m pneumatic_cascade.analysis.summary BAG`` does both. The small, checked subset of
+``analyze`` the demo and the system test need:
 
-* **control ticks**: ``valve_command`` messages vs ``span × controller.control_rate_hz + 1``, where
-  span is the time between the first and the last ``valve_command`` *receive* time (bag log time);
-  target ≥ 99.5 %. Also "missed ticks": gaps between consecutive command stamps longer than 1.5
-  periods, each counted as round(gap / period) − 1.
-* **tracking error**: from ``controller/state`` signal ``y_err_m`` (ỹ = y − y_d as the controller
-  computed it for each sensor sample, the same quantity as the offline simulation's), in the
-  steady-state window of :func:`pneumatic_cascade.core.simulation.steady_window` (default t ∈ [2 s,
-  2 s + 2 periods]) of *trajectory time*: t = stamp − t₀ with t₀ = ``header.stamp −
-  time_from_start`` of the first ``reference`` message (the instant the trajectory started). If the
-  bag has no ``controller/state``, ``joint_states`` position minus the reference position linearly
-  interpolated at the sample stamp is used instead (``error_source`` says which).
-* **command period** and **latency**: :func:`pneumatic_cascade.analysis.figures.command_timing`,
-  the definition ``analyze`` and the benchmarks use: as sent (``publish_time``, the DDS source
-  timestamp of each command; latency = that − ``header.stamp``, the sensor sample it was computed
-  from) in ``command_period_sent_ms`` / ``latency_sent_ms``, and as received by the recorder (log
-  time) in ``command_period_ms`` / ``latency_ms``. The ``*_sent_ms`` figures are None where the
-  bag's publish times are its log times (a recorder without source timestamps, or the offline
-  simulation): the received ones are then the figures. Statistics by
-  :func:`~pneumatic_cascade.analysis.figures.percentiles`.
-* **counts**: messages per topic; topics found by
-  :func:`pneumatic_cascade.analysis.reading.resolve_topics` (root or one namespace); the
-  configuration from the bag's metadata by :func:`pneumatic_cascade.analysis.reading.find_config`
-  (schema defaults if there is none).
-* **faults**: following-error trips and safe-voltage spans, ``tripped`` when the run ended latched
-  (:func:`pneumatic_cascade.analysis.faults.find_faults`, the same as ``analyze``).
+* **control ticks**: ``valve_command`` count vs ``span × controller.control_rate_hz + 1`` (span
+  between the first and last receive time; target ≥ 99.5 %); missed ticks: stamp gaps over 1.5
+  periods, each round(gap / period) − 1.
+* **tracking error**: ``controller/state`` ``y_err_m`` (else ``joint_states`` minus the linearly
+  interpolated reference; ``error_source`` says which) in the steady-state window (default t ∈
+  [2 s, 2 s + 2 periods]) of trajectory time t = stamp − t₀, t₀ = ``header.stamp −
+  time_from_start`` of the first ``reference``.
+* **command period** and **latency**: :func:`~pneumatic_cascade.analysis.figures.command_timing`,
+  as sent (``*_sent_ms``, from publish times; None where they are the log times) and as received.
+* **counts** per topic, the config from the bag's metadata; **faults** as ``analyze``
+  (:func:`pneumatic_cascade.analysis.faults.find_faults`).
 """
+
 from __future__ import annotations
 
 import math
@@ -40,10 +26,10 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from ..core import topics as T
+from ..core.metrics import state_covers
 from .faults import find_faults, format_faults
 from .figures import command_timing
 from .reading import find_config, resolve_topics
-from ..core.metrics import state_covers
 
 #: Share of the expected control ticks that must have produced a command.
 TICKS_TARGET = 0.995
@@ -85,9 +71,13 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
     cfg, cfg_source = _config(bag)
     topic, _notes = resolve_topics(bag.topics)
     topic = {t.name: topic.get(t.name) for t in T.ALL_TOPICS}
-    t_cmd, t_state, t_ref, t_js, t_diag = (topic[T.VALVE_COMMAND.name], topic[T.CONTROLLER_STATE.name],
-                                           topic[T.REFERENCE.name], topic[T.JOINT_STATES.name],
-                                           topic[T.DIAGNOSTICS.name])
+    t_cmd, t_state, t_ref, t_js, t_diag = (
+        topic[T.VALVE_COMMAND.name],
+        topic[T.CONTROLLER_STATE.name],
+        topic[T.REFERENCE.name],
+        topic[T.JOINT_STATES.name],
+        topic[T.DIAGNOSTICS.name],
+    )
     wanted = {t for t in (t_cmd, t_state, t_ref, t_js, t_diag) if t}
     cmd_log: List[int] = []
     cmd_pub: List[int] = []
@@ -151,7 +141,9 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
         "mass_kg": cfg.plant.mass_kg,
         "control_rate_hz": rate,
         "message_counts": {k: v for k, v in bag.message_counts.items()},
-        "duration_s": ((bag.end_time - bag.start_time) / _NS) if bag.start_time is not None else 0.0,
+        "duration_s": ((bag.end_time - bag.start_time) / _NS)
+        if bag.start_time is not None
+        else 0.0,
     }
 
     # control ticks, command period, latency
@@ -167,20 +159,22 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
     n_cmd = int(cl.size)
     span = (cl[-1] - cl[0]) / _NS if n_cmd > 1 else 0.0
     expected = span * rate + 1.0 if n_cmd else 0.0
-    out.update({
-        "commands": n_cmd,
-        "command_span_s": span,
-        "ticks_expected": expected,
-        "ticks_fraction": n_cmd / expected if expected > 0 else float("nan"),
-        "ticks_target": TICKS_TARGET,
-        "missed_ticks": _missed(np.sort(cs), period_ms),
-        "command_period_ms": ct["period_received"],
-        "latency_ms": ct["latency_received"],
-        "command_period_sent_ms": ct["period"] if ct["sent"] else None,
-        "latency_sent_ms": ct["latency"] if ct["sent"] else None,
-        "period_latency_basis": ct["basis"],
-        "latency_basis": ct["latency_basis"],
-    })
+    out.update(
+        {
+            "commands": n_cmd,
+            "command_span_s": span,
+            "ticks_expected": expected,
+            "ticks_fraction": n_cmd / expected if expected > 0 else float("nan"),
+            "ticks_target": TICKS_TARGET,
+            "missed_ticks": _missed(np.sort(cs), period_ms),
+            "command_period_ms": ct["period_received"],
+            "latency_ms": ct["latency_received"],
+            "command_period_sent_ms": ct["period"] if ct["sent"] else None,
+            "latency_sent_ms": ct["latency"] if ct["sent"] else None,
+            "period_latency_basis": ct["basis"],
+            "latency_basis": ct["latency_basis"],
+        }
+    )
     out["ticks_ok"] = bool(out["ticks_fraction"] >= TICKS_TARGET)
 
     # steady-state tracking error
@@ -198,42 +192,69 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
         t_rel = (np.asarray(st_stamp, dtype=np.int64) - t0_traj) / _NS
         e = np.asarray(st_err, dtype=float)
     elif t0_traj is not None and js_stamp and len(ref_stamp) > 1:
-        out["error_source"] = "joint_states position - reference position (interpolated at the stamp)" + (
-            "" if covered else "; controller/state has a gap > 0.1 s in the window (safe voltage)")
+        out["error_source"] = (
+            "joint_states position - reference position (interpolated at the stamp)"
+            + (
+                ""
+                if covered
+                else "; controller/state has a gap > 0.1 s in the window (safe voltage)"
+            )
+        )
         rs = np.asarray(ref_stamp, dtype=np.int64)
         ro = np.argsort(rs, kind="stable")
         js = np.asarray(js_stamp, dtype=np.int64)
         t_rel = (js - t0_traj) / _NS
-        e = np.asarray(js_pos) - np.interp(js.astype(float), rs[ro].astype(float), np.asarray(ref_pos)[ro])
+        e = np.asarray(js_pos) - np.interp(
+            js.astype(float), rs[ro].astype(float), np.asarray(ref_pos)[ro]
+        )
     else:
-        out["error_source"] = "none (no reference or no controller/state and joint_states in the bag)"
+        out["error_source"] = (
+            "none (no reference or no controller/state and joint_states in the bag)"
+        )
     if e is not None:
         m = (t_rel >= w0) & (t_rel <= w1)
         ew = e[m]
         out["window_samples"] = int(ew.size)
-        out["window_covered"] = bool(ew.size > 0 and t_rel[m].max() >= w1 - 2.0 / rate
-                                     and t_rel[m].min() <= w0 + 2.0 / rate)
+        out["window_covered"] = bool(
+            ew.size > 0 and t_rel[m].max() >= w1 - 2.0 / rate and t_rel[m].min() <= w0 + 2.0 / rate
+        )
         out["peak_error_m"] = float(np.max(np.abs(ew))) if ew.size else float("nan")
         out["rms_error_m"] = float(np.sqrt(np.mean(ew * ew))) if ew.size else float("nan")
         out["trajectory_time_s"] = float(t_rel.max()) if t_rel.size else float("nan")
     else:
-        out.update(window_samples=0, window_covered=False, peak_error_m=float("nan"),
-                   rms_error_m=float("nan"), trajectory_time_s=float("nan"))
+        out.update(
+            window_samples=0,
+            window_covered=False,
+            peak_error_m=float("nan"),
+            rms_error_m=float("nan"),
+            trajectory_time_s=float("nan"),
+        )
     out["diagnostics"] = diags
     out["diagnostics_series"] = series
-    out["faults"] = find_faults(cmd_stamp, cmd_log, cmd_u, state_stamps if t_state else None, diag_msgs,
-                                t0_ns=t0_traj, last_reference_ns=max(ref_stamp) if ref_stamp else None,
-                                safe_voltage_v=cfg.controller.safe_voltage_v)
+    out["faults"] = find_faults(
+        cmd_stamp,
+        cmd_log,
+        cmd_u,
+        state_stamps if t_state else None,
+        diag_msgs,
+        t0_ns=t0_traj,
+        last_reference_ns=max(ref_stamp) if ref_stamp else None,
+        safe_voltage_v=cfg.controller.safe_voltage_v,
+    )
     return out
 
 
 def _ms(d: Dict[str, float]) -> str:
-    return (f"p50 {d['p50']:.3f}  p99 {d['p99']:.3f}  p99.9 {d['p99.9']:.3f}  max {d['max']:.3f} ms"
-            if d.get("n") else "n/a")
+    return (
+        f"p50 {d['p50']:.3f}  p99 {d['p99']:.3f}  p99.9 {d['p99.9']:.3f}  max {d['max']:.3f} ms"
+        if d.get("n")
+        else "n/a"
+    )
 
 
 def format_summary(s: Dict[str, Any]) -> str:
     """The summary dict as a few aligned lines."""
+
     def mm(x: float) -> str:
         return "n/a" if x is None or not math.isfinite(x) else f"{x * 1e3:.3f} mm"
 
@@ -266,7 +287,9 @@ def format_summary(s: Dict[str, Any]) -> str:
         "messages         " + ", ".join(f"{k} {v}" for k, v in s["message_counts"].items()),
     ]
     faults = format_faults(s["faults"]) if s.get("faults") else []
-    lines += [("faults           " if i == 0 else "                 ") + f for i, f in enumerate(faults)]
+    lines += [
+        ("faults           " if i == 0 else "                 ") + f for i, f in enumerate(faults)
+    ]
     if s.get("faults") and not faults:
         lines.append("faults           none (no trip, no safe-voltage span while the law ran)")
     return "\n".join(lines)
@@ -278,8 +301,10 @@ def main(argv=None) -> int:
 
     from ..bag import BagError
 
-    p = argparse.ArgumentParser(prog="python -m pneumatic_cascade.analysis.summary",
-                                description="Summary of a recorded run.")
+    p = argparse.ArgumentParser(
+        prog="python -m pneumatic_cascade.analysis.summary",
+        description="Summary of a recorded run.",
+    )
     p.add_argument("bag")
     p.add_argument("--json", action="store_true", help="print the summary dict as JSON")
     a = p.parse_args(argv)

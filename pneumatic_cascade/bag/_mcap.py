@@ -3,6 +3,7 @@
 Every record is ``opcode: u8, length: u64, body``; strings are ``u32 length + UTF-8``, byte arrays
 ``u32`` (schema data) or ``u64`` (chunk records) prefixed, maps ``u32 byte length + entries``.
 """
+
 from __future__ import annotations
 
 import struct
@@ -27,20 +28,30 @@ OP_SUMMARY_OFFSET = 0x0E
 OP_DATA_END = 0x0F
 
 OP_NAMES = {
-    OP_HEADER: "Header", OP_FOOTER: "Footer", OP_SCHEMA: "Schema", OP_CHANNEL: "Channel",
-    OP_MESSAGE: "Message", OP_CHUNK: "Chunk", OP_MESSAGE_INDEX: "MessageIndex",
-    OP_CHUNK_INDEX: "ChunkIndex", OP_ATTACHMENT: "Attachment",
-    OP_ATTACHMENT_INDEX: "AttachmentIndex", OP_STATISTICS: "Statistics", OP_METADATA: "Metadata",
-    OP_METADATA_INDEX: "MetadataIndex", OP_SUMMARY_OFFSET: "SummaryOffset", OP_DATA_END: "DataEnd",
+    OP_HEADER: "Header",
+    OP_FOOTER: "Footer",
+    OP_SCHEMA: "Schema",
+    OP_CHANNEL: "Channel",
+    OP_MESSAGE: "Message",
+    OP_CHUNK: "Chunk",
+    OP_MESSAGE_INDEX: "MessageIndex",
+    OP_CHUNK_INDEX: "ChunkIndex",
+    OP_ATTACHMENT: "Attachment",
+    OP_ATTACHMENT_INDEX: "AttachmentIndex",
+    OP_STATISTICS: "Statistics",
+    OP_METADATA: "Metadata",
+    OP_METADATA_INDEX: "MetadataIndex",
+    OP_SUMMARY_OFFSET: "SummaryOffset",
+    OP_DATA_END: "DataEnd",
 }
 
 #: Footer record (opcode, length 20, summary_start, summary_offset_start, summary_crc) + magic.
 FOOTER_SIZE = 1 + 8 + 20 + len(MAGIC)
 
-REC_HDR = struct.Struct("<BQ")                 # opcode, length
-MSG_HDR = struct.Struct("<BQHIQQ")             # + channel_id, sequence, log_time, publish_time
+REC_HDR = struct.Struct("<BQ")  # opcode, length
+MSG_HDR = struct.Struct("<BQHIQQ")  # + channel_id, sequence, log_time, publish_time
 MSG_BODY = struct.Struct("<HIQQ")
-CHUNK_HDR = struct.Struct("<QQQI")             # start, end, uncompressed_size, uncompressed_crc
+CHUNK_HDR = struct.Struct("<QQQI")  # start, end, uncompressed_size, uncompressed_crc
 STATS = struct.Struct("<QHIIIIQQ")
 FOOTER_BODY = struct.Struct("<QQI")
 U16 = struct.Struct("<H")
@@ -71,7 +82,7 @@ def read_str(buf, off: int) -> Tuple[str, int]:
     off += 4
     if off + n > len(buf):
         raise ValueError("string of %d bytes exceeds its record" % n)
-    return bytes(buf[off:off + n]).decode("utf-8"), off + n
+    return bytes(buf[off : off + n]).decode("utf-8"), off + n
 
 
 def read_map(buf, off: int) -> Tuple[Dict[str, str], int]:
@@ -89,6 +100,7 @@ def read_map(buf, off: int) -> Tuple[Dict[str, str], int]:
 
 
 # ----------------------------------------------------------------------------- compression
+
 
 def _zstd_module():
     try:

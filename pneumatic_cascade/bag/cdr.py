@@ -1,47 +1,20 @@
 """Pure-Python CDR encoders and decoders for the message types of the topic contract.
 
-The wire format is what ``rmw_fastrtps`` (Fast CDR 2, XCDR1) puts into a ROS 2 Jazzy message and
-what a ``raw=True`` subscription or a rosbag2 MCAP file holds:
+The wire format of ``rmw_fastrtps`` (Fast CDR 2, XCDR1) in a ROS 2 Jazzy message, a ``raw=True``
+subscription or a rosbag2 MCAP file: a 4-byte encapsulation header ``00 01 00 00`` (CDR, little
+endian), then the fields in declaration order, each primitive aligned to its size (max 8) relative
+to the first byte after the header, zero padding; ``string``: ``uint32`` length with the NUL, the
+UTF-8 bytes, the NUL; ``T[]``: ``uint32`` count, then the elements (aligned only if not empty).
 
-* a 4-byte encapsulation header ``00 01 00 00`` (CDR, little endian, no options);
-* then the fields in declaration order, each primitive aligned to its own size (max 8)
-  *relative to the first byte after the header*; padding bytes are written as zeros;
-* ``string``: ``uint32`` length including the terminating NUL, the UTF-8 bytes, the NUL;
-* ``T[]``: ``uint32`` element count, then the elements (the alignment of an element type is applied
-  only when the sequence is not empty);
-* a nested message is its fields inline (no extra alignment of its own).
-
-Covered types (exactly those of :mod:`pneumatic_cascade.core.topics`), with ``std_msgs/Header``,
-``builtin_interfaces/Time`` and ``Duration`` inside:
-
-==============================================  ==============================================
-``sensor_msgs/msg/JointState``                  :class:`JointState`
-``sensor_msgs/msg/FluidPressure``               :class:`FluidPressure`
-``trajectory_msgs/msg/JointTrajectory``         :class:`JointTrajectory` (of :class:`JointTrajectoryPoint`)
-``diagnostic_msgs/msg/DiagnosticArray``         :class:`DiagnosticArray` (of :class:`DiagnosticStatus`,
-                                                :class:`KeyValue`)
-==============================================  ==============================================
-
-Decoded messages are light namedtuples: ``header.stamp`` becomes one ``stamp`` field in integer
-nanoseconds (``sec * 10**9 + nanosec``), ``header.frame_id`` is the last field ``frame_id``,
-float arrays are tuples of floats, a ``Duration`` is integer nanoseconds.
-
-Speed: for the three high-rate types the decoder compiles (once per *shape*: string lengths and
-array sizes) one :class:`struct.Struct` for the whole message plus a generated function that checks
-the shape fields and builds the tuple, and tries the last shape first. A 1 kHz stream keeps one
-shape, so a message costs one ``unpack_from`` call and one tuple construction. Encoders do the
-same with ``pack``. ``DiagnosticArray`` (about 1 Hz, variable strings) uses a plain walker.
-
-The one CDR codec of the package; besides the decoders and encoders above it holds:
-
-* fixed-shape packers (:func:`joint_state_packer`...): the 1 kHz publishers of the nodes;
-* node readers (:func:`read_joint_state`, :func:`read_fluid_pressure`,
-  :func:`read_reference_points`): the few fields a node's control tick uses, per message;
-* batch layouts (:func:`batch_layout`): many messages of one shape decoded at once with numpy
-  (the analysis and the benchmarks).
-
-This module imports no ROS package (numpy only inside :func:`batch_layout`).
+Types: JointState, FluidPressure, JointTrajectory (of JointTrajectoryPoint), DiagnosticArray (of
+DiagnosticStatus, KeyValue), with Header, Time and Duration inside. Decoded messages are
+namedtuples: ``header.stamp`` is one integer-nanosecond ``stamp`` field, ``frame_id`` the last
+field, float arrays tuples, a ``Duration`` integer nanoseconds. The high-rate types compile one
+:class:`struct.Struct` per shape (string lengths, array sizes), so a message costs one
+``unpack_from``. Also: fixed-shape packers (:func:`joint_state_packer`...), node readers
+(:func:`read_joint_state`...) and numpy batch layouts (:func:`batch_layout`). No ROS import.
 """
+
 from __future__ import annotations
 
 import struct
@@ -99,14 +72,17 @@ class CdrError(ValueError):
 # --------------------------------------------------------------------------------------------
 
 JointState = namedtuple(
-    "JointState", ["stamp", "name", "position", "velocity", "effort", "frame_id"],
+    "JointState",
+    ["stamp", "name", "position", "velocity", "effort", "frame_id"],
     defaults=((), (), (), (), ""),
 )
 JointState.__doc__ = """sensor_msgs/msg/JointState: ``stamp`` [ns], ``name`` (tuple of str),
 ``position``/``velocity``/``effort`` (tuples of float), ``frame_id`` (str)."""
 
 FluidPressure = namedtuple(
-    "FluidPressure", ["stamp", "fluid_pressure", "variance", "frame_id"], defaults=(0.0, 0.0, ""),
+    "FluidPressure",
+    ["stamp", "fluid_pressure", "variance", "frame_id"],
+    defaults=(0.0, 0.0, ""),
 )
 FluidPressure.__doc__ = """sensor_msgs/msg/FluidPressure: ``stamp`` [ns], ``fluid_pressure`` [Pa],
 ``variance`` [Pa^2], ``frame_id``."""
@@ -120,7 +96,9 @@ JointTrajectoryPoint.__doc__ = """trajectory_msgs/msg/JointTrajectoryPoint: four
 ``time_from_start`` [ns] (builtin_interfaces/Duration)."""
 
 JointTrajectory = namedtuple(
-    "JointTrajectory", ["stamp", "joint_names", "points", "frame_id"], defaults=((), (), ""),
+    "JointTrajectory",
+    ["stamp", "joint_names", "points", "frame_id"],
+    defaults=((), (), ""),
 )
 JointTrajectory.__doc__ = """trajectory_msgs/msg/JointTrajectory: ``stamp`` [ns], ``joint_names``
 (tuple of str), ``points`` (tuple of :class:`JointTrajectoryPoint`), ``frame_id``."""
@@ -129,7 +107,8 @@ KeyValue = namedtuple("KeyValue", ["key", "value"])
 KeyValue.__doc__ = "diagnostic_msgs/msg/KeyValue."
 
 DiagnosticStatus = namedtuple(
-    "DiagnosticStatus", ["level", "name", "message", "hardware_id", "values"],
+    "DiagnosticStatus",
+    ["level", "name", "message", "hardware_id", "values"],
     defaults=(0, "", "", "", ()),
 )
 DiagnosticStatus.__doc__ = """diagnostic_msgs/msg/DiagnosticStatus: ``level`` as int (0 OK, 1 WARN,
@@ -153,6 +132,7 @@ def ns_to_stamp(ns: int) -> Tuple[int, int]:
 # --------------------------------------------------------------------------------------------
 # Layout compiler: one struct format per message shape
 # --------------------------------------------------------------------------------------------
+
 
 class _Layout:
     """Builds a struct format with explicit CDR padding.
@@ -240,7 +220,9 @@ class _Gen:
     def strings(self, items, lengths) -> str:
         if not items:
             return "()"
-        return "(" + "".join(self.string(ib, L) + ", " for (_il, ib), L in zip(items, lengths)) + ")"
+        return (
+            "(" + "".join(self.string(ib, L) + ", " for (_il, ib), L in zip(items, lengths)) + ")"
+        )
 
     def array(self, i0, count) -> str:
         if not count:
@@ -291,7 +273,8 @@ def _check_header(buf) -> int:
         raise CdrError("CDR buffer too short (%d bytes)" % n)
     if buf[0] != 0 or buf[1] != 1:
         raise CdrError(
-            "unsupported CDR encapsulation %s (only 00 01 = CDR little endian)" % bytes(buf[:2]).hex()
+            "unsupported CDR encapsulation %s (only 00 01 = CDR little endian)"
+            % bytes(buf[:2]).hex()
         )
     return n
 
@@ -348,7 +331,7 @@ def _walk_strs(buf, off: int, n: int):
 def _decode_str(buf, off: int, n: int):
     length, end = _walk_str(buf, off, n)
     start = end - length
-    return (bytes(buf[start:end - 1]).decode() if length > 1 else ""), end
+    return (bytes(buf[start : end - 1]).decode() if length > 1 else ""), end
 
 
 def _shape_decoder(cache: _ShapeCache, shape_of: Callable, initial, type_name: str) -> Callable:
@@ -377,13 +360,16 @@ def _shape_decoder(cache: _ShapeCache, shape_of: Callable, initial, type_name: s
         return msg
 
     decode.__name__ = "decode_" + type_name.split("/")[-1]
-    decode.__doc__ = "CDR bytes (bytes/bytearray/memoryview, trailing bytes ignored) -> decoded %s." % type_name
+    decode.__doc__ = (
+        "CDR bytes (bytes/bytearray/memoryview, trailing bytes ignored) -> decoded %s." % type_name
+    )
     return decode
 
 
 # --------------------------------------------------------------------------------------------
 # sensor_msgs/msg/JointState
 # --------------------------------------------------------------------------------------------
+
 
 def _compile_js_decoder(shape):
     fl, name_lens, n_pos, n_vel, n_eff = shape
@@ -400,13 +386,17 @@ def _compile_js_decoder(shape):
     checks += [(i_pc, n_pos), (i_vc, n_vel), (i_ec, n_eff)]
     g = _Gen(lay.n)
     src = (
-        "def dec(buf):\n" + g.head() +
-        "    if %s:\n"
+        "def dec(buf):\n" + g.head() + "    if %s:\n"
         "        return None\n"
         "    return new(JS, (%s, %s, %s, %s, %s, %s))\n"
     ) % (
-        g.cond(checks), g.stamp(i_sec, i_nsec), g.strings(names, name_lens),
-        g.array(i_p, n_pos), g.array(i_v, n_vel), g.array(i_e, n_eff), g.string(i_fb, fl),
+        g.cond(checks),
+        g.stamp(i_sec, i_nsec),
+        g.strings(names, name_lens),
+        g.array(i_p, n_pos),
+        g.array(i_v, n_vel),
+        g.array(i_e, n_eff),
+        g.string(i_fb, fl),
     )
     env = {"unpack": lay.compile().unpack_from, "JS": JointState, "new": tuple.__new__}
     return _exec(src, env, "dec")
@@ -447,7 +437,9 @@ _JS_DEC = _ShapeCache(_compile_js_decoder)
 _JS_ENC = _ShapeCache(_compile_js_encoder)
 
 #: CDR bytes -> :class:`JointState`.
-decode_joint_state = _shape_decoder(_JS_DEC, _js_shape, (1, (), 0, 0, 0), "sensor_msgs/msg/JointState")
+decode_joint_state = _shape_decoder(
+    _JS_DEC, _js_shape, (1, (), 0, 0, 0), "sensor_msgs/msg/JointState"
+)
 
 
 def encode_joint_state(msg) -> bytes:
@@ -455,7 +447,13 @@ def encode_joint_state(msg) -> bytes:
     stamp, name, position, velocity, effort, frame_id = msg
     fb = frame_id.encode()
     nbs = [s.encode() for s in name]
-    shape = (len(fb) + 1, tuple([len(b) + 1 for b in nbs]), len(position), len(velocity), len(effort))
+    shape = (
+        len(fb) + 1,
+        tuple([len(b) + 1 for b in nbs]),
+        len(position),
+        len(velocity),
+        len(effort),
+    )
     sec, nsec = divmod(stamp, _NS)
     try:
         return _JS_ENC.get(shape)(sec, nsec, fb, nbs, position, velocity, effort)
@@ -466,6 +464,7 @@ def encode_joint_state(msg) -> bytes:
 # --------------------------------------------------------------------------------------------
 # sensor_msgs/msg/FluidPressure
 # --------------------------------------------------------------------------------------------
+
 
 def _fp_layout(fl: int, encode: bool):
     lay = _Layout(encode)
@@ -479,12 +478,16 @@ def _compile_fp_decoder(fl):
     lay, i_sec, i_nsec, i_fl, i_fb, i_p, i_var = _fp_layout(fl, False)
     g = _Gen(lay.n)
     src = (
-        "def dec(buf):\n" + g.head() +
-        "    if %s:\n"
+        "def dec(buf):\n" + g.head() + "    if %s:\n"
         "        return None\n"
         "    return new(FP, (%s, %s, %s, %s))\n"
-    ) % (g.cond([(0, 1), (i_fl, fl)]), g.stamp(i_sec, i_nsec), g.item(i_p), g.item(i_var),
-         g.string(i_fb, fl))
+    ) % (
+        g.cond([(0, 1), (i_fl, fl)]),
+        g.stamp(i_sec, i_nsec),
+        g.item(i_p),
+        g.item(i_var),
+        g.string(i_fb, fl),
+    )
     env = {"unpack": lay.compile().unpack_from, "FP": FluidPressure, "new": tuple.__new__}
     return _exec(src, env, "dec")
 
@@ -526,6 +529,7 @@ def encode_fluid_pressure(msg) -> bytes:
 # trajectory_msgs/msg/JointTrajectory
 # --------------------------------------------------------------------------------------------
 
+
 def _compile_jt_decoder(shape):
     fl, name_lens, points = shape
     lay = _Layout(encode=False)
@@ -552,13 +556,20 @@ def _compile_jt_decoder(shape):
     ]
     pts = "(" + "".join(e + ", " for e in point_exprs) + ")" if point_exprs else "()"
     src = (
-        "def dec(buf):\n" + g.head() +
-        "    if %s:\n"
+        "def dec(buf):\n" + g.head() + "    if %s:\n"
         "        return None\n"
         "    return new(JT, (%s, %s, %s, %s))\n"
-    ) % (g.cond(checks), g.stamp(i_sec, i_nsec), g.strings(names, name_lens), pts, g.string(i_fb, fl))
+    ) % (
+        g.cond(checks),
+        g.stamp(i_sec, i_nsec),
+        g.strings(names, name_lens),
+        pts,
+        g.string(i_fb, fl),
+    )
     env = {
-        "unpack": lay.compile().unpack_from, "JT": JointTrajectory, "P": JointTrajectoryPoint,
+        "unpack": lay.compile().unpack_from,
+        "JT": JointTrajectory,
+        "P": JointTrajectoryPoint,
         "new": tuple.__new__,
     }
     return _exec(src, env, "dec")
@@ -612,7 +623,9 @@ _JT_DEC = _ShapeCache(_compile_jt_decoder)
 _JT_ENC = _ShapeCache(_compile_jt_encoder)
 
 #: CDR bytes -> :class:`JointTrajectory`.
-decode_joint_trajectory = _shape_decoder(_JT_DEC, _jt_shape, (1, (), ()), "trajectory_msgs/msg/JointTrajectory")
+decode_joint_trajectory = _shape_decoder(
+    _JT_DEC, _jt_shape, (1, (), ()), "trajectory_msgs/msg/JointTrajectory"
+)
 
 
 def encode_joint_trajectory(msg) -> bytes:
@@ -640,6 +653,7 @@ def encode_joint_trajectory(msg) -> bytes:
 # --------------------------------------------------------------------------------------------
 # diagnostic_msgs/msg/DiagnosticArray (about 1 Hz, variable strings: plain walker)
 # --------------------------------------------------------------------------------------------
+
 
 def decode_diagnostic_array(buf) -> DiagnosticArray:
     """CDR bytes -> :class:`DiagnosticArray`."""
@@ -745,11 +759,14 @@ _BY_CLASS = {cls: ENCODERS[name] for name, cls in MESSAGE_CLASSES.items()}
 
 _FACTORIES = {
     "sensor_msgs/msg/JointState": lambda: _shape_decoder(
-        _JS_DEC, _js_shape, (1, (), 0, 0, 0), "sensor_msgs/msg/JointState"),
+        _JS_DEC, _js_shape, (1, (), 0, 0, 0), "sensor_msgs/msg/JointState"
+    ),
     "sensor_msgs/msg/FluidPressure": lambda: _shape_decoder(
-        _FP_DEC, _fp_shape, 1, "sensor_msgs/msg/FluidPressure"),
+        _FP_DEC, _fp_shape, 1, "sensor_msgs/msg/FluidPressure"
+    ),
     "trajectory_msgs/msg/JointTrajectory": lambda: _shape_decoder(
-        _JT_DEC, _jt_shape, (1, (), ()), "trajectory_msgs/msg/JointTrajectory"),
+        _JT_DEC, _jt_shape, (1, (), ()), "trajectory_msgs/msg/JointTrajectory"
+    ),
     "diagnostic_msgs/msg/DiagnosticArray": lambda: decode_diagnostic_array,
 }
 
@@ -759,7 +776,9 @@ def make_decoder(msg_type: str) -> Callable[[Any], Any]:
     try:
         return _FACTORIES[_normalize(msg_type)]()
     except KeyError:
-        raise CdrError("no CDR decoder for %r (have: %s)" % (msg_type, ", ".join(DECODERS))) from None
+        raise CdrError(
+            "no CDR decoder for %r (have: %s)" % (msg_type, ", ".join(DECODERS))
+        ) from None
 
 
 def _normalize(msg_type: str) -> str:
@@ -772,7 +791,9 @@ def decode(msg_type: str, buf):
     try:
         return DECODERS[_normalize(msg_type)](buf)
     except KeyError:
-        raise CdrError("no CDR decoder for %r (have: %s)" % (msg_type, ", ".join(DECODERS))) from None
+        raise CdrError(
+            "no CDR decoder for %r (have: %s)" % (msg_type, ", ".join(DECODERS))
+        ) from None
 
 
 def encode(msg, msg_type: str = None) -> bytes:
@@ -791,6 +812,7 @@ def encode(msg, msg_type: str = None) -> bytes:
 # the varying values: ``pack(sec, nanosec, x0, x1, ...) -> bytes``. rclpy publishes such bytes as
 # they are (``Publisher.publish(bytes)`` = ``publish_raw``), which skips rclpy's Python-to-C
 # message conversion (cost compared by scripts/bench_publish_cost.py; docs/performance.md).
+
 
 class _FixedShape:
     """Builds a packer: constants (strings, counts) are baked in, values are parameters."""
@@ -835,14 +857,19 @@ class _FixedShape:
 
     def build(self, fn_name: str) -> Callable:
         params = "".join(", " + v for v in self.values)
-        src = "def %s(sec, nsec%s):\n    return pack(%s)\n" % (fn_name, params, ", ".join(self.args))
+        src = "def %s(sec, nsec%s):\n    return pack(%s)\n" % (
+            fn_name,
+            params,
+            ", ".join(self.args),
+        )
         env: Dict[str, Any] = {"pack": self.lay.compile().pack}
         env.update(self.consts)
         return _exec(src, env, fn_name)
 
 
-def joint_state_packer(names, n_position: int, n_velocity: int = 0, n_effort: int = 0,
-                       frame_id: str = "") -> Callable[..., bytes]:
+def joint_state_packer(
+    names, n_position: int, n_velocity: int = 0, n_effort: int = 0, frame_id: str = ""
+) -> Callable[..., bytes]:
     """``pack(sec, nanosec, *position, *velocity, *effort) -> CDR bytes`` of a
     sensor_msgs/msg/JointState with these ``names`` and array sizes (positional float values,
     ``n_position + n_velocity + n_effort`` of them)."""
@@ -864,9 +891,15 @@ def fluid_pressure_packer(frame_id: str = "") -> Callable[..., bytes]:
     return f.build("pack_fluid_pressure")
 
 
-def joint_trajectory_point_packer(joint_names, n_positions: int, n_velocities: int,
-                                  n_accelerations: int, n_effort: int, frame_id: str = "",
-                                  n_points: int = 1) -> Callable[..., bytes]:
+def joint_trajectory_point_packer(
+    joint_names,
+    n_positions: int,
+    n_velocities: int,
+    n_accelerations: int,
+    n_effort: int,
+    frame_id: str = "",
+    n_points: int = 1,
+) -> Callable[..., bytes]:
     """``pack(sec, nanosec, *point_0, *point_1, ...) -> CDR bytes`` of a
     trajectory_msgs/msg/JointTrajectory with ``n_points`` points of the same shape; each point's
     arguments are ``*positions, *velocities, *accelerations, *effort, tfs_sec, tfs_nanosec``."""
@@ -892,9 +925,12 @@ def joint_trajectory_point_packer(joint_names, n_positions: int, n_velocities: i
 # endian); another encapsulation, or a truncated message, raises ``struct.error`` (the nodes treat
 # it as a malformed input).
 
+
 def _unsupported(b):
-    raise struct.error("unsupported CDR encapsulation %s (plain CDR only: 0001 little endian, "
-                       "0000 big endian)" % bytes(b[:2]).hex())
+    raise struct.error(
+        "unsupported CDR encapsulation %s (plain CDR only: 0001 little endian, "
+        "0000 big endian)" % bytes(b[:2]).hex()
+    )
 
 
 def _node_readers(order: str, representation: int, other):
@@ -933,8 +969,8 @@ def _node_readers(order: str, representation: int, other):
         return n, F64(b, r + 4)[0], r + 8 * n
 
     def read_joint_state(b):
-        """CDR of sensor_msgs/JointState ->
-        ``(stamp_ns, n_position, position[0], n_velocity, velocity[0])`` (nan for an empty array)."""
+        """CDR of sensor_msgs/JointState -> ``(stamp_ns, n_position, position[0], n_velocity,
+        velocity[0])`` (nan for an empty array)."""
         if b[1] != representation or b[0]:
             return other_js(b)
         sec, nsec = STAMP(b, 4)
@@ -993,9 +1029,14 @@ def _node_readers(order: str, representation: int, other):
                 v = unpack(b)
                 if (v[0::10] + v[2::10] + v[4::10] + v[6::10]).count(1) == 4 * npts:
                     base = stamp - (v[8] * 1_000_000_000 + v[9])
-                    return (stamp,
-                            [base + ts * 1_000_000_000 + tns for ts, tns in zip(v[8::10], v[9::10])],
-                            list(v[1::10]), list(v[3::10]), list(v[5::10]), list(v[7::10]))
+                    return (
+                        stamp,
+                        [base + ts * 1_000_000_000 + tns for ts, tns in zip(v[8::10], v[9::10])],
+                        list(v[1::10]),
+                        list(v[3::10]),
+                        list(v[5::10]),
+                        list(v[7::10]),
+                    )
         t, yd, vd, ad, jd = [], [], [], [], []
         tfs0 = 0
         for i in range(npts):
@@ -1021,12 +1062,14 @@ def _node_readers(order: str, representation: int, other):
 
 _BIG_ENDIAN_READERS = _node_readers(">", 0, (_unsupported, _unsupported, _unsupported))
 read_joint_state, read_fluid_pressure, read_reference_points = _node_readers(
-    "<", 1, _BIG_ENDIAN_READERS)
+    "<", 1, _BIG_ENDIAN_READERS
+)
 
 
 # --------------------------------------------------------------------------------------------
 # Batch layouts: many messages of one shape decoded at once with numpy
 # --------------------------------------------------------------------------------------------
+
 
 class BatchLayout:
     """Where every field of one message shape lies, to decode many messages of that shape at once.
@@ -1067,9 +1110,14 @@ class BatchLayout:
             import numpy as np
 
             names = list(self._fields)
-            self._dtype = np.dtype({"names": names, "formats": [self._fields[k][0] for k in names],
-                                    "offsets": [self._fields[k][1] for k in names],
-                                    "itemsize": self.size})
+            self._dtype = np.dtype(
+                {
+                    "names": names,
+                    "formats": [self._fields[k][0] for k in names],
+                    "offsets": [self._fields[k][1] for k in names],
+                    "itemsize": self.size,
+                }
+            )
         return self._dtype
 
     def records(self, buf):
@@ -1145,7 +1193,7 @@ def batch_layout(msg_type: str, sample) -> BatchLayout:
     checks = []
     fl, off = _walk_header(sample, n)
     checks.append((12, fl))
-    lay.frame_id = bytes(sample[16:15 + fl]).decode("utf-8", "replace") if fl > 1 else ""
+    lay.frame_id = bytes(sample[16 : 15 + fl]).decode("utf-8", "replace") if fl > 1 else ""
 
     def names(off):
         start = off
@@ -1156,7 +1204,11 @@ def batch_layout(msg_type: str, sample) -> BatchLayout:
         for _ in range(count):
             lf, length, off = _offset_str(sample, off, n)
             checks.append((lf, length))
-            out.append(bytes(sample[lf + 4:lf + 3 + length]).decode("utf-8", "replace") if length > 1 else "")
+            out.append(
+                bytes(sample[lf + 4 : lf + 3 + length]).decode("utf-8", "replace")
+                if length > 1
+                else ""
+            )
         lay._fixed = (start, off, np.frombuffer(bytes(sample), np.uint8)[start:off].copy())
         return tuple(out), off
 

@@ -10,6 +10,7 @@ reliability/durability/liveliness as names, so an integer there would be read as
 :func:`to_v9_yaml` turns that (or any rosbag2 QoS YAML) into the version 9 text with the same
 values, which the bag writer stores. ``rosbags`` accepts both forms and compares them by value.
 """
+
 from __future__ import annotations
 
 from typing import Any, Dict, List, Optional
@@ -18,20 +19,57 @@ import yaml
 
 from ..core import topics
 
-__all__ = ["to_v9_profiles", "to_v9_yaml", "dump_profiles", "parse_profiles", "contract_qos_yaml",
-           "find_contract_topic"]
+__all__ = [
+    "to_v9_profiles",
+    "to_v9_yaml",
+    "dump_profiles",
+    "parse_profiles",
+    "contract_qos_yaml",
+    "find_contract_topic",
+]
 
 _HISTORY = {0: "system_default", 1: "keep_last", 2: "keep_all", 3: "unknown"}
-_RELIABILITY = {0: "system_default", 1: "reliable", 2: "best_effort", 3: "unknown", 4: "best_available"}
-_DURABILITY = {0: "system_default", 1: "transient_local", 2: "volatile", 3: "unknown", 4: "best_available"}
-_LIVELINESS = {0: "system_default", 1: "automatic", 2: "manual_by_node", 3: "manual_by_topic",
-               4: "unknown", 5: "best_available"}
-_ENUMS = {"history": _HISTORY, "reliability": _RELIABILITY, "durability": _DURABILITY,
-          "liveliness": _LIVELINESS}
+_RELIABILITY = {
+    0: "system_default",
+    1: "reliable",
+    2: "best_effort",
+    3: "unknown",
+    4: "best_available",
+}
+_DURABILITY = {
+    0: "system_default",
+    1: "transient_local",
+    2: "volatile",
+    3: "unknown",
+    4: "best_available",
+}
+_LIVELINESS = {
+    0: "system_default",
+    1: "automatic",
+    2: "manual_by_node",
+    3: "manual_by_topic",
+    4: "unknown",
+    5: "best_available",
+}
+_ENUMS = {
+    "history": _HISTORY,
+    "reliability": _RELIABILITY,
+    "durability": _DURABILITY,
+    "liveliness": _LIVELINESS,
+}
 _TIMES = ("deadline", "lifespan", "liveliness_lease_duration")
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}
-_ORDER = ("history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
-          "liveliness_lease_duration", "avoid_ros_namespace_conventions")
+_ORDER = (
+    "history",
+    "depth",
+    "reliability",
+    "durability",
+    "deadline",
+    "lifespan",
+    "liveliness",
+    "liveliness_lease_duration",
+    "avoid_ros_namespace_conventions",
+)
 
 
 def parse_profiles(text: Optional[str]) -> List[Dict[str, Any]]:

@@ -12,6 +12,7 @@ happened in :attr:`Bag.report` (a :class:`ReadReport`: bytes total/read, message
 ``truncated``, ``error``). Topic info, message counts and metadata records come from the summary
 section when the file has an intact one, otherwise from one streaming scan.
 """
+
 from __future__ import annotations
 
 import json
@@ -113,7 +114,12 @@ class ReadReport:
 
     def __str__(self) -> str:
         state = "truncated" if self.truncated else ("damaged" if self.error else "complete")
-        s = "%d messages, %d/%d bytes read, %s" % (self.messages, self.bytes_read, self.bytes_total, state)
+        s = "%d messages, %d/%d bytes read, %s" % (
+            self.messages,
+            self.bytes_read,
+            self.bytes_total,
+            state,
+        )
         if self.error:
             s += ": " + self.error
         return s
@@ -129,9 +135,11 @@ class _FileState:
         self.library = ""
         self.has_footer = False
         self.summary_ok = False
-        self.schemas: Dict[int, Tuple[str, str, str]] = {}          # id -> (name, encoding, data)
-        self.channels: Dict[int, Tuple[str, str, int, Dict[str, str]]] = {}  # id -> topic, enc, schema, meta
-        self.counts: Optional[Dict[int, int]] = None                 # channel id -> messages
+        self.schemas: Dict[int, Tuple[str, str, str]] = {}  # id -> (name, encoding, data)
+        self.channels: Dict[
+            int, Tuple[str, str, int, Dict[str, str]]
+        ] = {}  # id -> topic, enc, schema, meta
+        self.counts: Optional[Dict[int, int]] = None  # channel id -> messages
         self.start_time: Optional[int] = None
         self.end_time: Optional[int] = None
         self.metadata: Optional[List[Tuple[str, Dict[str, str]]]] = None
@@ -172,26 +180,37 @@ class Bag:
                 storage = info.get("storage_identifier")
                 names = [PurePath(p).name for p in info.get("relative_file_paths") or []]
             except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError) as exc:
-                raise BagError("%s is not an MCAP bag: cannot read metadata.yaml: %s" % (self.path, exc)) from None
+                raise BagError(
+                    "%s is not an MCAP bag: cannot read metadata.yaml: %s" % (self.path, exc)
+                ) from None
             if storage != "mcap":
-                raise BagError("%s is not an MCAP bag: metadata.yaml says storage_identifier %r"
-                               % (self.path, storage))
+                raise BagError(
+                    "%s is not an MCAP bag: metadata.yaml says storage_identifier %r"
+                    % (self.path, storage)
+                )
             mode = (info.get("compression_mode") or "").lower()
             if mode not in ("", "none"):
-                raise BagError("%s: rosbag2 %s compression (%s) is not supported; decompress the bag first"
-                               % (self.path, mode, info.get("compression_format")))
+                raise BagError(
+                    "%s: rosbag2 %s compression (%s) is not supported; decompress the bag first"
+                    % (self.path, mode, info.get("compression_format"))
+                )
             files = [self.path / n for n in names]
             missing = [str(p) for p in files if not p.is_file()]
             if missing:
-                raise BagError("%s: files listed in metadata.yaml are missing: %s" % (self.path, ", ".join(missing)))
+                raise BagError(
+                    "%s: files listed in metadata.yaml are missing: %s"
+                    % (self.path, ", ".join(missing))
+                )
             if not files:
                 raise BagError("%s is not an MCAP bag: metadata.yaml lists no files" % self.path)
             self.bag_metadata = info
             return files
         files = sorted(self.path.glob("*.mcap"), key=_natural_key)
         if not files:
-            raise BagError("%s is not an MCAP bag: a directory with neither metadata.yaml nor .mcap files"
-                           % self.path)
+            raise BagError(
+                "%s is not an MCAP bag: a directory with neither metadata.yaml nor .mcap files"
+                % self.path
+            )
         return files
 
     def _open_file(self, path: Path) -> _FileState:
@@ -200,10 +219,16 @@ class Bag:
             with open(path, "rb") as f:
                 st.size = os.fstat(f.fileno()).st_size
                 head = f.read(8)
-                if head != M.MAGIC[:len(head)]:
-                    hint = " (an SQLite .db3 bag? only MCAP is supported)" if head.startswith(b"SQLite f") else ""
-                    raise BagError("%s is not an MCAP bag: it starts with %r, not the MCAP magic %r%s"
-                                   % (path, head, M.MAGIC, hint))
+                if head != M.MAGIC[: len(head)]:
+                    hint = (
+                        " (an SQLite .db3 bag? only MCAP is supported)"
+                        if head.startswith(b"SQLite f")
+                        else ""
+                    )
+                    raise BagError(
+                        "%s is not an MCAP bag: it starts with %r, not the MCAP magic %r%s"
+                        % (path, head, M.MAGIC, hint)
+                    )
                 if len(head) < 8:
                     return st  # empty or cut inside the magic: a truncated bag with nothing in it
                 hdr = f.read(9)
@@ -274,9 +299,11 @@ class Bag:
                 op, length = _REC_HDR(rec, 0)
                 if op != M.OP_METADATA:
                     raise ValueError("no Metadata record at %d" % off)
-                metadata.append(_parse_metadata(rec[9:9 + length]))
+                metadata.append(_parse_metadata(rec[9 : 9 + length]))
             except (ValueError, struct.error, UnicodeDecodeError) as exc:
-                self.warnings.append("%s: metadata record at byte %d unreadable: %s" % (st.path, off, exc))
+                self.warnings.append(
+                    "%s: metadata record at byte %d unreadable: %s" % (st.path, off, exc)
+                )
         st.schemas, st.channels = schemas, channels
         st.counts, st.start_time, st.end_time = stats
         st.metadata = metadata
@@ -286,8 +313,10 @@ class Bag:
         if self.bag_metadata is None or any(not s.summary_ok for s in self._states):
             return
         try:
-            entries = {t["topic_metadata"]["name"]: t["topic_metadata"]
-                       for t in self.bag_metadata.get("topics_with_message_count") or []}
+            entries = {
+                t["topic_metadata"]["name"]: t["topic_metadata"]
+                for t in self.bag_metadata.get("topics_with_message_count") or []
+            }
         except (KeyError, TypeError):
             return
         for name, info in self.topics.items():
@@ -297,13 +326,16 @@ class Bag:
                 continue
             declared = meta.get("offered_qos_profiles", [])
             try:
-                declared = parse_profiles(declared) if isinstance(declared, str) else (declared or [])
+                declared = (
+                    parse_profiles(declared) if isinstance(declared, str) else (declared or [])
+                )
             except (ValueError, yaml.YAMLError):
                 declared = None
             if _normalize_qos(declared) != _normalize_qos(info.qos_profiles):
                 self.warnings.append(
                     "metadata.yaml offered_qos_profiles of %s differ from the file's (rosbags will "
-                    "return no messages for it)" % name)
+                    "return no messages for it)" % name
+                )
 
     # ------------------------------------------------------------------ info
 
@@ -337,9 +369,14 @@ class Bag:
                 info = out.get(topic)
                 if info is None:
                     info = out[topic] = TopicInfo(
-                        name=topic, msg_type=name, qos=meta.get("offered_qos_profiles", ""),
-                        schema=text, schema_encoding=senc, message_encoding=enc,
-                        type_hash=meta.get("topic_type_hash", ""))
+                        name=topic,
+                        msg_type=name,
+                        qos=meta.get("offered_qos_profiles", ""),
+                        schema=text,
+                        schema_encoding=senc,
+                        message_encoding=enc,
+                        type_hash=meta.get("topic_type_hash", ""),
+                    )
                 info.message_count += st.counts.get(cid, 0)
         return out
 
@@ -411,8 +448,9 @@ class Bag:
 
     # ------------------------------------------------------------------ messages
 
-    def iter_messages(self, topics: Optional[Iterable[str]] = None, decode: bool = False,
-                      order: str = "file") -> Iterator[Tuple[str, int, int, Any]]:
+    def iter_messages(
+        self, topics: Optional[Iterable[str]] = None, decode: bool = False, order: str = "file"
+    ) -> Iterator[Tuple[str, int, int, Any]]:
         """Yield ``(topic, log_time_ns, publish_time_ns, data)`` for every message.
 
         ``data`` is the raw CDR ``bytes``, or with ``decode=True`` the :mod:`.cdr` namedtuple
@@ -428,8 +466,9 @@ class Bag:
 
     __iter__ = iter_messages
 
-    def iter_chunks(self, topics: Optional[Iterable[str]] = None, decode: bool = False,
-                    order: str = "file") -> Iterator[List[Tuple[str, int, int, Any]]]:
+    def iter_chunks(
+        self, topics: Optional[Iterable[str]] = None, decode: bool = False, order: str = "file"
+    ) -> Iterator[List[Tuple[str, int, int, Any]]]:
         """Like :meth:`iter_messages`, but yields one list of message tuples per chunk (or per
         message record outside chunks): the fastest way through a large bag."""
         if order not in ("file", "log_time"):
@@ -473,7 +512,11 @@ class Bag:
         self.close()
 
     def __repr__(self) -> str:
-        return "Bag(%r, %d file%s)" % (str(self.path), len(self.files), "" if len(self.files) == 1 else "s")
+        return "Bag(%r, %d file%s)" % (
+            str(self.path),
+            len(self.files),
+            "" if len(self.files) == 1 else "s",
+        )
 
 
 def open_bag(path: Union[str, os.PathLike]) -> Bag:
@@ -486,6 +529,7 @@ def open_bag(path: Union[str, os.PathLike]) -> Bag:
 
 # ---------------------------------------------------------------------- record parsing
 
+
 def _parse_schema(body):
     (sid,) = M.U16.unpack_from(body, 0)
     name, o = M.read_str(body, 2)
@@ -494,7 +538,7 @@ def _parse_schema(body):
     o += 4
     if o + n > len(body):
         raise ValueError("schema data exceeds its record")
-    return sid, name, enc, bytes(body[o:o + n]).decode("utf-8", "replace")
+    return sid, name, enc, bytes(body[o : o + n]).decode("utf-8", "replace")
 
 
 def _parse_channel(body):
@@ -535,13 +579,14 @@ def _normalize_qos(profiles):
 
 # ---------------------------------------------------------------------- the streaming pass
 
+
 class _Pass:
     """State of one pass over one file: schema/channel registry, selection, counters."""
 
     def __init__(self, st: _FileState, report: ReadReport, wanted, decode, count_only):
         self.schemas = dict(st.schemas)
         self.channels: Dict[int, Tuple[str, str, int, Dict[str, str]]] = {}
-        self.sel: Dict[int, Tuple[str, Any]] = {}   # channel id -> (topic, decoder or None)
+        self.sel: Dict[int, Tuple[str, Any]] = {}  # channel id -> (topic, decoder or None)
         self.counts: Dict[int, int] = {}
         self.metadata: List[Tuple[str, Dict[str, str]]] = []
         self.times: List[Optional[int]] = [None, None]
@@ -587,7 +632,9 @@ class _Pass:
             self.report.decode_error = "%s at %d: %s" % (topic, log_time, exc)
 
 
-def _iter_file(st: _FileState, frep: FileReport, report: ReadReport, wanted, decode, sort, count_only):
+def _iter_file(
+    st: _FileState, frep: FileReport, report: ReadReport, wanted, decode, sort, count_only
+):
     """Stream one MCAP file, yielding lists of message tuples (one per chunk); fills ``frep``;
     never raises on bad data."""
     ps = _Pass(st, report, wanted, decode, count_only)
@@ -612,14 +659,21 @@ def _iter_file(st: _FileState, frep: FileReport, report: ReadReport, wanted, dec
             hdr = read(9)
             if len(hdr) < 9:
                 frep.truncated = True
-                frep.error = ("file ends at byte %d without DataEnd/Footer (writer killed?)" % pos if not hdr
-                              else "file ends inside a record header at byte %d" % pos)
+                frep.error = (
+                    "file ends at byte %d without DataEnd/Footer (writer killed?)" % pos
+                    if not hdr
+                    else "file ends inside a record header at byte %d" % pos
+                )
                 break
             op, length = M.REC_HDR.unpack(hdr)
             if length > size - pos - 9:
                 frep.truncated = True
-                frep.error = ("%s record at byte %d needs %d bytes, only %d left (file cut)"
-                              % (M.OP_NAMES.get(op, "op 0x%02x" % op), pos, length, size - pos - 9))
+                frep.error = "%s record at byte %d needs %d bytes, only %d left (file cut)" % (
+                    M.OP_NAMES.get(op, "op 0x%02x" % op),
+                    pos,
+                    length,
+                    size - pos - 9,
+                )
                 if op == M.OP_CHUNK and decode is _SALVAGE:
                     out = []
                     ps.chunk_pos = 0
@@ -706,7 +760,12 @@ def _finish(st: _FileState, frep: FileReport, ps: _Pass) -> None:
     if st.summary_ok:
         return
     # no summary: keep what the complete pass found
-    st.schemas, st.channels, st.counts, st.metadata = ps.schemas, ps.channels, ps.counts, ps.metadata
+    st.schemas, st.channels, st.counts, st.metadata = (
+        ps.schemas,
+        ps.channels,
+        ps.counts,
+        ps.metadata,
+    )
     st.start_time, st.end_time = ps.times
     st.scanned = True
 
@@ -738,8 +797,8 @@ def _read_chunk(body, ps: _Pass, out: list, cut: bool = False) -> Optional[str]:
         except (ImportError, ValueError) as exc:
             return str(exc)
     try:
-        raw = dec(body[o:o + clen], usize)
-    except Exception as exc:  # zstd/lz4 errors have library-specific types
+        raw = dec(body[o : o + clen], usize)
+    except Exception as exc:  # noqa: BLE001 - zstd/lz4 errors have library-specific types
         return "%s decompression failed: %s" % (comp or "none", exc)
     if len(raw) != usize:
         return "uncompressed size %d, header says %d" % (len(raw), usize)
@@ -772,19 +831,19 @@ def _read_chunk(body, ps: _Pass, out: list, cut: bool = False) -> Optional[str]:
                 if target is not None:
                     topic, dec = target
                     if dec is None:
-                        append((topic, lt, pt, raw[p + 31:e]))
+                        append((topic, lt, pt, raw[p + 31 : e]))
                     elif dec is _SALVAGE:
-                        append((topic, lt, pt, raw[p + 31:e], seq))
+                        append((topic, lt, pt, raw[p + 31 : e], seq))
                     else:
                         try:
-                            append((topic, lt, pt, dec(buf[p + 31:e])))
+                            append((topic, lt, pt, dec(buf[p + 31 : e])))
                         except CdrError as exc:
                             ps.decode_failed(topic, lt, exc)
             elif op == M.OP_SCHEMA:
-                sid, name, enc, text = _parse_schema(raw[p + 9:e])
+                sid, name, enc, text = _parse_schema(raw[p + 9 : e])
                 ps.schemas[sid] = (name, enc, text)
             elif op == M.OP_CHANNEL:
-                ccid, rest = _parse_channel(raw[p + 9:e])
+                ccid, rest = _parse_channel(raw[p + 9 : e])
                 ps.add_channel(ccid, rest)
             p = e
     except (ValueError, struct.error, UnicodeDecodeError) as exc:

@@ -13,6 +13,7 @@ and renamed over it; the original stays as ``<file>.orig`` (a replaced ``metadat
 ``metadata.yaml.orig``). With ``out`` the input is left alone. A complete file is not rewritten; in
 a bag directory without ``metadata.yaml`` that one is written from the file's rosbag2 record.
 """
+
 from __future__ import annotations
 
 import os
@@ -72,10 +73,14 @@ class RepairResult:
     def lines(self) -> List[str]:
         """Human-readable summary, one item per line."""
         if self.complete:
-            out = [f"{self.source}: complete ({sum(self.messages.values())} messages, summary and "
-                   f"footer intact), left untouched"]
+            out = [
+                f"{self.source}: complete ({sum(self.messages.values())} messages, summary and "
+                f"footer intact), left untouched"
+            ]
             if self.metadata_yaml is not None:
-                out.append(f"metadata.yaml written from the file's rosbag2 record: {self.metadata_yaml}")
+                out.append(
+                    f"metadata.yaml written from the file's rosbag2 record: {self.metadata_yaml}"
+                )
             if self.note:
                 out.append(self.note)
             return out
@@ -101,7 +106,9 @@ class RepairResult:
         return out
 
 
-def repair_bag(path: Union[str, os.PathLike], out: Union[str, os.PathLike, None] = None) -> RepairResult:
+def repair_bag(
+    path: Union[str, os.PathLike], out: Union[str, os.PathLike, None] = None
+) -> RepairResult:
     """Repair the bag at ``path`` (bag directory of one .mcap file, or a bare .mcap file).
 
     ``out``: write the repaired bag there (a path ending in ``.mcap``: a bare file, else a bag
@@ -110,13 +117,21 @@ def repair_bag(path: Union[str, os.PathLike], out: Union[str, os.PathLike, None]
     path = Path(path)
     bag = open_bag(path)
     if len(bag.files) != 1:
-        raise BagError(f"{path}: a bag of {len(bag.files)} .mcap files; repair one file at a time "
-                       f"(bag repair {bag.files[0]})")
+        raise BagError(
+            f"{path}: a bag of {len(bag.files)} .mcap files; repair one file at a time "
+            f"(bag repair {bag.files[0]})"
+        )
     src = bag.files[0]
     rep = bag.report
     frep = rep.files[0]
-    res = RepairResult(path=path, source=src, bytes_total=frep.bytes_total,
-                       bytes_recovered=frep.bytes_read, bad_chunks=frep.bad_chunks, problem=frep.error)
+    res = RepairResult(
+        path=path,
+        source=src,
+        bytes_total=frep.bytes_total,
+        bytes_recovered=frep.bytes_read,
+        bad_chunks=frep.bad_chunks,
+        problem=frep.error,
+    )
     if bag.has_summary and rep.ok:
         res.complete = True
         res.messages = bag.message_counts
@@ -137,17 +152,22 @@ def repair_bag(path: Union[str, os.PathLike], out: Union[str, os.PathLike, None]
 
 # ----------------------------------------------------------------------------- steps
 
+
 def _copy(bag: Bag, writer: BagWriter, res: RepairResult) -> None:
     """Topics, metadata records and every recoverable message of ``bag`` into ``writer``."""
     for name, t in bag.topics.items():
         if t.message_encoding != "cdr" or t.schema_encoding not in ("ros2msg", ""):
-            raise BagError(f"{res.source}: topic {name} has message encoding {t.message_encoding!r}, "
-                           f"schema encoding {t.schema_encoding!r}; repair writes rosbag2 (cdr, "
-                           f"ros2msg) bags only")
-        writer.add_topic(name, t.msg_type, t.qos, schema_text=t.schema or None, type_hash=t.type_hash)
+            raise BagError(
+                f"{res.source}: topic {name} has message encoding {t.message_encoding!r}, "
+                f"schema encoding {t.schema_encoding!r}; repair writes rosbag2 (cdr, "
+                f"ros2msg) bags only"
+            )
+        writer.add_topic(
+            name, t.msg_type, t.qos, schema_text=t.schema or None, type_hash=t.type_hash
+        )
         res.messages[name] = 0
     for name, values in bag.metadata_records:
-        if name != _ROSBAG2_RECORD:   # the writer writes its own on close
+        if name != _ROSBAG2_RECORD:  # the writer writes its own on close
             writer.write_metadata(values, name=name)
     counts = res.messages
     write = writer.write
@@ -168,8 +188,9 @@ def _copy(bag: Bag, writer: BagWriter, res: RepairResult) -> None:
 def _writer(bag: Bag, dest: Path, bag_dir: bool) -> BagWriter:
     comp = bag.report.files[0].compression or "none"
     distro = bag.metadata.get(_ROSBAG2_RECORD, {}).get("ROS_DISTRO")
-    return BagWriter(dest, compression=comp, bag_dir=bag_dir, ros_distro=distro,
-                     library=bag.library or LIBRARY)
+    return BagWriter(
+        dest, compression=comp, bag_dir=bag_dir, ros_distro=distro, library=bag.library or LIBRARY
+    )
 
 
 def _write(bag: Bag, writer: BagWriter, res: RepairResult) -> None:
@@ -208,14 +229,16 @@ def _repair_in_place(bag: Bag, src: Path, res: RepairResult) -> None:
         meta_kept = meta.with_name(meta.name + ORIG_SUFFIX)
     for p in (kept, meta_kept):
         if p is not None and p.exists():
-            raise BagError(f"{p} exists already (from an earlier repair?); move it away or use --out")
+            raise BagError(
+                f"{p} exists already (from an earlier repair?); move it away or use --out"
+            )
     tmpdir = Path(tempfile.mkdtemp(prefix=f".{src.name}.repair-", dir=src.parent))
     try:
-        w = _writer(bag, tmpdir / src.name, False)   # the final name: the rosbag2 record lists it
+        w = _writer(bag, tmpdir / src.name, False)  # the final name: the rosbag2 record lists it
         _write(bag, w, res)
         _fsync(w.file_path)
         try:
-            os.link(src, kept)               # the original name is never missing
+            os.link(src, kept)  # the original name is never missing
         except OSError:
             os.rename(src, kept)
         os.replace(w.file_path, src)

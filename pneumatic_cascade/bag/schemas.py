@@ -1,29 +1,17 @@
 """ros2msg schema texts (MCAP Schema data) exactly as rosbag2's MCAP storage plugin writes them.
 
-rosbag2 (``rosbag2_storage_mcap``, ``MessageDefinitionCache::get_full_text``) stores for a type the
-raw text of its ``.msg`` file, then for every dependency, depth first, each once, in sorted order of
-the names as written in the field declarations::
-
-    <text of pkg/msg/Type.msg>
-    ================================================================================   (80 '=')
-    MSG: std_msgs/Header
-    <text of std_msgs/msg/Header.msg>
-    ...
-
-(``"\\n" + "=" * 80 + "\\n" + "MSG: " + name + "\\n"`` before each dependency's text.)
+For a type, rosbag2 (``MessageDefinitionCache::get_full_text``) stores the raw text of its ``.msg``
+file, then each dependency once, depth first, in sorted order of the names as written, each after
+``"\n" + "=" * 80 + "\n" + "MSG: " + name + "\n"``.
 
 Texts come from ``<prefix>/share/<pkg>/msg/<Type>.msg`` for each prefix of ``AMENT_PREFIX_PATH``,
-then ``sys.prefix`` (the project venv is a valid ament prefix), so they match the ROS install in
-use. Without one, the copies embedded in :mod:`._embedded_msgs` (generated from those files with
-``python -m pneumatic_cascade.bag.schemas --generate``) are used, so the bag code works ROS-free.
-The pinned ``rosbags`` cannot replace these texts: its ``generate_msgdef`` rebuilds a definition
-from the parsed fields, without the comments and blank lines of the ``.msg`` file that rosbag2
-writes, so its bytes differ from rosbag2's.
-
-RIHS01 type hashes (``type_description_hash`` / MCAP ``topic_type_hash``) are computed by
-``rosbags`` (``hash_rihs01``) from the very text written, so hash and schema always agree; for the
-Jazzy types they equal the hashes of the installed ``<Type>.json`` files.
+then ``sys.prefix``; without one, from the copies in :mod:`._embedded_msgs` (``python -m
+pneumatic_cascade.bag.schemas --generate``), so the bag code works ROS-free. ``rosbags``'
+``generate_msgdef`` cannot replace them: it drops the comments and blank lines rosbag2 writes.
+RIHS01 type hashes (``topic_type_hash``) are computed by ``rosbags`` (``hash_rihs01``) from the
+very text written, so hash and schema always agree.
 """
+
 from __future__ import annotations
 
 import os
@@ -57,10 +45,24 @@ CONTRACT_TYPES = tuple(dict.fromkeys(t.msg_type for t in topics.ALL_TOPICS))
 # The regular expressions of rosbag2_storage_mcap/src/message_definition_cache.cpp.
 _PACKAGE_TYPENAME = re.compile(r"^([a-zA-Z][a-zA-Z0-9_]*)/((?:msg|srv)/)?([a-zA-Z][a-zA-Z0-9_]*)$")
 _MSG_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
-_PRIMITIVES = frozenset((
-    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
-    "int32", "uint32", "int64", "uint64", "string",
-))
+_PRIMITIVES = frozenset(
+    (
+        "bool",
+        "byte",
+        "char",
+        "float32",
+        "float64",
+        "int8",
+        "uint8",
+        "int16",
+        "uint16",
+        "int32",
+        "uint32",
+        "int64",
+        "uint64",
+        "string",
+    )
+)
 
 
 class SchemaError(LookupError):
@@ -177,7 +179,22 @@ def type_hash(msg_type: str) -> str:
         return ""
 
 
-def generate_embedded_module(path: Optional[str] = None, msg_types: Iterable[str] = CONTRACT_TYPES) -> str:
+def _literal_pieces(line: str, width: int = 100 - 8) -> List[str]:
+    """``line`` cut after spaces into pieces whose ``repr`` fits ``width`` (the line length)."""
+    pieces: List[str] = []
+    while len(repr(line)) > width:
+        cuts = [i for i, c in enumerate(line) if c == " " and len(repr(line[: i + 1])) <= width]
+        if not cuts:
+            break
+        pieces.append(line[: cuts[-1] + 1])
+        line = line[cuts[-1] + 1 :]
+    pieces.append(line)
+    return pieces
+
+
+def generate_embedded_module(
+    path: Optional[str] = None, msg_types: Iterable[str] = CONTRACT_TYPES
+) -> str:
     """Write (and return) the source of ``_embedded_msgs.py`` from the installed .msg files."""
     names = _dependency_closure(msg_types)
     texts: Dict[str, str] = {}
@@ -200,7 +217,7 @@ def generate_embedded_module(path: Optional[str] = None, msg_types: Iterable[str
     for name in names:
         lines.append("    %r: (" % name)
         for line in texts[name].splitlines(keepends=True):
-            lines.append("        %r" % line)
+            lines.extend("        %r" % piece for piece in _literal_pieces(line))
         lines.append("    ),")
     lines.append("}")
     src = "\n".join(lines) + "\n"
@@ -214,8 +231,11 @@ def _main(argv=None) -> int:
     import argparse
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--generate", action="store_true",
-                        help="regenerate pneumatic_cascade/bag/_embedded_msgs.py from the installed files")
+    parser.add_argument(
+        "--generate",
+        action="store_true",
+        help="regenerate pneumatic_cascade/bag/_embedded_msgs.py from the installed files",
+    )
     parser.add_argument("types", nargs="*", help="print the schema text of these types")
     args = parser.parse_args(argv)
     if args.generate:

@@ -1,21 +1,19 @@
 """rosbag2-compatible MCAP writer that takes raw CDR bytes (no ROS import).
 
-Layout of the file (what ``ros2 bag record -s mcap`` and ``rosbags`` produce, readable by both,
-by ``ros2 bag``, ``mcap_ros2`` and Foxglove):
+The file is what ``ros2 bag record -s mcap`` and ``rosbags`` produce (readable by both, by
+``ros2 bag``, ``mcap_ros2`` and Foxglove):
 
-* profile ``ros2``; schema encoding ``ros2msg`` with the text of :func:`schemas.message_definition`;
-  message encoding ``cdr``; channel metadata ``offered_qos_profiles`` (rosbag2 Jazzy v9 YAML, see
-  :mod:`.qos`) and ``topic_type_hash`` (RIHS01);
-* Schema, Channel and Metadata records go to the file at once, outside chunks; messages are
-  grouped in chunks of about ``chunk_size`` bytes (optionally zstd/lz4 compressed), each chunk
-  followed by its MessageIndex records and written with one ``write`` on an unbuffered file, so a
-  process killed with SIGKILL loses at most the chunk in memory (default 32 KiB: about 60 ms of the
-  five 1 kHz contract streams);
-* on :meth:`BagWriter.close`: a ``rosbag2`` Metadata record (``serialized_metadata``, as rosbag2
-  writes), DataEnd, and a summary (schemas, channels, Statistics, metadata and chunk indexes,
-  summary offsets) with CRC; for ``bag_dir=True`` also ``metadata.yaml`` (rosbag2 version 9) whose
-  ``offered_qos_profiles`` are exactly the channels' (rosbags returns no messages on a mismatch).
+* profile ``ros2``; ``ros2msg`` schemas (:func:`schemas.message_definition`); ``cdr`` messages;
+  channel metadata ``offered_qos_profiles`` (:mod:`.qos`) and ``topic_type_hash`` (RIHS01);
+* Schema, Channel and Metadata records at once, outside chunks; messages in chunks of about
+  ``chunk_size`` bytes (optionally zstd/lz4), each with its MessageIndex records in one ``write``
+  on an unbuffered file, so a SIGKILL loses at most the chunk in memory (default 32 KiB: about
+  60 ms of the five 1 kHz contract streams);
+* :meth:`BagWriter.close`: a ``rosbag2`` Metadata record, DataEnd and a summary with CRC; with
+  ``bag_dir=True`` also ``metadata.yaml`` (version 9) whose ``offered_qos_profiles`` are exactly
+  the channels' (rosbags returns no messages on a mismatch).
 """
+
 from __future__ import annotations
 
 import json
@@ -104,7 +102,8 @@ class BagWriter:
             raise BagError("chunk_size must be positive, not %r" % (chunk_size,))
         try:
             self._compression, self._compress = M.make_compressor(
-                _COMPRESSIONS[compression], compression_level)
+                _COMPRESSIONS[compression], compression_level
+            )
         except ImportError as exc:
             raise BagError(str(exc)) from None
         self.bag_dir = bool(bag_dir)
@@ -150,8 +149,15 @@ class BagWriter:
 
     # ------------------------------------------------------------------ topics and metadata
 
-    def add_topic(self, topic_name: str, msg_type: str, qos_yaml: Optional[str] = None, *,
-                  schema_text: Optional[str] = None, type_hash: Optional[str] = None) -> int:
+    def add_topic(
+        self,
+        topic_name: str,
+        msg_type: str,
+        qos_yaml: Optional[str] = None,
+        *,
+        schema_text: Optional[str] = None,
+        type_hash: Optional[str] = None,
+    ) -> int:
         """Register a topic; returns its MCAP channel id (again the same for a repeated call).
 
         ``msg_type`` is ``pkg/msg/Type``. ``qos_yaml`` is the offered QoS as rosbag2 YAML (either
@@ -167,8 +173,10 @@ class BagWriter:
         old = self._by_topic.get(topic_name)
         if old is not None:
             if old.msg_type != msg_type:
-                raise BagError("topic %s already added with type %s, not %s"
-                               % (topic_name, old.msg_type, msg_type))
+                raise BagError(
+                    "topic %s already added with type %s, not %s"
+                    % (topic_name, old.msg_type, msg_type)
+                )
             return old.id
         if qos_yaml is None:
             qos_text = _qos.contract_qos_yaml(topic_name) or ""
@@ -188,8 +196,14 @@ class BagWriter:
                     raise BagError(str(exc)) from None
             schema_id = len(self._schemas) + 1
             data = schema_text.encode("utf-8")
-            rec = M.record(M.OP_SCHEMA, M.U16.pack(schema_id) + M.pack_str(msg_type)
-                           + M.pack_str("ros2msg") + M.U32.pack(len(data)) + data)
+            rec = M.record(
+                M.OP_SCHEMA,
+                M.U16.pack(schema_id)
+                + M.pack_str(msg_type)
+                + M.pack_str("ros2msg")
+                + M.U32.pack(len(data))
+                + data,
+            )
             self._schemas[msg_type] = schema_id
             self._schema_records.append(rec)
             self._write(rec)
@@ -197,9 +211,14 @@ class BagWriter:
         if cid > 0xFFFF:
             raise BagError("too many topics")
         ch = _Channel(cid, topic_name, msg_type, schema_id, qos_text, type_hash)
-        rec = M.record(M.OP_CHANNEL, M.U16.pack(cid) + M.U16.pack(schema_id) + M.pack_str(topic_name)
-                       + M.pack_str("cdr")
-                       + M.pack_map({"offered_qos_profiles": qos_text, "topic_type_hash": type_hash}))
+        rec = M.record(
+            M.OP_CHANNEL,
+            M.U16.pack(cid)
+            + M.U16.pack(schema_id)
+            + M.pack_str(topic_name)
+            + M.pack_str("cdr")
+            + M.pack_map({"offered_qos_profiles": qos_text, "topic_type_hash": type_hash}),
+        )
         self._channel_records.append(rec)
         self._write(rec)
         self._channels.append(ch)
@@ -214,19 +233,28 @@ class BagWriter:
         self._check_open()
         entries = {}
         for k, v in data.items():
-            entries[str(k)] = v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)
+            entries[str(k)] = (
+                v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)
+            )
         self._write_metadata_record(name, entries)
 
     def _write_metadata_record(self, name: str, entries: Mapping[str, str]) -> None:
         rec = M.record(M.OP_METADATA, M.pack_str(name) + M.pack_map(entries))
         self._metadata_index.append(
-            M.record(M.OP_METADATA_INDEX, M.QQ.pack(self._offset, len(rec)) + M.pack_str(name)))
+            M.record(M.OP_METADATA_INDEX, M.QQ.pack(self._offset, len(rec)) + M.pack_str(name))
+        )
         self._write(rec)
 
     # ------------------------------------------------------------------ messages
 
-    def write(self, topic_name: str, cdr_bytes, log_time_ns: int, publish_time_ns: Optional[int] = None,
-              sequence: Optional[int] = None) -> None:
+    def write(
+        self,
+        topic_name: str,
+        cdr_bytes,
+        log_time_ns: int,
+        publish_time_ns: Optional[int] = None,
+        sequence: Optional[int] = None,
+    ) -> None:
         """Append one message (raw CDR incl. encapsulation header, e.g. from a ``raw=True``
         subscription). ``log_time_ns``: receive time; ``publish_time_ns`` defaults to it;
         ``sequence`` defaults to a per-topic counter starting at 1."""
@@ -241,11 +269,18 @@ class BagWriter:
         count = ch.count + 1
         off = self._chunk_len
         try:
-            hdr = _MSG_HDR(5, 22 + len(cdr_bytes), ch.id,
-                           (count & 0xFFFFFFFF) if sequence is None else sequence,
-                           log_time_ns, publish_time_ns)
-        except Exception as exc:  # struct.error: negative or huge time, bad sequence
-            raise BagError("cannot write message on %s at %r: %s" % (topic_name, log_time_ns, exc)) from None
+            hdr = _MSG_HDR(
+                5,
+                22 + len(cdr_bytes),
+                ch.id,
+                (count & 0xFFFFFFFF) if sequence is None else sequence,
+                log_time_ns,
+                publish_time_ns,
+            )
+        except Exception as exc:  # noqa: BLE001 - struct.error: negative/huge time, bad sequence
+            raise BagError(
+                "cannot write message on %s at %r: %s" % (topic_name, log_time_ns, exc)
+            ) from None
         ch.count = count
         parts = self._parts
         parts.append(hdr)
@@ -306,8 +341,11 @@ class BagWriter:
         self.close()
 
     def __repr__(self) -> str:
-        return "BagWriter(%r, %d messages%s)" % (str(self.path), self.message_count,
-                                                  ", closed" if self._closed else "")
+        return "BagWriter(%r, %d messages%s)" % (
+            str(self.path),
+            self.message_count,
+            ", closed" if self._closed else "",
+        )
 
     # ------------------------------------------------------------------ internals
 
@@ -339,8 +377,11 @@ class BagWriter:
         crc = zlib.crc32(raw)
         data = raw if self._compress is None else self._compress(raw)
         start, end = self._c_start, self._c_end
-        head = (M.CHUNK_HDR.pack(start, end, len(raw), crc) + M.pack_str(self._compression)
-                + M.U64.pack(len(data)))
+        head = (
+            M.CHUNK_HDR.pack(start, end, len(raw), crc)
+            + M.pack_str(self._compression)
+            + M.U64.pack(len(data))
+        )
         chunk_start = self._offset
         chunk_len = 9 + len(head) + len(data)
         pos = chunk_start + chunk_len
@@ -348,23 +389,36 @@ class BagWriter:
         index_offsets = []
         for ch in sorted(self._touched, key=lambda c: c.id):
             entries = ch.index
-            body = (M.U16.pack(ch.id) + M.U32.pack(8 * len(entries))
-                    + b"".join(M.QQ.pack(entries[i], entries[i + 1]) for i in range(0, len(entries), 2)))
+            body = (
+                M.U16.pack(ch.id)
+                + M.U32.pack(8 * len(entries))
+                + b"".join(M.QQ.pack(entries[i], entries[i + 1]) for i in range(0, len(entries), 2))
+            )
             rec = M.record(M.OP_MESSAGE_INDEX, body)
             index_offsets.append(M.HQ.pack(ch.id, pos))
             index_records.append(rec)
             pos += len(rec)
             ch.index = []
         index_len = pos - chunk_start - chunk_len
-        self._write(b"".join([M.REC_HDR.pack(M.OP_CHUNK, len(head) + len(data)), head, data]
-                             + index_records))
+        self._write(
+            b"".join(
+                [M.REC_HDR.pack(M.OP_CHUNK, len(head) + len(data)), head, data] + index_records
+            )
+        )
         if self._fsync:
             os.fsync(self._f.fileno())
         offsets = b"".join(index_offsets)
-        self._chunk_indexes.append(M.record(
-            M.OP_CHUNK_INDEX,
-            M.QQQQ.pack(start, end, chunk_start, chunk_len) + M.U32.pack(len(offsets)) + offsets
-            + M.U64.pack(index_len) + M.pack_str(self._compression) + M.QQ.pack(len(data), len(raw))))
+        self._chunk_indexes.append(
+            M.record(
+                M.OP_CHUNK_INDEX,
+                M.QQQQ.pack(start, end, chunk_start, chunk_len)
+                + M.U32.pack(len(offsets))
+                + offsets
+                + M.U64.pack(index_len)
+                + M.pack_str(self._compression)
+                + M.QQ.pack(len(data), len(raw)),
+            )
+        )
         self._chunk_count += 1
         self._flushed += self._chunk_msgs
         self._start = start if self._start is None else min(self._start, start)
@@ -418,9 +472,13 @@ class BagWriter:
         try:
             self._flush_chunk()
             info = self._bag_info()
-            self._write_metadata_record("rosbag2", {
-                "serialized_metadata": yaml.safe_dump(info, sort_keys=False),
-                "ROS_DISTRO": self._ros_distro})
+            self._write_metadata_record(
+                "rosbag2",
+                {
+                    "serialized_metadata": yaml.safe_dump(info, sort_keys=False),
+                    "ROS_DISTRO": self._ros_distro,
+                },
+            )
             self._write(M.record(M.OP_DATA_END, M.U32.pack(0)))
             self._write_summary()
         finally:
@@ -446,9 +504,21 @@ class BagWriter:
             pos += length
 
         counts = b"".join(M.HQ.pack(c.id, c.count) for c in self._channels if c.count)
-        stats = M.record(M.OP_STATISTICS, M.STATS.pack(
-            self._flushed, len(self._schemas), len(self._channels), 0, len(self._metadata_index),
-            self._chunk_count, self._start or 0, self._end or 0) + M.U32.pack(len(counts)) + counts)
+        stats = M.record(
+            M.OP_STATISTICS,
+            M.STATS.pack(
+                self._flushed,
+                len(self._schemas),
+                len(self._channels),
+                0,
+                len(self._metadata_index),
+                self._chunk_count,
+                self._start or 0,
+                self._end or 0,
+            )
+            + M.U32.pack(len(counts))
+            + counts,
+        )
         group(M.OP_SCHEMA, self._schema_records)
         group(M.OP_CHANNEL, self._channel_records)
         group(M.OP_STATISTICS, [stats])
@@ -456,6 +526,8 @@ class BagWriter:
         group(M.OP_METADATA_INDEX, self._metadata_index)
         summary_offset_start = pos
         summary = b"".join(parts + offsets)
-        footer_head = M.REC_HDR.pack(M.OP_FOOTER, 20) + M.QQ.pack(summary_start, summary_offset_start)
+        footer_head = M.REC_HDR.pack(M.OP_FOOTER, 20) + M.QQ.pack(
+            summary_start, summary_offset_start
+        )
         crc = zlib.crc32(footer_head, zlib.crc32(summary))
         self._write(summary + footer_head + M.U32.pack(crc) + M.MAGIC)

@@ -4,18 +4,14 @@
 (a rosbag2 directory) and prints the figures of :func:`synthesize_contract_bag` and
 :func:`bench_read` as JSON (for ``make bench``).
 
-Baselines, each doing the same work as the figure of ours it is set against, timed side by side
-in one run (compare the ``ratio_*`` figures, not absolute rates across runs):
-
-* raw read, no decoding: ``mcap`` (``mcap.reader.make_reader(...).iter_messages``, file order)
-  and ``rosbags`` (``rosbags.rosbag2.Reader.messages``) against our raw reader;
-* ``joint_states`` into numpy columns: each reader's raw payloads through the same vectorised
-  decoder (:func:`joint_state_columns`, :func:`.cdr.batch_layout`);
-* decoded to message objects: ``mcap_ros2.reader.read_ros2_messages`` against our decoder.
-
-Rates are given per wall-clock second and per CPU second of this process
-(``time.process_time``): on a shared machine the CPU figure is the steadier one.
+Each baseline does the same work as the figure of ours it is set against and is timed side by
+side with it (compare the ``ratio_*`` figures, not absolute rates): raw read (``mcap``,
+``rosbags``) against our raw reader; ``joint_states`` into numpy columns, every reader's payloads
+through the same decoder (:func:`joint_state_columns`); decoded message objects
+(``mcap_ros2.reader.read_ros2_messages``) against our decoder. Rates are per wall-clock second and
+per CPU second of this process (``time.process_time``, the steadier one on a shared machine).
 """
+
 from __future__ import annotations
 
 import json
@@ -27,17 +23,28 @@ import time
 from pathlib import Path
 from typing import Any, Dict, Optional, Union
 
-from ..core import topics
 from ..bag import cdr
 from ..bag.reader import open_bag
 from ..bag.writer import BagWriter
+from ..core import topics
 
-__all__ = ["synthesize_contract_bag", "bench_read", "bench_decode", "bench_baselines",
-           "joint_state_columns", "main"]
+__all__ = [
+    "synthesize_contract_bag",
+    "bench_read",
+    "bench_decode",
+    "bench_baselines",
+    "joint_state_columns",
+    "main",
+]
 
 #: Streams of the synthesized bag: the five 1 kHz contract topics.
-SYNTH_TOPICS = (topics.JOINT_STATES, topics.CHAMBER1_PRESSURE, topics.CHAMBER2_PRESSURE,
-                topics.REFERENCE, topics.VALVE_COMMAND)
+SYNTH_TOPICS = (
+    topics.JOINT_STATES,
+    topics.CHAMBER1_PRESSURE,
+    topics.CHAMBER2_PRESSURE,
+    topics.REFERENCE,
+    topics.VALVE_COMMAND,
+)
 
 _T0 = 1_760_000_000 * 1_000_000_000  # fixed epoch so that synthesized bags are reproducible
 
@@ -50,45 +57,76 @@ def _tick_messages(k: int, dt_ns: int):
     yd = 0.10 + 0.05 * math.sin(w * t)
     vd = 0.05 * w * math.cos(w * t)
     ad = -0.05 * w * w * math.sin(w * t)
-    jd = -0.05 * w ** 3 * math.cos(w * t)
+    jd = -0.05 * w**3 * math.cos(w * t)
     y = yd - 1e-4 * math.sin(3 * w * t)
     p1 = 3.0e5 + 5e4 * math.sin(w * t)
     p2 = 3.0e5 - 5e4 * math.sin(w * t)
     force = 4.9e-4 * (p1 - p2)
     u = 5.0 + 0.8 * math.cos(w * t)
     return stamp, (
-        (topics.JOINT_STATES.name, cdr.encode_joint_state(
-            cdr.JointState(stamp, (topics.AXIS_JOINT,), (y,), (vd,), (force,)))),
-        (topics.CHAMBER1_PRESSURE.name, cdr.encode_fluid_pressure(cdr.FluidPressure(stamp, p1, 0.0))),
-        (topics.CHAMBER2_PRESSURE.name, cdr.encode_fluid_pressure(cdr.FluidPressure(stamp, p2, 0.0))),
-        (topics.REFERENCE.name, cdr.encode_joint_trajectory(cdr.JointTrajectory(
-            stamp, (topics.AXIS_JOINT,),
-            (cdr.JointTrajectoryPoint((yd,), (vd,), (ad,), (jd,), k * dt_ns),)))),
-        (topics.VALVE_COMMAND.name, cdr.encode_joint_state(
-            cdr.JointState(stamp, ("valve",), (u,), (), ()))),
+        (
+            topics.JOINT_STATES.name,
+            cdr.encode_joint_state(
+                cdr.JointState(stamp, (topics.AXIS_JOINT,), (y,), (vd,), (force,))
+            ),
+        ),
+        (
+            topics.CHAMBER1_PRESSURE.name,
+            cdr.encode_fluid_pressure(cdr.FluidPressure(stamp, p1, 0.0)),
+        ),
+        (
+            topics.CHAMBER2_PRESSURE.name,
+            cdr.encode_fluid_pressure(cdr.FluidPressure(stamp, p2, 0.0)),
+        ),
+        (
+            topics.REFERENCE.name,
+            cdr.encode_joint_trajectory(
+                cdr.JointTrajectory(
+                    stamp,
+                    (topics.AXIS_JOINT,),
+                    (cdr.JointTrajectoryPoint((yd,), (vd,), (ad,), (jd,), k * dt_ns),),
+                )
+            ),
+        ),
+        (
+            topics.VALVE_COMMAND.name,
+            cdr.encode_joint_state(cdr.JointState(stamp, ("valve",), (u,), (), ())),
+        ),
     )
 
 
-def synthesize_contract_bag(path: Union[str, os.PathLike], duration_s: float = 60.0,
-                            rate_hz: float = 1000.0, *, compression: str = "none",
-                            chunk_size: int = 32 * 1024, bag_dir: bool = False,
-                            overwrite: bool = True) -> Dict[str, Any]:
+def synthesize_contract_bag(
+    path: Union[str, os.PathLike],
+    duration_s: float = 60.0,
+    rate_hz: float = 1000.0,
+    *,
+    compression: str = "none",
+    chunk_size: int = 32 * 1024,
+    bag_dir: bool = False,
+    overwrite: bool = True,
+) -> Dict[str, Any]:
     """Write a contract bag: joint_states, chamber1/2 pressure, reference and valve_command, each
     at ``rate_hz`` for ``duration_s`` (60 s at 1 kHz = 300 000 messages).
 
-    Returns the path, message count, file size and the measured writer cost
+    Returns the path, message count, file size and the timed writer cost
     (``write_us_per_msg`` wall, ``write_cpu_us_per_msg``: :meth:`BagWriter.write` alone, messages
     pre-encoded per batch) and the encoding cost (``encode_us_per_msg``, signals included)."""
     dt_ns = int(round(1e9 / rate_hz))
     ticks = int(round(duration_s * rate_hz))
     write_s = encode_s = write_cpu = 0.0
     n = 0
-    with BagWriter(path, chunk_size=chunk_size, compression=compression, bag_dir=bag_dir,
-                   overwrite=overwrite) as w:
+    with BagWriter(
+        path, chunk_size=chunk_size, compression=compression, bag_dir=bag_dir, overwrite=overwrite
+    ) as w:
         for t in SYNTH_TOPICS:
             w.add_topic(t.name, t.msg_type)
-        w.write_metadata({"generator": "pneumatic_cascade.bench.bag.synthesize_contract_bag",
-                          "duration_s": duration_s, "rate_hz": rate_hz})
+        w.write_metadata(
+            {
+                "generator": "pneumatic_cascade.bench.bag.synthesize_contract_bag",
+                "duration_s": duration_s,
+                "rate_hz": rate_hz,
+            }
+        )
         write = w.write
         batch = 1000
         for k0 in range(0, ticks, batch):
@@ -132,7 +170,9 @@ def _rates(prefix: str, n: int, wall: float, cpu: float, out: Dict[str, Any]) ->
     out[prefix + "_seconds"] = wall
 
 
-def bench_decode(path: Optional[Union[str, os.PathLike]] = None, n: int = 100_000) -> Dict[str, Any]:
+def bench_decode(
+    path: Optional[Union[str, os.PathLike]] = None, n: int = 100_000
+) -> Dict[str, Any]:
     """Decoder-only rates (msgs/s) for JointState, FluidPressure and JointTrajectory payloads
     (taken from the bag at ``path`` if given, else synthesized)."""
     samples = {}
@@ -145,17 +185,23 @@ def bench_decode(path: Optional[Union[str, os.PathLike]] = None, n: int = 100_00
             samples.setdefault(contract[topic], data)
             if len(samples) >= len(contract):
                 break
-    if not {topics.JOINT_STATES.name, topics.CHAMBER1_PRESSURE.name, topics.REFERENCE.name} <= set(samples):
+    if not {topics.JOINT_STATES.name, topics.CHAMBER1_PRESSURE.name, topics.REFERENCE.name} <= set(
+        samples
+    ):
         samples = dict(_tick_messages(12345, 1_000_000)[1])
     out: Dict[str, Any] = {}
-    cases = (("joint_state", cdr.decode_joint_state, samples[topics.JOINT_STATES.name]),
-             ("fluid_pressure", cdr.decode_fluid_pressure, samples[topics.CHAMBER1_PRESSURE.name]),
-             ("joint_trajectory", cdr.decode_joint_trajectory, samples[topics.REFERENCE.name]))
+    cases = (
+        ("joint_state", cdr.decode_joint_state, samples[topics.JOINT_STATES.name]),
+        ("fluid_pressure", cdr.decode_fluid_pressure, samples[topics.CHAMBER1_PRESSURE.name]),
+        ("joint_trajectory", cdr.decode_joint_trajectory, samples[topics.REFERENCE.name]),
+    )
     for name, fn, data in cases:
+
         def loop(fn=fn, data=memoryview(data)):
             for _ in range(n):
                 fn(data)
             return n
+
         _rates("decode_" + name, *_best(loop, 3), out)
     return out
 
@@ -239,7 +285,8 @@ def _mcap_raw(files, topics=None):
     for f in files:
         with open(f, "rb") as fh:
             for _schema, _channel, message in make_reader(fh).iter_messages(
-                    topics=topics, log_time_order=False):
+                topics=topics, log_time_order=False
+            ):
                 yield message.data
 
 
@@ -306,22 +353,32 @@ def bench_baselines(path: Union[str, os.PathLike], *, repeat: int = 3) -> Dict[s
         out[lib + "_skipped"] = why
     for lib in ("mcap", "rosbags"):
         for what in ("raw", "joint_states_numpy"):
-            ours, theirs = out.get("ours_%s_msgs_per_s" % what), out.get("%s_%s_msgs_per_s" % (lib, what))
+            ours, theirs = (
+                out.get("ours_%s_msgs_per_s" % what),
+                out.get("%s_%s_msgs_per_s" % (lib, what)),
+            )
             if ours and theirs:
                 out["ratio_%s_vs_%s" % (what, lib)] = ours / theirs
                 out["ratio_%s_vs_%s_cpu" % (what, lib)] = (
-                    out["ours_%s_msgs_per_cpu_s" % what] / out["%s_%s_msgs_per_cpu_s" % (lib, what)])
+                    out["ours_%s_msgs_per_cpu_s" % what] / out["%s_%s_msgs_per_cpu_s" % (lib, what)]
+                )
     return out
 
 
-def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True, repeat: int = 3) -> Dict[str, Any]:
+def bench_read(
+    path: Union[str, os.PathLike], *, mcap_ros2: bool = True, repeat: int = 3
+) -> Dict[str, Any]:
     """Time, on the same bag in the same run: our reader raw, our reader + decoder (per message
     and per chunk batch), each the best of ``repeat`` passes, one pass of the plain
     ``mcap_ros2.reader.read_ros2_messages`` loop (decodes every message), and
     :func:`bench_baselines` (``mcap`` and ``rosbags``)."""
     bag = open_bag(path)
-    out: Dict[str, Any] = {"path": str(path), "messages": bag.message_count,
-                           "bytes": sum(p.stat().st_size for p in bag.files), "repeat": repeat}
+    out: Dict[str, Any] = {
+        "path": str(path),
+        "messages": bag.message_count,
+        "bytes": sum(p.stat().st_size for p in bag.files),
+        "repeat": repeat,
+    }
 
     def ours_decoded():
         k = 0
@@ -349,9 +406,12 @@ def bench_read(path: Union[str, os.PathLike], *, mcap_ros2: bool = True, repeat:
             k, wall, cpu = _timed(lambda: mcap_ros2_loop(bag.files))
             _rates("mcap_ros2", k, wall, cpu, out)
             out["mcap_ros2_messages"] = k
-            out["speedup_decoded_vs_mcap_ros2"] = out["ours_decoded_msgs_per_s"] / out["mcap_ros2_msgs_per_s"]
+            out["speedup_decoded_vs_mcap_ros2"] = (
+                out["ours_decoded_msgs_per_s"] / out["mcap_ros2_msgs_per_s"]
+            )
             out["speedup_decoded_vs_mcap_ros2_cpu"] = (
-                out["ours_decoded_msgs_per_cpu_s"] / out["mcap_ros2_msgs_per_cpu_s"])
+                out["ours_decoded_msgs_per_cpu_s"] / out["mcap_ros2_msgs_per_cpu_s"]
+            )
     out.update(bench_decode(path))
     return out
 
@@ -363,8 +423,11 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of 1 kHz data")
     parser.add_argument("--compression", default="none", choices=("none", "zstd", "lz4"))
     parser.add_argument("--bag", help="benchmark this existing bag instead of a synthesized one")
-    parser.add_argument("--keep", help="write the synthesized bag here (a bag directory unless it "
-                                       "ends in .mcap; default: a temp dir)")
+    parser.add_argument(
+        "--keep",
+        help="write the synthesized bag to KEEP (a bag directory unless it "
+        "ends in .mcap; default: a temp dir)",
+    )
     parser.add_argument("--no-mcap-ros2", action="store_true", help="skip the mcap_ros2 loop")
     parser.add_argument("--repeat", type=int, default=3, help="passes of our reader (best is kept)")
     args = parser.parse_args(argv)
@@ -373,8 +436,12 @@ def main(argv=None) -> int:
         path = args.bag
         if path is None:
             path = args.keep or str(Path(tmp, "synth"))
-            result["write"] = synthesize_contract_bag(path, args.duration, compression=args.compression,
-                                                      bag_dir=not path.endswith(".mcap"))
+            result["write"] = synthesize_contract_bag(
+                path,
+                args.duration,
+                compression=args.compression,
+                bag_dir=not path.endswith(".mcap"),
+            )
         result["read"] = bench_read(path, mcap_ros2=not args.no_mcap_ros2, repeat=args.repeat)
     json.dump(result, sys.stdout, indent=2, default=str)
     print()

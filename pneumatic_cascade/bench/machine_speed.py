@@ -1,23 +1,23 @@
-"""How fast this machine runs Python right now: a speed index for benchmark figures.
+"""How fast the host runs Python right now: a speed index for benchmark figures.
 
-On the shared KVM guests this package is measured on, the CPU time a fixed piece of Python takes
-changes by up to 1.5x within a minute, with no CPU steal reported, and the CPU figures of the ROS
-benchmarks change with it. A CPU percentage is therefore only comparable with one
-measured at the same speed; the benchmarks print this index beside their figures.
+On a shared virtual machine the CPU time of a fixed piece of Python can change within a minute
+without reported steal (docs/performance.md), and CPU percentages with it; so a CPU figure is only
+comparable with one taken at the same speed, and the benchmarks print this index beside theirs.
 
 :func:`python_mops` runs a fixed float loop and returns million loop iterations per second of
-*thread CPU time* (``time.thread_time_ns``: time the thread was preempted does not count, so it
-measures the speed of the CPU it got, not the load). :class:`SpeedSampler` runs it (about
-10 ms) every ``period_s`` in a background thread (about 1 % of one core at the default 1 s) and
-summarises the samples.
+*thread CPU time* (``time.thread_time_ns``: preemption does not count, so it gives the speed of
+the CPU the thread got, not the load). :class:`SpeedSampler` runs it (about 10 ms) every
+``period_s`` in a background thread (about 1 % of one core at the default 1 s) and summarises the
+samples.
 """
+
 from __future__ import annotations
 
 import threading
 import time
 from typing import Dict, List
 
-#: Loop iterations per :func:`python_mops` call (about 10 ms here).
+#: Loop iterations per :func:`python_mops` call (about 10 ms).
 _ITERATIONS = 150_000
 
 
@@ -65,4 +65,5 @@ class SpeedSampler:
 
         def q(p):
             return v[min(len(v) - 1, int(p * len(v)))]
+
         return {"n": len(v), "p10": q(0.1), "p50": q(0.5), "p90": q(0.9)}

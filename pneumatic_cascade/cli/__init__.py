@@ -6,6 +6,7 @@ its parser with ``set_defaults(func=...)``); ``func(args)`` returns the exit cod
 ``ValueError`` subclass of ours and prints one line ``pneumatic-cascade: error: ...`` with exit code
 2, never a traceback.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,17 +20,18 @@ __all__ = ["UserError", "build_parser", "main"]
 
 #: Modules that contribute subcommands, in help order.
 COMMAND_MODULES = (
-    "pneumatic_cascade.cli.sim",   # simulate, sweep
-    "pneumatic_cascade.cli.up",         # up
+    "pneumatic_cascade.cli.sim",  # simulate, sweep
+    "pneumatic_cascade.cli.up",  # up
     "pneumatic_cascade.cli.demo",  # demo
-    "pneumatic_cascade.cli.bag",   # analyze, replay, play, bag
+    "pneumatic_cascade.cli.bag",  # analyze, replay, play, bag
 )
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pneumatic-cascade",
-        description="Servo-pneumatic axis with the variable-structure cascade controller.")
+        description="Servo-pneumatic axis with the variable-structure cascade controller.",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:
@@ -49,7 +51,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         return int(args.func(args) or 0)
     except user_errors() as exc:
-        msg = str(exc) if not isinstance(exc, OSError) or not exc.filename else f"{exc.strerror}: {exc.filename}"
+        msg = (
+            str(exc)
+            if not isinstance(exc, OSError) or not exc.filename
+            else f"{exc.strerror}: {exc.filename}"
+        )
         print(f"pneumatic-cascade: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,4 +1,5 @@
 """``python -m pneumatic_cascade.cli``."""
+
 import sys
 
 from pneumatic_cascade.cli import main

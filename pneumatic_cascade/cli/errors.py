@@ -1,4 +1,5 @@
 """The user's mistakes: printed as one line with exit code 2, never a traceback."""
+
 from __future__ import annotations
 
 

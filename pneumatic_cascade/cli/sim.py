@@ -5,6 +5,7 @@ MCAP bag with the same topics as a ROS run. ``sweep`` reproduces the paper's Fig
 against the reference) and Fig. 5 (position errors) for several payload masses, for one or more
 controller *variants* (tuned default, paper-faithful preset at 1 and 10 kHz, PID baseline, ...).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,20 +23,39 @@ VARIANTS: Dict[str, Tuple[Tuple[str, ...], Dict[str, object], str]] = {
     "tuned": ((), {}, "cascade, tuned default, 1 kHz"),
     "light": (("controller_light_payload.yaml",), {}, "cascade, light-payload preset, 1 kHz"),
     "paper": (("controller_paper.yaml",), {}, "cascade, paper gains, 1 kHz"),
-    "paper-10khz": (("controller_paper.yaml",), {"controller.control_rate_hz": 10000.0},
-                    "cascade, paper gains, 10 kHz"),
+    "paper-10khz": (
+        ("controller_paper.yaml",),
+        {"controller.control_rate_hz": 10000.0},
+        "cascade, paper gains, 10 kHz",
+    ),
     "pid": ((), {"simulation.controller": "pid"}, "PID baseline, 1 kHz"),
 }
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", "-c", action="append", metavar="FILE", default=None,
-                   help="ROS params YAML file(s), loaded in order (default: config/axis.yaml, "
-                        "config/controller.yaml, config/trajectory.yaml)")
-    p.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", default=[],
-                   help="override one parameter, e.g. --set controller.kd_n_s_per_m=800")
-    p.add_argument("--controller", choices=("cascade", "pid"), help="controller (simulation.controller)")
-    p.add_argument("--rate", type=float, metavar="HZ", help="control rate (controller.control_rate_hz)")
+    p.add_argument(
+        "--config",
+        "-c",
+        action="append",
+        metavar="FILE",
+        default=None,
+        help="ROS params YAML file(s), loaded in order (default: config/axis.yaml, "
+        "config/controller.yaml, config/trajectory.yaml)",
+    )
+    p.add_argument(
+        "--set",
+        "-s",
+        action="append",
+        metavar="KEY=VALUE",
+        default=[],
+        help="override one parameter, e.g. --set controller.kd_n_s_per_m=800",
+    )
+    p.add_argument(
+        "--controller", choices=("cascade", "pid"), help="controller (simulation.controller)"
+    )
+    p.add_argument(
+        "--rate", type=float, metavar="HZ", help="control rate (controller.control_rate_hz)"
+    )
     p.add_argument("--duration", type=float, metavar="S", help="simulated time [s]")
 
 
@@ -104,20 +124,33 @@ def cmd_simulate(args) -> int:
     m = res.metrics()
     csv = out / "timeseries.csv"
     res.to_csv(csv)
-    summary = {"config": cfg.to_flat(), "metrics": m, "timeseries": str(csv),
-               "bag": str(args.bag) if args.bag else None}
+    summary = {
+        "config": cfg.to_flat(),
+        "metrics": m,
+        "timeseries": str(csv),
+        "bag": str(args.bag) if args.bag else None,
+    }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     w0, w1 = m["window_s"]
-    print(f"mass {cfg.plant.mass_kg:g} kg, {cfg.simulation.controller}, "
-          f"{cfg.controller.control_rate_hz:g} Hz, {res.ticks} ticks, "
-          f"{m['real_time_factor']:.1f}x real time")
-    print(f"steady state t in [{w0:.2f}, {w1:.2f}] s: peak |e| = {m['peak_error_m'] * 1e3:.3f} mm, "
-          f"RMS = {m['rms_error_m'] * 1e3:.3f} mm, valve saturated {m['valve_saturated_fraction'] * 100:.1f} %")
-    print(f"whole run: peak |e| = {m['peak_error_whole_run_m'] * 1e3:.3f} mm, "
-          f"RMS = {m['rms_error_whole_run_m'] * 1e3:.3f} mm")
+    print(
+        f"mass {cfg.plant.mass_kg:g} kg, {cfg.simulation.controller}, "
+        f"{cfg.controller.control_rate_hz:g} Hz, {res.ticks} ticks, "
+        f"{m['real_time_factor']:.1f}x real time"
+    )
+    print(
+        f"steady state t in [{w0:.2f}, {w1:.2f}] s: peak |e| = {m['peak_error_m'] * 1e3:.3f} mm, "
+        f"RMS = {m['rms_error_m'] * 1e3:.3f} mm, "
+        f"valve saturated {m['valve_saturated_fraction'] * 100:.1f} %"
+    )
+    print(
+        f"whole run: peak |e| = {m['peak_error_whole_run_m'] * 1e3:.3f} mm, "
+        f"RMS = {m['rms_error_whole_run_m'] * 1e3:.3f} mm"
+    )
     if not m["window_covered"]:
-        print("warning: the run ends before the steady-state window does; figures cover part of it",
-              file=sys.stderr)
+        print(
+            "warning: the run ends before the steady-state window does; figures cover part of it",
+            file=sys.stderr,
+        )
     print(f"time series: {csv}\nsummary:     {out / 'summary.json'}")
     if args.bag:
         print(f"bag:         {args.bag}")
@@ -160,15 +193,19 @@ def _run_jobs(jobs, workers: int, progress: bool):
 
 
 def format_table(records: List[dict]) -> str:
-    head = (f"{'variant':<13} {'mass kg':>7} {'peak mm':>8} {'RMS mm':>7} {'sat %':>6} "
-            f"{'flip %':>6} {'TV V/s':>8} {'whole-run peak mm':>17}")
+    head = (
+        f"{'variant':<13} {'mass kg':>7} {'peak mm':>8} {'RMS mm':>7} {'sat %':>6} "
+        f"{'flip %':>6} {'TV V/s':>8} {'whole-run peak mm':>17}"
+    )
     lines = [head, "-" * len(head)]
     for r in records:
         lines.append(
             f"{r['variant']:<13} {r['mass_kg']:>7g} {r['peak_error_m'] * 1e3:>8.3f} "
             f"{r['rms_error_m'] * 1e3:>7.3f} {r['valve_saturated_fraction'] * 100:>6.1f} "
-            f"{r['voltage_sign_flip_fraction'] * 100:>6.2f} {r['voltage_total_variation_v_per_s']:>8.0f} "
-            f"{r['peak_error_whole_run_m'] * 1e3:>17.2f}")
+            f"{r['voltage_sign_flip_fraction'] * 100:>6.2f} "
+            f"{r['voltage_total_variation_v_per_s']:>8.0f} "
+            f"{r['peak_error_whole_run_m'] * 1e3:>17.2f}"
+        )
     return "\n".join(lines)
 
 
@@ -197,8 +234,14 @@ def plot_sweep(traces: Dict[str, list], out: Path) -> List[Path]:
         for mass, (t, y, _yd) in runs:
             ax.plot(t, y, lw=1.0, label=f"M = {mass:g} kg")
         ax.set_ylabel("position y [m]")
-        paths.append(finish(fig, ax, "Positions against the reference (paper Fig. 4)",
-                            out / f"fig4_positions_{variant}.png"))
+        paths.append(
+            finish(
+                fig,
+                ax,
+                "Positions against the reference (paper Fig. 4)",
+                out / f"fig4_positions_{variant}.png",
+            )
+        )
         fig, ax = plt.subplots(figsize=(8, 4.5))
         worst = 0.0
         for mass, (t, y, yd) in runs:
@@ -208,7 +251,9 @@ def plot_sweep(traces: Dict[str, list], out: Path) -> List[Path]:
         ax.set_ylabel("position error y - y_d [mm]")
         lim = max(3.0, min(20.0, worst))
         ax.set_ylim(-lim, lim)
-        paths.append(finish(fig, ax, "Position errors (paper Fig. 5)", out / f"fig5_errors_{variant}.png"))
+        paths.append(
+            finish(fig, ax, "Position errors (paper Fig. 5)", out / f"fig5_errors_{variant}.png")
+        )
     return paths
 
 
@@ -216,7 +261,9 @@ def _parse_masses(text: str) -> List[float]:
     try:
         masses = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise ConfigError(f"--masses {text!r}: expected comma-separated numbers, e.g. 0.3,1,3") from None
+        raise ConfigError(
+            f"--masses {text!r}: expected comma-separated numbers, e.g. 0.3,1,3"
+        ) from None
     bad = [m for m in masses if not (m > 0 and math.isfinite(m))]
     if not masses or bad:
         raise ConfigError(f"--masses {text!r}: every mass must be a number > 0 kg")
@@ -248,14 +295,29 @@ def cmd_sweep(args) -> int:
     for (v, mass, _), (_, tr) in zip(jobs, results):
         traces.setdefault(v, []).append((mass, tr))
     w0, w1 = records[0]["window_s"]
-    print(f"steady-state window: t in [{w0:.2f}, {w1:.2f}] s (two periods of the sinusoid after t = {w0:g} s)")
+    print(
+        f"steady-state window: t in [{w0:.2f}, {w1:.2f}] s "
+        f"(two periods of the sinusoid after t = {w0:g} s)"
+    )
     print(format_table(records))
     pngs = plot_sweep(traces, out)
     if args.json:
-        keys = ("variant", "mass_kg", "peak_error_m", "rms_error_m", "valve_saturated_fraction",
-                "window_s", "peak_error_whole_run_m", "rms_error_whole_run_m",
-                "voltage_total_variation_v_per_s", "voltage_sign_flip_fraction", "peak_pressure_error_pa",
-                "control_rate_hz", "controller", "real_time_factor")
+        keys = (
+            "variant",
+            "mass_kg",
+            "peak_error_m",
+            "rms_error_m",
+            "valve_saturated_fraction",
+            "window_s",
+            "peak_error_whole_run_m",
+            "rms_error_whole_run_m",
+            "voltage_total_variation_v_per_s",
+            "voltage_sign_flip_fraction",
+            "peak_pressure_error_pa",
+            "control_rate_hz",
+            "controller",
+            "real_time_factor",
+        )
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps([{k: r[k] for k in keys} for r in records], indent=2))
         print(f"json:    {args.json}")
@@ -265,21 +327,37 @@ def cmd_sweep(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("simulate", help="one offline closed-loop run: time series + summary (+ bag)",
-                       description="Run one closed-loop simulation of the configured axis.")
+    p = sub.add_parser(
+        "simulate",
+        help="one offline closed-loop run: time series + summary (+ bag)",
+        description="Run one closed-loop simulation of the configured axis.",
+    )
     _add_config_args(p)
-    p.add_argument("--mass", type=_positive_float, metavar="KG", help="payload mass (plant.mass_kg)")
-    p.add_argument("--out", default="out/simulate", metavar="DIR", help="output folder (default out/simulate)")
-    p.add_argument("--bag", metavar="PATH", help="also write the run as an MCAP bag (ROS topic contract)")
+    p.add_argument(
+        "--mass", type=_positive_float, metavar="KG", help="payload mass (plant.mass_kg)"
+    )
+    p.add_argument(
+        "--out", default="out/simulate", metavar="DIR", help="output folder (default out/simulate)"
+    )
+    p.add_argument(
+        "--bag", metavar="PATH", help="also write the run as an MCAP bag (ROS topic contract)"
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("sweep", help="paper Fig. 4/5 over payload masses, table + PNGs + JSON",
-                       description="Reproduce the paper's Fig. 4 and Fig. 5 for several payload masses.")
+    p = sub.add_parser(
+        "sweep",
+        help="paper Fig. 4/5 over payload masses, table + PNGs + JSON",
+        description="Reproduce the paper's Fig. 4 and Fig. 5 for several payload masses.",
+    )
     _add_config_args(p)
     p.add_argument("--masses", default="0.3,1,3,10,30", help="comma-separated payload masses [kg]")
-    p.add_argument("--variant", action="append", metavar="NAME",
-                   help=f"controller variant, repeatable: {', '.join(VARIANTS)} (default tuned)")
+    p.add_argument(
+        "--variant",
+        action="append",
+        metavar="NAME",
+        help=f"controller variant, repeatable: {', '.join(VARIANTS)} (default tuned)",
+    )
     p.add_argument("--out", default="out/sweep", metavar="DIR", help="folder for the PNG figures")
     p.add_argument("--json", metavar="PATH", help="write one record per run")
     p.add_argument("--jobs", "-j", type=int, help="parallel worker processes (default: cores)")

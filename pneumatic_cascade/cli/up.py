@@ -1,44 +1,22 @@
 """``pneumatic-cascade up``: the four ROS nodes of one axis, and a bag.
 
-By default the four nodes run in one process (``nodes/axis_container.py``): the loop's messages
-then never cross a process boundary, and a participant joining the domain (any ROS tool) cannot
-stall it (``docs/decisions/composed-default.md``). ``--no-composed`` runs them as four OS
-processes, as described below step by step (the one process follows the same steps).
-
-What ``up`` does, in order:
-
-1. Validates the configuration the nodes will get: the ``--config`` files (default
-   :func:`config.ros_default_paths`) and the ``--set section.key=value`` / ``--mass`` overrides through
-   the schema (:func:`config.load_config`); a mistake is a one-line error (exit 2) before any
-   process starts.
-2. Starts ``bag_recorder`` (``sys.executable -m pneumatic_cascade.nodes.bag_recorder --ros-args
-   --params-file F ... -p key:=value ...``) and waits for its start-up line ("recording <n> topics
-   into ..."), i.e. until its subscriptions exist; then ``plant_simulator`` and
-   ``trajectory_generator`` (which streams nothing until a controller is matched); waits until the
-   recorder has received the simulator's streams (its "first message on <topic>" lines: DDS
-   discovery took up to 2.5 s), and starts ``cascade_controller`` last, so that no participant
-   joins while the loop runs (see :data:`NODES`). Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=
-   LOCALHOST`` and one ``ROS_DOMAIN_ID`` (``--domain-id``, else ``$ROS_DOMAIN_ID``, else ``1 + pid %
-   100``). Their output is forwarded line by line, prefixed ``[name]``.
-3. Waits until the controller reports "controller running" (all inputs valid), then runs for
-   ``--duration`` seconds (or until Ctrl-C / SIGTERM / SIGHUP, or until a node exits by itself).
-4. Stops the nodes in :data:`STOP_ORDER` (the reference source first, the recorder last), one by
-   one: SIGINT, wait; SIGTERM, wait; SIGKILL as a last
-   resort; reports each exit code, and checks that no process of the run is left (all children are
-   in one process group of their own, so a Ctrl-C in the terminal reaches only the runner, which
-   stops them in order; if the runner itself is killed, each child gets SIGTERM through
-   ``PR_SET_PDEATHSIG``).
-5. Prints where the bag is (``--bag``, default ``runs/<timestamp>``; with ``--summary`` also
-   :func:`pneumatic_cascade.analysis.summary.format_summary` of it) and, read from the bag (so the same
-   with ``--composed``), every following-error trip and safe-voltage span while the law ran
-   (:func:`pneumatic_cascade.analysis.faults.find_faults`): "tripped at t = ... s: <reason>".
+By default the four nodes run in one process (``nodes/axis_container.py``), so a participant
+joining the domain cannot stall the loop (docs/decisions/composed-default.md); ``--no-composed``
+runs four OS processes. ``up`` validates the configuration (``--config``, ``--set
+section.key=value``, ``--mass``; a mistake is a one-line error, exit 2, before any process
+starts), starts the nodes in :data:`NODES` order (docs/decisions/start-order.md) with
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and one ``ROS_DOMAIN_ID`` (``--domain-id``, else
+``$ROS_DOMAIN_ID``, else ``1 + pid % 100``), forwards their output prefixed ``[name]``, runs for
+``--duration`` s once the controller reports "controller running", stops them in
+:data:`STOP_ORDER` (SIGINT, SIGTERM, SIGKILL; children get SIGTERM through ``PR_SET_PDEATHSIG``
+if the runner dies) and prints the bag (``--bag``, default ``runs/<timestamp>``), its faults
+(:func:`pneumatic_cascade.analysis.faults.find_faults`) and with ``--summary`` its summary.
 
 Exit code: 0 when every node exited with 0 and the bag was closed, 1 otherwise, 2 for a user error,
-:data:`EXIT_TRIPPED` (3) for a clean run whose axis ended latched (the controller's following-error
-trip, or the simulator's refusal of a foreign commander); a transient safe-voltage span is
-reported but keeps 0.
-The :class:`Runner` class is the same machinery as an API (tests, ``scripts/bench_ros.py``).
+:data:`EXIT_TRIPPED` (3) when the axis ended latched (a transient safe-voltage span keeps 0).
+:class:`Runner` is the same machinery as an API (tests, ``scripts/bench_ros.py``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -69,15 +47,19 @@ STOP_ORDER = ("trajectory_generator", "cascade_controller", "plant_simulator", "
 CONTAINER = "axis_container"
 #: Log line (regular expression) a node prints when it is ready: the recorder's subscriptions
 #: exist / the controller has valid inputs and computes.
-READY_MARKERS = {"bag_recorder": r"\]: recording \d+ topics into ",
-                 "cascade_controller": r"controller running",
-                 CONTAINER: r"controller running"}
+READY_MARKERS = {
+    "bag_recorder": r"\]: recording \d+ topics into ",
+    "cascade_controller": r"controller running",
+    CONTAINER: r"controller running",
+}
 #: Streams (contract names) each node publishes; before the controller (the last node) starts,
 #: the runner waits until the recorder has received the simulator's streams, so that the bag holds
-#: the loop from its first command on (DDS discovery between two processes took up to 2.5 s here).
-STREAMS = {"plant_simulator": ("joint_states", "chamber1/pressure", "chamber2/pressure"),
-           "cascade_controller": ("valve_command",),
-           "trajectory_generator": ("reference",)}
+#: the loop from its first command on (DDS discovery between two processes can take seconds).
+STREAMS = {
+    "plant_simulator": ("joint_states", "chamber1/pressure", "chamber2/pressure"),
+    "cascade_controller": ("valve_command",),
+    "trajectory_generator": ("reference",),
+}
 _FIRST_MESSAGE = re.compile(r"\]: first message on (\S+)")
 #: Seconds to wait for the recorder to receive those streams.
 STREAMS_TIMEOUT_S = 60.0
@@ -214,8 +196,8 @@ class NodeProcess:
     ready: threading.Event = field(default_factory=threading.Event)
     lines: deque = field(default_factory=lambda: deque(maxlen=50))
     thread: Optional[threading.Thread] = None
-    stop_signal: Optional[str] = None      # the signal that ended it ("SIGINT", ...), None: by itself
-    topics_seen: set = field(default_factory=set)   # recorder: topics with a first message
+    stop_signal: Optional[str] = None  # the signal that ended it ("SIGINT", ...), None: by itself
+    topics_seen: set = field(default_factory=set)  # recorder: topics with a first message
 
     @property
     def pid(self) -> int:
@@ -267,11 +249,20 @@ class Runner:
         ``realtime``, :data:`CONTAINER_PRIORITY`.
     """
 
-    def __init__(self, config_files: Sequence[os.PathLike], overrides: Mapping[str, Any],
-                 bag_path: os.PathLike, domain_id: int, output: Optional[TextIO] = sys.stderr,
-                 nodes: Sequence[str] = NODES, extra_ros_args: Sequence[str] = (),
-                 log: Optional[Callable[[str], None]] = None, recorder_nice: int = RECORDER_NICE,
-                 realtime: bool = False, composed: bool = False):
+    def __init__(
+        self,
+        config_files: Sequence[os.PathLike],
+        overrides: Mapping[str, Any],
+        bag_path: os.PathLike,
+        domain_id: int,
+        output: Optional[TextIO] = sys.stderr,
+        nodes: Sequence[str] = NODES,
+        extra_ros_args: Sequence[str] = (),
+        log: Optional[Callable[[str], None]] = None,
+        recorder_nice: int = RECORDER_NICE,
+        realtime: bool = False,
+        composed: bool = False,
+    ):
         self.config_files = [str(Path(p).resolve()) for p in config_files]
         self.overrides = dict(overrides)
         self.bag_path = Path(bag_path).resolve()
@@ -280,7 +271,9 @@ class Runner:
         self.composed = bool(composed)
         self.node_names = (CONTAINER,) if self.composed else tuple(nodes)
         self.extra_ros_args = list(extra_ros_args)
-        self._log = log or (lambda msg: print(f"pneumatic-cascade up: {msg}", file=sys.stderr, flush=True))
+        self._log = log or (
+            lambda msg: print(f"pneumatic-cascade up: {msg}", file=sys.stderr, flush=True)
+        )
         self.procs: List[NodeProcess] = []
         self.pgid: Optional[int] = None
         self._out_lock = threading.Lock()
@@ -342,37 +335,54 @@ class Runner:
     def _spawn(self, name: str) -> NodeProcess:
         argv = self.argv(name)
         nice = self.recorder_nice if name == "bag_recorder" else 0
-        prio = (CONTAINER_PRIORITY if name == CONTAINER else REALTIME_PRIORITIES.get(name, 0)) \
-            if self.realtime else 0
+        prio = (
+            (CONTAINER_PRIORITY if name == CONTAINER else REALTIME_PRIORITIES.get(name, 0))
+            if self.realtime
+            else 0
+        )
         key = (nice, prio)
         if key not in self._preexec:
             self._preexec[key] = _preexec(nice, prio)
         popen = subprocess.Popen(
-            argv, env=self.env(), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, text=True, errors="replace", bufsize=1,
-            process_group=0 if self.pgid is None else self.pgid, preexec_fn=self._preexec[key])
+            argv,
+            env=self.env(),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            errors="replace",
+            bufsize=1,
+            process_group=0 if self.pgid is None else self.pgid,
+            preexec_fn=self._preexec[key],
+        )
         if self.pgid is None:
             self.pgid = popen.pid
         if prio:
             self._check_realtime(name, popen.pid, prio)
         proc = NodeProcess(name=name, argv=argv, popen=popen, started=time.monotonic())
-        proc.thread = threading.Thread(target=self._pump, args=(proc,), name=f"out-{name}", daemon=True)
+        proc.thread = threading.Thread(
+            target=self._pump, args=(proc,), name=f"out-{name}", daemon=True
+        )
         proc.thread.start()
         self.procs.append(proc)
         return proc
 
     def _check_realtime(self, name: str, pid: int, prio: int) -> None:
         try:
-            got = (os.sched_getscheduler(pid) == os.SCHED_FIFO and
-                   os.sched_getparam(pid).sched_priority == prio)
+            got = (
+                os.sched_getscheduler(pid) == os.SCHED_FIFO
+                and os.sched_getparam(pid).sched_priority == prio
+            )
         except OSError:
             got = False
         if got:
             self.realtime_applied[name] = prio
         elif not getattr(self, "_rt_warned", False):
             self._rt_warned = True
-            self._log("--realtime: SCHED_FIFO not permitted here (needs CAP_SYS_NICE or an rtprio "
-                      "limit, see `ulimit -r`): the nodes run with normal scheduling")
+            self._log(
+                "--realtime: SCHED_FIFO not permitted (needs CAP_SYS_NICE or an rtprio "
+                "limit, see `ulimit -r`): the nodes run with normal scheduling"
+            )
 
     def _pump(self, proc: NodeProcess) -> None:
         marker = READY_MARKERS.get(proc.name)
@@ -402,7 +412,9 @@ class Runner:
         raise KeyError(name)
 
     # ------------------------------------------------------------------ start and supervise
-    def _wait_ready(self, proc: NodeProcess, timeout: float, stop: Optional[threading.Event]) -> bool:
+    def _wait_ready(
+        self, proc: NodeProcess, timeout: float, stop: Optional[threading.Event]
+    ) -> bool:
         """True when ``proc`` printed its ready line; False on timeout, exit or ``stop``."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -412,9 +424,12 @@ class Runner:
                 return False
         return False
 
-    def start(self, stop: Optional[threading.Event] = None,
-              recorder_timeout: float = RECORDER_READY_TIMEOUT_S,
-              running_timeout: float = RUNNING_TIMEOUT_S) -> bool:
+    def start(
+        self,
+        stop: Optional[threading.Event] = None,
+        recorder_timeout: float = RECORDER_READY_TIMEOUT_S,
+        running_timeout: float = RUNNING_TIMEOUT_S,
+    ) -> bool:
         """Start the nodes (the recorder first, until it is subscribed); True when the controller
         reports running. False if ``stop`` was set or a node exited while starting (see
         :meth:`failed`), or the recorder did not get ready; after a timeout for the recorder's
@@ -425,8 +440,14 @@ class Runner:
                 # the bag holds the loop from its start: the simulator's streams are recorded
                 # (the trajectory streams once the controller is matched, see trajectory.
                 # wait_for_controller)
-                self._wait_streams([p.name for p in self.procs
-                                    if p.name not in ("bag_recorder", "trajectory_generator")], stop)
+                self._wait_streams(
+                    [
+                        p.name
+                        for p in self.procs
+                        if p.name not in ("bag_recorder", "trajectory_generator")
+                    ],
+                    stop,
+                )
             if stop is not None and stop.is_set():
                 return False
             proc = self._spawn(name)
@@ -436,7 +457,9 @@ class Runner:
                     if stop is not None and stop.is_set():
                         return False
                     if proc.returncode is None:
-                        self._log(f"bag_recorder did not report ready within {recorder_timeout:g} s")
+                        self._log(
+                            f"bag_recorder did not report ready within {recorder_timeout:g} s"
+                        )
                     return False
             if self.failed():
                 return False
@@ -444,13 +467,19 @@ class Runner:
         if ctrl is not None and not self._wait_ready(ctrl, running_timeout, stop):
             if (stop is not None and stop.is_set()) or self.failed():
                 return False
-            self._log(f"cascade_controller did not report running within {running_timeout:g} s; "
-                      "carrying on")
+            self._log(
+                f"cascade_controller did not report running within {running_timeout:g} s; "
+                "carrying on"
+            )
         self.running_since = time.monotonic()
         return True
 
-    def _wait_streams(self, nodes: Sequence[str], stop: Optional[threading.Event],
-                      timeout: float = STREAMS_TIMEOUT_S) -> bool:
+    def _wait_streams(
+        self,
+        nodes: Sequence[str],
+        stop: Optional[threading.Event],
+        timeout: float = STREAMS_TIMEOUT_S,
+    ) -> bool:
         """Wait until the recorder has a first message on every stream of ``nodes``."""
         try:
             rec = self.proc("bag_recorder")
@@ -459,7 +488,11 @@ class Runner:
         want = [t for n in nodes for t in STREAMS.get(n, ())]
 
         def missing():
-            return [t for t in want if not any(s == "/" + t or s.endswith("/" + t) for s in rec.topics_seen)]
+            return [
+                t
+                for t in want
+                if not any(s == "/" + t or s.endswith("/" + t) for s in rec.topics_seen)
+            ]
 
         end = time.monotonic() + timeout
         while missing() and time.monotonic() < end:
@@ -467,7 +500,9 @@ class Runner:
                 return False
             time.sleep(0.05)
         if missing():
-            self._log(f"the recorder received no {', '.join(missing())} within {timeout:g} s; carrying on")
+            self._log(
+                f"the recorder received no {', '.join(missing())} within {timeout:g} s; carrying on"
+            )
             return False
         return True
 
@@ -475,8 +510,12 @@ class Runner:
         """Nodes that exited although nobody stopped them."""
         return [p for p in self.procs if p.stop_signal is None and p.returncode is not None]
 
-    def run(self, duration: Optional[float], stop: threading.Event,
-            on_poll: Optional[Callable[[float], None]] = None) -> bool:
+    def run(
+        self,
+        duration: Optional[float],
+        stop: threading.Event,
+        on_poll: Optional[Callable[[float], None]] = None,
+    ) -> bool:
         """Wait ``duration`` seconds (None: until ``stop``); False if a node exited by itself."""
         t0 = time.monotonic()
         while not stop.is_set():
@@ -506,8 +545,11 @@ class Runner:
         except subprocess.TimeoutExpired:
             return False
 
-    def stop(self, sigint_wait: float = SIGINT_WAIT_S, sigterm_wait: float = SIGTERM_WAIT_S) -> Dict[str, int]:
+    def stop(
+        self, sigint_wait: float = SIGINT_WAIT_S, sigterm_wait: float = SIGTERM_WAIT_S
+    ) -> Dict[str, int]:
         """Stop the nodes in :data:`STOP_ORDER` (SIGINT, SIGTERM, SIGKILL); return exit codes."""
+
         def rank(proc):
             return STOP_ORDER.index(proc.name) if proc.name in STOP_ORDER else -1
 
@@ -518,7 +560,9 @@ class Runner:
             if not self._end(proc, signal.SIGINT, sigint_wait):
                 self._log(f"{proc.name} still running {sigint_wait:g} s after SIGINT: SIGTERM")
                 if not self._end(proc, signal.SIGTERM, sigterm_wait):
-                    self._log(f"{proc.name} still running {sigterm_wait:g} s after SIGTERM: SIGKILL")
+                    self._log(
+                        f"{proc.name} still running {sigterm_wait:g} s after SIGTERM: SIGKILL"
+                    )
                     self._end(proc, signal.SIGKILL, None)
         for proc in self.procs:
             if proc.thread is not None:
@@ -572,8 +616,8 @@ def _bag_closed(path: Path) -> bool:
 
 
 def cmd_up(args) -> int:
-    from .errors import UserError
     from ..core.config import coerce, load_config, parse_override, ros_default_paths
+    from .errors import UserError
 
     files = [Path(f) for f in args.config] if args.config else list(ros_default_paths())
     for f in files:
@@ -585,19 +629,21 @@ def cmd_up(args) -> int:
         overrides[key] = value
     if args.mass is not None:
         overrides["plant.mass_kg"] = args.mass
-    load_config(files, overrides)                     # ConfigError: one line, exit 2
+    load_config(files, overrides)  # ConfigError: one line, exit 2
     overrides = {k: coerce(k, v) for k, v in overrides.items()}
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration {args.duration:g}: must be > 0 s")
     if args.bag:
         bag = Path(args.bag)
-    elif "recorder.output_path" in overrides:          # an explicit --set is an explicit wish
+    elif "recorder.output_path" in overrides:  # an explicit --set is an explicit wish
         bag = Path(str(overrides["recorder.output_path"]))
     else:
         bag = default_bag_path()
     overrides.pop("recorder.output_path", None)
     if bag.exists() and (not bag.is_dir() or any(bag.iterdir())) and not args.overwrite:
-        raise UserError(f"bag path '{bag}' exists already (choose another --bag or pass --overwrite)")
+        raise UserError(
+            f"bag path '{bag}' exists already (choose another --bag or pass --overwrite)"
+        )
     domain_id = resolve_domain_id(args.domain_id)
 
     stop = threading.Event()
@@ -608,18 +654,30 @@ def cmd_up(args) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
-    runner = Runner(files, overrides, bag, domain_id, output=None if args.quiet else sys.stderr,
-                    realtime=args.realtime, composed=args.composed)
+    runner = Runner(
+        files,
+        overrides,
+        bag,
+        domain_id,
+        output=None if args.quiet else sys.stderr,
+        realtime=args.realtime,
+        composed=args.composed,
+    )
     log = runner._log
-    log(f"ROS_DOMAIN_ID={domain_id}, bag {runner.bag_path}, config {', '.join(map(str, files))}"
-        + (f", overrides {overrides}" if overrides else ""))
+    log(
+        f"ROS_DOMAIN_ID={domain_id}, bag {runner.bag_path}, config {', '.join(map(str, files))}"
+        + (f", overrides {overrides}" if overrides else "")
+    )
     codes: Dict[str, Optional[int]] = {}
     started = False
     try:
         started = runner.start(stop)
         if started:
             if runner.realtime_applied:
-                log("SCHED_FIFO: " + ", ".join(f"{n} {p}" for n, p in runner.realtime_applied.items()))
+                log(
+                    "SCHED_FIFO: "
+                    + ", ".join(f"{n} {p}" for n, p in runner.realtime_applied.items())
+                )
             log(f"running for {args.duration:g} s" if args.duration else "running until Ctrl-C")
             runner.run(args.duration, stop)
         if received:
@@ -630,8 +688,10 @@ def cmd_up(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     for p in failed:
-        log(f"{p.name} exited by itself ({signal_name(p.returncode)}); its last output:\n    "
-            + "\n    ".join(list(p.lines)[-10:]))
+        log(
+            f"{p.name} exited by itself ({signal_name(p.returncode)}); its last output:\n    "
+            + "\n    ".join(list(p.lines)[-10:])
+        )
     for p in runner.procs:
         how = f" (after {p.stop_signal})" if p.stop_signal else ""
         log(f"{p.name}: {signal_name(p.returncode)}{how}")
@@ -650,8 +710,8 @@ def cmd_up(args) -> int:
     faults = None
     if runner.bag_path.exists():
         from ..analysis.faults import faults_of_bag, format_faults
-        from ..bag import BagError
         from ..analysis.summary import format_summary, summarize_run
+        from ..bag import BagError
 
         try:
             if args.summary:
@@ -675,39 +735,68 @@ def cmd_up(args) -> int:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "up", help="run the four ROS nodes (recorder, plant simulator, controller, trajectory) "
-                   "as separate processes and record a bag",
-        description="Start bag_recorder, plant_simulator, trajectory_generator and cascade_controller "
-                    "as separate processes (DDS on localhost only), run for --duration seconds or "
-                    "until Ctrl-C, stop them (trajectory first, recorder last) and leave a bag. "
-                    f"Exit code {EXIT_TRIPPED} when the axis ended tripped (latched safe voltage; "
-                    "1: a node failed, 2: a user error).")
-    p.add_argument("--config", action="append", metavar="FILE",
-                   help="ROS params file for every node (repeatable, in order; default "
-                        "config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml)")
-    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
-                   help="override one parameter (repeatable; validated against the schema)")
+        "up",
+        help="run the four ROS nodes (recorder, plant simulator, controller, trajectory) "
+        "as separate processes and record a bag",
+        description="Start bag_recorder, plant_simulator, trajectory_generator and "
+        "cascade_controller as separate processes (DDS on localhost only), run for --duration "
+        "seconds or until Ctrl-C, stop them (trajectory first, recorder last) and leave a bag. "
+        f"Exit code {EXIT_TRIPPED} when the axis ended tripped (latched safe voltage; "
+        "1: a node failed, 2: a user error).",
+    )
+    p.add_argument(
+        "--config",
+        action="append",
+        metavar="FILE",
+        help="ROS params file for every node (repeatable, in order; default "
+        "config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="SECTION.KEY=VALUE",
+        help="override one parameter (repeatable; validated against the schema)",
+    )
     p.add_argument("--mass", type=float, metavar="KG", help="shortcut for --set plant.mass_kg=KG")
-    p.add_argument("--duration", type=float, metavar="S",
-                   help="seconds to run once the controller runs (default: until Ctrl-C)")
-    p.add_argument("--bag", metavar="PATH",
-                   help="bag directory (or .mcap file) to write (default: --set recorder.output_path "
-                        "if given, else runs/<timestamp>; recorder.output_path of the config files "
-                        "is not used)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="seconds to run once the controller runs (default: until Ctrl-C)",
+    )
+    p.add_argument(
+        "--bag",
+        metavar="PATH",
+        help="bag directory (or .mcap file) to write (default: --set recorder.output_path "
+        "if given, else runs/<timestamp>; recorder.output_path of the config files "
+        "is not used)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing bag at --bag")
-    p.add_argument("--domain-id", type=int, metavar="N",
-                   help="ROS_DOMAIN_ID (default $ROS_DOMAIN_ID, else 1 + pid %% 100)")
+    p.add_argument(
+        "--domain-id",
+        type=int,
+        metavar="N",
+        help="ROS_DOMAIN_ID (default $ROS_DOMAIN_ID, else 1 + pid %% 100)",
+    )
     p.add_argument("--summary", action="store_true", help="print the bag summary at the end")
     p.add_argument("--quiet", action="store_true", help="do not forward the nodes' output")
-    p.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
-                   help="run plant_simulator, cascade_controller and trajectory_generator with "
-                        "SCHED_FIFO priorities 55/60/50 where permitted (CAP_SYS_NICE or an rtprio "
-                        "limit), as ros2_control's controller manager does; otherwise normal "
-                        "scheduling, with a warning (default: on; --no-realtime: normal scheduling)")
-    p.add_argument("--composed", action=argparse.BooleanOptionalAction, default=True,
-                   help="run the four nodes in one process (axis_container, one executor): the "
-                        "loop's messages never cross a process, so a ROS tool that joins the "
-                        "domain cannot stall it (default; --no-composed: four processes, each "
-                        "node isolated, but a joining participant can stall the loop for about "
-                        "a third of a second, docs/decisions/composed-default.md)")
+    p.add_argument(
+        "--realtime",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="run plant_simulator, cascade_controller and trajectory_generator with "
+        "SCHED_FIFO priorities 55/60/50 where permitted (CAP_SYS_NICE or an rtprio "
+        "limit), as ros2_control's controller manager does; otherwise normal "
+        "scheduling, with a warning (default: on; --no-realtime: normal scheduling)",
+    )
+    p.add_argument(
+        "--composed",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="run the four nodes in one process (axis_container, one executor): the "
+        "loop's messages never cross a process, so a ROS tool that joins the "
+        "domain cannot stall it (default; --no-composed: four processes, each "
+        "node isolated, but a joining participant can stall the loop for about "
+        "a third of a second, docs/decisions/composed-default.md)",
+    )
     p.set_defaults(func=cmd_up)

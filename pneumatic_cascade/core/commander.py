@@ -37,6 +37,7 @@ Residual: a foreign message is applied only if it arrives before its writer's ma
 node and its number continues the commander's exactly, or it is the first message after the gate
 opened. The commander must publish from one writer (two writers of one node break the sequence).
 """
+
 from __future__ import annotations
 
 from typing import Iterable, List, Optional, Sequence, Tuple
@@ -59,8 +60,12 @@ def resolve_node_name(name: str, namespace: str) -> str:
 
 def writer_name(node_name: str, node_namespace: str) -> Optional[str]:
     """Fully qualified name of a graph endpoint's node, or None while the graph does not know it."""
-    if (not node_name or node_name == UNKNOWN_NODE_NAME or not node_namespace
-            or node_namespace == UNKNOWN_NAMESPACE):
+    if (
+        not node_name
+        or node_name == UNKNOWN_NODE_NAME
+        or not node_namespace
+        or node_namespace == UNKNOWN_NAMESPACE
+    ):
         return None
     return resolve_node_name(node_name, node_namespace)
 
@@ -97,18 +102,18 @@ class CommandGate:
     """
 
     def __init__(self, commander: str, identify_timeout_s: float = IDENTIFY_TIMEOUT_S):
-        self.commander = commander           # fully qualified node name
+        self.commander = commander  # fully qualified node name
         self.identify_timeout_s = identify_timeout_s
-        self.open = False                    # read by the tick: apply commands
+        self.open = False  # read by the tick: apply commands
         self.state = NO_WRITER
         self.latched = False
-        self.last_seq = -1                   # publication sequence number of the last message
-        self.breaks = 0                      # sequence discontinuities seen
-        self.refused = 0                     # messages not applied (not from the commander)
-        self.recheck = True                  # a graph check is wanted
-        self.writers: Sequence[str] = ()     # names the last check listed
-        self.foreign: Sequence[str] = ()     # other nodes listed now
-        self.unidentified = 0                # matched writers the graph does not name now
+        self.last_seq = -1  # publication sequence number of the last message
+        self.breaks = 0  # sequence discontinuities seen
+        self.refused = 0  # messages not applied (not from the commander)
+        self.recheck = True  # a graph check is wanted
+        self.writers: Sequence[str] = ()  # names the last check listed
+        self.foreign: Sequence[str] = ()  # other nodes listed now
+        self.unidentified = 0  # matched writers the graph does not name now
         self.fault_text = ""
         self._unknown_since: Optional[float] = None
 
@@ -135,8 +140,9 @@ class CommandGate:
         return False
 
     # ---------------------------------------------------------------- off the tick
-    def assess(self, writers: Iterable[Tuple[str, str]], matched: int, now_s: float,
-               breaks_seen: int) -> Optional[Tuple[str, str]]:
+    def assess(
+        self, writers: Iterable[Tuple[str, str]], matched: int, now_s: float, breaks_seen: int
+    ) -> Optional[Tuple[str, str]]:
         """Update the state from the graph: ``writers`` = ``(node_name, node_namespace)`` of each
         publisher the graph lists on the topic, ``matched`` = the reader's matched-writer count,
         ``breaks_seen`` = :attr:`breaks` read before the graph was. Returns ``(state, text)`` of a
@@ -157,12 +163,19 @@ class CommandGate:
             if self.latched:
                 return None
             self.latched = True
-            who = ", ".join(others) if others else (
-                f"{unknown} writer(s) the ROS graph does not name after "
-                f"{self.identify_timeout_s:g} s")
-            self.fault_text = (f"valve_command from {who}, not the commander {self.commander}: "
-                               "valve at null, commands ignored until simulator.commander_node "
-                               "is set again")
+            who = (
+                ", ".join(others)
+                if others
+                else (
+                    f"{unknown} writer(s) the ROS graph does not name after "
+                    f"{self.identify_timeout_s:g} s"
+                )
+            )
+            self.fault_text = (
+                f"valve_command from {who}, not the commander {self.commander}: "
+                "valve at null, commands ignored until simulator.commander_node "
+                "is set again"
+            )
             return FAULT, self.fault_text
         if self.latched:
             self.open = False
@@ -177,23 +190,31 @@ class CommandGate:
             was = self.open
             self.open = True
             self.state = ACCEPTING
-            return None if was else (ACCEPTING, f"valve_command from the commander "
-                                                f"{self.commander} accepted")
+            return (
+                None
+                if was
+                else (ACCEPTING, f"valve_command from the commander {self.commander} accepted")
+            )
         self.open = False
         self.state = NO_WRITER
         return None
 
-    def refusal(self, candidate: str, writers: Iterable[Tuple[str, str]],
-                matched: int) -> Optional[str]:
+    def refusal(
+        self, candidate: str, writers: Iterable[Tuple[str, str]], matched: int
+    ) -> Optional[str]:
         """Why ``candidate`` (fully qualified) cannot take over now, or None: only its own
         writers may be listed at the handover."""
         _own, others, unknown, _names = _classify(candidate, writers, matched)
         if others:
-            return (f"valve_command still has a writer of {', '.join(others)}: stop it first "
-                    f"(at the handover only {candidate} may publish it)")
+            return (
+                f"valve_command still has a writer of {', '.join(others)}: stop it first "
+                f"(at the handover only {candidate} may publish it)"
+            )
         if unknown:
-            return (f"valve_command has {unknown} writer(s) the ROS graph does not name yet: "
-                    "try again when they are identified or gone")
+            return (
+                f"valve_command has {unknown} writer(s) the ROS graph does not name yet: "
+                "try again when they are identified or gone"
+            )
         return None
 
     def hand_over(self, commander: str) -> None:

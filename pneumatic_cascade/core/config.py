@@ -20,6 +20,7 @@ Defaults reproduce the seed paper's simulation with the friction working set of 
 (σ1 lowered to the dissipativity bound), and the *tuned* 1 kHz controller
 (config/controller.yaml documents the difference to the paper-faithful preset).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -41,7 +42,7 @@ _INTERVAL = re.compile(r"^\s*([\[(])\s*([^,\s]+)\s*,\s*([^,\s]+)\s*([\])])\s*$")
 class Bounds:
     """The valid interval of one number, e.g. ``(0, 1e7]``, and why it ends there."""
 
-    text: str             # as written: "(0, 1e7]"
+    text: str  # as written: "(0, 1e7]"
     lo: float
     hi: float
     lo_open: bool
@@ -79,8 +80,9 @@ class Bounds:
 NAMED_RULES = ("node_name",)
 
 
-def _param(default, unit: str, doc: str, check: Optional[str] = None, why: str = "",
-           choices: Tuple = ()):
+def _param(
+    default, unit: str, doc: str, check: Optional[str] = None, why: str = "", choices: Tuple = ()
+):
     """A schema field: unit, doc, the valid interval ``check`` (e.g. ``"(0, 1e7]"``) with ``why``
     it ends there, a rule of :data:`NAMED_RULES`, or ``choices``."""
     bounds = None
@@ -88,27 +90,45 @@ def _param(default, unit: str, doc: str, check: Optional[str] = None, why: str =
         bounds = Bounds.parse(check, why, int if type(default) is int else float)
         if bounds.violation(default):
             raise ValueError(f"default {default!r} outside {check}")
-    return field(default=default, metadata={"unit": unit, "doc": doc, "check": check, "why": why,
-                                            "bounds": bounds, "choices": choices})
+    return field(
+        default=default,
+        metadata={
+            "unit": unit,
+            "doc": doc,
+            "check": check,
+            "why": why,
+            "bounds": bounds,
+            "choices": choices,
+        },
+    )
 
 
 # Intervals shared by several keys: (interval, why it ends there).
 _VOLTS = ("[-15, 15]", "proportional valves take 0-10 V or ±10 V; ±15 V are the supply rails")
 _VOLT_SPAN = ("(0, 30]", "at most the span of a ±15 V input")
-_TEMPERATURE = ("[200, 400]", "-73..127 °C, beyond the rating of standard pneumatic seals "
-                "(about -20..80 °C)")
+_TEMPERATURE = (
+    "[200, 400]",
+    "-73..127 °C, beyond the rating of standard pneumatic seals (about -20..80 °C)",
+)
 _PRESSURE_ABS = ("(0, 3e6]", "1.5 x the highest supply pressure (20 bar)")
-_PRESSURE_ERR = ("[0, 2e6]", "at most the highest supply pressure: beyond it no pressure difference "
-                 "can reach it")
+_PRESSURE_ERR = (
+    "[0, 2e6]",
+    "at most the highest supply pressure: beyond it no pressure difference can reach it",
+)
 _LENGTH = ("[0, 10]", "within the longest stroke (10 m, rodless cylinders)")
 _LENGTH_SPAN = ("[0, 5]", "half the longest stroke (10 m)")
 _SPEED = ("[-10, 10]", "pneumatic pistons run at most a few m/s (end-cushioning limit)")
 _FORCE = ("[-2e5, 2e5]", "the largest ISO 15552 cylinder (320 mm bore) gives 130 kN at 16 bar")
 _FORCE_MAG = ("[0, 2e5]", _FORCE[1])
-_MASS = ("[1e-3, 1e4]", "from a bare miniature piston (1 g) to 10 t, beyond any load a pneumatic "
-         "cylinder moves")
-_RATE = ("[10, 1e5]", "below 10 Hz the period is longer than the chambers' pressure transients; "
-         "above 100 kHz shorter than any valve or sensor responds")
+_MASS = (
+    "[1e-3, 1e4]",
+    "from a bare miniature piston (1 g) to 10 t, beyond any load a pneumatic cylinder moves",
+)
+_RATE = (
+    "[10, 1e5]",
+    "below 10 Hz the period is longer than the chambers' pressure transients; "
+    "above 100 kHz shorter than any valve or sensor responds",
+)
 _TIMEOUT = ("(0, 60]", "a watchdog that waits more than a minute protects nothing")
 _DURATION = ("(0, 86400]", "at most a day (the offline time series is kept in memory)")
 _DURATION0 = ("[0, 86400]", _DURATION[1])
@@ -130,75 +150,159 @@ KP_PRESSURE_TS_MAX = 2.0
 class CylinderParams:
     """Double-acting cylinder geometry (paper §2.1, §5)."""
 
-    area_m2: float = _param(4.19e-4, "m^2", "piston area A (both sides)", "[1e-6, 0.1]",
-                            "from a 1.2 mm bore to beyond the largest ISO 15552 bore (320 mm, 0.08 m²)")
-    stroke_m: float = _param(1.0, "m", "stroke L", "[1e-3, 10]",
-                             "1 mm short-stroke to 10 m rodless cylinders")
-    dead_volume_1_m3: float = _param(1.96e-6, "m^3", "dead volume V10 of chamber 1 (y = 0 end)",
-                                     "[1e-9, 0.01]", "1 mm³ of port to 10 l of tubing per chamber")
-    dead_volume_2_m3: float = _param(4.91e-6, "m^3", "dead volume V20 of chamber 2 (y = L end)",
-                                     "[1e-9, 0.01]", "1 mm³ of port to 10 l of tubing per chamber")
+    area_m2: float = _param(
+        4.19e-4,
+        "m^2",
+        "piston area A (both sides)",
+        "[1e-6, 0.1]",
+        "from a 1.2 mm bore to beyond the largest ISO 15552 bore (320 mm, 0.08 m²)",
+    )
+    stroke_m: float = _param(
+        1.0, "m", "stroke L", "[1e-3, 10]", "1 mm short-stroke to 10 m rodless cylinders"
+    )
+    dead_volume_1_m3: float = _param(
+        1.96e-6,
+        "m^3",
+        "dead volume V10 of chamber 1 (y = 0 end)",
+        "[1e-9, 0.01]",
+        "1 mm³ of port to 10 l of tubing per chamber",
+    )
+    dead_volume_2_m3: float = _param(
+        4.91e-6,
+        "m^3",
+        "dead volume V20 of chamber 2 (y = L end)",
+        "[1e-9, 0.01]",
+        "1 mm³ of port to 10 l of tubing per chamber",
+    )
 
 
 @dataclass(frozen=True)
 class GasParams:
     """Air properties (paper §5)."""
 
-    heat_ratio: float = _param(1.4, "-", "r = cp/cv", "[1, 1.67]",
-                               "1 (isothermal) to 5/3 (monatomic gas)")
-    gas_constant_j_per_kg_k: float = _param(286.9, "J/(kg K)", "specific gas constant R of air",
-                                            "[100, 4200]", "heavy gases to hydrogen (4124)")
+    heat_ratio: float = _param(
+        1.4, "-", "r = cp/cv", "[1, 1.67]", "1 (isothermal) to 5/3 (monatomic gas)"
+    )
+    gas_constant_j_per_kg_k: float = _param(
+        286.9,
+        "J/(kg K)",
+        "specific gas constant R of air",
+        "[100, 4200]",
+        "heavy gases to hydrogen (4124)",
+    )
     temperature_k: float = _param(293.15, "K", "supply (and chamber) temperature T", *_TEMPERATURE)
-    supply_pressure_pa: float = _param(7.0e5, "Pa abs", "supply pressure p_s", "(0, 2e6]",
-                                       "20 bar abs, above the 16 bar rating of pneumatic valves")
-    atmosphere_pressure_pa: float = _param(1.013e5, "Pa abs", "exhaust (atmosphere) pressure p_atm",
-                                           "[3e4, 2e5]", "9 km altitude to a throttled exhaust line")
+    supply_pressure_pa: float = _param(
+        7.0e5,
+        "Pa abs",
+        "supply pressure p_s",
+        "(0, 2e6]",
+        "20 bar abs, above the 16 bar rating of pneumatic valves",
+    )
+    atmosphere_pressure_pa: float = _param(
+        1.013e5,
+        "Pa abs",
+        "exhaust (atmosphere) pressure p_atm",
+        "[3e4, 2e5]",
+        "9 km altitude to a throttled exhaust line",
+    )
 
 
 @dataclass(frozen=True)
 class ValveParams:
-    """5/3 proportional valve, ISO 6358 flow per metering edge (physics.md §3)."""
+    """5/3 proportional valve, ISO 6358 flow per metering edge (docs/MODEL.md §3)."""
 
     sonic_conductance_m3_per_s_pa: float = _param(
-        2.75e-8, "m^3/(s Pa)", "sonic conductance C of one metering edge at full opening",
-        "(0, 1e-6]", "100 dm³/(s bar), above the largest proportional valves")
-    critical_ratio: float = _param(0.3, "-", "critical pressure ratio b", "(0, 1)",
-                                   "a pressure ratio (ISO 6358)")
-    laminar_ratio: float = _param(0.999, "-", "pressure ratio where the laminar branch starts",
-                                  "(0, 1)", "a pressure ratio (ISO 6358)")
-    reference_density_kg_m3: float = _param(1.185, "kg/m^3", "ISO 8778 reference density rho0",
-                                            "[0.5, 2]", "air at 0.4-1.7 bar around room temperature")
-    reference_temperature_k: float = _param(293.15, "K", "ISO 8778 reference temperature T0",
-                                            *_TEMPERATURE)
+        2.75e-8,
+        "m^3/(s Pa)",
+        "sonic conductance C of one metering edge at full opening",
+        "(0, 1e-6]",
+        "100 dm³/(s bar), above the largest proportional valves",
+    )
+    critical_ratio: float = _param(
+        0.3, "-", "critical pressure ratio b", "(0, 1)", "a pressure ratio (ISO 6358)"
+    )
+    laminar_ratio: float = _param(
+        0.999,
+        "-",
+        "pressure ratio where the laminar branch starts",
+        "(0, 1)",
+        "a pressure ratio (ISO 6358)",
+    )
+    reference_density_kg_m3: float = _param(
+        1.185,
+        "kg/m^3",
+        "ISO 8778 reference density rho0",
+        "[0.5, 2]",
+        "air at 0.4-1.7 bar around room temperature",
+    )
+    reference_temperature_k: float = _param(
+        293.15, "K", "ISO 8778 reference temperature T0", *_TEMPERATURE
+    )
     null_voltage_v: float = _param(5.0, "V", "voltage of the closed mid position U0", *_VOLTS)
     voltage_min_v: float = _param(0.0, "V", "lowest valve input voltage", *_VOLTS)
     voltage_max_v: float = _param(10.0, "V", "highest valve input voltage", *_VOLTS)
-    full_opening_v: float = _param(5.0, "V", "|U - U0| at which the edge is fully open", *_VOLT_SPAN)
-    dead_zone_v: float = _param(0.0, "V", "spool overlap: no flow for |U - U0| <= dead_zone_v",
-                                "[0, 30]", _VOLT_SPAN[1])
-    polarity: int = _param(1, "-", "+1: U > U0 fills chamber 1; -1 if the ports are wired the other way",
-                           choices=(1, -1))
-    spool_dynamics: bool = _param(False, "-", "second-order lag from U to spool opening (plant only)")
-    spool_bandwidth_hz: float = _param(100.0, "Hz", "spool natural frequency", "(0, 1000]",
-                                       "above the fastest servo valves (a few hundred Hz)")
-    spool_damping: float = _param(0.7, "-", "spool damping ratio", "(0, 10]",
-                                  "beyond ζ = 10 the lag is two separate first-order poles")
+    full_opening_v: float = _param(
+        5.0, "V", "|U - U0| at which the edge is fully open", *_VOLT_SPAN
+    )
+    dead_zone_v: float = _param(
+        0.0, "V", "spool overlap: no flow for |U - U0| <= dead_zone_v", "[0, 30]", _VOLT_SPAN[1]
+    )
+    polarity: int = _param(
+        1,
+        "-",
+        "+1: U > U0 fills chamber 1; -1 if the ports are wired the other way",
+        choices=(1, -1),
+    )
+    spool_dynamics: bool = _param(
+        False, "-", "second-order lag from U to spool opening (plant only)"
+    )
+    spool_bandwidth_hz: float = _param(
+        100.0,
+        "Hz",
+        "spool natural frequency",
+        "(0, 1000]",
+        "above the fastest servo valves (a few hundred Hz)",
+    )
+    spool_damping: float = _param(
+        0.7,
+        "-",
+        "spool damping ratio",
+        "(0, 10]",
+        "beyond ζ = 10 the lag is two separate first-order poles",
+    )
 
 
 @dataclass(frozen=True)
 class FrictionParams:
-    """LuGre friction of the plant (Canudas de Wit 1995; physics.md §4). The controller ignores it."""
+    """LuGre friction of the plant (Canudas de Wit 1995; docs/MODEL.md §4); the controller
+    ignores it."""
 
-    sigma0_n_per_m: float = _param(1.0e6, "N/m", "bristle stiffness σ0", "(0, 1e9]",
-                                   "above identified LuGre stiffnesses (1e4-1e8 N/m)")
-    sigma1_n_s_per_m: float = _param(150.0, "N s/m", "bristle damping σ1 (≤ σ2 F_C/(F_S-F_C) = 180)",
-                                     "[0, 1e5]", "1 m/s of bristle rate would give 100 kN")
-    sigma2_n_s_per_m: float = _param(60.0, "N s/m", "viscous coefficient σ2", "[0, 1e5]",
-                                     "1 m/s would give 100 kN, above any cylinder's force")
+    sigma0_n_per_m: float = _param(
+        1.0e6,
+        "N/m",
+        "bristle stiffness σ0",
+        "(0, 1e9]",
+        "above identified LuGre stiffnesses (1e4-1e8 N/m)",
+    )
+    sigma1_n_s_per_m: float = _param(
+        150.0,
+        "N s/m",
+        "bristle damping σ1 (≤ σ2 F_C/(F_S-F_C) = 180)",
+        "[0, 1e5]",
+        "1 m/s of bristle rate would give 100 kN",
+    )
+    sigma2_n_s_per_m: float = _param(
+        60.0,
+        "N s/m",
+        "viscous coefficient σ2",
+        "[0, 1e5]",
+        "1 m/s would give 100 kN, above any cylinder's force",
+    )
     coulomb_n: float = _param(30.0, "N", "Coulomb force F_C", *_FORCE_MAG)
     static_n: float = _param(40.0, "N", "static (break-away) force F_S ≥ F_C", *_FORCE_MAG)
-    stribeck_velocity_m_s: float = _param(0.02, "m/s", "Stribeck velocity v_s", "(0, 10]",
-                                          _SPEED[1])
+    stribeck_velocity_m_s: float = _param(
+        0.02, "m/s", "Stribeck velocity v_s", "(0, 10]", _SPEED[1]
+    )
     enabled: bool = _param(True, "-", "false: frictionless plant (ideal case of the paper)")
 
 
@@ -207,171 +311,314 @@ class PlantParams:
     """Moving load, end stops, initial state and integrator of the simulated plant."""
 
     mass_kg: float = _param(1.0, "kg", "piston + payload mass M of the plant", *_MASS)
-    external_force_n: float = _param(0.0, "N", "external force on the piston, positive along +y",
-                                     *_FORCE)
-    end_stop_stiffness_n_per_m: float = _param(1.0e7, "N/m", "end-stop contact stiffness",
-                                               "(0, 1e10]", "above steel-on-steel contact stiffness")
-    end_stop_damping_n_s_per_m: float = _param(2.0e3, "N s/m", "end-stop contact damping",
-                                               "[0, 1e6]", "1 m/s of impact would give 1 MN")
+    external_force_n: float = _param(
+        0.0, "N", "external force on the piston, positive along +y", *_FORCE
+    )
+    end_stop_stiffness_n_per_m: float = _param(
+        1.0e7,
+        "N/m",
+        "end-stop contact stiffness",
+        "(0, 1e10]",
+        "above steel-on-steel contact stiffness",
+    )
+    end_stop_damping_n_s_per_m: float = _param(
+        2.0e3, "N s/m", "end-stop contact damping", "[0, 1e6]", "1 m/s of impact would give 1 MN"
+    )
     initial_position_m: float = _param(0.5, "m", "y(0)", *_LENGTH)
     initial_velocity_m_s: float = _param(0.0, "m/s", "dy/dt(0)", *_SPEED)
     initial_pressure_1_pa: float = _param(4.0e5, "Pa abs", "p1(0)", *_PRESSURE_ABS)
     initial_pressure_2_pa: float = _param(4.0e5, "Pa abs", "p2(0)", *_PRESSURE_ABS)
-    max_substep_s: float = _param(5.0e-4, "s", "largest integrator sub-step inside one hold interval",
-                                  "(0, 0.01]", "beyond 10 ms the sub-step no longer resolves the "
-                                  "chamber and piston dynamics (the stiffness guard adds steps, "
-                                  "not accuracy)")
+    max_substep_s: float = _param(
+        5.0e-4,
+        "s",
+        "largest integrator sub-step inside one hold interval",
+        "(0, 0.01]",
+        "beyond 10 ms the sub-step no longer resolves the "
+        "chamber and piston dynamics (the stiffness guard adds steps, "
+        "not accuracy)",
+    )
 
 
 @dataclass(frozen=True)
 class ControllerParams:
-    """Cascade controller, paper eqs. (12)-(21) and the valve-map inversion (physics.md §2.8, §3.4)."""
+    """Cascade controller, paper eqs. (12)-(21), and the valve-map inversion
+    (docs/MODEL.md §2.8, §3.4)."""
 
     control_rate_hz: float = _param(1000.0, "Hz", "sample rate of the controller (ZOH)", *_RATE)
-    mass_estimate_kg: float = _param(0.3, "kg", "M̂, the mass the law assumes (0.3 kg in the paper)",
-                                     *_MASS)
+    mass_estimate_kg: float = _param(
+        0.3, "kg", "M̂, the mass the law assumes (0.3 kg in the paper)", *_MASS
+    )
     kd_n_s_per_m: float = _param(
-        1500.0, "N s/m", f"K_D of the Slotine-Li law (16); also K_D·T_s/M̂ ≤ {KD_TS_PER_MASS_MAX:g}",
-        "(0, 1e7]", "1 mm/s of sliding error would demand 10 kN, a 160 mm bore's force at 6 bar")
-    lambda_per_s: float = _param(60.0, "1/s",
-                                 f"λ of the sliding variable (17); also λ·T_s ≤ {LAMBDA_TS_MAX:g}",
-                                 "(0, 1e4]", "an error pole at 1.6 kHz, beyond any valve's bandwidth")
-    k_pa_per_s: float = _param(5.0e6, "Pa/s", "switching gain k of the sliding-mode law (21)",
-                               "(0, 1e10]", "100 bar per ms, beyond any pressure rate a valve drives")
-    boundary_layer_pa: float = _param(5.0e3, "Pa", "Φ: sat(p̃Δ/Φ) instead of sgn; 0 = sgn (paper)",
-                                      *_PRESSURE_ERR)
-    kp_pressure_per_s: float = _param(0.0, "1/s", "optional proportional pressure term -kp·p̃Δ; "
-                                      f"also kp·T_s ≤ {KP_PRESSURE_TS_MAX:g}", "[0, 1e5]",
-                                      "kp·T_s ≤ 1 at the highest control rate (the sampled "
-                                      "pressure loop is unstable beyond 2)")
-    coupling_term: bool = _param(True, "-", "include the -A·s term of (21) (numerically negligible in SI)")
+        1500.0,
+        "N s/m",
+        f"K_D of the Slotine-Li law (16); also K_D·T_s/M̂ ≤ {KD_TS_PER_MASS_MAX:g}",
+        "(0, 1e7]",
+        "1 mm/s of sliding error would demand 10 kN, a 160 mm bore's force at 6 bar",
+    )
+    lambda_per_s: float = _param(
+        60.0,
+        "1/s",
+        f"λ of the sliding variable (17); also λ·T_s ≤ {LAMBDA_TS_MAX:g}",
+        "(0, 1e4]",
+        "an error pole at 1.6 kHz, beyond any valve's bandwidth",
+    )
+    k_pa_per_s: float = _param(
+        5.0e6,
+        "Pa/s",
+        "switching gain k of the sliding-mode law (21)",
+        "(0, 1e10]",
+        "100 bar per ms, beyond any pressure rate a valve drives",
+    )
+    boundary_layer_pa: float = _param(
+        5.0e3, "Pa", "Φ: sat(p̃Δ/Φ) instead of sgn; 0 = sgn (paper)", *_PRESSURE_ERR
+    )
+    kp_pressure_per_s: float = _param(
+        0.0,
+        "1/s",
+        f"optional proportional pressure term -kp·p̃Δ; also kp·T_s ≤ {KP_PRESSURE_TS_MAX:g}",
+        "[0, 1e5]",
+        "kp·T_s ≤ 1 at the highest control rate (the sampled pressure loop is unstable beyond 2)",
+    )
+    coupling_term: bool = _param(
+        True, "-", "include the -A·s term of (21) (numerically negligible in SI)"
+    )
     acceleration_source: str = _param(
-        "reference", "-",
+        "reference",
+        "-",
         "ÿ for dṗΔd/dt: measured (plant/sensor value, paper), model (A·pΔ/M̂), reference (ÿ_d), "
         "differentiator (filtered dẏ/dt)",
-        choices=("measured", "model", "reference", "differentiator"))
+        choices=("measured", "model", "reference", "differentiator"),
+    )
     acceleration_filter_hz: float = _param(
-        100.0, "Hz", "bandwidth of the differentiator (acceleration_source = differentiator)",
-        "(0, 1e5]", "at most the highest control rate")
+        100.0,
+        "Hz",
+        "bandwidth of the differentiator (acceleration_source = differentiator)",
+        "(0, 1e5]",
+        "at most the highest control rate",
+    )
     pressure_demand_limit: bool = _param(
-        True, "-", "clamp pΔd to ±(p_s - p_atm) and hold its derivative while clamped")
-    g_min_pa_per_s: float = _param(1.0, "Pa/s", "singularity guard of the valve-map inversion (§3.4)",
-                                   "(0, 1e6]", "10 bar/s: a larger guard overrides real flow gains")
-    safe_voltage_v: float = _param(5.0, "V", "voltage commanded on stale or invalid data (valve null)",
-                                   *_VOLTS)
-    sensor_timeout_s: float = _param(0.01, "s", "sensor sample older than this: safe voltage; at "
-                                     "least one control period", *_TIMEOUT)
+        True, "-", "clamp pΔd to ±(p_s - p_atm) and hold its derivative while clamped"
+    )
+    g_min_pa_per_s: float = _param(
+        1.0,
+        "Pa/s",
+        "singularity guard of the valve-map inversion (§3.4)",
+        "(0, 1e6]",
+        "10 bar/s: a larger guard overrides real flow gains",
+    )
+    safe_voltage_v: float = _param(
+        5.0, "V", "voltage commanded on stale or invalid data (valve null)", *_VOLTS
+    )
+    sensor_timeout_s: float = _param(
+        0.01,
+        "s",
+        "sensor sample older than this: safe voltage; at least one control period",
+        *_TIMEOUT,
+    )
     reference_timeout_s: float = _param(
-        0.05, "s", "reference older than this: safe voltage (until then it is extrapolated to the "
+        0.05,
+        "s",
+        "reference older than this: safe voltage (until then it is extrapolated to the "
         "sensor stamp with its derivatives; 50 ms of a 2 rad/s sinusoid extrapolate to 2 µm); at "
-        "least one control period", *_TIMEOUT)
+        "least one control period",
+        *_TIMEOUT,
+    )
     max_following_error_m: float = _param(
-        0.0, "m", "ROS node: |y - y_d| beyond this latches the safe voltage until the controller is "
-        "re-activated (a servo drive's following-error trip); 0 = off", *_LENGTH)
+        0.0,
+        "m",
+        "ROS node: |y - y_d| beyond this latches the safe voltage until the controller is "
+        "re-activated (a servo drive's following-error trip); 0 = off",
+        *_LENGTH,
+    )
     delay_compensation: bool = _param(
-        False, "-", "predict y and ẏ over the loop delay τ (finite-difference ÿ) and evaluate the "
+        False,
+        "-",
+        "predict y and ẏ over the loop delay τ (finite-difference ÿ) and evaluate the "
         "reference at t + τ before the law runs (not in the paper); τ = the sample's age when the "
-        "ROS node computes + delay_compensation_extra_s, offline simulation.command_delay_s")
+        "ROS node computes + delay_compensation_extra_s, offline simulation.command_delay_s",
+    )
     delay_compensation_extra_s: float = _param(
-        1.0e-4, "s", "ROS node: the loop delay after the controller publishes (transport to the "
-        "valve), added to the measured sample age", *_LOOP_DELAY)
+        1.0e-4,
+        "s",
+        "ROS node: the loop delay after the controller publishes (transport to the "
+        "valve), added to the measured sample age",
+        *_LOOP_DELAY,
+    )
     delay_compensation_max_s: float = _param(
-        3.0e-3, "s", "longest horizon τ the state is predicted over (an older sample is predicted "
-        "this far)", "(0, 0.1]", _LOOP_DELAY[1])
+        3.0e-3,
+        "s",
+        "longest horizon τ the state is predicted over (an older sample is predicted this far)",
+        "(0, 0.1]",
+        _LOOP_DELAY[1],
+    )
     gain_ramp_s: float = _param(
-        0.1, "s", "a live change of the gains (cascade: M̂, K_D, λ, k, Φ, kp; pid: kp, ki, kd, "
+        0.1,
+        "s",
+        "a live change of the gains (cascade: M̂, K_D, λ, k, Φ, kp; pid: kp, ki, kd, "
         "kp_pressure) moves them linearly from the values in force to the new ones over this "
-        "time, starting at the next sample (bumpless); 0 = at the next sample", "[0, 1]",
-        "a ramp longer than a second is a gain schedule, not a gain change")
+        "time, starting at the next sample (bumpless); 0 = at the next sample",
+        "[0, 1]",
+        "a ramp longer than a second is a gain schedule, not a gain change",
+    )
 
 
 @dataclass(frozen=True)
 class PidParams:
     """Baseline PID on position (+ optional pressure feedforward), same interface as the cascade."""
 
-    kp_v_per_m: float = _param(600.0, "V/m", "proportional gain", "[0, 1e6]",
-                               "10 µm of error (a fine encoder's step) would span 10 V")
-    ki_v_per_m_s: float = _param(200.0, "V/(m s)", "integral gain", "[0, 1e8]",
-                                 "10 µm of error would sweep 10 V in 10 ms")
-    kd_v_s_per_m: float = _param(40.0, "V s/m", "derivative gain (on measured velocity error)",
-                                 "[0, 1e4]", "1 mm/s of velocity error would span 10 V")
-    integral_limit_v: float = _param(2.0, "V", "anti-wind-up clamp of the integral term", "[0, 30]",
-                                     _VOLT_SPAN[1])
-    pressure_feedforward: bool = _param(False, "-", "add M̂·ÿ_d/A pressure feedforward through a pressure loop")
-    kp_pressure_v_per_pa: float = _param(1.0e-5, "V/Pa", "pressure-loop gain when feedforward is on",
-                                         "[0, 0.01]", "1 kPa of pressure error would span 10 V")
+    kp_v_per_m: float = _param(
+        600.0,
+        "V/m",
+        "proportional gain",
+        "[0, 1e6]",
+        "10 µm of error (a fine encoder's step) would span 10 V",
+    )
+    ki_v_per_m_s: float = _param(
+        200.0, "V/(m s)", "integral gain", "[0, 1e8]", "10 µm of error would sweep 10 V in 10 ms"
+    )
+    kd_v_s_per_m: float = _param(
+        40.0,
+        "V s/m",
+        "derivative gain (on measured velocity error)",
+        "[0, 1e4]",
+        "1 mm/s of velocity error would span 10 V",
+    )
+    integral_limit_v: float = _param(
+        2.0, "V", "anti-wind-up clamp of the integral term", "[0, 30]", _VOLT_SPAN[1]
+    )
+    pressure_feedforward: bool = _param(
+        False, "-", "add M̂·ÿ_d/A pressure feedforward through a pressure loop"
+    )
+    kp_pressure_v_per_pa: float = _param(
+        1.0e-5,
+        "V/Pa",
+        "pressure-loop gain when feedforward is on",
+        "[0, 0.01]",
+        "1 kPa of pressure error would span 10 V",
+    )
 
 
 @dataclass(frozen=True)
 class TrajectoryParams:
     """Reference trajectory (pneumatic_cascade.core.trajectory.make_trajectory)."""
 
-    type: str = _param("sinusoid", "-", "sinusoid | point_to_point | filtered_step",
-                       choices=("sinusoid", "point_to_point", "filtered_step"))
+    type: str = _param(
+        "sinusoid",
+        "-",
+        "sinusoid | point_to_point | filtered_step",
+        choices=("sinusoid", "point_to_point", "filtered_step"),
+    )
     center_m: float = _param(0.5, "m", "sinusoid centre (mid-stroke)", *_LENGTH)
     amplitude_m: float = _param(0.45, "m", "sinusoid amplitude (paper: 0.45 m)", *_LENGTH_SPAN)
-    omega_rad_s: float = _param(2.0, "rad/s", "sinusoid angular frequency (paper: 2 rad/s)",
-                                "(0, 1000]", "160 Hz, beyond the valve's and the axis' bandwidth")
-    phase_rad: float = _param(0.0, "rad", "sinusoid phase", "[-6.2832, 6.2832]",
-                              "one period either way")
-    soft_start_s: float = _param(2.0, "s", "C³ blend from the current position at rest into the "
-                                 "sinusoid; 0 = none", *_DURATION0)
+    omega_rad_s: float = _param(
+        2.0,
+        "rad/s",
+        "sinusoid angular frequency (paper: 2 rad/s)",
+        "(0, 1000]",
+        "160 Hz, beyond the valve's and the axis' bandwidth",
+    )
+    phase_rad: float = _param(
+        0.0, "rad", "sinusoid phase", "[-6.2832, 6.2832]", "one period either way"
+    )
+    soft_start_s: float = _param(
+        2.0,
+        "s",
+        "C³ blend from the current position at rest into the sinusoid; 0 = none",
+        *_DURATION0,
+    )
     start_m: float = _param(0.5, "m", "point-to-point / step start position", *_LENGTH)
     goal_m: float = _param(0.8, "m", "point-to-point / step goal position", *_LENGTH)
     move_time_s: float = _param(1.0, "s", "point-to-point move time", *_DURATION)
     t_step_s: float = _param(0.5, "s", "filtered step time", *_DURATION0)
     time_constant_s: float = _param(0.05, "s", "filtered step time constant", *_DURATION)
     margin_m: float = _param(0.01, "m", "minimum clearance to the end stops", *_LENGTH_SPAN)
-    v_max_m_s: float = _param(2.0, "m/s", "velocity limit of the axis for the feasibility check",
-                              "(0, 10]", _SPEED[1])
-    a_max_m_s2: float = _param(50.0, "m/s^2", "acceleration limit for the feasibility check",
-                               "(0, 1e4]", "1000 g")
+    v_max_m_s: float = _param(
+        2.0, "m/s", "velocity limit of the axis for the feasibility check", "(0, 10]", _SPEED[1]
+    )
+    a_max_m_s2: float = _param(
+        50.0, "m/s^2", "acceleration limit for the feasibility check", "(0, 1e4]", "1000 g"
+    )
     publish_every_ticks: int = _param(
-        10, "-", "ROS trajectory node: one reference message every this many control periods",
-        *_TICKS)
+        10,
+        "-",
+        "ROS trajectory node: one reference message every this many control periods",
+        *_TICKS,
+    )
     wait_for_controller: bool = _param(
-        True, "-", "ROS trajectory node: start only when a controller (a node that subscribes "
+        True,
+        "-",
+        "ROS trajectory node: start only when a controller (a node that subscribes "
         "reference and publishes valve_command) is discovered and every reference subscription is "
-        "matched (else the reference runs ahead of a controller that does not see it yet)")
+        "matched (else the reference runs ahead of a controller that does not see it yet)",
+    )
     preview_points: int = _param(
-        20, "-", "ROS trajectory node: points per reference message, one control period apart from "
+        20,
+        "-",
+        "ROS trajectory node: points per reference message, one control period apart from "
         "the message stamp on (>= publish_every_ticks; the points beyond bridge a late message)",
-        *_TICKS)
+        *_TICKS,
+    )
 
 
 @dataclass(frozen=True)
 class SimulatorParams:
     """ROS plant-simulator node: publishing, command watchdog, sensor imperfections."""
 
-    publish_rate_hz: float = _param(1000.0, "Hz", "sensor publish (and integration hold) rate", *_RATE)
-    command_timeout_s: float = _param(0.05, "s", "no valve command for this long: valve to null; at "
-                                      "least one control period", *_TIMEOUT)
+    publish_rate_hz: float = _param(
+        1000.0, "Hz", "sensor publish (and integration hold) rate", *_RATE
+    )
+    command_timeout_s: float = _param(
+        0.05,
+        "s",
+        "no valve command for this long: valve to null; at least one control period",
+        *_TIMEOUT,
+    )
     position_noise_m: float = _param(0.0, "m", "white noise std of the position sensor", *_LENGTH)
-    velocity_noise_m_s: float = _param(0.0, "m/s", "white noise std of the velocity signal",
-                                       "[0, 10]", _SPEED[1])
-    pressure_noise_pa: float = _param(0.0, "Pa", "white noise std of each pressure sensor",
-                                      *_PRESSURE_ERR)
-    position_quantum_m: float = _param(0.0, "m", "position quantisation step (encoder), 0 = none",
-                                       *_LENGTH)
-    pressure_quantum_pa: float = _param(0.0, "Pa", "pressure quantisation step (ADC), 0 = none",
-                                        *_PRESSURE_ERR)
-    sensor_delay_s: float = _param(0.0, "s", "transport delay of every sensor stream", "[0, 1]",
-                                   "a sensor a second late is a dead sensor (the timeouts trip)")
-    noise_seed: int = _param(1, "-", "seed of the sensor noise generator", "[0, 4294967295]",
-                             "a 32-bit seed")
+    velocity_noise_m_s: float = _param(
+        0.0, "m/s", "white noise std of the velocity signal", "[0, 10]", _SPEED[1]
+    )
+    pressure_noise_pa: float = _param(
+        0.0, "Pa", "white noise std of each pressure sensor", *_PRESSURE_ERR
+    )
+    position_quantum_m: float = _param(
+        0.0, "m", "position quantisation step (encoder), 0 = none", *_LENGTH
+    )
+    pressure_quantum_pa: float = _param(
+        0.0, "Pa", "pressure quantisation step (ADC), 0 = none", *_PRESSURE_ERR
+    )
+    sensor_delay_s: float = _param(
+        0.0,
+        "s",
+        "transport delay of every sensor stream",
+        "[0, 1]",
+        "a sensor a second late is a dead sensor (the timeouts trip)",
+    )
+    noise_seed: int = _param(
+        1, "-", "seed of the sensor noise generator", "[0, 4294967295]", "a 32-bit seed"
+    )
     commander_node: str = _param(
-        "cascade_controller", "-", "the only node whose valve_command is applied (a relative name "
-        "resolves in the simulator's namespace; pneumatic_cascade.core.commander)", "node_name")
+        "cascade_controller",
+        "-",
+        "the only node whose valve_command is applied (a relative name "
+        "resolves in the simulator's namespace; pneumatic_cascade.core.commander)",
+        "node_name",
+    )
 
 
 @dataclass(frozen=True)
 class RecorderParams:
     """MCAP bag recorder node."""
 
-    output_path: str = _param("runs/latest", "-", "bag directory (rosbag2 layout, metadata.yaml + .mcap)")
-    chunk_size_bytes: int = _param(32768, "B", "MCAP chunk size: what a crash can lose at most",
-                                   "[1024, 1073741824]", "1 KiB (all index) to 1 GiB (a crash "
-                                   "loses it whole)")
+    output_path: str = _param(
+        "runs/latest", "-", "bag directory (rosbag2 layout, metadata.yaml + .mcap)"
+    )
+    chunk_size_bytes: int = _param(
+        32768,
+        "B",
+        "MCAP chunk size: what a crash can lose at most",
+        "[1024, 1073741824]",
+        "1 KiB (all index) to 1 GiB (a crash loses it whole)",
+    )
     compression: str = _param("none", "-", "chunk compression", choices=("none", "zstd", "lz4"))
 
 
@@ -382,15 +629,28 @@ class SimulationParams:
     duration_s: float = _param(10.0, "s", "simulated time", *_DURATION)
     controller: str = _param("cascade", "-", "cascade | pid", choices=("cascade", "pid"))
     start_on_reference: bool = _param(
-        False, "-", "start the plant on the reference (y, dy/dt, z = z_ss) instead of at rest")
-    window_start_s: float = _param(2.0, "s", "start of the steady-state statistics window",
-                                   *_DURATION0)
-    window_periods: float = _param(2.0, "-", "window length in periods of the sinusoid (≥ 2)",
-                                   "(0, 1e4]", "a window of 10 000 periods is the whole run")
-    log_decimation: int = _param(1, "-", "keep every n-th control tick in the time series",
-                                 "[1, 1000000]", "one row per 1000 s at 1 kHz")
+        False, "-", "start the plant on the reference (y, dy/dt, z = z_ss) instead of at rest"
+    )
+    window_start_s: float = _param(
+        2.0, "s", "start of the steady-state statistics window", *_DURATION0
+    )
+    window_periods: float = _param(
+        2.0,
+        "-",
+        "window length in periods of the sinusoid (≥ 2)",
+        "(0, 1e4]",
+        "a window of 10 000 periods is the whole run",
+    )
+    log_decimation: int = _param(
+        1,
+        "-",
+        "keep every n-th control tick in the time series",
+        "[1, 1000000]",
+        "one row per 1000 s at 1 kHz",
+    )
     command_delay_s: float = _param(
-        0.0, "s", "sensor-sample-to-valve delay of the loop (computation + transport)", *_LOOP_DELAY)
+        0.0, "s", "sensor-sample-to-valve delay of the loop (computation + transport)", *_LOOP_DELAY
+    )
 
 
 SECTIONS: Dict[str, type] = {
@@ -493,7 +753,9 @@ def coerce(key: str, value: Any) -> Any:
                 raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be an integer")
     elif want is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be a number ({meta['unit']})")
+            raise ConfigError(
+                f"config key '{key}' = {_fmt(value)}: must be a number ({meta['unit']})"
+            )
         value = float(value)
         if not math.isfinite(value):
             raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be finite")
@@ -507,55 +769,84 @@ def coerce(key: str, value: Any) -> Any:
         if why:
             raise ConfigError(f"config key '{key}' = {_fmt(value)}: {why}")
     if rule == "node_name" and not _NODE_NAME.fullmatch(value):
-        raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be a ROS node name, relative "
-                          "or absolute (e.g. 'cascade_controller', '/axis2/cascade_controller')")
+        raise ConfigError(
+            f"config key '{key}' = {_fmt(value)}: must be a ROS node name, relative "
+            "or absolute (e.g. 'cascade_controller', '/axis2/cascade_controller')"
+        )
     choices = meta.get("choices") or ()
     if choices and value not in choices:
-        raise ConfigError(f"config key '{key}' = {_fmt(value)}: must be one of {', '.join(map(str, choices))}")
+        raise ConfigError(
+            f"config key '{key}' = {_fmt(value)}: must be one of {', '.join(map(str, choices))}"
+        )
     return value
 
 
 def _cross_checks(cfg: AxisConfig) -> None:
     """Physical consistency between sections (each error names the keys and values)."""
-    g, v, fr, c, p, tr, sim = (cfg.gas, cfg.valve, cfg.friction, cfg.cylinder, cfg.plant,
-                               cfg.trajectory, cfg.simulation)
+    g, v, fr, c, p, tr, sim = (
+        cfg.gas,
+        cfg.valve,
+        cfg.friction,
+        cfg.cylinder,
+        cfg.plant,
+        cfg.trajectory,
+        cfg.simulation,
+    )
     if g.supply_pressure_pa <= g.atmosphere_pressure_pa:
         raise ConfigError(
             f"config key 'gas.supply_pressure_pa' = {g.supply_pressure_pa!r}: supply must be above "
-            f"the atmosphere 'gas.atmosphere_pressure_pa' = {g.atmosphere_pressure_pa!r}")
+            f"the atmosphere 'gas.atmosphere_pressure_pa' = {g.atmosphere_pressure_pa!r}"
+        )
     if not v.voltage_min_v < v.null_voltage_v < v.voltage_max_v:
         raise ConfigError(
             f"config key 'valve.null_voltage_v' = {v.null_voltage_v!r}: must lie strictly inside "
             f"(valve.voltage_min_v, valve.voltage_max_v) = ({v.voltage_min_v}, {v.voltage_max_v}) "
-            "(the closed mid position of a 5/3 valve lies between its two ends)")
+            "(the closed mid position of a 5/3 valve lies between its two ends)"
+        )
     if v.dead_zone_v >= v.full_opening_v:
-        raise ConfigError(f"config key 'valve.dead_zone_v' = {v.dead_zone_v!r}: must be below "
-                          f"valve.full_opening_v = {v.full_opening_v!r}")
+        raise ConfigError(
+            f"config key 'valve.dead_zone_v' = {v.dead_zone_v!r}: must be below "
+            f"valve.full_opening_v = {v.full_opening_v!r}"
+        )
     if v.laminar_ratio <= v.critical_ratio:
-        raise ConfigError(f"config key 'valve.laminar_ratio' = {v.laminar_ratio!r}: must be above "
-                          f"valve.critical_ratio = {v.critical_ratio!r}")
+        raise ConfigError(
+            f"config key 'valve.laminar_ratio' = {v.laminar_ratio!r}: must be above "
+            f"valve.critical_ratio = {v.critical_ratio!r}"
+        )
     if fr.static_n < fr.coulomb_n:
-        raise ConfigError(f"config key 'friction.static_n' = {fr.static_n!r}: must be >= "
-                          f"friction.coulomb_n = {fr.coulomb_n!r}")
+        raise ConfigError(
+            f"config key 'friction.static_n' = {fr.static_n!r}: must be >= "
+            f"friction.coulomb_n = {fr.coulomb_n!r}"
+        )
     if not 0.0 <= p.initial_position_m <= c.stroke_m:
-        raise ConfigError(f"config key 'plant.initial_position_m' = {p.initial_position_m!r}: must lie "
-                          f"inside the stroke [0, {c.stroke_m}] m")
+        raise ConfigError(
+            f"config key 'plant.initial_position_m' = {p.initial_position_m!r}: must lie "
+            f"inside the stroke [0, {c.stroke_m}] m"
+        )
     for key in ("initial_pressure_1_pa", "initial_pressure_2_pa"):
         val = getattr(p, key)
         if not g.atmosphere_pressure_pa * 0.5 <= val <= g.supply_pressure_pa * 1.5:
-            raise ConfigError(f"config key 'plant.{key}' = {val!r}: implausible chamber pressure "
-                              f"(supply {g.supply_pressure_pa} Pa, atmosphere {g.atmosphere_pressure_pa} Pa)")
+            raise ConfigError(
+                f"config key 'plant.{key}' = {val!r}: implausible chamber pressure "
+                f"(supply {g.supply_pressure_pa} Pa, atmosphere {g.atmosphere_pressure_pa} Pa)"
+            )
     if not v.voltage_min_v <= cfg.controller.safe_voltage_v <= v.voltage_max_v:
-        raise ConfigError(f"config key 'controller.safe_voltage_v' = {cfg.controller.safe_voltage_v!r}: "
-                          f"must lie in [{v.voltage_min_v}, {v.voltage_max_v}] V")
+        raise ConfigError(
+            f"config key 'controller.safe_voltage_v' = {cfg.controller.safe_voltage_v!r}: "
+            f"must lie in [{v.voltage_min_v}, {v.voltage_max_v}] V"
+        )
     _sampled_loop_checks(cfg)
     if sim.window_periods < 2.0:
-        raise ConfigError(f"config key 'simulation.window_periods' = {sim.window_periods!r}: the "
-                          "steady-state window must span at least two periods")
+        raise ConfigError(
+            f"config key 'simulation.window_periods' = {sim.window_periods!r}: the "
+            "steady-state window must span at least two periods"
+        )
     if tr.preview_points < tr.publish_every_ticks:
-        raise ConfigError(f"config key 'trajectory.preview_points' = {tr.preview_points!r}: must be "
-                          f">= trajectory.publish_every_ticks = {tr.publish_every_ticks!r} (the "
-                          "reference would have gaps between messages)")
+        raise ConfigError(
+            f"config key 'trajectory.preview_points' = {tr.preview_points!r}: must be "
+            f">= trajectory.publish_every_ticks = {tr.publish_every_ticks!r} (the "
+            "reference would have gaps between messages)"
+        )
     if tr.margin_m * 2 >= c.stroke_m:
         raise ConfigError(f"config key 'trajectory.margin_m' = {tr.margin_m!r}: leaves no stroke")
 
@@ -571,28 +862,35 @@ def _sampled_loop_checks(cfg: AxisConfig) -> None:
             f"config key 'controller.kd_n_s_per_m' = {k.kd_n_s_per_m!r}: K_D·T_s/M̂ = {ratio:.4g} "
             f"with {rate}, controller.mass_estimate_kg = {k.mass_estimate_kg!r}; must be <= "
             f"{KD_TS_PER_MASS_MAX:g} (beyond it the law's mechanical pole K_D/M̂ lies more than two "
-            "decades above the sample rate)")
+            "decades above the sample rate)"
+        )
     if k.lambda_per_s * ts > LAMBDA_TS_MAX:
         raise ConfigError(
             f"config key 'controller.lambda_per_s' = {k.lambda_per_s!r}: λ·T_s = "
             f"{k.lambda_per_s * ts:.4g} with {rate}; must be <= {LAMBDA_TS_MAX:g} (the sliding "
-            "surface's error pole no faster than the sample rate)")
+            "surface's error pole no faster than the sample rate)"
+        )
     if k.kp_pressure_per_s * ts > KP_PRESSURE_TS_MAX:
         raise ConfigError(
             f"config key 'controller.kp_pressure_per_s' = {k.kp_pressure_per_s!r}: kp·T_s = "
-            f"{k.kp_pressure_per_s * ts:.4g} with {rate}; must be <= {KP_PRESSURE_TS_MAX:g} (beyond "
-            "it the sampled pressure loop, an integrator under ZOH, is unstable)")
-    for key, val in (("controller.sensor_timeout_s", k.sensor_timeout_s),
-                     ("controller.reference_timeout_s", k.reference_timeout_s),
-                     ("simulator.command_timeout_s", cfg.simulator.command_timeout_s)):
+            f"{k.kp_pressure_per_s * ts:.4g} with {rate}; must be <= {KP_PRESSURE_TS_MAX:g} "
+            "(beyond it the sampled pressure loop, an integrator under ZOH, is unstable)"
+        )
+    for key, val in (
+        ("controller.sensor_timeout_s", k.sensor_timeout_s),
+        ("controller.reference_timeout_s", k.reference_timeout_s),
+        ("simulator.command_timeout_s", cfg.simulator.command_timeout_s),
+    ):
         if val < ts:
             raise ConfigError(
                 f"config key '{key}' = {val!r}: must be >= one control period T_s = {ts:g} s "
-                f"({rate}; a shorter timeout trips between two samples)")
+                f"({rate}; a shorter timeout trips between two samples)"
+            )
 
 
 def from_flat(flat: Mapping[str, Any]) -> AxisConfig:
-    """Build and validate an :class:`AxisConfig` from ``{"section.field": value}`` (missing = default)."""
+    """Build and validate an :class:`AxisConfig` from ``{"section.field": value}`` (missing:
+    the default)."""
     per_section: Dict[str, Dict[str, Any]] = {s: {} for s in SECTIONS}
     for key, value in flat.items():
         value = coerce(key, value)
@@ -625,12 +923,16 @@ def _yaml_loader():
 
     Loader.add_implicit_resolver(
         "tag:yaml.org,2002:float",
-        re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        re.compile(
+            r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
                     |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
                     |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
                     |[-+]?\.(?:inf|Inf|INF)
-                    |\.(?:nan|NaN|NAN))$""", re.X),
-        list("-+0123456789."))
+                    |\.(?:nan|NaN|NAN))$""",
+            re.X,
+        ),
+        list("-+0123456789."),
+    )
     return Loader
 
 
@@ -661,14 +963,20 @@ def read_params_file(path: str | Path) -> Dict[str, Any]:
     if data is None:
         return {}
     if not isinstance(data, Mapping):
-        raise ConfigError(f"config file '{path}': expected a mapping of node names to ros__parameters")
+        raise ConfigError(
+            f"config file '{path}': expected a mapping of node names to ros__parameters"
+        )
     flat: Dict[str, Any] = {}
     for node, body in data.items():
         if not isinstance(body, Mapping) or "ros__parameters" not in body:
-            raise ConfigError(f"config file '{path}': entry '{node}' has no 'ros__parameters' mapping")
+            raise ConfigError(
+                f"config file '{path}': entry '{node}' has no 'ros__parameters' mapping"
+            )
         extra = set(body) - {"ros__parameters"}
         if extra:
-            raise ConfigError(f"config file '{path}': entry '{node}' has unknown key(s) {sorted(extra)}")
+            raise ConfigError(
+                f"config file '{path}': entry '{node}' has unknown key(s) {sorted(extra)}"
+            )
         params = body["ros__parameters"]
         if not isinstance(params, Mapping):
             raise ConfigError(f"config file '{path}': '{node}.ros__parameters' must be a mapping")
@@ -680,7 +988,11 @@ def read_params_file(path: str | Path) -> Dict[str, Any]:
 
 
 #: ROS-side parameters every node may carry that are not part of the axis schema (ignored offline).
-NODE_ONLY_PREFIXES: Tuple[str, ...] = ("use_sim_time", "qos_overrides", "start_type_description_service")
+NODE_ONLY_PREFIXES: Tuple[str, ...] = (
+    "use_sim_time",
+    "qos_overrides",
+    "start_type_description_service",
+)
 
 
 def parse_override(text: str) -> Tuple[str, Any]:
@@ -698,7 +1010,9 @@ def parse_override(text: str) -> Tuple[str, Any]:
     return key, value
 
 
-def load_config(paths: Sequence[str | Path] = (), overrides: Mapping[str, Any] | Iterable[str] = ()) -> AxisConfig:
+def load_config(
+    paths: Sequence[str | Path] = (), overrides: Mapping[str, Any] | Iterable[str] = ()
+) -> AxisConfig:
     """Defaults, then each params file in order, then ``overrides``; validated.
 
     ``overrides`` is a mapping ``{"plant.mass_kg": 3.0}`` or strings ``"plant.mass_kg=3"``.
@@ -718,7 +1032,7 @@ def load_config(paths: Sequence[str | Path] = (), overrides: Mapping[str, Any] |
 
 
 def config_dir() -> Path:
-    """The package's ``config/`` folder: the installed share dir on a ROS install, else the source tree."""
+    """The package's ``config/`` folder: the source tree's, else the installed share dir."""
     src = Path(__file__).resolve().parents[2] / "config"
     if src.is_dir():
         return src
@@ -734,8 +1048,10 @@ def config_dir() -> Path:
 DEFAULT_FILES = ("axis.yaml", "controller.yaml", "trajectory.yaml")
 
 
-#: The files the ROS system loads (``pneumatic-cascade up``, launch/axis.launch.py): the default axis
-#: plus the latency-tolerant gains, because over DDS a sample's command reaches the valve a tick late
+#: The files the ROS system loads (``pneumatic-cascade up``, launch/axis.launch.py): the default
+# axis
+#: plus the latency-tolerant gains, because over DDS a sample's command reaches the valve a tick
+# late
 #: often enough to destabilise the zero-delay tuning (config/controller_robust.yaml explains).
 ROS_FILES = ("axis.yaml", "controller.yaml", "controller_robust.yaml", "trajectory.yaml")
 

@@ -17,6 +17,7 @@ simulation and the bag replay all drive, so that they run the same control step.
 
 Per-sample methods use plain floats and preallocated slots; texts are built only on faults.
 """
+
 from __future__ import annotations
 
 import math
@@ -28,9 +29,9 @@ from .controller import DelayCompensator, make_controller
 from .trajectory import extrapolate
 
 #: Plausibility limits of the inputs (beyond them the value is treated as a sensor fault).
-POSITION_TOLERANCE_FRACTION = 0.1      # y within [-0.1 L, 1.1 L]
+POSITION_TOLERANCE_FRACTION = 0.1  # y within [-0.1 L, 1.1 L]
 VELOCITY_LIMIT_M_S = 50.0
-PRESSURE_LIMIT_FACTOR = 2.0            # 0 < p <= 2 p_supply
+PRESSURE_LIMIT_FACTOR = 2.0  # 0 < p <= 2 p_supply
 #: Fault levels (those of diagnostic_msgs/DiagnosticStatus).
 OK, WARN, ERROR = 0, 1, 2
 #: Transitions into a fault kept per diagnostics window, with stamp and reason.
@@ -43,7 +44,7 @@ NOTHING, NEW_SAMPLE, NEW_FAULT = 0, 1, 2
 #: :attr:`ControlLoop.event` after :meth:`ControlLoop.compute`.
 EV_NONE, EV_FAULT, EV_RECOVERED, EV_TRIPPED = 0, 1, 2, 3
 
-_SLOTS = 8                       # pending samples (messages of a few stamps may interleave)
+_SLOTS = 8  # pending samples (messages of a few stamps may interleave)
 _JS, _P1, _P2 = 1, 2, 4
 _ALL = _JS | _P1 | _P2
 _DONE = 8
@@ -62,9 +63,11 @@ def effective_config(cfg: AxisConfig) -> Tuple[AxisConfig, str]:
     """The config a controller fed over the topic contract runs, and why it differs ("" if not):
     ``acceleration_source = measured`` needs ÿ, which JointState does not carry."""
     if cfg.controller.acceleration_source == "measured":
-        return (cfg.replace(**{"controller.acceleration_source": "differentiator"}),
-                "measured requested, not available over the topic contract "
-                "(JointState has no acceleration): using differentiator")
+        return (
+            cfg.replace(**{"controller.acceleration_source": "differentiator"}),
+            "measured requested, not available over the topic contract "
+            "(JointState has no acceleration): using differentiator",
+        )
     return cfg, ""
 
 
@@ -92,7 +95,7 @@ class ReferenceBuffer:
     def clear(self) -> None:
         self.t, self.y, self.v, self.a, self.j = [0], [0.0], [0.0], [0.0], [0.0]
         self.i = 0
-        self.end_ns = 0              # time of the last point
+        self.end_ns = 0  # time of the last point
         self.have = False
 
     def check(self, t, y, v, a, j) -> str:
@@ -105,9 +108,11 @@ class ReferenceBuffer:
             yd, vd, ad, jd = y[i], v[i], a[i], j[i]
             if not (lo <= yd <= hi):
                 return f"point {i}: " + out_of_range("position", yd, lo, hi, "m")
-            if not (vd - vd == 0.0 and ad - ad == 0.0 and jd - jd == 0.0):   # nan: missing
-                return (f"point {i}: non-finite or missing derivative "
-                        f"(velocity {vd!r}, acceleration {ad!r}, jerk {jd!r})")
+            if not (vd - vd == 0.0 and ad - ad == 0.0 and jd - jd == 0.0):  # nan: missing
+                return (
+                    f"point {i}: non-finite or missing derivative "
+                    f"(velocity {vd!r}, acceleration {ad!r}, jerk {jd!r})"
+                )
             if ti < prev:
                 return f"point {i}: time_from_start goes back by {(prev - ti) * 1e-9:g} s"
             prev = ti
@@ -121,7 +126,7 @@ class ReferenceBuffer:
         self.have = True
 
     def at(self, stamp: int, move: bool = True):
-        """(y_d, ẏ_d, ÿ_d, y⃛_d) at ``stamp`` [ns]; ``move`` False leaves the cursor (a look-ahead)."""
+        """(y_d, ẏ_d, ÿ_d, y⃛_d) at ``stamp`` [ns]; ``move`` False keeps the cursor (look-ahead)."""
         i = point_index(self.t, self.i, stamp)
         if move:
             self.i = i
@@ -133,13 +138,18 @@ class ControlLoop:
 
     ``steady_ns``: the steady clock [ns] (arrival times, fault ages); ``now_ns`` arguments are the
     node clock the stamps are on. ``topic_contract``: the inputs come over the topic contract
-    (:func:`effective_config` applies); False offline, where the plant's true ÿ exists. Drive it with :meth:`joint_state`, :meth:`pressure` and
+    (:func:`effective_config` applies); False offline, where the plant's true ÿ exists. Drive it
+    with :meth:`joint_state`, :meth:`pressure` and
     :meth:`reference` per message, :meth:`compute` per sample and :meth:`supervise` per control
     tick; the offline callers use :meth:`law` directly.
     """
 
-    def __init__(self, cfg: AxisConfig, steady_ns: Callable[[], int] = time.monotonic_ns,
-                 topic_contract: bool = True):
+    def __init__(
+        self,
+        cfg: AxisConfig,
+        steady_ns: Callable[[], int] = time.monotonic_ns,
+        topic_contract: bool = True,
+    ):
         self._steady_ns = steady_ns
         self._topic_contract = topic_contract
         self.ref = ReferenceBuffer()
@@ -182,7 +192,7 @@ class ControlLoop:
         self.ctrl.reset()
         if self.comp is not None:
             self.comp.reset()
-        self.faulted = True              # the first valid sample is a recovery
+        self.faulted = True  # the first valid sample is a recovery
         self.tripped = ""
         self.trip_stamp_ns = -1
         self.event = EV_NONE
@@ -194,12 +204,12 @@ class ControlLoop:
         self._pend_y = [0.0] * _SLOTS
         self._pend_v = [0.0] * _SLOTS
         self._pend_p = ([0.0] * _SLOTS, [0.0] * _SLOTS)
-        self.s_stamp = -1                # newest complete sample
-        self.js_stamp = -1               # newest valid joint_states stamp
+        self.s_stamp = -1  # newest complete sample
+        self.js_stamp = -1  # newest valid joint_states stamp
         self.s_y = self.s_v = self.s_p1 = self.s_p2 = 0.0
-        self.s_arrival_ns = 0            # steady time it completed
+        self.s_arrival_ns = 0  # steady time it completed
         self.bad = dict.fromkeys(INPUTS, "")
-        self.invalid_topic = ""          # the input of the newest invalid message
+        self.invalid_topic = ""  # the input of the newest invalid message
         self.ref.clear()
         self.faulted = True
 
@@ -264,10 +274,11 @@ class ControlLoop:
         if npos < 1 or nvel < 1:
             return self.invalid("joint_states", "position[0] or velocity[0] missing")
         if not (self.y_lo <= y <= self.y_hi and -VELOCITY_LIMIT_M_S <= v <= VELOCITY_LIMIT_M_S):
-            return self.invalid("joint_states",
-                                out_of_range("position", y, self.y_lo, self.y_hi, "m")
-                                or out_of_range("velocity", v, -VELOCITY_LIMIT_M_S,
-                                                VELOCITY_LIMIT_M_S, "m/s"))
+            return self.invalid(
+                "joint_states",
+                out_of_range("position", y, self.y_lo, self.y_hi, "m")
+                or out_of_range("velocity", v, -VELOCITY_LIMIT_M_S, VELOCITY_LIMIT_M_S, "m/s"),
+            )
         self.bad["joint_states"] = ""
         if stamp > self.js_stamp:
             self.js_stamp = stamp
@@ -280,8 +291,11 @@ class ControlLoop:
         """A decoded ``chamber<1|2>/pressure`` message (absolute Pa)."""
         topic = SENSOR_INPUTS[chamber]
         if not (0.0 < p <= self.p_max):
-            return self.invalid(topic, out_of_range("pressure", p, 0.0, self.p_max, "Pa")
-                                or f"pressure {p!r} Pa is not above 0 Pa (absolute)")
+            return self.invalid(
+                topic,
+                out_of_range("pressure", p, 0.0, self.p_max, "Pa")
+                or f"pressure {p!r} Pa is not above 0 Pa (absolute)",
+            )
         self.bad[topic] = ""
         i = self._slot(stamp)
         self._pend_p[chamber - 1][i] = p
@@ -307,18 +321,33 @@ class ControlLoop:
                 return ERROR, f"{topic}: {bad[topic]}"
         age = now_ns - self.s_stamp
         if age > self.sensor_timeout_ns:
-            return WARN, (f"sensor sample {age * 1e-6:.1f} ms old (> controller."
-                          f"sensor_timeout_s = {self.sensor_timeout_ns * 1e-9:g} s)")
+            return WARN, (
+                f"sensor sample {age * 1e-6:.1f} ms old (> controller."
+                f"sensor_timeout_s = {self.sensor_timeout_ns * 1e-9:g} s)"
+            )
         if not self.ref.have:
             return WARN, "reference: none received yet"
         age = now_ns - self.ref.end_ns
         if age > self.ref_timeout_ns:
-            return WARN, (f"reference ran out {age * 1e-6:.1f} ms ago (its last point; > "
-                          f"controller.reference_timeout_s = {self.ref_timeout_ns * 1e-9:g} s)")
+            return WARN, (
+                f"reference ran out {age * 1e-6:.1f} ms ago (its last point; > "
+                f"controller.reference_timeout_s = {self.ref_timeout_ns * 1e-9:g} s)"
+            )
         return None
 
-    def law(self, stamp: int, y: float, v: float, p1: float, p2: float, a: float, ref, ahead,
-            tau_s: float, gap_s: Optional[float] = None) -> float:
+    def law(
+        self,
+        stamp: int,
+        y: float,
+        v: float,
+        p1: float,
+        p2: float,
+        a: float,
+        ref,
+        ahead,
+        tau_s: float,
+        gap_s: Optional[float] = None,
+    ) -> float:
         """The law's voltage [V] for one sample (stamp [ns], y, ẏ, p1, p2, measured ÿ) with the
         reference ``ref`` at the stamp and ``ahead`` at stamp + τ (used with delay compensation,
         ``gap_s`` to the previous sample from the stamps unless given). The first sample after a
@@ -362,8 +391,17 @@ class ControlLoop:
                 tau = 0
             elif tau > self.comp_max_ns:
                 tau = self.comp_max_ns
-            u = self.law(stamp, self.s_y, self.s_v, self.s_p1, self.s_p2, 0.0, ref,
-                         self.ref.at(stamp + tau, False), tau * 1e-9)
+            u = self.law(
+                stamp,
+                self.s_y,
+                self.s_v,
+                self.s_p1,
+                self.s_p2,
+                0.0,
+                ref,
+                self.ref.at(stamp + tau, False),
+                tau * 1e-9,
+            )
         lim = self.fe_limit_m
         if lim > 0.0 and not -lim <= self.ctrl.y_err <= lim:
             self.trip(stamp, lim)
@@ -375,11 +413,13 @@ class ControlLoop:
 
     def trip(self, stamp: int, lim: float) -> None:
         """Latch the safe voltage for a following error beyond ``lim`` [m]."""
-        self.tripped = (f"following error {self.ctrl.y_err * 1e3:.1f} mm beyond "
-                        f"controller.max_following_error_m = {lim:g} m (latched: deactivate "
-                        "and activate the controller to reset)")
+        self.tripped = (
+            f"following error {self.ctrl.y_err * 1e3:.1f} mm beyond "
+            f"controller.max_following_error_m = {lim:g} m (latched: deactivate "
+            "and activate the controller to reset)"
+        )
         self.trip_stamp_ns = stamp
-        self.faulted = True              # its own event, not a fault entry's log line
+        self.faulted = True  # its own event, not a fault entry's log line
         self.enter_fault((ERROR, self.tripped), stamp)
         self.event = EV_TRIPPED
 
@@ -427,8 +467,11 @@ class ControlLoop:
                 if self.s_stamp < 0:
                     fault = (WARN, "no complete sensor sample yet (joint_states + both pressures)")
                 else:
-                    fault = (WARN, "no new sensor sample for "
-                             f"{(steady_ns - self.s_arrival_ns) * 1e-6:.1f} ms "
-                             "(> controller.sensor_timeout_s)")
+                    fault = (
+                        WARN,
+                        "no new sensor sample for "
+                        f"{(steady_ns - self.s_arrival_ns) * 1e-6:.1f} ms "
+                        "(> controller.sensor_timeout_s)",
+                    )
         self._seen_arrival_ns = self.s_arrival_ns
         return fault

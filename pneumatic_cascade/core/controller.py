@@ -13,11 +13,12 @@ Per sample (docs/MODEL.md), with ỹ = y - y_d (measured minus desired):
 The mass estimate ``M̂`` (0.3 kg in the paper) does not follow the plant, and the law knows nothing
 of friction. ``Φ = 0`` gives the paper's ``sgn``. The ``-A·s`` term has the units m³/s in SI while
 the rest of (21) is Pa/s; it is kept as the paper writes it (``coupling_term``) and is numerically
-negligible (< 1e-3 Pa/s against k = 5e6 Pa/s), see physics.md §8.3.
+negligible (< 1e-3 Pa/s against k = 5e6 Pa/s), see docs/MODEL.md §8.3.
 
 Sampling: the law is evaluated once per sample and the voltage held (ZOH) until the next one.
 Everything per tick is plain floats; :meth:`CascadeController.update` allocates nothing but floats.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,20 +28,20 @@ from .valve import ValveModel
 
 #: Names of the internal signals, in the order of :meth:`CascadeController.signals`.
 SIGNAL_NAMES = (
-    "y_err_m",          # ỹ = y - y_d
-    "v_err_m_s",        # dỹ
-    "s_m_s",            # sliding variable s
-    "g_d_n",            # desired force
-    "p_delta_d_pa",     # desired pressure difference
+    "y_err_m",  # ỹ = y - y_d
+    "v_err_m_s",  # dỹ
+    "s_m_s",  # sliding variable s
+    "g_d_n",  # desired force
+    "p_delta_d_pa",  # desired pressure difference
     "p_delta_dot_d_pa_s",
-    "p_delta_err_pa",   # p̃Δ
-    "h_hat_pa_s",       # ĥ
-    "u_hat_pa_s",       # û
+    "p_delta_err_pa",  # p̃Δ
+    "h_hat_pa_s",  # ĥ
+    "u_hat_pa_s",  # û
     "accel_used_m_s2",  # acceleration used in dpΔd/dt
-    "opening",          # requested spool opening (unsaturated)
-    "voltage_v",        # commanded U
-    "saturated",        # 1.0 if the valve saturated this tick
-    "prediction_s",     # τ the state was predicted over (DelayCompensator; 0 without)
+    "opening",  # requested spool opening (unsaturated)
+    "voltage_v",  # commanded U
+    "saturated",  # 1.0 if the valve saturated this tick
+    "prediction_s",  # τ the state was predicted over (DelayCompensator; 0 without)
 )
 
 
@@ -66,7 +67,9 @@ class GainRamp:
     def start(self, owner, targets: tuple, n: int) -> None:
         """Ramp ``owner``'s gains from their values now to ``targets`` over ``n`` samples (0: at
         once). A start during a ramp starts from the intermediate values (no jump)."""
-        self._moves = tuple((name, getattr(owner, name, b), b) for name, b in zip(self.names, targets))
+        self._moves = tuple(
+            (name, getattr(owner, name, b), b) for name, b in zip(self.names, targets)
+        )
         if all(a == b for _name, a, b in self._moves):
             n = 0
         self._n = self.left = max(0, n)
@@ -148,8 +151,14 @@ class CascadeController(_LiveConfig):
 
     def _gains(self, cfg: AxisConfig) -> tuple:
         k = cfg.controller
-        return (k.mass_estimate_kg, k.kd_n_s_per_m, k.lambda_per_s, k.k_pa_per_s,
-                k.boundary_layer_pa, k.kp_pressure_per_s)
+        return (
+            k.mass_estimate_kg,
+            k.kd_n_s_per_m,
+            k.lambda_per_s,
+            k.k_pa_per_s,
+            k.boundary_layer_pa,
+            k.kp_pressure_per_s,
+        )
 
     def _load(self, cfg: AxisConfig) -> None:
         c, g, k = cfg.cylinder, cfg.gas, cfg.controller
@@ -209,7 +218,9 @@ class CascadeController(_LiveConfig):
         it); the internal state is left as it was so that valid data resumes cleanly."""
         if self.ramp.left or self._staged is not self._taken:
             self._sync()
-        if not math.isfinite(y + v + p1 + p2 + yd + vd + ad + jd + (a_meas if self._uses_meas else 0.0)):
+        if not math.isfinite(
+            y + v + p1 + p2 + yd + vd + ad + jd + (a_meas if self._uses_meas else 0.0)
+        ):
             self.fault = True
             self.saturated = False
             self.voltage = self.safe_voltage
@@ -221,10 +232,10 @@ class CascadeController(_LiveConfig):
         p_delta = p1 - p2
         acc = self._acceleration(v, p_delta, a_meas, ad)
         dde = acc - ad
-        s = de + lam * e                                   # (17)
+        s = de + lam * e  # (17)
         yr_dd = ad - lam * de
-        g_d = m_hat * yr_dd - kd * s                       # (16)
-        p_d = g_d / A                                      # (12)
+        g_d = m_hat * yr_dd - kd * s  # (16)
+        p_d = g_d / A  # (12)
         p_d_dot = (m_hat * (jd - lam * dde) - kd * (dde + lam * de)) / A
         if self.limit:
             if p_d > self.p_lim:
@@ -238,12 +249,12 @@ class CascadeController(_LiveConfig):
             v1 = 0.01 * self.V10
         if v2 < 0.01 * self.V20:
             v2 = 0.01 * self.V20
-        h_hat = -self.r * A * v * (p1 / v1 + p2 / v2)      # (10)
+        h_hat = -self.r * A * v * (p1 / v1 + p2 / v2)  # (10)
         if self.phi > 0.0:
             sw = sat(p_err / self.phi)
         else:
             sw = 1.0 if p_err > 0.0 else (-1.0 if p_err < 0.0 else 0.0)
-        u_hat = p_d_dot - h_hat - self.k * sw - self.kp * p_err   # (21)
+        u_hat = p_d_dot - h_hat - self.k * sw - self.kp * p_err  # (21)
         if self.coupling:
             u_hat -= A * s
         voltage, opening, saturated = self.valve.invert(u_hat, p1, p2, v1, v2, self.g_min)
@@ -255,20 +266,34 @@ class CascadeController(_LiveConfig):
 
     def signals(self):
         """Internal signals of the last sample, in :data:`SIGNAL_NAMES` order."""
-        return (self.y_err, self.v_err, self.s, self.g_d, self.p_delta_d, self.p_delta_dot_d,
-                self.p_delta_err, self.h_hat, self.u_hat, self.accel_used, self.opening,
-                self.voltage, 1.0 if self.saturated else 0.0, self.prediction_s)
+        return (
+            self.y_err,
+            self.v_err,
+            self.s,
+            self.g_d,
+            self.p_delta_d,
+            self.p_delta_dot_d,
+            self.p_delta_err,
+            self.h_hat,
+            self.u_hat,
+            self.accel_used,
+            self.opening,
+            self.voltage,
+            1.0 if self.saturated else 0.0,
+            self.prediction_s,
+        )
 
     def lyapunov(self, mass_kg: float) -> float:
         """V = ½·M·s² + ½·P·ỹ² + ½·p̃Δ² with P = 2λK_D (paper eqs. 19, 24, 27), mixed SI units.
 
         ``mass_kg`` is the plant mass M (the ideal case has M̂ = M)."""
         P = 2.0 * self.lam * self.kd
-        return 0.5 * mass_kg * self.s ** 2 + 0.5 * P * self.y_err ** 2 + 0.5 * self.p_delta_err ** 2
+        return 0.5 * mass_kg * self.s**2 + 0.5 * P * self.y_err**2 + 0.5 * self.p_delta_err**2
 
 
 class PidController(_LiveConfig):
-    """Baseline: PID on the position error straight to the valve voltage, optional pressure feedforward.
+    """Baseline: PID on the position error straight to the valve voltage, optional pressure
+    feedforward.
 
     ``u = -(kp·ỹ + ki·∫ỹ + kd·dỹ)`` [V about the null voltage]; with ``pressure_feedforward`` a
     pressure loop adds ``kp_p·(M̂·ÿ_d/A - pΔ)``. Same :meth:`update` / :meth:`signals` interface as
@@ -334,32 +359,35 @@ class PidController(_LiveConfig):
         return voltage
 
     def signals(self):
-        return (self.y_err, self.v_err, 0.0, 0.0, self.p_delta_d, 0.0, self.p_delta_err, 0.0, 0.0,
-                0.0, self.opening, self.voltage, 1.0 if self.saturated else 0.0, self.prediction_s)
+        return (
+            self.y_err,
+            self.v_err,
+            0.0,
+            0.0,
+            self.p_delta_d,
+            0.0,
+            self.p_delta_err,
+            0.0,
+            0.0,
+            0.0,
+            self.opening,
+            self.voltage,
+            1.0 if self.saturated else 0.0,
+            self.prediction_s,
+        )
 
 
 class DelayCompensator:
     """Loop-delay compensation by state prediction (an extension, not in the paper).
 
-    A command computed from the sample taken at t acts on the valve only at t + τ (computation and
-    transport; 0.7 ms p50, 1.9 ms p99 over DDS here, more on a loaded machine). The cascade's
-    mechanical loop at λ·K_D = 50 000 N/m loses stability beyond about 0.9 ms of such delay
-    (offline, 1 kg: 1.68 mm peak up to 0.9 ms, 23 mm at 1.5 ms). The compensator lets the law act
-    on the state predicted to t + τ instead, with constant acceleration
-    (y + τ·ẏ + τ²·ÿ/2, ẏ + τ·ÿ), ÿ the finite difference of the last two samples' velocities, and
-    the caller evaluates the reference at t + τ. Offline, with the delay known, this holds the
-    zero-delay error up to about 2 ms (1.68 mm at 1.5 ms, 2.1 mm at 2 ms, 4.5 mm at 3 ms).
-
-    The horizon is capped at ``controller.delay_compensation_max_s`` (3 ms). KNOWN LIMIT: a
-    *missing* sample (the valve holds the last command for two periods or more) is not
-    compensated; with the delays and the 8.7 % missing samples of one loaded run here, an offline
-    re-enactment gave 17.8 mm without compensation and 24.8 mm with it (recomputing such ticks
-    from the newest sample, predicted over its age, gave 3.6 mm there; tried in the node, it fired
-    on 7 % of a quiet run's ticks and was taken out). Tried again, triggered by the sample
-    *arrival* gap (> 1.5 periods), under two busy loops beside the nodes: commands on 97-102 % of
-    the ticks instead of 92-94 %, but the peak was 1.68 mm with and 1.68-2.3 mm without it (3 runs
-    each), so it was not built: it would also give commands with repeated stamps that the replay
-    cannot pair.
+    A command computed from the sample taken at t acts on the valve only at t + τ (computation
+    and transport). The cascade's mechanical loop at λ·K_D = 50 000 N/m loses stability beyond
+    about 1 ms of such delay. The compensator lets the law act on the state predicted to t + τ,
+    with constant acceleration (y + τ·ẏ + τ²·ÿ/2, ẏ + τ·ÿ), ÿ the finite difference of the last
+    two samples' velocities; the caller evaluates the reference at t + τ. The horizon is capped at
+    ``controller.delay_compensation_max_s``. Limit: a *missing* sample (the valve holds the last
+    command for two periods or more) is not compensated. Evidence and figures:
+    docs/decisions/robust-preset.md.
 
     The pressures are not predicted (the pressure loop's k/Φ = 200 1/s tolerates the delay).
     The recorded ``y_err_m`` and ``v_err_m_s`` stay the errors *at the sample* (what the axis did);
@@ -388,8 +416,9 @@ class DelayCompensator:
         self._v = v
         self._have = True
         a = self.accel
-        u = ctrl.update(y + tau_s * (v + 0.5 * tau_s * a), v + tau_s * a, p1, p2, a_meas,
-                        *ref_ahead)
+        u = ctrl.update(
+            y + tau_s * (v + 0.5 * tau_s * a), v + tau_s * a, p1, p2, a_meas, *ref_ahead
+        )
         ctrl.y_err = y - ref[0]
         ctrl.v_err = v - ref[1]
         ctrl.prediction_s = tau_s

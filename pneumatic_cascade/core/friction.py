@@ -1,4 +1,5 @@
-"""LuGre friction (Canudas de Wit, Olsson, Åström, Lischinsky, IEEE TAC 40(3), 1995; physics.md §4).
+"""LuGre friction (Canudas de Wit, Olsson, Åström, Lischinsky, IEEE TAC 40(3), 1995; docs/MODEL.md
+§4).
 
 ::
 
@@ -12,6 +13,7 @@ The bristle state is stiff while sliding (rate a = σ0|v|/g(v), 3e4 s⁻¹ at 0.
 microsecond sub-steps while sliding. Plant only: the controller knows nothing of friction, as in
 the paper.
 """
+
 from __future__ import annotations
 
 import math

@@ -2,6 +2,7 @@
 
 All inputs are numpy arrays in SI units sampled at the control ticks.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,11 +30,14 @@ def total_variation_per_s(u: np.ndarray, t: np.ndarray) -> float:
 
 def sign_flip_fraction(u: np.ndarray, null_v: float = 5.0, threshold_v: float = 1.0) -> float:
     """Fraction of ticks where the command jumps from beyond +threshold to beyond -threshold about
-    the null (or back): the "bang-bang" chatter that position error alone hides (physics.md §8.2)."""
+    the null (or back): the "bang-bang" chatter that position error alone hides
+    (docs/MODEL.md §8.2)."""
     if u.size < 2:
         return float("nan")
     c = u - null_v
-    flips = ((c[1:] > threshold_v) & (c[:-1] < -threshold_v)) | ((c[1:] < -threshold_v) & (c[:-1] > threshold_v))
+    flips = ((c[1:] > threshold_v) & (c[:-1] < -threshold_v)) | (
+        (c[1:] < -threshold_v) & (c[:-1] > threshold_v)
+    )
     return float(np.mean(flips))
 
 
@@ -47,15 +51,23 @@ def run_metrics(t, y, yd, voltage, saturated, p_err, window, null_v: float = 5.0
     peak_all, rms_all = peak_rms(e)
     return {
         "window_s": [float(window[0]), float(window[1])],
-        "window_covered": bool(m.any() and t[m][-1] >= window[1] - 2 * (t[1] - t[0] if t.size > 1 else 0)),
+        "window_covered": bool(
+            m.any() and t[m][-1] >= window[1] - 2 * (t[1] - t[0] if t.size > 1 else 0)
+        ),
         "peak_error_m": peak,
         "rms_error_m": rms,
         "peak_error_whole_run_m": peak_all,
         "rms_error_whole_run_m": rms_all,
         "valve_saturated_fraction": float(np.mean(saturated[m])) if m.any() else float("nan"),
-        "valve_saturated_fraction_whole_run": float(np.mean(saturated)) if saturated.size else float("nan"),
-        "voltage_total_variation_v_per_s": total_variation_per_s(voltage[m], t[m]) if m.any() else math.nan,
-        "voltage_sign_flip_fraction": sign_flip_fraction(voltage[m], null_v) if m.any() else math.nan,
+        "valve_saturated_fraction_whole_run": float(np.mean(saturated))
+        if saturated.size
+        else float("nan"),
+        "voltage_total_variation_v_per_s": total_variation_per_s(voltage[m], t[m])
+        if m.any()
+        else math.nan,
+        "voltage_sign_flip_fraction": sign_flip_fraction(voltage[m], null_v)
+        if m.any()
+        else math.nan,
         "peak_pressure_error_pa": float(np.max(np.abs(p_err[m]))) if m.any() else math.nan,
         "rms_pressure_error_pa": float(np.sqrt(np.mean(p_err[m] ** 2))) if m.any() else math.nan,
     }
@@ -65,8 +77,9 @@ def run_metrics(t, y, yd, voltage, saturated, p_err, window, null_v: float = 5.0
 STATE_GAP_NS = 100_000_000
 
 
-def state_covers(state_stamps, sample_stamps, lo_ns: int, hi_ns: int,
-                 max_gap_ns: int = STATE_GAP_NS) -> bool:
+def state_covers(
+    state_stamps, sample_stamps, lo_ns: int, hi_ns: int, max_gap_ns: int = STATE_GAP_NS
+) -> bool:
     """Whether the controller's ``controller/state`` stamps cover the sensor samples in
     ``[lo_ns, hi_ns]``: no stretch longer than ``max_gap_ns`` with samples but no state, counting
     the stretches before the first and after the last state. A controller at the safe voltage (a

@@ -6,16 +6,20 @@ Equations (paper numbering; docs/MODEL.md):
 * (2) ``dp1/dt = (-r·A·v·p1 + r·R·T·q_m1)/V1``,  ``V1 = V10 + A·y``
 * (3) ``dp2/dt = (+r·A·v·p2 - r·R·T·q_m2)/V2``,  ``V2 = V20 + A·(L - y)``
 * (6) ``M·dv/dt = A·(p1 - p2) - F_friction + F_ext + F_stop``
-* LuGre bristle state ``z`` (:mod:`pneumatic_cascade.core.friction`), valve flows (:mod:`pneumatic_cascade.core.valve`).
+* LuGre bristle state ``z`` (:mod:`pneumatic_cascade.core.friction`), valve flows
+(:mod:`pneumatic_cascade.core.valve`).
 * End stops: one-sided spring-damper at y = 0 and y = L (pushes only, never pulls).
 
 Integration (:meth:`PneumaticAxis.step`): the valve voltage is held over the step (ZOH); the step is
-split into ``n`` equal sub-steps, each a Strang splitting: half a step of the *exact* bristle update at
+split into ``n`` equal sub-steps, each a Strang splitting: half a step of the *exact* bristle
+update at
 frozen velocity, one classical RK4 step of the other states with ``z`` frozen, another half step of
-``z``. ``n`` adapts to the stiffness actually present (the laminar pressure mode, fastest near the end
+``z``. ``n`` adapts to the stiffness actually present (the laminar pressure mode, fastest near the
+end
 caps, ≈0.2·|o|/V s⁻¹; the bristle/end-stop spring sqrt(k/M)); see :meth:`substeps`. The monolithic
 right-hand side :meth:`rhs` serves the scipy reference solutions (tests and benchmark).
 """
+
 from __future__ import annotations
 
 import math
@@ -27,7 +31,8 @@ from .valve import ValveModel
 
 
 class PneumaticAxis:
-    """Simulated plant. Attributes ``p1, p2`` [Pa abs], ``y`` [m], ``v`` [m/s], ``z`` [m], ``t`` [s],
+    """Simulated plant. Attributes ``p1, p2`` [Pa abs], ``y`` [m], ``v`` [m/s], ``z`` [m], ``t``
+    [s],
     ``a`` [m/s²] (acceleration at the end of the last step, the "measured" acceleration)."""
 
     def __init__(self, cfg: AxisConfig):
@@ -130,13 +135,18 @@ class PneumaticAxis:
         return 0.0
 
     def _accel(self, p1, p2, y, v, z):
-        return (self.A * (p1 - p2) - self.friction.force(v, z) + self.external_force
-                + self._stop_force(y, v)) / self.mass
+        return (
+            self.A * (p1 - p2)
+            - self.friction.force(v, z)
+            + self.external_force
+            + self._stop_force(y, v)
+        ) / self.mass
 
     def _deriv(self, p1, p2, y, v, z, o):
         """Derivatives of (p1, p2, y, v) for a given spool opening, z frozen (eqs. 2, 3, 6).
 
-        The ISO 6358 edge flows of :class:`~pneumatic_cascade.core.valve.ValveModel` are inlined here
+        The ISO 6358 edge flows of :class:`~pneumatic_cascade.core.valve.ValveModel` are inlined
+        here
         (this runs 4x per sub-step); ``test_plant`` checks it against ``ValveModel.flows``.
         """
         A = self.A
@@ -177,8 +187,8 @@ class PneumaticAxis:
             else:
                 f2 = lam * (1.0 - x)
             k = self._rRT_c * o
-            w1 = k * sgn1 * pu1 * f1        # rRT * q_m1
-            w2 = k * sgn2 * pu2 * f2        # rRT * q_m2
+            w1 = k * sgn1 * pu1 * f1  # rRT * q_m1
+            w2 = k * sgn2 * pu2 * f2  # rRT * q_m2
         else:
             w1 = w2 = 0.0
         rav = self.r * A * v
@@ -203,7 +213,7 @@ class PneumaticAxis:
             lam = self._lam_rate * o / (v1 if v1 < v2 else v2)
             n = max(n, int(math.ceil(dt * lam / 2.0)))
         w, c = self._w_fric, self._c_fric
-        zone = self._stop_zone + 2.0 * abs(self.v) * dt   # contact possible within this step
+        zone = self._stop_zone + 2.0 * abs(self.v) * dt  # contact possible within this step
         if self.y < zone or self.y > self.L - zone:
             w, c = self._w_stop, self._c_stop_rate
         n = max(n, int(math.ceil(dt * w / 1.0)), int(math.ceil(dt * c / 2.0)))

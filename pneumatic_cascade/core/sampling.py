@@ -5,15 +5,18 @@ per sample-clock tick. The plant simulator drives both classes; a valve driver d
 * :class:`CommandIntake`: ``valve_command`` messages with their receive times, the commander gate
   (:mod:`pneumatic_cascade.core.commander`), range checks (a bad command puts the valve at null from
   that moment, never clipped), and the watchdog (no valid command for
-  ``simulator.command_timeout_s`` -> null). It keeps the queue of ``(t_ns, U, stamp)`` commands, each
+  ``simulator.command_timeout_s`` -> null). It keeps the queue of ``(t_ns, U, stamp)`` commands,
+  each
   acting from the moment it was received (causal zero-order hold).
 * :class:`PlantSampler`: the plant advanced on the sample clock's grid in whole steps of the sample
-  period, under that hold (:func:`~pneumatic_cascade.core.plant.hold_interval`), with catch-up after a
+  period, under that hold (:func:`~pneumatic_cascade.core.plant.hold_interval`), with catch-up
+  after a
   late tick (up to :data:`MAX_CATCHUP_S`; beyond it the time is dropped and counted), and the
   sensor model: a transport delay of whole steps, white noise and quantisation.
 
 Times are steady-clock ns; per-tick methods use plain floats and preallocated state.
 """
+
 from __future__ import annotations
 
 import random
@@ -43,13 +46,13 @@ class CommandIntake:
 
     def __init__(self, cfg: AxisConfig, gate):
         self.gate = gate
-        self.pend = deque(maxlen=64)      # (steady receive time [ns], U [V], sample stamp)
+        self.pend = deque(maxlen=64)  # (steady receive time [ns], U [V], sample stamp)
         self.u_null = cfg.valve.null_voltage_v
-        self.refusing = False             # the valve is at null for a closed gate
-        self.u_last = float("nan")        # last valid command [V]
-        self.cmd_ns = 0                   # steady time of the last valid command
+        self.refusing = False  # the valve is at null for a closed gate
+        self.u_last = float("nan")  # last valid command [V]
+        self.cmd_ns = 0  # steady time of the last valid command
         self.have_cmd = False
-        self.tripped = True               # watchdog: no command yet = valve held at null
+        self.tripped = True  # watchdog: no command yet = valve held at null
         self.trips = 0
         self.trip_after_ms = float("nan")
         self.n_valid = 0
@@ -77,7 +80,7 @@ class CommandIntake:
         self.refusing = False
         if npos < 1:
             return self.reject("no position[0]", at_ns)
-        if self.u_min <= u <= self.u_max:            # False for nan
+        if self.u_min <= u <= self.u_max:  # False for nan
             self.pend.append((at_ns, u, stamp))
             self.u_last = u
             self.cmd_ns = now_ns
@@ -87,8 +90,12 @@ class CommandIntake:
                 self.tripped = False
                 return FOLLOWS
             return NOTHING
-        return self.reject(f"{u!r} V outside [{self.u_min:g}, {self.u_max:g}] V"
-                           if u == u and abs(u) != float("inf") else f"{u!r}", at_ns)
+        return self.reject(
+            f"{u!r} V outside [{self.u_min:g}, {self.u_max:g}] V"
+            if u == u and abs(u) != float("inf")
+            else f"{u!r}",
+            at_ns,
+        )
 
     def reject(self, why: str, at_ns: int) -> int:
         """An invalid command: the valve at null from ``at_ns``."""
@@ -120,10 +127,10 @@ class PlantSampler:
 
     def __init__(self, cfg: AxisConfig):
         self.plant = PneumaticAxis(cfg)
-        self.u = cfg.valve.null_voltage_v    # voltage applied to the plant (ZOH)
-        self.u_stamp = -1                    # sensor stamp that voltage was computed from
-        self.pub_stamps = [-2, -3, -4]       # stamps of the last three samples
-        self.cmd_late = [0, 0, 0, 0]         # command 0, 1, 2, >= 3 (or none) samples late
+        self.u = cfg.valve.null_voltage_v  # voltage applied to the plant (ZOH)
+        self.u_stamp = -1  # sensor stamp that voltage was computed from
+        self.pub_stamps = [-2, -3, -4]  # stamps of the last three samples
+        self.cmd_late = [0, 0, 0, 0]  # command 0, 1, 2, >= 3 (or none) samples late
         self.steps = 0
         self.idle_ticks = 0
         self.catchup_steps = 0
@@ -136,12 +143,17 @@ class PlantSampler:
         """The sensor model of ``cfg.simulator`` (the noise generator and the delay ring are
         rebuilt only when their setting changes)."""
         s, v = cfg.simulator, cfg.valve
-        if self.u == getattr(self, "_u_null", self.u) or not (v.voltage_min_v <= self.u <= v.voltage_max_v):
+        if self.u == getattr(self, "_u_null", self.u) or not (
+            v.voltage_min_v <= self.u <= v.voltage_max_v
+        ):
             self.u = v.null_voltage_v
         self._u_null = v.null_voltage_v
         self.area_m2 = cfg.cylinder.area_m2
-        self.sig_y, self.sig_v, self.sig_p = (s.position_noise_m, s.velocity_noise_m_s,
-                                              s.pressure_noise_pa)
+        self.sig_y, self.sig_v, self.sig_p = (
+            s.position_noise_m,
+            s.velocity_noise_m_s,
+            s.pressure_noise_pa,
+        )
         self.noisy = self.sig_y > 0.0 or self.sig_v > 0.0 or self.sig_p > 0.0
         self.q_y, self.q_p = s.position_quantum_m, s.pressure_quantum_pa
         if s.noise_seed != self._seed:
@@ -171,7 +183,7 @@ class PlantSampler:
         self.dt_s = 1.0 / rate_hz
         self.dt_ns = int(round(1e9 / rate_hz))
         self.max_steps = max(1, int(MAX_CATCHUP_S * rate_hz))
-        self.plant_ns = -1               # steady time the plant state belongs to (set at 1st tick)
+        self.plant_ns = -1  # steady time the plant state belongs to (set at 1st tick)
 
     def advance(self, now_ns: int, pend, left_ns: Optional[int] = None) -> int:
         """Integrate in whole steps up to ``now_ns`` under the hold of the queue ``pend``
@@ -180,7 +192,7 @@ class PlantSampler:
         dt_ns = self.dt_ns
         if self.plant_ns < 0:
             self.plant_ns = grid_start(now_ns, left_ns, dt_ns)
-        n = (now_ns - self.plant_ns) // dt_ns     # a sample is never ahead of now
+        n = (now_ns - self.plant_ns) // dt_ns  # a sample is never ahead of now
         if n <= 0:
             self.idle_ticks += 1
             return 0
@@ -201,7 +213,7 @@ class PlantSampler:
         for _ in range(n):
             b = a + dt_ns
             if pend and pend[0][0] < b:
-                u, st = hold_interval(step, u, st, a, b, pend)   # from its receive time
+                u, st = hold_interval(step, u, st, a, b, pend)  # from its receive time
             else:
                 step(u, dt)
             a = b

@@ -1,4 +1,5 @@
-"""Offline closed loop: plant + controller at a fixed control rate with zero-order hold, and its metrics.
+"""Offline closed loop: plant + controller at a fixed control rate with zero-order hold, and its
+metrics.
 
 >>> from pneumatic_cascade.core.config import load_config, default_paths
 >>> cfg = load_config(default_paths(), {"plant.mass_kg": 3.0, "simulation.duration_s": 4.0})
@@ -10,6 +11,7 @@ reference, run the controller, hold its voltage over [t, t + T] while the plant 
 Time series are kept in ``array('d')`` columns (no per-tick list/dict allocation) and exposed as
 numpy arrays afterwards.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,25 +28,49 @@ from .plant import PneumaticAxis
 from .trajectory import Trajectory, check_feasible, extrapolate, make_trajectory
 
 #: Columns of a simulation time series, besides the controller signals.
-BASE_COLUMNS = ("t_s", "y_m", "v_m_s", "a_m_s2", "p1_pa", "p2_pa", "yd_m", "vd_m_s", "ad_m_s2",
-                "jd_m_s3", "z_m")
+BASE_COLUMNS = (
+    "t_s",
+    "y_m",
+    "v_m_s",
+    "a_m_s2",
+    "p1_pa",
+    "p2_pa",
+    "yd_m",
+    "vd_m_s",
+    "ad_m_s2",
+    "jd_m_s3",
+    "z_m",
+)
 
 
 def trajectory_params(cfg: AxisConfig, start_position_m: Optional[float] = None) -> dict:
-    """The :func:`make_trajectory` parameters of ``cfg.trajectory`` (optionally blending from a start)."""
+    """The :func:`make_trajectory` parameters of ``cfg.trajectory`` (optionally blending from
+    a start position)."""
     tr = cfg.trajectory
     params = {"type": tr.type}
     if tr.type == "sinusoid":
-        params.update(center_m=tr.center_m, amplitude_m=tr.amplitude_m, omega_rad_s=tr.omega_rad_s,
-                      phase_rad=tr.phase_rad, soft_start_s=tr.soft_start_s)
+        params.update(
+            center_m=tr.center_m,
+            amplitude_m=tr.amplitude_m,
+            omega_rad_s=tr.omega_rad_s,
+            phase_rad=tr.phase_rad,
+            soft_start_s=tr.soft_start_s,
+        )
         if start_position_m is not None and tr.soft_start_s > 0.0:
             params["start_m"] = start_position_m
     elif tr.type == "point_to_point":
-        params.update(start_m=tr.start_m if start_position_m is None else start_position_m,
-                      goal_m=tr.goal_m, move_time_s=tr.move_time_s)
+        params.update(
+            start_m=tr.start_m if start_position_m is None else start_position_m,
+            goal_m=tr.goal_m,
+            move_time_s=tr.move_time_s,
+        )
     else:
-        params.update(start_m=tr.start_m if start_position_m is None else start_position_m,
-                      goal_m=tr.goal_m, t_step_s=tr.t_step_s, time_constant_s=tr.time_constant_s)
+        params.update(
+            start_m=tr.start_m if start_position_m is None else start_position_m,
+            goal_m=tr.goal_m,
+            t_step_s=tr.t_step_s,
+            time_constant_s=tr.time_constant_s,
+        )
     return params
 
 
@@ -66,7 +92,7 @@ def steady_window(cfg: AxisConfig) -> tuple:
 
 @dataclass
 class SimResult:
-    """Time series of one closed-loop run (columns ``BASE_COLUMNS + SIGNAL_NAMES``) and its config."""
+    """Time series of one closed-loop run (columns ``BASE_COLUMNS + SIGNAL_NAMES``), its config."""
 
     cfg: AxisConfig
     columns: Dict[str, array]
@@ -84,13 +110,25 @@ class SimResult:
         from .metrics import run_metrics
 
         w = window or steady_window(self.cfg)
-        m = run_metrics(self.array("t_s"), self.array("y_m"), self.array("yd_m"),
-                        self.array("voltage_v"), self.array("saturated"),
-                        self.array("p_delta_err_pa"), w, self.cfg.valve.null_voltage_v)
-        m.update(mass_kg=self.cfg.plant.mass_kg, control_rate_hz=self.cfg.controller.control_rate_hz,
-                 controller=self.cfg.simulation.controller,
-                 real_time_factor=(self.array("t_s")[-1] + 1.0 / self.cfg.controller.control_rate_hz)
-                 / self.wall_time_s if self.wall_time_s > 0 else float("nan"))
+        m = run_metrics(
+            self.array("t_s"),
+            self.array("y_m"),
+            self.array("yd_m"),
+            self.array("voltage_v"),
+            self.array("saturated"),
+            self.array("p_delta_err_pa"),
+            w,
+            self.cfg.valve.null_voltage_v,
+        )
+        m.update(
+            mass_kg=self.cfg.plant.mass_kg,
+            control_rate_hz=self.cfg.controller.control_rate_hz,
+            controller=self.cfg.simulation.controller,
+            real_time_factor=(self.array("t_s")[-1] + 1.0 / self.cfg.controller.control_rate_hz)
+            / self.wall_time_s
+            if self.wall_time_s > 0
+            else float("nan"),
+        )
         return m
 
     def to_csv(self, path) -> None:
@@ -101,12 +139,17 @@ class SimResult:
         np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
 
 
-def simulate(cfg: AxisConfig, duration_s: Optional[float] = None,
-             progress: Optional[Callable[[float], None]] = None,
-             on_tick: Optional[Callable] = None) -> SimResult:
-    """Run one closed-loop simulation of ``cfg`` for ``duration_s`` (default ``simulation.duration_s``).
+def simulate(
+    cfg: AxisConfig,
+    duration_s: Optional[float] = None,
+    progress: Optional[Callable[[float], None]] = None,
+    on_tick: Optional[Callable] = None,
+) -> SimResult:
+    """Run one closed-loop simulation of ``cfg`` for ``duration_s`` (default
+    ``simulation.duration_s``).
 
-    ``progress(fraction)`` is called about every 0.5 simulated seconds; ``on_tick(t, plant, ctrl, ref)``
+    ``progress(fraction)`` is called about every 0.5 simulated seconds; ``on_tick(t, plant, ctrl,
+    ref)``
     (if given) after every controller update, e.g. to write a bag.
     """
     duration = cfg.simulation.duration_s if duration_s is None else duration_s
@@ -130,7 +173,7 @@ def simulate(cfg: AxisConfig, duration_s: Optional[float] = None,
         delay_frac = 0.0
     null = cfg.valve.null_voltage_v
     queue = deque([null] * (whole + 1)) if (whole or delay_frac) else deque()
-    base_rows, sig_rows = array("d"), array("d")      # row-major, split into columns at the end
+    base_rows, sig_rows = array("d"), array("d")  # row-major, split into columns at the end
     base, sig = base_rows.extend, sig_rows.extend
     step, law, sample, signals = plant.step, loop.law, traj.sample, ctrl.signals
     every = max(1, int(round(0.5 / dt)))

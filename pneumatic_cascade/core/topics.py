@@ -2,8 +2,8 @@
 
 Nodes, the recorder, the offline bag writer, the bag analyser and the replay all import from here;
 README.md documents the same table. Names are *relative* (no leading slash) so that a namespace
-(``--ros-args -r __ns:=/axis2``) or a remapping runs several axes side by side; only ``/diagnostics``
-is absolute, as the diagnostic aggregator expects.
+(``--ros-args -r __ns:=/axis2``) or a remapping runs several axes side by side; only
+``/diagnostics`` is absolute, as the diagnostic aggregator expects.
 
 All values are SI: m, m/s, m/s^2, m/s^3, Pa (absolute), N, V. Stamps are the *sample time* of the
 data (``header.stamp``); the valve command carries the stamp of the sensor sample it was computed
@@ -12,16 +12,16 @@ from, so ``receive_time(command) - stamp(command)`` in a bag is the sensor-to-co
 This module imports no ROS package, so the ROS-free core (offline simulation, bag analysis) can use
 the names; :func:`qos_profile` builds the rclpy QoS object on demand.
 
-QoS choices (measured figures in the issue note of issue 3):
+QoS choices:
 
-* Sensor, reference and command streams are RELIABLE, KEEP_LAST(10), VOLATILE. On this machine
-  best-effort depth-1 lost 0.1-1.5 % of 1 kHz messages between processes, reliable depth-10 lost
-  0-5 in 10 000; the controller always uses the newest complete sample, so a short queue costs no
-  latency, and a reliable stream lets a bag prove that no command was lost.
-* Controller internal signals: RELIABLE, KEEP_LAST(100): for analysis only, never read by a control
-  loop, so a deeper queue absorbs recorder hiccups.
+* Sensor, reference and command streams are RELIABLE, KEEP_LAST(10), VOLATILE: best effort lost
+  messages between processes at 1 kHz; the controller always uses the newest complete sample, so
+  a short queue costs no latency, and a reliable stream lets a bag prove no command was lost.
+* Controller internal signals: RELIABLE, KEEP_LAST(100): for analysis only, never read by a
+  control loop, so a deeper queue absorbs recorder hiccups.
 * ``/diagnostics``: RELIABLE, KEEP_LAST(10) at about 1 Hz, as diagnostic_updater does.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -68,8 +68,8 @@ JOINT_STATES = Topic(
         ("effort[0]", "pneumatic force A*(p1 - p2) [N]"),
     ),
     description="Piston motion, one message per sensor sample (plant simulator or valve driver), "
-                "published after the sample's two pressures: the controller completes the sample "
-                "on it (pressures that come later complete it at the next control tick).",
+    "published after the sample's two pressures: the controller completes the sample "
+    "on it (pressures that come later complete it at the next control tick).",
 )
 
 CHAMBER1_PRESSURE = Topic(
@@ -106,20 +106,26 @@ REFERENCE = Topic(
     fields=(
         ("header.stamp", "time at which points[0] applies"),
         ("joint_names[0]", f"'{AXIS_JOINT}'"),
-        ("points[i]", "CONVENTION: a batch of points one control period apart; point i applies at "
-                      "header.stamp + time_from_start[i] - time_from_start[0]"),
+        (
+            "points[i]",
+            "CONVENTION: a batch of points one control period apart; point i applies at "
+            "header.stamp + time_from_start[i] - time_from_start[0]",
+        ),
         ("points[i].positions[0]", "y_d [m]"),
         ("points[i].velocities[0]", "dy_d/dt [m/s]"),
         ("points[i].accelerations[0]", "d2y_d/dt2 [m/s^2]"),
-        ("points[i].effort[0]", "CONVENTION: d3y_d/dt3, the jerk [m/s^3] (no standard field holds it)"),
+        (
+            "points[i].effort[0]",
+            "CONVENTION: d3y_d/dt3, the jerk [m/s^3] (no standard field holds it)",
+        ),
         ("points[i].time_from_start", "time since the trajectory started"),
     ),
     description="Desired trajectory and its first three derivatives: every "
-                "trajectory.publish_every_ticks control periods (10) one message of "
-                "trajectory.preview_points points (20), so the points beyond the next message are a "
-                "preview that bridges a late message. A consumer evaluates it at time t from the newest "
-                "message: its last point at or before t, extrapolated with its derivatives. A "
-                "one-point message per period is a valid batch of one.",
+    "trajectory.publish_every_ticks control periods (10) one message of "
+    "trajectory.preview_points points (20), so the points beyond the next message are a "
+    "preview that bridges a late message. A consumer evaluates it at time t from the newest "
+    "message: its last point at or before t, extrapolated with its derivatives. A "
+    "one-point message per period is a valid batch of one.",
 )
 
 VALVE_COMMAND = Topic(
@@ -143,12 +149,15 @@ CONTROLLER_STATE = Topic(
     fields=(
         ("header.stamp", "stamp of the sensor sample used, as on valve_command"),
         ("name[i]", "signal names, see pneumatic_cascade.core.controller.SIGNAL_NAMES"),
-        ("position[i]", "signal values in SI units (m, m/s, N, Pa, Pa/s, V, s, 0/1 flags); "
-                        "y_err_m and v_err_m_s are the errors at the sample, prediction_s the "
-                        "delay-compensation horizon"),
+        (
+            "position[i]",
+            "signal values in SI units (m, m/s, N, Pa, Pa/s, V, s, 0/1 flags); "
+            "y_err_m and v_err_m_s are the errors at the sample, prediction_s the "
+            "delay-compensation horizon",
+        ),
     ),
-    description="Controller internal signals per tick (tracking error, s, g_d, pΔd, p̃Δ, û, saturation, "
-                "prediction horizon τ).",
+    description="Controller internal signals per tick (tracking error, s, g_d, pΔd, p̃Δ, û, "
+    "saturation, prediction horizon τ).",
 )
 
 DIAGNOSTICS = Topic(
@@ -201,11 +210,8 @@ def offered_qos_yaml(topic: Topic) -> str:
         f"  depth: {topic.depth}\n"
         f"  reliability: {'reliable' if topic.reliable else 'best_effort'}\n"
         "  durability: volatile\n"
-        "  deadline:\n" + inf +
-        "  lifespan:\n" + inf +
-        "  liveliness: automatic\n"
-        "  liveliness_lease_duration:\n" + inf +
-        "  avoid_ros_namespace_conventions: false\n"
+        "  deadline:\n" + inf + "  lifespan:\n" + inf + "  liveliness: automatic\n"
+        "  liveliness_lease_duration:\n" + inf + "  avoid_ros_namespace_conventions: false\n"
     )
 
 

@@ -1,32 +1,39 @@
 """Reference trajectories for the pneumatic axis: y_d and its first three derivatives.
 
-The cascade controller (physics.md §2.5, §2.8) needs, at every control tick, the desired position
-``y_d`` [m] and its derivatives ``dy_d`` [m/s], ``d2y_d`` [m/s^2] and ``d3y_d`` [m/s^3]; the third one
-enters the desired pressure-difference rate ``dp_Δd/dt``. Every trajectory here is therefore at least
-C3 (position, velocity, acceleration and jerk continuous), and its derivatives are the exact analytic
+The cascade controller (docs/MODEL.md §2.5, §2.8) needs, at every control tick, the desired position
+``y_d`` [m] and its derivatives ``dy_d`` [m/s], ``d2y_d`` [m/s^2] and ``d3y_d`` [m/s^3]; the third
+one
+enters the desired pressure-difference rate ``dp_Δd/dt``. Every trajectory here is therefore at
+least
+C3 (position, velocity, acceleration and jerk continuous), and its derivatives are the exact
+analytic
 ones, not finite differences.
 
-Coordinates (physics.md §1): ``y`` is the absolute piston position in ``[0, L]`` (``L`` = stroke,
-1 m by default); the paper's reference is ``y_d(t) = L/2 + 0.45 sin(2 t)``. Time ``t`` [s] is measured
+Coordinates (docs/MODEL.md §1): ``y`` is the absolute piston position in ``[0, L]`` (``L`` = stroke,
+1 m by default); the paper's reference is ``y_d(t) = L/2 + 0.45 sin(2 t)``. Time ``t`` [s] is
+measured
 from the start of the trajectory. For ``t < 0`` (not started yet) every trajectory rests at its
 ``t = 0`` position with zero derivatives.
 
 Kinds:
 
 * :class:`Sinusoid` -- ``center + amplitude sin(omega t + phase)``, optionally with a C3 soft start
-  (physics.md §5.1 "Start-up": from rest the bare paper sinusoid demands 0.9 m/s at t = 0) and
+  (docs/MODEL.md §5.1 "Start-up": from rest the bare paper sinusoid demands 0.9 m/s at t = 0) and
   optionally blended from the axis' current position.
 * :class:`PointToPoint` -- C3 7th-order ("minimum snap"-style) moves through one or more waypoints,
   with dwell times, holding the last waypoint afterwards.
-* :class:`FilteredStep` -- a step through a 4th-order critically damped low-pass ``1/(tau s + 1)^4``.
+* :class:`FilteredStep` -- a step through a 4th-order critically damped low-pass ``1/(tau s +
+1)^4``.
 
-:func:`make_trajectory` builds one from a parameter dict (ROS parameters, YAML); :func:`check_feasible`
+:func:`make_trajectory` builds one from a parameter dict (ROS parameters, YAML);
+:func:`check_feasible`
 refuses trajectories that leave the stroke or exceed the axis' velocity / acceleration limits.
 
 The evaluation path (:meth:`Trajectory.sample`) is pure Python on plain floats using only
 :mod:`math`; it allocates nothing but the returned 4-tuple, so it can run at every 1 ms tick.
 This module imports no ROS package and no numpy.
 """
+
 from __future__ import annotations
 
 import math
@@ -52,9 +59,9 @@ Sample = Tuple[float, float, float, float]
 
 _INF = math.inf
 
-#: Amplitude of the seed paper's reference sinusoid [m] (physics.md §1.2).
+#: Amplitude of the seed paper's reference sinusoid [m] (docs/MODEL.md §1.2).
 PAPER_AMPLITUDE_M = 0.45
-#: Angular frequency of the seed paper's reference sinusoid [rad/s] (physics.md §1.2).
+#: Angular frequency of the seed paper's reference sinusoid [rad/s] (docs/MODEL.md §1.2).
 PAPER_OMEGA_RAD_S = 2.0
 
 
@@ -63,10 +70,12 @@ def extrapolate(yd: float, vd: float, ad: float, jd: float, dt: float):
     expansion with constant jerk: exact for a cubic, about 1 µm for 0.5 ms of the paper's
     sinusoid. The one formula the controller node, the offline loop's delay compensation and the
     bag replay use (so a replay reproduces the node bit for bit)."""
-    return (yd + dt * (vd + dt * (0.5 * ad + dt * (jd / 6.0))),
-            vd + dt * (ad + dt * 0.5 * jd),
-            ad + dt * jd,
-            jd)
+    return (
+        yd + dt * (vd + dt * (0.5 * ad + dt * (jd / 6.0))),
+        vd + dt * (ad + dt * 0.5 * jd),
+        ad + dt * jd,
+        jd,
+    )
 
 
 class TrajectoryError(ValueError):
@@ -76,6 +85,7 @@ class TrajectoryError(ValueError):
 # --------------------------------------------------------------------------------------------------
 # Validation helpers (construction time only, never in the evaluation path)
 # --------------------------------------------------------------------------------------------------
+
 
 def _real(name: str, value: Any) -> float:
     """``value`` as a finite float, else TrajectoryError naming ``name``."""
@@ -92,8 +102,11 @@ def _real(name: str, value: Any) -> float:
 
 def _is_seq(value: Any) -> bool:
     """A list-like of values (list, tuple, numpy array), not a string."""
-    return not isinstance(value, (str, bytes)) and hasattr(value, "__len__") \
+    return (
+        not isinstance(value, (str, bytes))
+        and hasattr(value, "__len__")
         and hasattr(value, "__iter__")
+    )
 
 
 def _positive(name: str, value: Any) -> float:
@@ -111,11 +124,12 @@ def _non_negative(name: str, value: Any) -> float:
 
 
 def _per_item(name: str, value: Any, n: int, check) -> Tuple[float, ...]:
-    """A scalar (repeated ``n`` times) or a sequence of length ``n``, each item validated by ``check``."""
+    """A scalar (repeated ``n`` times) or a sequence of length ``n``, each item checked."""
     if _is_seq(value):
         if len(value) != n:
             raise TrajectoryError(
-                f"{name} = {list(value)!r} has {len(value)} entries, expected 1 value or {n}")
+                f"{name} = {list(value)!r} has {len(value)} entries, expected 1 value or {n}"
+            )
         return tuple(check(f"{name}[{i}]", v) for i, v in enumerate(value))
     return (check(name, value),) * n
 
@@ -127,8 +141,10 @@ def _check_time(t: float) -> None:
 
 
 # --------------------------------------------------------------------------------------------------
-# The 7th-order smoothstep S(x) = 35x^4 - 84x^5 + 70x^6 - 20x^7 (C3: S', S'', S''' vanish at 0 and 1)
+# The 7th-order smoothstep S(x) = 35x^4 - 84x^5 + 70x^6 - 20x^7 (C3: S', S'', S''' vanish at 0 and
+# 1)
 # --------------------------------------------------------------------------------------------------
+
 
 def smoothstep7(x: float) -> Sample:
     """7th-order 0-1 polynomial ``S(x) = 35x^4 - 84x^5 + 70x^6 - 20x^7`` and ``dS/dx .. d3S/dx3``.
@@ -143,10 +159,12 @@ def smoothstep7(x: float) -> Sample:
     if x >= 1.0:
         return (1.0, 0.0, 0.0, 0.0)
     u = x * (1.0 - x)
-    return (x * x * x * x * (35.0 + x * (-84.0 + x * (70.0 - 20.0 * x))),
-            140.0 * u * u * u,
-            420.0 * u * u * (1.0 - 2.0 * x),
-            840.0 * u * (1.0 - 5.0 * u))
+    return (
+        x * x * x * x * (35.0 + x * (-84.0 + x * (70.0 - 20.0 * x))),
+        140.0 * u * u * u,
+        420.0 * u * u * (1.0 - 2.0 * x),
+        840.0 * u * (1.0 - 5.0 * u),
+    )
 
 
 #: max |S'| (at x = 1/2), max |S''| (at u = x(1-x) = 1/5), max |S'''| (at x = 1/2).
@@ -158,6 +176,7 @@ _S3_MAX = 840.0 * 0.25 * 0.25
 # --------------------------------------------------------------------------------------------------
 # Base class
 # --------------------------------------------------------------------------------------------------
+
 
 class Trajectory:
     """A reference ``y_d(t)`` with three analytic derivatives.
@@ -183,7 +202,8 @@ class Trajectory:
         """Extremes over all ``t >= 0``.
 
         Keys: ``'y_min'``, ``'y_max'`` [m] (signed position extremes), ``'v_max'`` [m/s],
-        ``'a_max'`` [m/s^2], ``'j_max'`` [m/s^3] (maxima of the absolute values). Returns a new dict.
+        ``'a_max'`` [m/s^2], ``'j_max'`` [m/s^3] (maxima of the absolute values). Returns a new
+        dict.
         """
         raise NotImplementedError
 
@@ -193,13 +213,19 @@ class Trajectory:
 
 
 def _bounds_dict(y_min: float, y_max: float, v: float, a: float, j: float) -> Dict[str, float]:
-    return {"y_min": float(y_min), "y_max": float(y_max),
-            "v_max": float(v), "a_max": float(a), "j_max": float(j)}
+    return {
+        "y_min": float(y_min),
+        "y_max": float(y_max),
+        "v_max": float(v),
+        "a_max": float(a),
+        "j_max": float(j),
+    }
 
 
 # --------------------------------------------------------------------------------------------------
 # Sinusoid with optional C3 soft start
 # --------------------------------------------------------------------------------------------------
+
 
 class Sinusoid(Trajectory):
     """``y_d = start + (center - start + amplitude sin(omega t + phase)) e(t)``.
@@ -230,20 +256,42 @@ class Sinusoid(Trajectory):
         start_position_m: current axis position [m] to blend from, or None (start at ``center``).
     """
 
-    __slots__ = ("center_m", "amplitude_m", "omega_rad_s", "phase_rad", "soft_start_s",
-                 "start_position_m", "_start", "_off", "_aw", "_aw2", "_aw3",
-                 "_inv_T", "_inv_T2", "_inv_T3", "_y0", "_bounds")
+    __slots__ = (
+        "center_m",
+        "amplitude_m",
+        "omega_rad_s",
+        "phase_rad",
+        "soft_start_s",
+        "start_position_m",
+        "_start",
+        "_off",
+        "_aw",
+        "_aw2",
+        "_aw3",
+        "_inv_T",
+        "_inv_T2",
+        "_inv_T3",
+        "_y0",
+        "_bounds",
+    )
 
-    def __init__(self, center_m: float, amplitude_m: float, omega_rad_s: float,
-                 phase_rad: float = 0.0, soft_start_s: float = 0.0,
-                 start_position_m: Optional[float] = None) -> None:
+    def __init__(
+        self,
+        center_m: float,
+        amplitude_m: float,
+        omega_rad_s: float,
+        phase_rad: float = 0.0,
+        soft_start_s: float = 0.0,
+        start_position_m: Optional[float] = None,
+    ) -> None:
         self.center_m = _real("center_m", center_m)
         self.amplitude_m = _non_negative("amplitude_m", amplitude_m)
         self.omega_rad_s = _positive("omega_rad_s", omega_rad_s)
         self.phase_rad = _real("phase_rad", phase_rad)
         self.soft_start_s = _non_negative("soft_start_s", soft_start_s)
-        self.start_position_m = (None if start_position_m is None
-                                 else _real("start_position_m", start_position_m))
+        self.start_position_m = (
+            None if start_position_m is None else _real("start_position_m", start_position_m)
+        )
         self.duration_s = _INF
         c, a, w = self.center_m, self.amplitude_m, self.omega_rad_s
         self._start = c if self.start_position_m is None else self.start_position_m
@@ -259,23 +307,33 @@ class Sinusoid(Trajectory):
         self._y0 = self._start if T > 0.0 else c + a * sin(self.phase_rad)
 
     @classmethod
-    def paper(cls, stroke_m: float = 1.0, soft_start_s: float = 0.0,
-              start_position_m: Optional[float] = None) -> "Sinusoid":
-        """The seed paper's reference ``L/2 + 0.45 sin(2 t)`` (physics.md §1.2), optionally soft-started."""
+    def paper(
+        cls,
+        stroke_m: float = 1.0,
+        soft_start_s: float = 0.0,
+        start_position_m: Optional[float] = None,
+    ) -> "Sinusoid":
+        """The paper's reference ``L/2 + 0.45 sin(2 t)`` (docs/MODEL.md §1.2), optionally
+        soft-started."""
         L = _positive("stroke_m", stroke_m)
-        return cls(0.5 * L, PAPER_AMPLITUDE_M, PAPER_OMEGA_RAD_S, 0.0, soft_start_s,
-                   start_position_m)
+        return cls(
+            0.5 * L, PAPER_AMPLITUDE_M, PAPER_OMEGA_RAD_S, 0.0, soft_start_s, start_position_m
+        )
 
     def sample(self, t: float) -> Sample:
-        """``(y_d [m], dy_d [m/s], d2y_d [m/s^2], d3y_d [m/s^3])`` at ``t`` [s]; see the class doc."""
+        """``(y_d [m], dy_d [m/s], d2y_d [m/s^2], d3y_d [m/s^3])`` at ``t`` [s]."""
         t = float(t)
         if self.soft_start_s <= t < _INF:
             # Steady sinusoid: exactly the paper's formula.
             arg = self.omega_rad_s * t + self.phase_rad
             s = sin(arg)
             c = cos(arg)
-            return (self.center_m + self.amplitude_m * s, self._aw * c, -self._aw2 * s,
-                    -self._aw3 * c)
+            return (
+                self.center_m + self.amplitude_m * s,
+                self._aw * c,
+                -self._aw2 * s,
+                -self._aw3 * c,
+            )
         if not t > 0.0:
             _check_time(t)
             return (self._y0, 0.0, 0.0, 0.0)
@@ -295,10 +353,12 @@ class Sinusoid(Trajectory):
         e1 = 140.0 * u * u * u * self._inv_T
         e2 = 420.0 * u * u * (1.0 - 2.0 * x) * self._inv_T2
         e3 = 840.0 * u * (1.0 - 5.0 * u) * self._inv_T3
-        return (self._start + g0 * e0,
-                g1 * e0 + g0 * e1,
-                g2 * e0 + 2.0 * g1 * e1 + g0 * e2,
-                g3 * e0 + 3.0 * (g2 * e1 + g1 * e2) + g0 * e3)
+        return (
+            self._start + g0 * e0,
+            g1 * e0 + g0 * e1,
+            g2 * e0 + 2.0 * g1 * e1 + g0 * e2,
+            g3 * e0 + 3.0 * (g2 * e1 + g1 * e2) + g0 * e3,
+        )
 
     def bounds(self) -> Dict[str, float]:
         """Extremes over all t >= 0 (see :meth:`Trajectory.bounds`).
@@ -324,9 +384,11 @@ class Sinusoid(Trajectory):
         return dict(self._bounds)
 
     def __repr__(self) -> str:
-        return (f"Sinusoid(center_m={self.center_m!r}, amplitude_m={self.amplitude_m!r}, "
-                f"omega_rad_s={self.omega_rad_s!r}, phase_rad={self.phase_rad!r}, "
-                f"soft_start_s={self.soft_start_s!r}, start_position_m={self.start_position_m!r})")
+        return (
+            f"Sinusoid(center_m={self.center_m!r}, amplitude_m={self.amplitude_m!r}, "
+            f"omega_rad_s={self.omega_rad_s!r}, phase_rad={self.phase_rad!r}, "
+            f"soft_start_s={self.soft_start_s!r}, start_position_m={self.start_position_m!r})"
+        )
 
 
 def _dense_max(fn, k: int, t0: float, t1: float, n: int) -> float:
@@ -361,6 +423,7 @@ def _dense_max(fn, k: int, t0: float, t1: float, n: int) -> float:
 # Point-to-point moves through waypoints
 # --------------------------------------------------------------------------------------------------
 
+
 class PointToPoint(Trajectory):
     """C3 moves ``start -> waypoint[0] -> waypoint[1] -> ...`` with dwells; holds the last one.
 
@@ -380,12 +443,15 @@ class PointToPoint(Trajectory):
         dwell_s: dwell at each waypoint after arrival [s], >= 0; one value or one per waypoint.
     """
 
-    __slots__ = ("start_m", "waypoints_m", "move_times_s", "dwells_s",
-                 "_t0", "_seg", "_bounds")
+    __slots__ = ("start_m", "waypoints_m", "move_times_s", "dwells_s", "_t0", "_seg", "_bounds")
 
-    def __init__(self, start_m: float, goal_m: Union[float, Sequence[float]],
-                 move_time_s: Union[float, Sequence[float]],
-                 dwell_s: Union[float, Sequence[float]] = 0.0) -> None:
+    def __init__(
+        self,
+        start_m: float,
+        goal_m: Union[float, Sequence[float]],
+        move_time_s: Union[float, Sequence[float]],
+        dwell_s: Union[float, Sequence[float]] = 0.0,
+    ) -> None:
         self.start_m = _real("start_m", start_m)
         if _is_seq(goal_m):
             if len(goal_m) == 0:
@@ -433,7 +499,7 @@ class PointToPoint(Trajectory):
         return self.waypoints_m[-1]
 
     def sample(self, t: float) -> Sample:
-        """``(y_d [m], dy_d [m/s], d2y_d [m/s^2], d3y_d [m/s^3])`` at ``t`` [s]; see the class doc."""
+        """``(y_d [m], dy_d [m/s], d2y_d [m/s^2], d3y_d [m/s^3])`` at ``t`` [s]."""
         t = float(t)
         if not t > 0.0:
             _check_time(t)
@@ -443,23 +509,28 @@ class PointToPoint(Trajectory):
             return (ya, 0.0, 0.0, 0.0)
         x = (t - tb) * inv_T
         u = x * (1.0 - x)
-        return (ya + D * x * x * x * x * (35.0 + x * (-84.0 + x * (70.0 - 20.0 * x))),
-                d1 * 140.0 * u * u * u,
-                d2 * 420.0 * u * u * (1.0 - 2.0 * x),
-                d3 * 840.0 * u * (1.0 - 5.0 * u))
+        return (
+            ya + D * x * x * x * x * (35.0 + x * (-84.0 + x * (70.0 - 20.0 * x))),
+            d1 * 140.0 * u * u * u,
+            d2 * 420.0 * u * u * (1.0 - 2.0 * x),
+            d3 * 840.0 * u * (1.0 - 5.0 * u),
+        )
 
     def bounds(self) -> Dict[str, float]:
         """Analytic extremes (see :meth:`Trajectory.bounds`)."""
         return dict(self._bounds)
 
     def __repr__(self) -> str:
-        return (f"PointToPoint(start_m={self.start_m!r}, goal_m={list(self.waypoints_m)!r}, "
-                f"move_time_s={list(self.move_times_s)!r}, dwell_s={list(self.dwells_s)!r})")
+        return (
+            f"PointToPoint(start_m={self.start_m!r}, goal_m={list(self.waypoints_m)!r}, "
+            f"move_time_s={list(self.move_times_s)!r}, dwell_s={list(self.dwells_s)!r})"
+        )
 
 
 # --------------------------------------------------------------------------------------------------
 # Step through a 4th-order critically damped low-pass
 # --------------------------------------------------------------------------------------------------
+
 
 def _fstep_constants() -> Tuple[float, float, float, float]:
     """(max|v| tau/D, max|a| tau^2/D, max|j| tau^3/D, x_settle) of the 1/(tau s + 1)^4 step."""
@@ -472,15 +543,17 @@ def _fstep_constants() -> Tuple[float, float, float, float]:
         return exp(-x) * (x - x * x + x * x * x / 6.0)
 
     a = max(abs(acc(3.0 - sqrt(3.0))), abs(acc(3.0 + sqrt(3.0))))  # roots of x^2 - 6x + 6
-    # Extremes of the jerk: roots of x^3 - 9x^2 + 18x - 6 (Laguerre L3); x = z + 3, z^3 - 9z - 6 = 0.
+    # Extremes of the jerk: roots of x^3 - 9x^2 + 18x - 6 (Laguerre L3); x = z + 3, z^3 - 9z - 6 =
+    # 0.
     r = 2.0 * sqrt(3.0)
     phi = math.acos(1.0 / sqrt(3.0)) / 3.0
     j = max(abs(jerk(3.0 + r * cos(phi - 2.0 * math.pi * k / 3.0))) for k in range(3))
-    # Settling: residual e^-x (1 + x + x^2/2 + x^3/6) falls to _FSTEP_SETTLE (monotone) -> bisection.
+    # Settling: residual e^-x (1 + x + x^2/2 + x^3/6) falls to _FSTEP_SETTLE (monotone) ->
+    # bisection.
     lo, hi = 0.0, 100.0
     for _ in range(200):
         mid = 0.5 * (lo + hi)
-        if exp(-mid) * (1.0 + mid + mid * mid / 2.0 + mid ** 3 / 6.0) > _FSTEP_SETTLE:
+        if exp(-mid) * (1.0 + mid + mid * mid / 2.0 + mid**3 / 6.0) > _FSTEP_SETTLE:
             lo = mid
         else:
             hi = mid
@@ -498,7 +571,8 @@ class FilteredStep(Trajectory):
     With ``x = (t - t_step)/tau`` and ``D = y1 - y0``, for ``t >= t_step``:
     ``y = y1 - D e^-x (1 + x + x^2/2 + x^3/6)``, ``dy = (D/tau) e^-x x^3/6``,
     ``d2y = (D/tau^2) e^-x (x^2/2 - x^3/6)``, ``d3y = (D/tau^3) e^-x (x - x^2 + x^3/6)``;
-    ``y = y0`` before. Velocity, acceleration and jerk all start at 0, so the reference is C3 for all
+    ``y = y0`` before. Velocity, acceleration and jerk all start at 0, so the reference is C3 for
+    all
     t (the snap jumps at t_step). Monotone, no overshoot. Peaks (analytic): ``|v| = 0.2240 D/tau``
     (at x = 3), ``|a| = 0.1306 D/tau^2`` (at x = 3 - sqrt 3), ``|j| = 0.1682 D/tau^3`` (at the first
     root of the Laguerre polynomial L3, x = 0.416).
@@ -513,11 +587,22 @@ class FilteredStep(Trajectory):
         t_step_s: time of the step [s], >= 0.
     """
 
-    __slots__ = ("start_m", "goal_m", "time_constant_s", "t_step_s",
-                 "_D", "_inv_tau", "_d1", "_d2", "_d3", "_bounds")
+    __slots__ = (
+        "start_m",
+        "goal_m",
+        "time_constant_s",
+        "t_step_s",
+        "_D",
+        "_inv_tau",
+        "_d1",
+        "_d2",
+        "_d3",
+        "_bounds",
+    )
 
-    def __init__(self, start_m: float, goal_m: float, time_constant_s: float,
-                 t_step_s: float = 0.0) -> None:
+    def __init__(
+        self, start_m: float, goal_m: float, time_constant_s: float, t_step_s: float = 0.0
+    ) -> None:
         self.start_m = _real("start_m", start_m)
         self.goal_m = _real("goal_m", goal_m)
         self.time_constant_s = _positive("time_constant_s", time_constant_s)
@@ -531,12 +616,16 @@ class FilteredStep(Trajectory):
         self._d3 = D / (tau * tau * tau)
         self.duration_s = self.t_step_s + _FS_X_SETTLE * tau
         aD = abs(D)
-        self._bounds = _bounds_dict(min(self.start_m, self.goal_m), max(self.start_m, self.goal_m),
-                                    _FS_V * aD / tau, _FS_A * aD / (tau * tau),
-                                    _FS_J * aD / (tau * tau * tau))
+        self._bounds = _bounds_dict(
+            min(self.start_m, self.goal_m),
+            max(self.start_m, self.goal_m),
+            _FS_V * aD / tau,
+            _FS_A * aD / (tau * tau),
+            _FS_J * aD / (tau * tau * tau),
+        )
 
     def sample(self, t: float) -> Sample:
-        """``(y_d [m], dy_d [m/s], d2y_d [m/s^2], d3y_d [m/s^3])`` at ``t`` [s]; see the class doc."""
+        """``(y_d [m], dy_d [m/s], d2y_d [m/s^2], d3y_d [m/s^3])`` at ``t`` [s]."""
         t = float(t)
         if not t > self.t_step_s:
             _check_time(t)
@@ -547,18 +636,22 @@ class FilteredStep(Trajectory):
         ex = exp(-x)
         x2 = x * x
         x3 = x2 * x
-        return (self.goal_m - self._D * ex * (1.0 + x + 0.5 * x2 + x3 / 6.0),
-                self._d1 * ex * x3 / 6.0,
-                self._d2 * ex * (0.5 * x2 - x3 / 6.0),
-                self._d3 * ex * (x - x2 + x3 / 6.0))
+        return (
+            self.goal_m - self._D * ex * (1.0 + x + 0.5 * x2 + x3 / 6.0),
+            self._d1 * ex * x3 / 6.0,
+            self._d2 * ex * (0.5 * x2 - x3 / 6.0),
+            self._d3 * ex * (x - x2 + x3 / 6.0),
+        )
 
     def bounds(self) -> Dict[str, float]:
         """Analytic extremes (see :meth:`Trajectory.bounds`)."""
         return dict(self._bounds)
 
     def __repr__(self) -> str:
-        return (f"FilteredStep(start_m={self.start_m!r}, goal_m={self.goal_m!r}, "
-                f"time_constant_s={self.time_constant_s!r}, t_step_s={self.t_step_s!r})")
+        return (
+            f"FilteredStep(start_m={self.start_m!r}, goal_m={self.goal_m!r}, "
+            f"time_constant_s={self.time_constant_s!r}, t_step_s={self.t_step_s!r})"
+        )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -567,10 +660,14 @@ class FilteredStep(Trajectory):
 
 #: For each ``type``: (required keys, optional keys with defaults).
 TRAJECTORY_TYPES: Dict[str, Tuple[Tuple[str, ...], Dict[str, Any]]] = {
-    "sinusoid": (("center_m", "amplitude_m", "omega_rad_s"),
-                 {"phase_rad": 0.0, "soft_start_s": 0.0, "start_m": None}),
-    "point_to_point": (("start_m", "move_time_s"),
-                       {"goal_m": None, "waypoints_m": None, "dwell_s": 0.0}),
+    "sinusoid": (
+        ("center_m", "amplitude_m", "omega_rad_s"),
+        {"phase_rad": 0.0, "soft_start_s": 0.0, "start_m": None},
+    ),
+    "point_to_point": (
+        ("start_m", "move_time_s"),
+        {"goal_m": None, "waypoints_m": None, "dwell_s": 0.0},
+    ),
     "filtered_step": (("start_m", "goal_m", "time_constant_s"), {"t_step_s": 0.0}),
 }
 
@@ -587,7 +684,8 @@ def make_trajectory(params: Mapping[str, Any], strict: bool = True) -> Trajector
       from, :class:`Sinusoid` ``start_position_m``).
     * ``'point_to_point'``: ``start_m``, ``move_time_s`` (required; scalar or one per waypoint) and
       exactly one of ``goal_m`` (scalar) or ``waypoints_m`` (list); ``dwell_s`` (0; scalar or list).
-    * ``'filtered_step'``: ``start_m``, ``goal_m``, ``time_constant_s`` (required); ``t_step_s`` (0).
+    * ``'filtered_step'``: ``start_m``, ``goal_m``, ``time_constant_s`` (required); ``t_step_s``
+    (0).
 
     A value of None counts as "not given". Keys that no trajectory type knows always raise; keys of
     another type raise when ``strict`` (default) and are ignored otherwise (useful when a node
@@ -599,15 +697,20 @@ def make_trajectory(params: Mapping[str, Any], strict: bool = True) -> Trajector
     kind = params.get("type")
     if not isinstance(kind, str) or kind not in TRAJECTORY_TYPES:
         raise TrajectoryError(
-            f"type = {kind!r} is not a trajectory type; expected one of {sorted(TRAJECTORY_TYPES)}")
+            f"type = {kind!r} is not a trajectory type; expected one of {sorted(TRAJECTORY_TYPES)}"
+        )
     required, optional = TRAJECTORY_TYPES[kind]
     for key in params:
         if key not in _ALL_KEYS:
-            raise TrajectoryError(f"{key} = {params[key]!r} is not a trajectory parameter "
-                                  f"(known for type {kind!r}: {sorted((*required, *optional))})")
+            raise TrajectoryError(
+                f"{key} = {params[key]!r} is not a trajectory parameter "
+                f"(known for type {kind!r}: {sorted((*required, *optional))})"
+            )
         if strict and key != "type" and key not in required and key not in optional:
-            raise TrajectoryError(f"{key} = {params[key]!r} is not a parameter of type {kind!r} "
-                                  f"(known: {sorted((*required, *optional))})")
+            raise TrajectoryError(
+                f"{key} = {params[key]!r} is not a parameter of type {kind!r} "
+                f"(known: {sorted((*required, *optional))})"
+            )
     p = dict(optional)
     p.update({k: v for k, v in params.items() if k in required or k in optional})
     for key in required:
@@ -620,19 +723,29 @@ def make_trajectory(params: Mapping[str, Any], strict: bool = True) -> Trajector
     if kind == "sinusoid":
         if p["start_m"] is not None:
             _real("start_m", p["start_m"])  # so that the error names the factory key
-        return Sinusoid(p["center_m"], p["amplitude_m"], p["omega_rad_s"], p["phase_rad"],
-                        p["soft_start_s"], p["start_m"])
+        return Sinusoid(
+            p["center_m"],
+            p["amplitude_m"],
+            p["omega_rad_s"],
+            p["phase_rad"],
+            p["soft_start_s"],
+            p["start_m"],
+        )
     if kind == "point_to_point":
         goal, wps = p["goal_m"], p["waypoints_m"]
         if (goal is None) == (wps is None):
             raise TrajectoryError(
-                f"give exactly one of goal_m or waypoints_m (goal_m = {goal!r}, waypoints_m = {wps!r})")
+                "give exactly one of goal_m or waypoints_m "
+                f"(goal_m = {goal!r}, waypoints_m = {wps!r})"
+            )
         if wps is not None:
             if not _is_seq(wps):
                 raise TrajectoryError(f"waypoints_m = {wps!r} is not a list of positions")
             goal = list(wps)
         elif _is_seq(goal):
-            raise TrajectoryError(f"goal_m = {goal!r} must be one position; use waypoints_m for a list")
+            raise TrajectoryError(
+                f"goal_m = {goal!r} must be one position; use waypoints_m for a list"
+            )
         return PointToPoint(p["start_m"], goal, p["move_time_s"], p["dwell_s"])
     return FilteredStep(p["start_m"], p["goal_m"], p["time_constant_s"], p["t_step_s"])
 
@@ -641,11 +754,19 @@ def make_trajectory(params: Mapping[str, Any], strict: bool = True) -> Trajector
 # Feasibility
 # --------------------------------------------------------------------------------------------------
 
-def check_feasible(traj: Trajectory, stroke_m: float, v_max_m_s: float, a_max_m_s2: float,
-                   margin_m: float = 0.0, j_max_m_s3: float = _INF) -> Dict[str, float]:
+
+def check_feasible(
+    traj: Trajectory,
+    stroke_m: float,
+    v_max_m_s: float,
+    a_max_m_s2: float,
+    margin_m: float = 0.0,
+    j_max_m_s3: float = _INF,
+) -> Dict[str, float]:
     """Refuse a trajectory the axis cannot follow; return its :meth:`~Trajectory.bounds` otherwise.
 
-    Checks, over all t >= 0: ``margin <= y_d <= L - margin`` (``L = stroke_m`` [m], ``margin_m`` [m]),
+    Checks, over all t >= 0: ``margin <= y_d <= L - margin`` (``L = stroke_m`` [m], ``margin_m``
+    [m]),
     ``|dy_d| <= v_max_m_s`` [m/s], ``|d2y_d| <= a_max_m_s2`` [m/s^2] and ``|d3y_d| <= j_max_m_s3``
     [m/s^3] (pass ``math.inf`` to disable a limit). A relative tolerance of 1e-9 absorbs rounding,
     so e.g. the paper's sinusoid exactly touching ``L - 0.05 m`` passes.
@@ -662,8 +783,11 @@ def check_feasible(traj: Trajectory, stroke_m: float, v_max_m_s: float, a_max_m_
     if 2.0 * margin >= L:
         raise TrajectoryError(f"margin_m = {margin!r} leaves no room in stroke_m = {L!r}")
     limits = []
-    for name, value in (("v_max_m_s", v_max_m_s), ("a_max_m_s2", a_max_m_s2),
-                        ("j_max_m_s3", j_max_m_s3)):
+    for name, value in (
+        ("v_max_m_s", v_max_m_s),
+        ("a_max_m_s2", a_max_m_s2),
+        ("j_max_m_s3", j_max_m_s3),
+    ):
         if isinstance(value, (int, float)) and not isinstance(value, bool) and value == _INF:
             limits.append(_INF)
         else:
@@ -674,16 +798,22 @@ def check_feasible(traj: Trajectory, stroke_m: float, v_max_m_s: float, a_max_m_
     problems = []
     lo, hi = margin, L - margin
     if b["y_min"] < lo - tol * L:
-        problems.append(f"trajectory leaves the stroke: y_min = {b['y_min']:.6g} m < margin = "
-                        f"{lo:.6g} m")
+        problems.append(
+            f"trajectory leaves the stroke: y_min = {b['y_min']:.6g} m < margin = {lo:.6g} m"
+        )
     if b["y_max"] > hi + tol * L:
-        problems.append(f"trajectory leaves the stroke: y_max = {b['y_max']:.6g} m > L - margin = "
-                        f"{hi:.6g} m")
-    for key, lim, unit in (("v_max", v_lim, "m/s"), ("a_max", a_lim, "m/s^2"),
-                           ("j_max", j_lim, "m/s^3")):
+        problems.append(
+            f"trajectory leaves the stroke: y_max = {b['y_max']:.6g} m > L - margin = {hi:.6g} m"
+        )
+    for key, lim, unit in (
+        ("v_max", v_lim, "m/s"),
+        ("a_max", a_lim, "m/s^2"),
+        ("j_max", j_lim, "m/s^3"),
+    ):
         if b[key] > lim * (1.0 + tol):
-            problems.append(f"trajectory needs {b[key]:.6g} {unit} > axis limit {lim:.6g} {unit} "
-                            f"({key})")
+            problems.append(
+                f"trajectory needs {b[key]:.6g} {unit} > axis limit {lim:.6g} {unit} ({key})"
+            )
     if problems:
         raise TrajectoryError(f"infeasible {traj!r}: " + "; ".join(problems))
     return b

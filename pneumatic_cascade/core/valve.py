@@ -9,7 +9,7 @@ Conventions (docs/MODEL.md):
 * ``q_m1`` is the mass flow INTO chamber 1, ``q_m2`` the mass flow OUT OF chamber 2 [kg/s]; both
   are positive for ``u > 0`` and both raise pΔ = p1 - p2.
 
-Flow through one edge (ISO 6358, physics.md §3.2), upstream ``p_u``, downstream ``p_d``,
+Flow through one edge (ISO 6358, docs/MODEL.md §3.2), upstream ``p_u``, downstream ``p_d``,
 ``x = p_d/p_u``::
 
     q = C·ρ0·p_u·sqrt(T0/T_u)·φ(x)
@@ -23,6 +23,7 @@ at the supply temperature ``T`` (adiabatic chambers at supply temperature, as in
 Everything here is called per integrator stage or per control tick: plain floats, no allocation
 beyond returned tuples, no numpy.
 """
+
 from __future__ import annotations
 
 import math
@@ -31,19 +32,38 @@ from .config import AxisConfig
 
 
 class ValveModel:
-    """Static flow map of the valve (the same model serves the plant and the controller's inversion).
+    """Static flow map of the valve (the same model serves the plant and the controller's
+    inversion).
 
     Parameters come from ``cfg.valve`` and ``cfg.gas``. All methods take SI values.
     """
 
-    __slots__ = ("c_rho", "b", "beta", "phi_beta", "lam_slope", "one_minus_b", "p_s", "p_atm",
-                 "u0", "u_min", "u_max", "u_full", "u_dz", "polarity", "rRT")
+    __slots__ = (
+        "c_rho",
+        "b",
+        "beta",
+        "phi_beta",
+        "lam_slope",
+        "one_minus_b",
+        "p_s",
+        "p_atm",
+        "u0",
+        "u_min",
+        "u_max",
+        "u_full",
+        "u_dz",
+        "polarity",
+        "rRT",
+    )
 
     def __init__(self, cfg: AxisConfig):
         v, g = cfg.valve, cfg.gas
         #: C·ρ0·sqrt(T0/T) [kg/(s·Pa)] at full opening
-        self.c_rho = (v.sonic_conductance_m3_per_s_pa * v.reference_density_kg_m3
-                      * math.sqrt(v.reference_temperature_k / g.temperature_k))
+        self.c_rho = (
+            v.sonic_conductance_m3_per_s_pa
+            * v.reference_density_kg_m3
+            * math.sqrt(v.reference_temperature_k / g.temperature_k)
+        )
         self.b = v.critical_ratio
         self.beta = v.laminar_ratio
         self.one_minus_b = 1.0 - self.b
@@ -74,7 +94,8 @@ class ValveModel:
         return self.lam_slope * (1.0 - x)
 
     def edge_flow(self, p_u: float, p_d: float) -> float:
-        """Mass flow [kg/s] through one fully open edge from ``p_u`` to ``p_d`` [Pa]; negative if reversed."""
+        """Mass flow [kg/s] through one fully open edge from ``p_u`` to ``p_d`` [Pa] (negative
+        if reversed)."""
         if p_u >= p_d:
             return self.c_rho * p_u * self.phi(p_d / p_u)
         return -self.c_rho * p_d * self.phi(p_u / p_d)
@@ -82,10 +103,16 @@ class ValveModel:
     def flows(self, opening: float, p1: float, p2: float):
         """``(q_m1, q_m2)`` [kg/s] for spool opening ``o ∈ [-1, 1]`` (paper eqs. 4-5)."""
         if opening > 0.0:
-            return (opening * self.edge_flow(self.p_s, p1), opening * self.edge_flow(p2, self.p_atm))
+            return (
+                opening * self.edge_flow(self.p_s, p1),
+                opening * self.edge_flow(p2, self.p_atm),
+            )
         if opening < 0.0:
             # chamber 1 exhausts (flow into 1 is negative), chamber 2 fills (flow out of 2 negative)
-            return (opening * self.edge_flow(p1, self.p_atm), opening * self.edge_flow(self.p_s, p2))
+            return (
+                opening * self.edge_flow(p1, self.p_atm),
+                opening * self.edge_flow(self.p_s, p2),
+            )
         return (0.0, 0.0)
 
     # -------------------------------------------------------------- voltage
@@ -127,13 +154,15 @@ class ValveModel:
 
     # ------------------------------------------------------------ inversion
     def u_hat_gain(self, positive: bool, p1: float, p2: float, v1: float, v2: float) -> float:
-        """G± [Pa/s per unit opening] of physics.md §3.4: û = G±·o on the chosen half axis.
+        """G± [Pa/s per unit opening] of docs/MODEL.md §3.4: û = G±·o on the chosen half axis.
 
         ``positive``: G₊ = rRT·[q(p_s→p1)/V1 + q(p2→p_atm)/V2];
         else          G₋ = rRT·[q(p1→p_atm)/V1 + q(p_s→p2)/V2] (magnitudes).
         """
         if positive:
-            return self.rRT * (self.edge_flow(self.p_s, p1) / v1 + self.edge_flow(p2, self.p_atm) / v2)
+            return self.rRT * (
+                self.edge_flow(self.p_s, p1) / v1 + self.edge_flow(p2, self.p_atm) / v2
+            )
         return self.rRT * (self.edge_flow(p1, self.p_atm) / v1 + self.edge_flow(self.p_s, p2) / v2)
 
     def invert(self, u_hat: float, p1: float, p2: float, v1: float, v2: float, g_min: float):

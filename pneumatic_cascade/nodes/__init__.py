@@ -6,7 +6,8 @@
 * :mod:`.trajectory_generator` -- streams the ``reference`` from the axis' current position.
 * :mod:`.common` -- schema-driven parameters, diagnostics, loop statistics, ``main()`` boilerplate.
 
-Topic names, types and QoS come from :mod:`pneumatic_cascade.core.topics`; every parameter is declared
+Topic names, types and QoS come from :mod:`pneumatic_cascade.core.topics`; every parameter is
+declared
 from :func:`pneumatic_cascade.core.config.schema`. Start a node with
 ``python -m pneumatic_cascade.nodes.<name> --ros-args --params-file config/axis.yaml ...``.
 """

@@ -13,7 +13,7 @@ takes a fraction of the CPU of four (``scripts/bench_floor.py`` measures both).
 
 What it costs: one Python thread runs every callback, so a long callback of one node (a bag
 chunk write, a trajectory restart) delays the others; a crash of one node ends all four (a
-``kill -9`` leaves the valve to the driver's or simulator's own watchdog, which here is gone too:
+``kill -9`` leaves the valve to the driver's or simulator's own watchdog, which is then gone too:
 use the four processes where the simulator stands in for hardware in fault tests); and a
 controller parameter change is served by the same thread as the loop, as in its own process.
 
@@ -23,26 +23,20 @@ recorder has received the simulator's and the controller's streams (at most
 ``up`` waits for between processes). Stopped (SIGINT/SIGTERM) in reverse order: the controller
 leaves the safe voltage, the recorder closes the bag last.
 """
+
 from __future__ import annotations
 
 import sys
 import time
 
-from . import bag_recorder
-
-from . import cascade_controller
-
-from . import plant_simulator
-
-from . import trajectory_generator
 from ..runtime.process import run_nodes
+from . import bag_recorder, cascade_controller, plant_simulator, trajectory_generator
 
 NODE_NAME = "axis_container"
 #: Seconds to wait for the recorder to receive the loop's streams before the trajectory starts.
 STREAMS_WAIT_S = 10.0
-#: The recorder's poll period here [s]: its drain runs on the loop's thread, and one drain of 10 ms
-#: of traffic (about 60 messages, 0.6 ms) delayed the next tick (bench_ros --composed: command
-#: period p99 1.58 ms at 10 ms, 1.30-1.36 ms at 2 ms; CPU unchanged).
+#: The recorder's poll period in the container [s]: its drain runs on the loop's thread, so a
+#: short period keeps one drain (10 ms of traffic: about 60 messages) from delaying a tick.
 RECORDER_POLL_PERIOD_S = 0.002
 #: Streams the recorder must have received before the trajectory starts (contract names).
 LOOP_STREAMS = ("joint_states", "chamber1/pressure", "chamber2/pressure", "valve_command")
@@ -66,7 +60,8 @@ def _wait_for_loop_streams(nodes, executor, stop) -> None:
     if missing:
         recorder.get_logger().warning(
             f"no {', '.join(missing)} recorded within {STREAMS_WAIT_S:g} s; starting the "
-            "trajectory anyway")
+            "trajectory anyway"
+        )
 
 
 def _recorder():

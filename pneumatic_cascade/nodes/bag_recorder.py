@@ -1,61 +1,34 @@
 """bag_recorder: records every stream of the topic contract into a rosbag2-compatible MCAP bag.
 
-Subscriptions
-    One raw subscription per topic of :data:`pneumatic_cascade.core.topics.ALL_TOPICS`, by its *relative*
-    name (``/diagnostics`` absolute), so ``-r __ns:=/axis2`` or a remapping records that axis; the
-    bag stores the fully qualified (resolved) names, as ``ros2 bag record`` does. Reliability,
-    durability and history are the contract's (:func:`topics.qos_profile`); only the *reader-side*
-    queue depth is raised to at least :data:`MIN_DEPTH`: the DDS layer fills that queue in its own
-    threads, so a stall of the Python thread (a GC pause, a chunk write, a loaded machine) of up to
-    ``MIN_DEPTH`` ms does not drop 1 kHz samples from the bag. The depth a subscriber requests is
-    not part of QoS matching, and the bag stores the contract's *offered* profiles, as rosbag2 does.
+Subscriptions: one raw subscription per topic of :data:`pneumatic_cascade.core.topics.ALL_TOPICS`
+by its *relative* name (``/diagnostics`` absolute), so a namespace or remapping records that
+axis; the bag stores the resolved names and the contract's offered QoS, as ``ros2 bag record``
+does. The reader-side queue depth is raised to at least :data:`MIN_DEPTH`, so a stall of the
+Python thread of up to ``MIN_DEPTH`` ms drops no 1 kHz sample (depth is not part of matching).
 
-Receiving (node parameter ``receive_mode``, read-only)
-    ``poll`` (default): the subscriptions are rcl subscriptions that no executor dispatches; a
-    steady timer every :data:`POLL_PERIOD_S` takes every queued message of every topic
-    (``take_message(raw=True)``: the CDR bytes and the message info), sorts the batch by reception
-    time and hands it to the writer. ``log_time`` = the DDS *reception* timestamp
-    (``received_timestamp``, system clock, the clock the nodes stamp with, so ``log_time -
-    header.stamp`` is the transport latency, not inflated by the recorder's own polling) and
-    ``publish_time`` = the publisher's ``source_timestamp``. Measured here, this halves the
-    recorder's Python-thread CPU against one callback per message (about 6 % instead of 13 % of a
-    core at 6 000 messages/s; the DDS receive threads add 5-9 % in both modes).
-    ``callback``: one ``raw=True`` rclpy subscription callback per message; ``log_time`` =
-    ``time.time_ns()`` in the callback, ``publish_time = log_time``: on this machine's rclpy 7.1.6
-    the EventsExecutor fails with ``SystemError`` on a two-argument (message, info) callback. Poll
-    mode falls back to it if the rclpy internals it uses are missing. Either way the per-message
-    Python work is: bytes to the writer, nothing else (no decoding).
+Receiving (``receive_mode``, read-only): ``poll`` (default) takes every queued message of every
+topic on a steady timer (:data:`POLL_PERIOD_S`) with its DDS timestamps (``log_time`` = reception,
+``publish_time`` = the publisher's source timestamp), about half the CPU of one callback per
+message. ``callback``: one rclpy callback per message, ``log_time = publish_time`` = callback time
+(the fallback when the rclpy internals poll mode uses are missing). Per message: bytes to the
+writer, no decoding.
 
-Bag
-    ``recorder.output_path``: a path ending in ``.mcap`` is written as a bare MCAP file, anything
-    else as a rosbag2 bag directory (``<dir>_0.mcap`` + ``metadata.yaml``); an existing bag there is
-    replaced. Chunks of ``recorder.chunk_size_bytes`` (default 32 KiB, about 35 ms of the contract
-    streams) are each written with one unbuffered ``write``; the 1 Hz timer also writes a chunk that
-    has been open for a whole second. So ``kill -9`` loses at most the last (open) chunk.
-    ``recorder.compression``: ``none``, ``zstd`` or ``lz4`` chunks. The ``recorder.*`` parameters
-    are read at start; a change at run time is rejected.
+Bag: ``recorder.output_path`` ending in ``.mcap`` is a bare MCAP file, else a rosbag2 directory
+(``<dir>_0.mcap`` + ``metadata.yaml``); an existing bag there is replaced. Chunks of
+``recorder.chunk_size_bytes`` are each written with one unbuffered ``write``, and the 1 Hz timer
+writes a chunk that stayed open a whole second, so ``kill -9`` loses at most the open chunk.
+``recorder.compression``: ``none``, ``zstd`` or ``lz4``. ``recorder.*`` is read at start only.
 
-Configuration record
-    Before the first message, two MCAP metadata records: ``pneumatic_cascade.parameters`` holds
-    every parameter override the node was given (all params files and ``-p``, schema or not) as
-    given; ``pneumatic_cascade`` holds the resulting complete configuration as flat
-    ``section.field`` keys (schema defaults for keys not given), plus ``source``, ``node``,
-    ``ros_domain_id`` and ``start_time_ns`` (the form ``simulate --bag`` writes and the analysis
-    reads). The record is written even if the given values do not form a valid configuration
-    (then ``config_error`` says why and the flat keys are the given ones).
+Configuration record: before the first message, metadata ``pneumatic_cascade.parameters`` (every
+override as given) and ``pneumatic_cascade`` (the complete flat configuration plus ``source``,
+``node``, ``ros_domain_id``, ``start_time_ns``; ``config_error`` if the values are invalid).
 
-Diagnostics (~1 Hz, steady clock) on ``/diagnostics``: messages per topic, total, messages already
-safe on disk, chunks, message rate. The recorder subscribes to ``/diagnostics`` itself, so its own
-diagnostics ARE recorded in the bag (the last one before closing included).
-
-Stop: SIGINT or SIGTERM (see :func:`common.run_node`) ends the spin loop; ``stop()`` takes what is
-still queued (poll mode), destroys the subscriptions and closes the bag (last chunk, summary,
-metadata.yaml) before the node goes away. The recorder's timers guarantee that the Python signal
-handler runs within 10 ms (poll) or 1 s (callback mode without traffic).
-
-Log lines the runner waits for: ``recording <n> topics into <path>`` once the subscriptions exist,
-and ``first message on <topic>`` once per topic (in callback mode within the 1 Hz timer).
+Diagnostics (~1 Hz): messages per topic, total, already on disk, chunks, rate; the recorder
+records its own. Stop (SIGINT/SIGTERM): takes what is still queued, closes the bag (last chunk,
+summary, metadata.yaml). Log lines the runner waits for: ``recording <n> topics into <path>``
+and ``first message on <topic>`` once per topic.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -102,10 +75,12 @@ def message_class(msg_type: str):
 
 
 def _make_callback(write, topic: str, counter: List[int], now=time.time_ns):
-    """The hot path: CDR bytes and the receive time to the writer (and one counter), nothing else."""
+    """The hot path: CDR bytes and the receive time to the writer, one counter, nothing else."""
+
     def callback(data):
         write(topic, data, now())
         counter[0] += 1
+
     return callback
 
 
@@ -135,39 +110,59 @@ class BagRecorderNode(Node):
             self.get_logger().warn(f"replacing the bag at {path}")
         self.path = path
         try:
-            self.writer = BagWriter(path, chunk_size=rec.chunk_size_bytes, compression=rec.compression,
-                                    bag_dir=bag_dir, overwrite=True)
-        except (BagError, OSError) as exc:      # a user's path: one line, exit code 2
-            raise ConfigError(f"recorder.output_path = {rec.output_path!r}: cannot write a bag "
-                              f"there: {exc}") from None
+            self.writer = BagWriter(
+                path,
+                chunk_size=rec.chunk_size_bytes,
+                compression=rec.compression,
+                bag_dir=bag_dir,
+                overwrite=True,
+            )
+        except (BagError, OSError) as exc:  # a user's path: one line, exit code 2
+            raise ConfigError(
+                f"recorder.output_path = {rec.output_path!r}: cannot write a bag there: {exc}"
+            ) from None
         given = parameter_overrides(self)
         self.writer.write_metadata(given, name=PARAMETERS_RECORD)
         record = config_record(given)
         domain = os.environ.get("ROS_DOMAIN_ID", "").strip() or "0"
-        record.update(source="bag_recorder", node=self.get_fully_qualified_name(),
-                      ros_domain_id=int(domain) if domain.isdigit() else domain,
-                      start_time_ns=time.time_ns())
+        record.update(
+            source="bag_recorder",
+            node=self.get_fully_qualified_name(),
+            ros_domain_id=int(domain) if domain.isdigit() else domain,
+            start_time_ns=time.time_ns(),
+        )
         self.writer.write_metadata(record, name=CONFIG_RECORD)
         if "config_error" in record:
-            self.get_logger().warn(f"the recorded parameters are not a valid configuration: "
-                                   f"{record['config_error']}")
+            self.get_logger().warn(
+                f"the recorded parameters are not a valid configuration: {record['config_error']}"
+            )
 
         self.receive_mode = declare_node_param(
-            self, "receive_mode", "poll", "poll: take the messages of all subscriptions every "
-            f"{poll_period_s * 1e3:g} ms with their DDS timestamps; callback: one executor callback "
-            "per message (receive time = callback time)", read_only=True, choices=("poll", "callback"))
+            self,
+            "receive_mode",
+            "poll",
+            "poll: take the messages of all subscriptions every "
+            f"{poll_period_s * 1e3:g} ms with their DDS timestamps; callback: one executor "
+            "callback per message (receive time = callback time)",
+            read_only=True,
+            choices=("poll", "callback"),
+        )
         self._topics: List[str] = []
         self._counts: Dict[str, List[int]] = {}
-        self._subs = []            # rclpy Subscriptions (callback mode)
-        self._takers = []          # (take_message, msg class, bag topic, counter) (poll mode)
-        self._raw_subs = []        # the rcl subscriptions behind the takers
+        self._subs = []  # rclpy Subscriptions (callback mode)
+        self._takers = []  # (take_message, msg class, bag topic, counter) (poll mode)
+        self._raw_subs = []  # the rcl subscriptions behind the takers
         specs = []
         for topic in ALL_TOPICS:
             contract = qos_profile(topic)
-            qos = QoSProfile(history=contract.history, depth=max(topic.depth, MIN_DEPTH),
-                             reliability=contract.reliability, durability=contract.durability)
+            qos = QoSProfile(
+                history=contract.history,
+                depth=max(topic.depth, MIN_DEPTH),
+                reliability=contract.reliability,
+                durability=contract.durability,
+            )
             name = self.resolve_topic_name(topic.name)
-            self.writer.add_topic(name, topic.msg_type)       # contract offered QoS, namespaced too
+            self.writer.add_topic(name, topic.msg_type)  # contract offered QoS, namespaced too
             self._counts[name] = [0]
             self._topics.append(name)
             specs.append((topic, name, qos, message_class(topic.msg_type)))
@@ -177,15 +172,22 @@ class BagRecorderNode(Node):
                     raw = rcl_subscription(self, cls, topic.name, qos)
                     self._raw_subs.append(raw)
                     self._takers.append((raw.take_message, cls, name, self._counts[name]))
-            except (AttributeError, TypeError, ImportError) as exc:   # another rclpy: callbacks
+            except (AttributeError, TypeError, ImportError) as exc:  # another rclpy: callbacks
                 self.get_logger().warn(f"cannot poll raw subscriptions ({exc}); using callbacks")
                 self._destroy_raw()
                 self.receive_mode = "callback"
         if self.receive_mode == "callback":
             write = self.writer.write
             for topic, name, qos, cls in specs:
-                self._subs.append(self.create_subscription(
-                    cls, topic.name, _make_callback(write, name, self._counts[name]), qos, raw=True))
+                self._subs.append(
+                    self.create_subscription(
+                        cls,
+                        topic.name,
+                        _make_callback(write, name, self._counts[name]),
+                        qos,
+                        raw=True,
+                    )
+                )
 
         self._diag = Diagnostics(self)
         self._steady = steady_clock()
@@ -200,12 +202,15 @@ class BagRecorderNode(Node):
         self.get_logger().info(
             f"{READY_MARKER} {len(self._topics)} topics into {path} "
             f"({'bag directory' if bag_dir else 'MCAP file'}, chunks of {rec.chunk_size_bytes} B, "
-            f"compression {rec.compression}, receive mode {self.receive_mode})")
+            f"compression {rec.compression}, receive mode {self.receive_mode})"
+        )
 
     # ------------------------------------------------------------------ parameters
     def _refuse_change(self, _new_cfg, keys):
-        raise ConfigError("recorder parameters (%s) are read at start only; restart the recorder"
-                          % ", ".join(sorted(keys)))
+        raise ConfigError(
+            "recorder parameters (%s) are read at start only; restart the recorder"
+            % ", ".join(sorted(keys))
+        )
 
     # ------------------------------------------------------------------ periodic work
     def drain(self) -> int:
@@ -222,7 +227,7 @@ class BagRecorderNode(Node):
                     break
                 data, info = got
                 rt = info.get("received_timestamp") or 0
-                if rt <= 0:                 # an RMW without reception stamps: the take time
+                if rt <= 0:  # an RMW without reception stamps: the take time
                     rt = now = now or time.time_ns()
                 add((rt, info.get("source_timestamp") or rt, name, data))
                 k += 1
@@ -244,14 +249,16 @@ class BagRecorderNode(Node):
 
     def _first_message(self, topic: str) -> None:
         self._seen.add(topic)
-        self.get_logger().info(f"{FIRST_MESSAGE_MARKER} {topic} "
-                               f"({time.monotonic() - self._t_start:.2f} s after start)")
+        self.get_logger().info(
+            f"{FIRST_MESSAGE_MARKER} {topic} ({time.monotonic() - self._t_start:.2f} s after start)"
+        )
 
     def _on_timer(self) -> None:
         w = self.writer
         if w.closed:
             return
-        # a chunk open for a whole second (low traffic) is written now: bounds a crash's loss in time
+        # a chunk open for a whole second (low traffic) is written now: bounds a crash's loss in
+        # time
         if w.chunk_count == self._last_chunks and w.message_count > w.messages_flushed:
             w.flush()
         self._last_chunks = w.chunk_count
@@ -261,7 +268,7 @@ class BagRecorderNode(Node):
         self._last_count, self._last_t = count, now
         counts = {t: c[0] for t, c in self._counts.items()}
         silent = [t for t in self._topics if counts[t] == 0]
-        if not self._takers:                        # callback mode: first messages seen here
+        if not self._takers:  # callback mode: first messages seen here
             for t in self._topics:
                 if counts[t] and t not in self._seen:
                     self._first_message(t)
@@ -269,8 +276,13 @@ class BagRecorderNode(Node):
         msg = f"recording into {self.path}"
         if silent:
             msg += "; no message yet on " + ", ".join(silent)
-        items = [("bag", self.path), ("messages", count), ("messages_on_disk", w.messages_flushed),
-                 ("chunks", w.chunk_count), ("message_rate_hz", round(rate, 1))]
+        items = [
+            ("bag", self.path),
+            ("messages", count),
+            ("messages_on_disk", w.messages_flushed),
+            ("chunks", w.chunk_count),
+            ("message_rate_hz", round(rate, 1)),
+        ]
         items += [(f"count:{t}", counts[t]) for t in self._topics]
         self._diag.publish(level, msg, items)
 

@@ -1,10 +1,12 @@
 """cascade_controller: the 1 kHz cascade (or PID) controller of the axis, as a lifecycle node.
 
-ROS glue around :class:`pneumatic_cascade.core.control_loop.ControlLoop` (sample assembly, input checks,
+ROS glue around :class:`pneumatic_cascade.core.control_loop.ControlLoop` (sample assembly, input
+checks,
 reference rule, fault policy, delay compensation, following-error trip): parameters, endpoints,
 the control-rate timer, lifecycle, logging and ``/diagnostics``.
 
-Inputs (:mod:`pneumatic_cascade.core.topics`): ``joint_states`` (the only callback), ``chamber1/pressure``,
+Inputs (:mod:`pneumatic_cascade.core.topics`): ``joint_states`` (the only callback),
+``chamber1/pressure``,
 ``chamber2/pressure`` and ``reference`` (polled queues drained in that callback and on the tick, so
 a sample costs one wake-up). ``compute_on = sample`` (default) runs the law when a sample completes;
 ``timer`` on the next control tick (adds 0..1 period of delay). The tick supervises: no new sample
@@ -20,6 +22,7 @@ logged once at ERROR; transient faults log at most once per second and key. Life
 Parameters: schema sections ``cylinder gas valve controller pid`` and ``simulation.controller``,
 all live.
 """
+
 from __future__ import annotations
 
 import struct
@@ -30,14 +33,33 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from sensor_msgs.msg import FluidPressure, JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from ..bag.cdr import (joint_state_packer, read_fluid_pressure, read_joint_state,
-                       read_reference_points)
+from ..bag.cdr import (
+    joint_state_packer,
+    read_fluid_pressure,
+    read_joint_state,
+    read_reference_points,
+)
 from ..core.config import AxisConfig
-from ..core.control_loop import (ERROR, EV_FAULT, EV_RECOVERED, EV_TRIPPED, FAULT_ENTRIES, NEW_FAULT,
-                            NEW_SAMPLE, ControlLoop)
+from ..core.control_loop import (
+    ERROR,
+    EV_FAULT,
+    EV_RECOVERED,
+    EV_TRIPPED,
+    FAULT_ENTRIES,
+    NEW_FAULT,
+    NEW_SAMPLE,
+    ControlLoop,
+)
 from ..core.controller import SIGNAL_NAMES
-from ..core.topics import (CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, CONTROLLER_STATE, JOINT_STATES,
-                      REFERENCE, VALVE_COMMAND, qos_profile)
+from ..core.topics import (
+    CHAMBER1_PRESSURE,
+    CHAMBER2_PRESSURE,
+    CONTROLLER_STATE,
+    JOINT_STATES,
+    REFERENCE,
+    VALVE_COMMAND,
+    qos_profile,
+)
 from ..runtime.clock import make_now_ns, steady_clock
 from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items
 from ..runtime.params import SchemaParams, declare_node_param
@@ -56,12 +78,20 @@ class CascadeControllerNode(LifecycleNode):
     def __init__(self):
         super().__init__(NODE_NAME)
         self._autostart = declare_node_param(
-            self, "autostart", True,
-            "configure and activate at start-up (no lifecycle client needed)", read_only=True)
+            self,
+            "autostart",
+            True,
+            "configure and activate at start-up (no lifecycle client needed)",
+            read_only=True,
+        )
         self._compute_on = declare_node_param(
-            self, "compute_on", "sample",
+            self,
+            "compute_on",
+            "sample",
             "sample: run the law when a sensor sample completes; timer: on the next control tick",
-            read_only=True, choices=("sample", "timer"))
+            read_only=True,
+            choices=("sample", "timer"),
+        )
         self.params = SchemaParams(self, SECTIONS, EXTRA_KEYS, apply=self._apply)
         self._steady = steady_clock()
         self._now_ns = make_now_ns(self)
@@ -73,7 +103,7 @@ class CascadeControllerNode(LifecycleNode):
         self._timer = None
         self._pubs = []
         self._subs = []
-        self._polled = []          # (PolledSubscription, handler) of the polled inputs
+        self._polled = []  # (PolledSubscription, handler) of the polled inputs
         self._state_label = "unconfigured"
         self._new_sample = False
         self._reset_stats()
@@ -96,7 +126,7 @@ class CascadeControllerNode(LifecycleNode):
     def _take_config(self, cfg: AxisConfig) -> None:
         had_note = self._loop.note
         self._loop.load(cfg)
-        if self._loop.note and not had_note:        # once, when it becomes true
+        if self._loop.note and not had_note:  # once, when it becomes true
             self.get_logger().warn(f"controller.acceleration_source: {self._loop.note}")
         self._period_s = 1.0 / cfg.controller.control_rate_hz
         self._period_ms = 1e3 * self._period_s
@@ -105,38 +135,59 @@ class CascadeControllerNode(LifecycleNode):
         self._take_config(new)
         if "controller.control_rate_hz" in keys and self._timer is not None:
             self._start_timer()
-        self.get_logger().info("parameters applied: " + ", ".join(
-            f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys)))
+        self.get_logger().info(
+            "parameters applied: "
+            + ", ".join(f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys))
+        )
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state) -> TransitionCallbackReturn:
         # fixed-shape CDR packers: both outputs are published as bytes
         self._pack_cmd = joint_state_packer(["valve"], 1)
-        self._u_out = self._loop.safe_u   # last voltage published [V]
+        self._u_out = self._loop.safe_u  # last voltage published [V]
         self._pack_state = joint_state_packer(SIGNAL_NAMES, len(SIGNAL_NAMES))
-        self._pub_cmd = self.create_publisher(JointState, VALVE_COMMAND.name,
-                                              qos_profile(VALVE_COMMAND))
-        self._pub_state = self.create_publisher(JointState, CONTROLLER_STATE.name,
-                                                qos_profile(CONTROLLER_STATE))
+        self._pub_cmd = self.create_publisher(
+            JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND)
+        )
+        self._pub_state = self.create_publisher(
+            JointState, CONTROLLER_STATE.name, qos_profile(CONTROLLER_STATE)
+        )
         self._pubs = [self._pub_cmd, self._pub_state]
         # raw subscriptions decoded by the CDR readers; only joint_states wakes the node
         self._subs = [
-            self.create_subscription(JointState, JOINT_STATES.name, self._on_joint_states,
-                                     qos_profile(JOINT_STATES), raw=True),
+            self.create_subscription(
+                JointState,
+                JOINT_STATES.name,
+                self._on_joint_states,
+                qos_profile(JOINT_STATES),
+                raw=True,
+            ),
         ]
         self._polled = [
-            (PolledSubscription(self, FluidPressure, CHAMBER1_PRESSURE.name,
-                                qos_profile(CHAMBER1_PRESSURE)), self._on_p1),
-            (PolledSubscription(self, FluidPressure, CHAMBER2_PRESSURE.name,
-                                qos_profile(CHAMBER2_PRESSURE)), self._on_p2),
-            (PolledSubscription(self, JointTrajectory, REFERENCE.name,
-                                qos_profile(REFERENCE)), self._on_reference),
+            (
+                PolledSubscription(
+                    self, FluidPressure, CHAMBER1_PRESSURE.name, qos_profile(CHAMBER1_PRESSURE)
+                ),
+                self._on_p1,
+            ),
+            (
+                PolledSubscription(
+                    self, FluidPressure, CHAMBER2_PRESSURE.name, qos_profile(CHAMBER2_PRESSURE)
+                ),
+                self._on_p2,
+            ),
+            (
+                PolledSubscription(self, JointTrajectory, REFERENCE.name, qos_profile(REFERENCE)),
+                self._on_reference,
+            ),
         ]
         self._configured = True
         self._state_label = "inactive"
         self.get_logger().info(
-            f"configured: {self._loop.kind} controller at {1.0 / self._period_s:g} Hz, compute_on = "
-            f"{self._compute_on}, acceleration source {self._loop.cfg.controller.acceleration_source}")
+            f"configured: {self._loop.kind} controller at {1.0 / self._period_s:g} Hz, "
+            f"compute_on = {self._compute_on}, acceleration source "
+            f"{self._loop.cfg.controller.acceleration_source}"
+        )
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state) -> TransitionCallbackReturn:
@@ -220,7 +271,7 @@ class CascadeControllerNode(LifecycleNode):
                 data = take()
 
     def _on_joint_states(self, data: bytes) -> None:
-        self._drain()          # the pressures of this sample were published before it
+        self._drain()  # the pressures of this sample were published before it
         try:
             stamp, npos, y, nvel, v = read_joint_state(data)
         except struct.error:
@@ -270,7 +321,7 @@ class CascadeControllerNode(LifecycleNode):
         self._pub_cmd.publish(self._pack_cmd(sec, nsec, u))
         t_cmd = time.perf_counter_ns()
         self._u_out = u
-        self._latency_ms.add((self._now_ns() - stamp) * 1e-6)   # sensor stamp -> command out
+        self._latency_ms.add((self._now_ns() - stamp) * 1e-6)  # sensor stamp -> command out
         self._pub_state.publish(self._pack_state(sec, nsec, *loop.ctrl.signals()))
         self._law_ms.add((t_law - t0) * 1e-6)
         self._to_cmd_ms.add((t_cmd - t0) * 1e-6)
@@ -320,9 +371,9 @@ class CascadeControllerNode(LifecycleNode):
     # ------------------------------------------------------------------ diagnostics
     def _reset_stats(self) -> None:
         self._period = RingStats()
-        self._compute_ms = RingStats()    # whole computation: law + command + state publish
-        self._to_cmd_ms = RingStats()     # until the command is published
-        self._law_ms = RingStats()        # input checks, law, compensator (no publish)
+        self._compute_ms = RingStats()  # whole computation: law + command + state publish
+        self._to_cmd_ms = RingStats()  # until the command is published
+        self._law_ms = RingStats()  # input checks, law, compensator (no publish)
         self._latency_ms = RingStats()
         self._sample_period = RingStats()
         self._ticks = 0
@@ -341,7 +392,7 @@ class CascadeControllerNode(LifecycleNode):
         if not self._active:
             level = 0
             msg = f"{self._state_label}: not computing (valve left to the simulator watchdog)"
-        elif loop.tripped:         # ERROR until reset, whether samples still come or not
+        elif loop.tripped:  # ERROR until reset, whether samples still come or not
             level = ERROR
             msg = f"tripped: {loop.tripped}"
         elif loop.win_safe:
@@ -370,8 +421,12 @@ class CascadeControllerNode(LifecycleNode):
             ("following_error_trip_stamp_ns", loop.trip_stamp_ns if loop.tripped else "-"),
             ("last_fault", loop.last_fault or "-"),
             ("fault_entries_window", loop.win_entries),
-            ("last_fault_age_s", (time.monotonic_ns() - loop.last_fault_ns) * 1e-9
-             if loop.last_fault else float("nan")),
+            (
+                "last_fault_age_s",
+                (time.monotonic_ns() - loop.last_fault_ns) * 1e-9
+                if loop.last_fault
+                else float("nan"),
+            ),
             ("invalid_input_messages", loop.n_bad),
             ("compute_fraction_of_period_p50", comp["p50"] / self._period_ms),
             ("compute_fraction_of_period_p99", comp["p99"] / self._period_ms),

@@ -1,7 +1,9 @@
 """plant_simulator: the servo-pneumatic axis in real time, as a ROS node.
 
-ROS glue around :class:`~pneumatic_cascade.core.sampling.CommandIntake` (valve commands, commander gate,
-watchdog) and :class:`~pneumatic_cascade.core.sampling.PlantSampler` (the plant on the sample grid under
+ROS glue around :class:`~pneumatic_cascade.core.sampling.CommandIntake` (valve commands, commander
+gate,
+watchdog) and :class:`~pneumatic_cascade.core.sampling.PlantSampler` (the plant on the sample grid
+under
 a causal zero-order hold, the sensor model): parameters, endpoints, the sample clock, logging and
 ``/diagnostics``.
 
@@ -14,12 +16,14 @@ plant to now and publishes one sample: ``chamber1/pressure``, ``chamber2/pressur
 with the sample's grid time as ``header.stamp`` (the acquisition time, not the publishing time).
 
 Command source: only ``simulator.commander_node`` may command the valve
-(:mod:`pneumatic_cascade.core.commander`); the graph check runs in the executor (matched-writer count
+(:mod:`pneumatic_cascade.core.commander`); the graph check runs in the executor (matched-writer
+count
 polled at 10 Hz, the 1 Hz diagnostics, a parameter change), never per tick.
 Parameters: sections ``cylinder gas valve friction plant simulator``, all live, applied between
 two ticks under the sample clock's lock (``plant.mass_kg`` / ``plant.external_force_n`` act
 directly, other model keys rebuild the model from the current state).
 """
+
 from __future__ import annotations
 
 import struct
@@ -34,8 +38,14 @@ from ..bag.cdr import fluid_pressure_packer, joint_state_packer, read_joint_stat
 from ..core.commander import FAULT, IDENTIFYING, CommandGate, resolve_node_name
 from ..core.config import AxisConfig, ConfigError
 from ..core.sampling import FOLLOWS, NOTHING, REJECTED, WATCHDOG, CommandIntake, PlantSampler
-from ..core.topics import (AXIS_JOINT, CHAMBER1_PRESSURE, CHAMBER2_PRESSURE, JOINT_STATES,
-                      VALVE_COMMAND, qos_profile)
+from ..core.topics import (
+    AXIS_JOINT,
+    CHAMBER1_PRESSURE,
+    CHAMBER2_PRESSURE,
+    JOINT_STATES,
+    VALVE_COMMAND,
+    qos_profile,
+)
 from ..runtime.clock import make_now_ns, steady_clock
 from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items
 from ..runtime.params import SchemaParams
@@ -70,24 +80,28 @@ class PlantSimulatorNode(Node):
         # fixed-shape CDR packers: the sensor messages are published as bytes
         self._pack_js = joint_state_packer([AXIS_JOINT], 1, 1, 1)
         self._pack_fp = fluid_pressure_packer()
-        self._pub_js = self.create_publisher(JointState, JOINT_STATES.name,
-                                             qos_profile(JOINT_STATES))
-        self._pub_p1 = self.create_publisher(FluidPressure, CHAMBER1_PRESSURE.name,
-                                             qos_profile(CHAMBER1_PRESSURE))
-        self._pub_p2 = self.create_publisher(FluidPressure, CHAMBER2_PRESSURE.name,
-                                             qos_profile(CHAMBER2_PRESSURE))
+        self._pub_js = self.create_publisher(
+            JointState, JOINT_STATES.name, qos_profile(JOINT_STATES)
+        )
+        self._pub_p1 = self.create_publisher(
+            FluidPressure, CHAMBER1_PRESSURE.name, qos_profile(CHAMBER1_PRESSURE)
+        )
+        self._pub_p2 = self.create_publisher(
+            FluidPressure, CHAMBER2_PRESSURE.name, qos_profile(CHAMBER2_PRESSURE)
+        )
         # polled at the tick: a command is used only from the next integration step anyway
-        self._cmd_sub = PolledSubscription(self, JointState, VALVE_COMMAND.name,
-                                           qos_profile(VALVE_COMMAND))
+        self._cmd_sub = PolledSubscription(
+            self, JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND)
+        )
         self._cmd_topic = self._cmd_sub.handle.get_topic_name()
-        self._matched = 0                 # the reader's matched writers at the last check
+        self._matched = 0  # the reader's matched writers at the last check
         gate = CommandGate(resolve_node_name(cfg.simulator.commander_node, self.get_namespace()))
         self._intake = CommandIntake(cfg, gate)
         self._sampler = PlantSampler(cfg)
         self._diag = Diagnostics(self)
         self._period = RingStats()
         self._compute = RingStats()
-        self._cmd_delay = RingStats()     # sample stamp -> command received [ms]
+        self._cmd_delay = RingStats()  # sample stamp -> command received [ms]
         self._ticks = 0
         self._off = self._now_ns() - time.monotonic_ns()
         self._last_tick_ns = 0
@@ -101,7 +115,8 @@ class PlantSimulatorNode(Node):
         self.get_logger().info(
             f"plant simulator at {cfg.simulator.publish_rate_hz:g} Hz, "
             f"mass {cfg.plant.mass_kg:g} kg, "
-            f"y0 = {cfg.plant.initial_position_m:g} m; valve held at null until a command arrives")
+            f"y0 = {cfg.plant.initial_position_m:g} m; valve held at null until a command arrives"
+        )
 
     @property
     def plant(self):
@@ -112,13 +127,13 @@ class PlantSimulatorNode(Node):
         self._intake.load(cfg)
         self._sampler.load(cfg)
         s = cfg.simulator
-        self._var_p = s.pressure_noise_pa ** 2    # FluidPressure.variance [Pa^2]
+        self._var_p = s.pressure_noise_pa**2  # FluidPressure.variance [Pa^2]
         self._area = cfg.cylinder.area_m2
 
     def _start_timer(self, cfg: AxisConfig) -> None:
         if self._timer is not None:
             if isinstance(self._timer, SteadyLoop):
-                self._timer.cancel()      # under the lock: it never calls _tick again, and ends
+                self._timer.cancel()  # under the lock: it never calls _tick again, and ends
             else:
                 self.destroy_timer(self._timer)
         rate = cfg.simulator.publish_rate_hz
@@ -160,8 +175,10 @@ class PlantSimulatorNode(Node):
         self._load_settings(new)
         if "simulator.publish_rate_hz" in keys:
             self._start_timer(new)
-        self.get_logger().info("parameters applied: " + ", ".join(
-            f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys)))
+        self.get_logger().info(
+            "parameters applied: "
+            + ", ".join(f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys))
+        )
 
     # ------------------------------------------------------------------ command source
     def _command_writers(self):
@@ -173,7 +190,7 @@ class PlantSimulatorNode(Node):
     def _check_writers(self) -> None:
         """The gate's graph check (executor thread, never per tick)."""
         gate = self._intake.gate
-        breaks = gate.breaks              # before the graph: a break meanwhile keeps it shut
+        breaks = gate.breaks  # before the graph: a break meanwhile keeps it shut
         writers, matched = self._command_writers()
         with self._lock:
             event = gate.assess(writers, matched, time.monotonic(), breaks)
@@ -199,13 +216,17 @@ class PlantSimulatorNode(Node):
         else:
             r = intake.command(stamp, npos, u, at_ns, now_ns, seq)
         if r == REJECTED:
-            self._log.warn("reject", f"valve command rejected ({intake.last_rejected}): "
-                           f"valve at null {intake.u_null:g} V")
-        elif r == NOTHING or r == FOLLOWS:        # a valid command
+            self._log.warn(
+                "reject",
+                f"valve command rejected ({intake.last_rejected}): "
+                f"valve at null {intake.u_null:g} V",
+            )
+        elif r == NOTHING or r == FOLLOWS:  # a valid command
             self._cmd_delay.add((received_ns - stamp) * 1e-6)
             if r == FOLLOWS:
-                self._log.info("follow", f"valve command received ({u:.3f} V): "
-                               "valve follows the commands")
+                self._log.info(
+                    "follow", f"valve command received ({u:.3f} V): valve follows the commands"
+                )
 
     def _time_left(self):
         try:
@@ -217,23 +238,26 @@ class PlantSimulatorNode(Node):
         t1 = self._now_ns()
         now = time.monotonic_ns()
         t2 = self._now_ns()
-        if t2 - t1 < 20_000:              # not pre-empted between the reads
+        if t2 - t1 < 20_000:  # not pre-empted between the reads
             self._off = ((t1 + t2) >> 1) - now
-        off = self._off                   # node clock - steady clock [ns]
+        off = self._off  # node clock - steady clock [ns]
         self._period.add((now - self._last_tick_ns) * 1e-6)
         self._last_tick_ns = now
         self._ticks += 1
         take = self._cmd_sub.take_sequenced
         got = take()
-        while got is not None:            # oldest first: each acts from its receive time
+        while got is not None:  # oldest first: each acts from its receive time
             rx = got[1]
             at = rx - off
             self._on_command(got[0], rx, at if at < now else now, now, got[2])
             got = take()
         intake = self._intake
         if intake.tick(now) == WATCHDOG:
-            self._log.warn("watchdog", f"no valid valve command for {intake.trip_after_ms:.1f} ms "
-                           f"(> simulator.command_timeout_s): valve at null {intake.u_null:g} V")
+            self._log.warn(
+                "watchdog",
+                f"no valid valve command for {intake.trip_after_ms:.1f} ms "
+                f"(> simulator.command_timeout_s): valve at null {intake.u_null:g} V",
+            )
         sampler = self._sampler
         if sampler.plant_ns < 0:
             n = sampler.advance(now, intake.pend, self._time_left())
@@ -280,8 +304,10 @@ class PlantSimulatorNode(Node):
             level, msg = Diagnostics.OK, "running"
         if c.win_rejected:
             level = max(level, Diagnostics.WARN)
-            msg = (f"{c.win_rejected} valve command(s) rejected ({c.last_rejected}): "
-                   "valve at null; " + msg)
+            msg = (
+                f"{c.win_rejected} valve command(s) rejected ({c.last_rejected}): "
+                "valve at null; " + msg
+            )
         g = c.gate
         if g.state == FAULT:
             level, msg = Diagnostics.ERROR, g.message() + "; " + msg
@@ -307,12 +333,17 @@ class PlantSimulatorNode(Node):
             ("command_sequence_breaks", g.breaks),
             ("mass_kg", p.mass),
             ("external_force_n", p.external_force),
-            ("y_m", p.y), ("v_m_s", p.v), ("p1_pa", p.p1), ("p2_pa", p.p2),
+            ("y_m", p.y),
+            ("v_m_s", p.v),
+            ("p1_pa", p.p1),
+            ("p2_pa", p.p2),
             ("sim_time_s", p.t),
             ("publish_rate_hz", 1.0 / s.dt_s),
             ("real_time_factor", rtf),
-            ("ticks", self._ticks), ("steps", s.steps),
-            ("idle_ticks", s.idle_ticks), ("catchup_steps", s.catchup_steps),
+            ("ticks", self._ticks),
+            ("steps", s.steps),
+            ("idle_ticks", s.idle_ticks),
+            ("catchup_steps", s.catchup_steps),
             ("sim_time_lost_s", s.lost_ns * 1e-9),
             ("sensor_delay_steps", s.delay_steps),
             ("command_for_last_sample", s.cmd_late[0]),

@@ -1,34 +1,24 @@
 """trajectory_generator: streams the ``reference`` of the axis at the control rate.
 
-Waits for the first valid ``joint_states`` message (a polled subscription, read every 10 ms until
-then and again whenever a trajectory is rebuilt: no callback per 1 kHz sample) and, with
-``trajectory.wait_for_controller`` (default), for a controller: a node that subscribes ``reference``
-and publishes ``valve_command`` is in the ROS graph, every ``reference`` subscription the graph
-shows is matched, and a ``valve_command`` has arrived that was computed from a complete sample (it
-carries the stamp of a ``joint_states`` sample seen here), then for
-:data:`START_SETTLE_S` in a row. (A controller whose readers matched late would otherwise get a
-reference that started seconds before, far from the axis, and trip at its first sample.) Then it
-starts the configured trajectory (``trajectory.*``) from the axis' current position with the soft start
-(:func:`pneumatic_cascade.core.simulation.build_trajectory` with ``start_position_m = y``) and publishes
-the ``reference`` in batches: every ``trajectory.publish_every_ticks`` control periods (K,
-``controller.control_rate_hz``, steady-clock timer) one trajectory_msgs/JointTrajectory with
-``trajectory.preview_points`` points (N >= K) one control period apart. ``header.stamp`` = the
-node-clock time point 0 applies to (the publishing time); point i applies at ``header.stamp +
-(time_from_start[i] - time_from_start[0])``; ``time_from_start`` = time since the trajectory
-started; per point ``positions[0] = y_d``, ``velocities[0]``, ``accelerations[0]``, ``effort[0] =
-jerk`` (topic-contract convention). The N - K points beyond the next message are a preview: a
-message that comes late (or a short stall of this node) costs the controller nothing. One message
-per K periods instead of one per period: this node's CPU went from about 18 % to 6.5 % of a core
-here (``scripts/bench_ros.py``, issue 3 note). It is
-packed to CDR by a fixed-shape packer and published as bytes.
+Start (docs/decisions/start-order.md): waits for the first valid ``joint_states`` (a polled
+subscription) and, with ``trajectory.wait_for_controller``, for a controller: a node in the graph
+that subscribes ``reference`` and publishes ``valve_command``, every ``reference`` reader matched,
+and a ``valve_command`` carrying the stamp of a ``joint_states`` sample this node saw, all for
+:data:`START_SETTLE_S` in a row. Then it starts the configured trajectory from the axis' current
+position with the soft start (:func:`pneumatic_cascade.core.simulation.build_trajectory`).
 
-Parameters: schema section ``trajectory`` plus ``cylinder.stroke_m`` and
-``controller.control_rate_hz``. A live change of a trajectory parameter (or the stroke) rebuilds
-the trajectory from the axis' current (latest measured) position and restarts it; an infeasible one
-is rejected with the TrajectoryError text and the running trajectory stays. The trajectory core
-starts every trajectory at rest, so a restart while the axis moves steps the reference velocity.
+Output: every ``trajectory.publish_every_ticks`` control periods (K) one JointTrajectory of
+``trajectory.preview_points`` points (N >= K) one period apart (topic contract: ``header.stamp``
+= the time point 0 applies to; ``effort[0]`` = jerk). The N - K points beyond the next message
+are a preview, so a late message costs the controller nothing; one message per K periods cuts
+this node's CPU (docs/performance.md). Packed to CDR by a fixed-shape packer, published as bytes.
+
+Parameters: section ``trajectory`` plus ``cylinder.stroke_m`` and ``controller.control_rate_hz``.
+A live change rebuilds the trajectory from the latest measured position and restarts it (from
+rest); an infeasible one is rejected with the TrajectoryError text and the running one stays.
 An infeasible configuration at start-up is a configuration error (exit code 2).
 """
+
 from __future__ import annotations
 
 import struct
@@ -61,29 +51,39 @@ RETRY_S = 1.0
 START_POLL_S = 0.01
 #: How long the controller must have been matched before the trajectory starts [s]: longer than
 #: the stall a joining participant causes in the nodes whose readers match its writers (130-340 ms
-#: from the matching on, Fast DDS shared-memory port opening; docs/decisions/composed-default.md), so that
+#: from the matching on, Fast DDS shared-memory port opening; docs/decisions/composed-default.md),
+# so that
 #: it is over before the motion starts.
 START_SETTLE_S = 0.5
 #: Keys that change how the reference is streamed, not the trajectory (no restart).
-STREAM_KEYS = frozenset({"trajectory.publish_every_ticks", "trajectory.preview_points",
-                         "trajectory.wait_for_controller", "controller.control_rate_hz"})
+STREAM_KEYS = frozenset(
+    {
+        "trajectory.publish_every_ticks",
+        "trajectory.preview_points",
+        "trajectory.wait_for_controller",
+        "controller.control_rate_hz",
+    }
+)
 
 
 def _describe(cfg: AxisConfig) -> str:
     """``trajectory.key = value`` of the parameters the configured type uses."""
     used = [k for k in trajectory_params(cfg) if k != "type"]
-    return ", ".join(f"trajectory.{k} = {getattr(cfg.trajectory, k)!r}" for k in used) + \
-        f" (trajectory.type = {cfg.trajectory.type!r})"
+    return (
+        ", ".join(f"trajectory.{k} = {getattr(cfg.trajectory, k)!r}" for k in used)
+        + f" (trajectory.type = {cfg.trajectory.type!r})"
+    )
 
 
 class TrajectoryGeneratorNode(Node):
     def __init__(self):
         super().__init__(NODE_NAME)
-        self.params = SchemaParams(self, SECTIONS, EXTRA_KEYS, validate=self._validate,
-                                   apply=self._apply)
+        self.params = SchemaParams(
+            self, SECTIONS, EXTRA_KEYS, validate=self._validate, apply=self._apply
+        )
         cfg = self.params.cfg
         try:
-            build_trajectory(cfg)          # the configuration itself must be feasible
+            build_trajectory(cfg)  # the configuration itself must be feasible
         except TrajectoryError as exc:
             raise ConfigError(f"infeasible trajectory ({_describe(cfg)}): {exc}") from None
         self._steady = steady_clock()
@@ -91,7 +91,7 @@ class TrajectoryGeneratorNode(Node):
         self._log = LogThrottle(self.get_logger(), 10.0)
         self._traj = None
         self._t0_ns = 0
-        self._y = float("nan")             # latest measured position
+        self._y = float("nan")  # latest measured position
         self._n_js = 0
         self._error = ""
         self._retry_ns = 0
@@ -103,25 +103,30 @@ class TrajectoryGeneratorNode(Node):
         self._pub = self.create_publisher(JointTrajectory, REFERENCE.name, qos_profile(REFERENCE))
         # the position is read only to start or restart a trajectory: a polled subscription costs
         # no callback per 1 kHz sample (the start poll timer runs until the first sample)
-        self._js = PolledSubscription(self, JointState, JOINT_STATES.name,
-                                      qos_profile(JOINT_STATES))
+        self._js = PolledSubscription(
+            self, JointState, JOINT_STATES.name, qos_profile(JOINT_STATES)
+        )
         # until the start: the controller's commands, to see that it computes on current samples
         # (graph matching alone let the reference start seconds before the controller's sensor
         # readers matched on a loaded machine, so its first sample tripped)
-        self._cmd = PolledSubscription(self, JointState, VALVE_COMMAND.name,
-                                       qos_profile(VALVE_COMMAND))
+        self._cmd = PolledSubscription(
+            self, JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND)
+        )
         self._js_stamps = deque(maxlen=64)  # stamps of the latest samples seen [ns]
         self._commanding = False
-        self._wait_timer = self.create_timer(START_POLL_S, self._wait_for_position,
-                                             clock=self._steady)
+        self._wait_timer = self.create_timer(
+            START_POLL_S, self._wait_for_position, clock=self._steady
+        )
         self._diag = Diagnostics(self)
         self._period = RingStats()
         self._timer = None
         self._start_timer(cfg)
         self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
-        self.get_logger().info(f"{cfg.trajectory.type} trajectory at "
-                               f"{cfg.controller.control_rate_hz:g} Hz; "
-                               "waiting for the first joint_states message")
+        self.get_logger().info(
+            f"{cfg.trajectory.type} trajectory at "
+            f"{cfg.controller.control_rate_hz:g} Hz; "
+            "waiting for the first joint_states message"
+        )
 
     # ------------------------------------------------------------------ trajectory
     def _build(self, cfg: AxisConfig):
@@ -137,8 +142,10 @@ class TrajectoryGeneratorNode(Node):
         self.get_logger().info(f"{why}: {traj!r} from y = {self._y:.4f} m")
 
     def _validate(self, new_cfg: AxisConfig, keys):
-        if not any((k.startswith("trajectory.") or k == "cylinder.stroke_m")
-                   and k not in STREAM_KEYS for k in keys):
+        if not any(
+            (k.startswith("trajectory.") or k == "cylinder.stroke_m") and k not in STREAM_KEYS
+            for k in keys
+        ):
             return None
         try:
             return self._build(new_cfg)
@@ -157,8 +164,10 @@ class TrajectoryGeneratorNode(Node):
         if prepared is not None and self._n_js:
             self._restarts += 1
             self._start(prepared, "trajectory restarted")
-        self.get_logger().info("parameters applied: " + ", ".join(
-            f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys)))
+        self.get_logger().info(
+            "parameters applied: "
+            + ", ".join(f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys))
+        )
 
     def _read_position(self) -> bool:
         """Take every queued ``joint_states`` sample; keep the newest valid position.
@@ -187,11 +196,15 @@ class TrajectoryGeneratorNode(Node):
         if not self.params.cfg.trajectory.wait_for_controller:
             return True
         subs = self.get_subscriptions_info_by_topic(self._pub.topic_name)
-        drivers = {(p.node_name, p.node_namespace) for p in
-                   self.get_publishers_info_by_topic(self.resolve_topic_name(VALVE_COMMAND.name))}
+        drivers = {
+            (p.node_name, p.node_namespace)
+            for p in self.get_publishers_info_by_topic(self.resolve_topic_name(VALVE_COMMAND.name))
+        }
         if not any((s.node_name, s.node_namespace) in drivers for s in subs):
-            self._waiting = ("waiting for a controller (a node subscribing reference and "
-                             "publishing valve_command)")
+            self._waiting = (
+                "waiting for a controller (a node subscribing reference and "
+                "publishing valve_command)"
+            )
             self._ready_ns = 0
             return False
         if self._pub.get_subscription_count() < len(subs):
@@ -239,7 +252,7 @@ class TrajectoryGeneratorNode(Node):
             return
         self.destroy_timer(self._wait_timer)
         self._wait_timer = None
-        if self._cmd is not None:          # not needed any more: no delivery per command
+        if self._cmd is not None:  # not needed any more: no delivery per command
             self._cmd.destroy()
             self._cmd = None
 
@@ -249,15 +262,16 @@ class TrajectoryGeneratorNode(Node):
             self.destroy_timer(self._timer)
         tr = cfg.trajectory
         n = tr.preview_points
-        dt = int(round(1e9 / cfg.controller.control_rate_hz))     # point spacing [ns]
+        dt = int(round(1e9 / cfg.controller.control_rate_hz))  # point spacing [ns]
         self._offsets_ns = [i * dt for i in range(n)]
         self._offsets_s = [i * dt * 1e-9 for i in range(n)]
         # fixed-shape CDR packer of N one-joint points: published as bytes (publish_raw)
         self._pack = joint_trajectory_point_packer([AXIS_JOINT], 1, 1, 1, 1, n_points=n)
         self._args = [0.0] * (6 * n)
         self._last_tick_ns = time.monotonic_ns()
-        self._timer = self.create_timer(tr.publish_every_ticks * dt * 1e-9, self._tick,
-                                        clock=self._steady)
+        self._timer = self.create_timer(
+            tr.publish_every_ticks * dt * 1e-9, self._tick, clock=self._steady
+        )
 
     def _tick(self) -> None:
         t = time.monotonic_ns()
@@ -292,14 +306,20 @@ class TrajectoryGeneratorNode(Node):
         elif self._error:
             level, msg = 2, f"cannot start the trajectory: {self._error}"
         else:
-            level, msg = 1, (self._waiting if self._n_js else
-                             "waiting for the first joint_states message")
+            level, msg = (
+                1,
+                (self._waiting if self._n_js else "waiting for the first joint_states message"),
+            )
         items = [
             ("trajectory", repr(self._traj) if self._traj is not None else cfg.trajectory.type),
-            ("time_from_start_s", (self._now_ns() - self._t0_ns) * 1e-9
-             if self._traj is not None else float("nan")),
-            ("y_d_m", self._last[0]), ("v_d_m_s", self._last[1]),
-            ("published", self._n_published), ("restarts", self._restarts),
+            (
+                "time_from_start_s",
+                (self._now_ns() - self._t0_ns) * 1e-9 if self._traj is not None else float("nan"),
+            ),
+            ("y_d_m", self._last[0]),
+            ("v_d_m_s", self._last[1]),
+            ("published", self._n_published),
+            ("restarts", self._restarts),
             ("y_measured_m", self._y),
         ]
         items += stats_items("timer_period", per)

@@ -1,4 +1,5 @@
 """Clocks of a node: the node clock in ns, the steady clock, message stamps in ns."""
+
 from __future__ import annotations
 
 import time
@@ -12,8 +13,8 @@ def stamp_ns(stamp) -> int:
 
 def make_now_ns(node) -> Callable[[], int]:
     """A fast ``now()`` of the node clock in integer ns: ``time.time_ns`` (the ROS clock *is* the
-    system clock) unless ``use_sim_time`` is set at start-up, then the node clock (about 10 us a
-    call here, against 0.2 us)."""
+    system clock, and far cheaper to read) unless ``use_sim_time`` is set at start-up, then the
+    node clock."""
     try:
         sim = bool(node.get_parameter("use_sim_time").value)
     except Exception:  # noqa: BLE001 - not declared

@@ -1,5 +1,6 @@
 """``/diagnostics`` of a node and throttled logging: one status per node at about 1 Hz, a
 transient fault logged at most once per period and key, a latched fault once at ERROR."""
+
 from __future__ import annotations
 
 import math
@@ -55,9 +56,13 @@ def fmt(value: Any) -> str:
 
 
 def stats_items(prefix: str, s: Dict[str, float], unit: str = "ms") -> List[Tuple[str, str]]:
-    return [(f"{prefix}_p50_{unit}", fmt(s["p50"])), (f"{prefix}_p99_{unit}", fmt(s["p99"])),
-            (f"{prefix}_p99.9_{unit}", fmt(s["p999"])), (f"{prefix}_max_{unit}", fmt(s["max"])),
-            (f"{prefix}_samples", str(s["n"]))]
+    return [
+        (f"{prefix}_p50_{unit}", fmt(s["p50"])),
+        (f"{prefix}_p99_{unit}", fmt(s["p99"])),
+        (f"{prefix}_p99.9_{unit}", fmt(s["p999"])),
+        (f"{prefix}_max_{unit}", fmt(s["max"])),
+        (f"{prefix}_samples", str(s["n"])),
+    ]
 
 
 class Diagnostics:
@@ -72,16 +77,21 @@ class Diagnostics:
 
         self.node = node
         self.hardware_id = hardware_id
-        self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
-                                         qos_profile(DIAGNOSTICS))
+        self.pub = node.create_publisher(
+            DiagnosticArray, DIAGNOSTICS.name, qos_profile(DIAGNOSTICS)
+        )
         self.name = node.get_fully_qualified_name().lstrip("/")
 
     def publish(self, level: int, message: str, items: Sequence[Tuple[str, Any]]) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-        st = DiagnosticStatus(level=bytes([level]), name=self.name, message=message,
-                              hardware_id=self.hardware_id,
-                              values=[KeyValue(key=k, value=fmt(v)) for k, v in items])
+        st = DiagnosticStatus(
+            level=bytes([level]),
+            name=self.name,
+            message=message,
+            hardware_id=self.hardware_id,
+            values=[KeyValue(key=k, value=fmt(v)) for k, v in items],
+        )
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.node.get_clock().now().to_msg()
         self.pub.publish(arr)

@@ -5,12 +5,12 @@ keeps it current. A change is validated by the schema (coercion and the cross-ke
 rejected with the ConfigError text as ``SetParametersResult.reason``; an accepted one goes to the
 node's ``apply`` callback. ROS-level types are dynamic and checked by the schema instead, so an
 integer gain is stored as a float and a string gets the schema's message."""
+
 from __future__ import annotations
 
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from ..core.config import SECTIONS, AxisConfig, ConfigError, coerce, schema
-
 
 _SCHEMA = schema()
 
@@ -60,14 +60,16 @@ def descriptor(key: str):
     bounds = meta.get("bounds")
     if bounds is not None and bounds.closed:
         if type(f.default) is float:
-            ranges["floating_point_range"] = [FloatingPointRange(
-                from_value=float(bounds.lo), to_value=float(bounds.hi), step=0.0)]
+            ranges["floating_point_range"] = [
+                FloatingPointRange(from_value=float(bounds.lo), to_value=float(bounds.hi), step=0.0)
+            ]
         elif type(f.default) is int:
-            ranges["integer_range"] = [IntegerRange(
-                from_value=int(bounds.lo), to_value=int(bounds.hi), step=0)]
+            ranges["integer_range"] = [
+                IntegerRange(from_value=int(bounds.lo), to_value=int(bounds.hi), step=0)
+            ]
     return ParameterDescriptor(
         description=f"{meta.get('doc', '')} [{unit}] (default {f.default!r})"
-                    + (f"; valid: {valid}" if valid else ""),
+        + (f"; valid: {valid}" if valid else ""),
         additional_constraints=_rule_text(meta),
         dynamic_typing=True,
         **ranges,
@@ -98,22 +100,28 @@ class SchemaParams:
     Non-schema parameters (``use_sim_time``, node-only ones) are left alone.
     """
 
-    def __init__(self, node, sections: Sequence[str], extra_keys: Sequence[str] = (),
-                 validate: Optional[Callable] = None, apply: Optional[Callable] = None):
+    def __init__(
+        self,
+        node,
+        sections: Sequence[str],
+        extra_keys: Sequence[str] = (),
+        validate: Optional[Callable] = None,
+        apply: Optional[Callable] = None,
+    ):
         self.node = node
         self.keys = schema_keys(sections, extra_keys)
         self.keyset = frozenset(self.keys)
         self._validate = validate
         self._apply = apply
         self._pending: Optional[Tuple[AxisConfig, frozenset, Any]] = None
-        self._refused: Optional[Tuple[Any, str]] = None   # (swapped Parameter, reason): _pre_set
+        self._refused: Optional[Tuple[Any, str]] = None  # (swapped Parameter, reason): _pre_set
         check_unknown_overrides(node, sections)
         overrides = parameter_overrides(node)
         values = {}
         for key in self.keys:
             raw = overrides[key] if key in overrides else _SCHEMA[key].default
-            values[key] = coerce(key, raw)               # ConfigError names key and value
-        self.cfg = AxisConfig().replace(**values)        # + cross checks
+            values[key] = coerce(key, raw)  # ConfigError names key and value
+        self.cfg = AxisConfig().replace(**values)  # + cross checks
         for key in self.keys:
             node.declare_parameter(key, values[key], descriptor(key), ignore_override=True)
         node.add_pre_set_parameters_callback(self._pre_set)
@@ -140,14 +148,18 @@ class SchemaParams:
                 kind, value = type(_SCHEMA[p.name].default), p.value
                 if kind is float and isinstance(value, int) and not isinstance(value, bool):
                     p = Parameter(p.name, Parameter.Type.DOUBLE, float(value))
-                elif kind is int and isinstance(value, float) and value.is_integer() \
-                        and abs(value) < 2.0 ** 63:
+                elif (
+                    kind is int
+                    and isinstance(value, float)
+                    and value.is_integer()
+                    and abs(value) < 2.0**63
+                ):
                     p = Parameter(p.name, Parameter.Type.INTEGER, int(value))
                 try:
                     coerce(p.name, p.value)
                 except ConfigError as exc:
                     cur = self.node.get_parameter(p.name)
-                    p = Parameter(p.name, cur.type_, cur.value)     # a fresh object, see _on_set
+                    p = Parameter(p.name, cur.type_, cur.value)  # a fresh object, see _on_set
                     if self._refused is None:
                         self._refused = (p, str(exc))
             out.append(p)
@@ -184,16 +196,20 @@ class SchemaParams:
             self._apply(old, new_cfg, keys, prepared)
 
 
-def declare_node_param(node, name: str, default: Any, doc: str, read_only: bool = False,
-                       choices: Sequence[Any] = ()) -> Any:
+def declare_node_param(
+    node, name: str, default: Any, doc: str, read_only: bool = False, choices: Sequence[Any] = ()
+) -> Any:
     """Declare a node-only (non-schema) parameter; return its value (choices checked)."""
     from rcl_interfaces.msg import ParameterDescriptor
 
-    d = ParameterDescriptor(description=doc, read_only=read_only,
-                            additional_constraints=("one of " + ", ".join(map(str, choices)))
-                            if choices else "")
+    d = ParameterDescriptor(
+        description=doc,
+        read_only=read_only,
+        additional_constraints=("one of " + ", ".join(map(str, choices))) if choices else "",
+    )
     value = node.declare_parameter(name, default, d).value
     if choices and value not in choices:
-        raise ConfigError(f"parameter '{name}' = {value!r}: must be one of "
-                          f"{', '.join(map(str, choices))}")
+        raise ConfigError(
+            f"parameter '{name}' = {value!r}: must be one of {', '.join(map(str, choices))}"
+        )
     return value

@@ -3,6 +3,7 @@ SIGTERM (exit 0), a configuration error as one line naming key and value (exit 2
 shutdown. :func:`run_nodes` runs several nodes on one EventsExecutor (the ``axis_container``);
 the loop waits on a stop Future with a timeout (``spin()`` without one dispatched no timers and
 ignored signals on the rclpy wheels)."""
+
 from __future__ import annotations
 
 import gc
@@ -10,7 +11,6 @@ import sys
 from typing import Any, Callable, List, Optional, Sequence
 
 from ..core.config import ConfigError
-
 
 #: Exit code of a node that refused its configuration.
 EXIT_CONFIG_ERROR = 2
@@ -36,8 +36,8 @@ def install_stop_handlers():
     of a node spins in the EventsExecutor's C++ loop until a callback is due: with the periodic
     work in a :class:`SteadyLoop` thread that can be a second (the 1 Hz diagnostics). So the
     signal also goes through ``signal.set_wakeup_fd`` to a small thread that completes the
-    Future at once (completing it from another thread wakes the executor here: 0.000 s); the
-    handler stays for the same effect where that thread cannot be started.
+    Future at once (completing it from another thread wakes the executor); the handler stays
+    for the same effect where that thread cannot be started.
     """
     import os
     import signal
@@ -67,7 +67,7 @@ def install_stop_handlers():
             os.close(r)
             os.close(w)
         else:
-            for fd in _WAKEUP_WRITE_FD:    # a previous call's pipe: its watcher sees EOF, ends
+            for fd in _WAKEUP_WRITE_FD:  # a previous call's pipe: its watcher sees EOF, ends
                 os.close(fd)
             _WAKEUP_WRITE_FD[:] = [w]
 
@@ -97,15 +97,19 @@ def run_node(factory: Callable[[], Any], name: str, args=None) -> int:
     """``main()`` of a node: returns 0 on a clean stop (SIGINT, SIGTERM), 2 on a config error.
 
     rclpy's own signal handlers are not installed: on SIGINT they raise KeyboardInterrupt inside
-    whatever callback runs (the EventsExecutor then logs a FATAL exception); here the signal
+    whatever callback runs (the EventsExecutor then logs a FATAL exception); instead the signal
     completes a Future, the spin loop returns, ``node.stop()`` (if any) still has a valid
     context, and the node is destroyed.
     """
     return run_nodes([factory], name, args)
 
 
-def run_nodes(factories: Sequence[Callable[[], Any]], name: str, args=None,
-              before_last: Optional[Callable[[List[Any], Any, Any], None]] = None) -> int:
+def run_nodes(
+    factories: Sequence[Callable[[], Any]],
+    name: str,
+    args=None,
+    before_last: Optional[Callable[[List[Any], Any, Any], None]] = None,
+) -> int:
     """``main()`` of a process of one or more nodes on one EventsExecutor (:func:`run_node` for
     one; the ``axis_container`` for several, as ros2/examples' ``composed.py``).
 

@@ -1,5 +1,6 @@
 """Loop statistics: samples in a preallocated ring (one store per tick), percentiles only when
 diagnostics are published."""
+
 from __future__ import annotations
 
 from array import array
@@ -40,14 +41,19 @@ class RingStats:
             return {"n": 0, "p50": nan, "p99": nan, "p999": nan, "max": nan}
         i = self.i
         if n <= i:
-            vals = sorted(self.buf[i - n:i])
+            vals = sorted(self.buf[i - n : i])
         else:
-            vals = sorted(self.buf[self.size - (n - i):] + self.buf[:i])
+            vals = sorted(self.buf[self.size - (n - i) :] + self.buf[:i])
         top = vals[-1]
         if top > self.max_all:
             self.max_all = top
-        return {"n": n, "p50": _pct(vals, 0.50), "p99": _pct(vals, 0.99),
-                "p999": _pct(vals, 0.999), "max": top}
+        return {
+            "n": n,
+            "p50": _pct(vals, 0.50),
+            "p99": _pct(vals, 0.99),
+            "p999": _pct(vals, 0.999),
+            "max": top,
+        }
 
 
 def _pct(sorted_vals, q: float) -> float:

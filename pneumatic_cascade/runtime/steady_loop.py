@@ -1,5 +1,6 @@
 """A periodic loop on its own thread on absolute steady-clock deadlines (a hardware sampler's
 clock), as ros2_control's ``ros2_control_node`` runs its update loop."""
+
 from __future__ import annotations
 
 import time
@@ -15,10 +16,9 @@ class SteadyLoop:
     thread that sleeps until the next deadline (``clock_nanosleep`` on CLOCK_MONOTONIC inside
     :func:`time.sleep`) while the executor thread serves parameters, services and the 1 Hz
     diagnostics. An rclpy timer on the EventsExecutor is served by a timer thread of the executor
-    (asio) that hands each expiry to the executor thread: two wake-ups per tick (both threads
-    take CPU in ``/proc/<pid>/task`` here); this takes one. Measured here, one process alone at
-    1 kHz: period p99 1.15 / 1.36 ms against 1.19 / 1.46 ms with the timer, CPU 7 / 5 % against
-    11 / 9 % (two runs each). A missed deadline is skipped, not queued, as with an rclpy timer.
+    (asio) that hands each expiry to the executor thread: two wake-ups per tick; this takes one
+    (docs/decisions/sample-clock-thread.md). A missed deadline is skipped, not queued, as with an
+    rclpy timer.
     The thread inherits the process' scheduling (SCHED_FIFO when started with ``--realtime``).
 
     ``fn`` runs with ``lock`` held; whatever else touches the state ``fn`` uses (parameter
@@ -28,14 +28,21 @@ class SteadyLoop:
     it (a real-time loop, like a hardware sampler, runs on wall time).
     """
 
-    def __init__(self, period_s: float, fn: Callable[[], None], lock, name: str = "loop",
-                 on_error: Optional[Callable[[BaseException], None]] = None, *,
-                 clock_ns: Callable[[], int] = time.monotonic_ns,
-                 sleep: Callable[[float], None] = time.sleep):
+    def __init__(
+        self,
+        period_s: float,
+        fn: Callable[[], None],
+        lock,
+        name: str = "loop",
+        on_error: Optional[Callable[[BaseException], None]] = None,
+        *,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         import threading
 
         self.period_ns = int(round(period_s * 1e9))
-        self._clock_ns, self._sleep = clock_ns, sleep     # injectable for tests
+        self._clock_ns, self._sleep = clock_ns, sleep  # injectable for tests
         self._fn = fn
         self._lock = lock
         self._on_error = on_error or fail_process
@@ -63,8 +70,13 @@ class SteadyLoop:
 
     def _run(self) -> None:
         period = self.period_ns
-        mono, sleep, lock, fn, stopped = (self._clock_ns, self._sleep, self._lock, self._fn,
-                                          self._stop.is_set)
+        mono, sleep, lock, fn, stopped = (
+            self._clock_ns,
+            self._sleep,
+            self._lock,
+            self._fn,
+            self._stop.is_set,
+        )
         nxt = mono() + period
         self._next_ns = nxt
         try:
@@ -72,14 +84,14 @@ class SteadyLoop:
                 d = nxt - mono()
                 if d > 0:
                     sleep(d * 1e-9)
-                self._next_ns = nxt + period   # as a timer's during its callback
+                self._next_ns = nxt + period  # as a timer's during its callback
                 with lock:
                     if stopped():
                         break
                     fn()
                 nxt += period
                 now = mono()
-                if now >= nxt:                 # missed deadlines are skipped, not queued
+                if now >= nxt:  # missed deadlines are skipped, not queued
                     nxt += ((now - nxt) // period + 1) * period
         except BaseException as exc:  # noqa: BLE001 - handed to the process, not swallowed
             self._on_error(exc)

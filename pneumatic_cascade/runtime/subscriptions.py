@@ -1,5 +1,6 @@
 """Subscriptions taken without a callback: raw rcl handles and polled queues drained by the
 node when it needs the messages (one wake-up per sample instead of one per message)."""
+
 from __future__ import annotations
 
 import time
@@ -14,7 +15,7 @@ def rcl_subscription(node, msg_class, topic: str, qos):
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.type_support import check_is_valid_msg_type
 
-    check_is_valid_msg_type(msg_class)             # loads the type support
+    check_is_valid_msg_type(msg_class)  # loads the type support
     with node.handle:
         return _rclpy.Subscription(node.handle, msg_class, topic, qos.get_c_qos_profile())
 
@@ -23,9 +24,9 @@ class PolledSubscription:
     """A raw subscription whose messages the node takes when it needs them.
 
     No executor dispatches it, so an arriving message costs no wake-up of the node's Python thread
-    and no callback (the DDS receive thread only queues it: the recorder's receive thread took
-    7.7 % of a core for 6 000 polled messages/s here, about 13 us a message). The reader-side queue is the QoS ``depth`` (keep last). Used for
-    inputs that are read at a moment of the node's choosing: the controller reads the pressures
+    and no callback (the DDS receive thread only queues it). The reader-side queue is the QoS
+    ``depth`` (keep last). Used for inputs that are read at a moment of the node's choosing: the
+    controller reads the pressures
     and the reference when a ``joint_states`` sample arrives; the trajectory generator reads the
     position when it starts a trajectory.
 
@@ -47,9 +48,11 @@ class PolledSubscription:
             self.polled = True
         except (AttributeError, TypeError, ImportError):
             from collections import deque
+
             q = self._queue = deque(maxlen=max(1, qos.depth))
             self._sub = node.create_subscription(
-                msg_class, topic, lambda data: q.append((data, time.time_ns())), qos, raw=True)
+                msg_class, topic, lambda data: q.append((data, time.time_ns())), qos, raw=True
+            )
             self.polled = False
 
     def take(self):
@@ -71,7 +74,8 @@ class PolledSubscription:
 
     def take_sequenced(self):
         """``(CDR bytes, received_ns, publication sequence number or None)`` of the oldest queued
-        message, or None (the number lets :class:`~pneumatic_cascade.core.commander.CommandGate` see a
+        message, or None (the number lets :class:`~pneumatic_cascade.core.commander.CommandGate`
+        see a
         second writer; None on the fallback subscription)."""
         if self._raw is not None:
             got = self._take_message(self._cls, True)
@@ -84,7 +88,7 @@ class PolledSubscription:
 
     @property
     def handle(self):
-        """The rcl subscription (for event handlers, ``get_publisher_count``, ``get_topic_name``)."""
+        """The rcl subscription (``get_publisher_count``, ``get_topic_name``)."""
         return self._raw if self._raw is not None else self._sub.handle
 
     def destroy(self) -> None:
