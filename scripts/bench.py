@@ -11,9 +11,9 @@ Offline part:
   tolerance at least as accurate as ours; ``lsoda_over_ours_speed_ratio`` is their CPU-time ratio
   (goal ≥ 5).
 
-Then, when present, ``scripts/bench_bag.py``, ``bench_publish_cost.py``, ``bench_ros.py`` (four
-processes and ``--composed``) and ``bench_floor.py``; each ROS run prints its ``scheduling`` /
-``variant`` line first.
+Then ``scripts/bench_bag.py``, ``bench_publish_cost.py``, ``bench_ros.py`` (four processes) and
+``bench_pair.py`` (the default one-process system against its hollow floor, paired repeats, then
+the same beside one busy process): timing and CPU figures as ratios measured side by side.
 """
 
 from __future__ import annotations
@@ -119,8 +119,8 @@ def main() -> int:
         ("scripts/bench_bag.py",),
         ("scripts/bench_publish_cost.py",),
         ("scripts/bench_ros.py",),
-        ("scripts/bench_ros.py", "--composed"),
-        ("scripts/bench_floor.py",),
+        ("scripts/bench_pair.py", "--repeats", "3"),
+        ("scripts/bench_pair.py", "--repeats", "3", "--load", "1"),
     ):
         path = ROOT / script
         if path.exists():

@@ -31,6 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from pneumatic_cascade.bench.load import start_load, stop_load  # noqa: E402
 from pneumatic_cascade.bench.machine_speed import SpeedSampler  # noqa: E402
 from pneumatic_cascade.cli.up import (  # noqa: E402
     REALTIME_PRIORITIES,
@@ -38,6 +39,7 @@ from pneumatic_cascade.cli.up import (  # noqa: E402
     _preexec,
     default_domain_id,
     process_cpu_seconds,
+    process_schedstat,
 )
 
 ROLES = ("plant_simulator", "cascade_controller", "trajectory_generator", "bag_recorder")
@@ -336,6 +338,9 @@ def main(argv=None) -> int:
         help="SCHED_FIFO as `up` where permitted (default on)",
     )
     ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument(
+        "--load", type=int, default=0, help="busy-loop processes from the start on (default 0)"
+    )
     ap.add_argument("--role", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.role is not None:
@@ -370,21 +375,27 @@ def main(argv=None) -> int:
                 ),
             )
         )
+    load = []
     try:
         for name, p in procs:
             if p.stdout.readline().strip() != "ready":
                 print(f"# {name} did not start", file=sys.stderr)
                 return 1
+        if a.load:
+            load = start_load(a.load, a.warmup + a.duration + 5.0)
         time.sleep(a.warmup)
         t0, s0 = time.monotonic(), _proc_stat()
         speed = SpeedSampler().start()
         c0 = {name: process_cpu_seconds(p.pid) for name, p in procs}
+        r0 = {name: (process_schedstat(p.pid) or (0.0, 0))[1] for name, p in procs}
         time.sleep(a.duration)
         t1, s1 = time.monotonic(), _proc_stat()
         sp = speed.stop()
         c1 = {name: process_cpu_seconds(p.pid) for name, p in procs}
+        r1 = {name: (process_schedstat(p.pid) or (0.0, 0))[1] for name, p in procs}
         rt = [name for name, p in procs if os.sched_getscheduler(p.pid) == os.SCHED_FIFO]
     finally:
+        stop_load(load)
         for _name, p in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -399,6 +410,7 @@ def main(argv=None) -> int:
         if lines:
             figures.update(json.loads(lines[-1]))
     dt = t1 - t0
+    print(f"load_processes: {a.load}")
     print(
         f"variant: {'one process' if a.one_process else 'four processes'}, "
         f"{a.sensor_messages} sensor message(s) per sample, "
@@ -413,6 +425,9 @@ def main(argv=None) -> int:
         pct = 100.0 * (c1[name] - c0[name]) / dt
         total += pct
         print(f"cpu_{name.replace(',', '+')}_percent: {pct:.1f}")
+        # threads scheduled in per control period: the wake-ups the tick costs
+        per_tick = (r1[name] - r0[name]) / (dt * _rates()[0])
+        print(f"wakeups_{name.replace(',', '+')}_per_tick: {per_tick:.2f}")
     print(f"cpu_total_percent: {total:.1f}  (real system's goal: < 60 of one core)")
     for k, v in figures.items():
         print(f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}")

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import multiprocessing
 import subprocess
 import sys
 import tempfile
@@ -39,8 +38,15 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pneumatic_cascade.analysis.summary import summarize_run  # noqa: E402
+from pneumatic_cascade.bench.load import start_load, stop_load  # noqa: E402
 from pneumatic_cascade.bench.machine_speed import SpeedSampler  # noqa: E402
-from pneumatic_cascade.cli.up import RECORDER_NICE, Runner, default_domain_id, signal_name  # noqa: E402
+from pneumatic_cascade.cli.up import (  # noqa: E402
+    RECORDER_NICE,
+    Runner,
+    default_domain_id,
+    process_schedstat,
+    signal_name,
+)
 from pneumatic_cascade.core.config import ros_default_paths  # noqa: E402
 
 
@@ -55,31 +61,6 @@ def _num(x, default=float("nan")):
         return float(x)
     except (TypeError, ValueError):
         return default
-
-
-def _busy(end: float) -> None:
-    """A CPU hog until ``time.monotonic()`` passes ``end`` (a child process of ``--load``)."""
-    x = 0
-    while time.monotonic() < end:
-        for _ in range(10000):
-            x += 1
-
-
-def _start_load(n: int, seconds: float):
-    procs = [
-        multiprocessing.Process(target=_busy, args=(time.monotonic() + seconds,), daemon=True)
-        for _ in range(n)
-    ]
-    for p in procs:
-        p.start()
-    return procs
-
-
-def _stop_load(procs) -> None:
-    for p in procs:
-        p.terminate()
-    for p in procs:
-        p.join(5)
 
 
 def _overrides(items) -> dict:
@@ -201,6 +182,11 @@ def main(argv=None) -> int:
     stop = threading.Event()
     cpu0 = {}
     cpu1 = {}
+    runs0 = {}
+    runs1 = {}
+    from pneumatic_cascade.core.config import load_config
+
+    rate_hz = load_config(ros_default_paths(), _overrides(a.set)).controller.control_rate_hz
     stat = {}
     load = []
     reader = []
@@ -217,8 +203,9 @@ def main(argv=None) -> int:
                 speed.append(SpeedSampler().start())
                 for p in runner.procs:
                     cpu0[p.name] = p.cpu_seconds()
+                    runs0[p.name] = (process_schedstat(p.pid) or (0.0, 0))[1]
                 if a.load:
-                    load.extend(_start_load(a.load, a.duration + 5.0))
+                    load.extend(start_load(a.load, a.duration + 5.0))
             if (
                 a.late_reader is not None
                 and not reader
@@ -242,8 +229,9 @@ def main(argv=None) -> int:
             stat["speed"] = speed[0].stop()
         for p in runner.procs:
             cpu1[p.name] = p.cpu_seconds()
+            runs1[p.name] = (process_schedstat(p.pid) or (0.0, 0))[1]
     finally:
-        _stop_load(load)
+        stop_load(load)
         reader_text = ""
         for p in reader:
             try:
@@ -370,6 +358,9 @@ def main(argv=None) -> int:
             total += pct
         all4 += pct
         out(f"cpu_{name}_percent", pct, "{:.1f}")
+        if name in runs0 and name in runs1:
+            # threads scheduled in per control period: the wake-ups the tick costs
+            out(f"wakeups_{name}_per_tick", (runs1[name] - runs0[name]) / (dt * rate_hz), "{:.2f}")
     if not a.composed:
         out("cpu_control_nodes_total_percent", total, "{:.1f}")
     out(

@@ -31,7 +31,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, TextIO
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, TextIO, Tuple
 
 #: Node modules in start order (stopped in :data:`STOP_ORDER`), for ``--no-composed``. The
 #: controller is started last, so that no participant joins while the loop runs: a joining
@@ -213,9 +213,10 @@ class NodeProcess:
         return process_cpu_seconds(self.pid)
 
 
-def process_cpu_seconds(pid: int) -> Optional[float]:
-    """Run time of all live threads of ``pid`` [s] from schedstat (None if the process is gone)."""
-    total = 0
+def process_schedstat(pid: int) -> Optional[Tuple[float, int]]:
+    """(run time [s], times scheduled in) of all live threads of ``pid`` from schedstat; the
+    second is the number of wake-ups (None if the process is gone)."""
+    total = runs = 0
     try:
         tasks = os.listdir(f"/proc/{pid}/task")
     except OSError:
@@ -223,10 +224,18 @@ def process_cpu_seconds(pid: int) -> Optional[float]:
     for tid in tasks:
         try:
             with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
-                total += int(f.read().split()[0])
+                fields = f.read().split()
+            total += int(fields[0])
+            runs += int(fields[2])
         except (OSError, ValueError, IndexError):
             continue
-    return total * 1e-9
+    return total * 1e-9, runs
+
+
+def process_cpu_seconds(pid: int) -> Optional[float]:
+    """Run time of all live threads of ``pid`` [s] from schedstat (None if the process is gone)."""
+    st = process_schedstat(pid)
+    return None if st is None else st[0]
 
 
 class Runner:
