@@ -10,6 +10,7 @@ period p99 real/floor, CPU real/floor, ticks, latency as sent p50/p99, CPU and w
 process, and the machine speed index.
 
     .venv/bin/python scripts/bench_pair.py [--repeats 3] [--duration 10] [--load N] [--no-composed]
+                                           [--no-realtime]
 """
 
 from __future__ import annotations
@@ -85,14 +86,24 @@ def main(argv=None) -> int:
         default=True,
         help="one process (default, as `up`) or four",
     )
+    ap.add_argument(
+        "--realtime",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="SCHED_FIFO as `up` where permitted (default) or normal scheduling",
+    )
     a = ap.parse_args(argv)
     if a.repeats < 1:
         raise SystemExit(f"--repeats {a.repeats}: expected 1 or more")
     common = ["--duration", f"{a.duration:g}", "--load", str(a.load)]
+    common.append("--realtime" if a.realtime else "--no-realtime")
     floor_args = common + (["--one-process"] if a.composed else [])
     real_args = common + (["--composed"] if a.composed else [])
     rows = []
-    print(f"layout: {'one process' if a.composed else 'four processes'}; load_processes: {a.load}")
+    print(
+        f"layout: {'one process' if a.composed else 'four processes'}; load_processes: {a.load}; "
+        f"scheduling: {'SCHED_FIFO where permitted' if a.realtime else 'normal'}"
+    )
     for i in range(a.repeats):
         f = run("bench_floor.py", floor_args)
         r = run("bench_ros.py", real_args)

@@ -1035,3 +1035,17 @@ def test_a_latched_command_source_fault_is_reported():
         cmd, cmd, [6.0] * 5, cmd, [sim(2, "fault", "x"), sim(3, "accepting", "ok")], **args
     )
     assert f["command_fault"] is None
+
+
+def test_missed_ticks_one_definition_for_analyze_and_the_summary():
+    from pneumatic_cascade.analysis.figures import missed_ticks
+
+    ms = 1_000_000
+    grid = [k * ms for k in range(100)]
+    assert missed_ticks(grid, 1e-3) == 0
+    assert missed_ticks(grid + [5 * ms, 5 * ms], 1e-3) == 0  # a stamp commanded twice
+    gaps = [t for t in grid if t // ms not in (10, 40, 41, 42)]
+    assert missed_ticks(gaps, 1e-3) == 4  # one alone, three in a row
+    jitter = [t + (200_000 if k % 2 else -200_000) for k, t in enumerate(grid)]
+    assert missed_ticks(jitter, 1e-3) == 0  # gaps of 1.4 periods: late, not missed
+    assert missed_ticks(grid[:1], 1e-3) == 0 and missed_ticks(grid, 0.0) == 0

@@ -87,8 +87,9 @@ def test_four_process_layout_and_bad_repeats(monkeypatch):
             or mod.parse((FLOOR if s == "bench_floor.py" else REAL).format(cpu=10.0, p99=1.0))
         ),
     )
-    mod.main(["--repeats", "1", "--no-composed"])
+    mod.main(["--repeats", "1", "--no-composed", "--no-realtime"])
     assert "--one-process" not in calls[0][1] and "--composed" not in calls[1][1]
+    assert "--no-realtime" in calls[0][1] and "--no-realtime" in calls[1][1]
     with pytest.raises(SystemExit, match="--repeats 0"):
         mod.main(["--repeats", "0"])
 

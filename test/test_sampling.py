@@ -50,7 +50,8 @@ def test_bad_commands_put_the_valve_at_null_and_say_why():
     assert c.command(1, 1, 11.0, 5, 5, 1) == REJECTED and "outside [0, 10] V" in c.last_rejected
     assert c.command(1, 1, math.nan, 6, 6, 2) == REJECTED and c.last_rejected == "nan"
     assert c.command(1, 0, 0.0, 7, 7, 3) == REJECTED and c.last_rejected == "no position[0]"
-    assert c.reject("malformed message", 8) == REJECTED
+    assert c.command(-1, -1, math.nan, 8, 8, 4) == REJECTED
+    assert c.last_rejected == "malformed message"
     assert [u for _t, u, _s in c.pend] == [null] * 4 and c.n_rejected == c.win_rejected == 4
     assert not c.have_cmd
 
@@ -59,6 +60,7 @@ def test_a_refused_or_closed_gate_holds_null_once():
     c = CommandIntake(AxisConfig(), OpenGate(admit=False))
     assert c.command(1, 1, 6.0, 5, 5, 1) == REFUSED
     assert c.command(2, 1, 6.0, 6, 6, 2) == REFUSED
+    assert c.command(-1, -1, math.nan, 7, 7, 3) == REFUSED  # the gate sees undecodable ones too
     assert list(c.pend) == [(5, c.u_null, -1)]
     g = CommandGate("/cascade_controller")  # closed: never assessed
     c = CommandIntake(AxisConfig(), g)

@@ -59,6 +59,18 @@ def _nan() -> float:
     return float("nan")
 
 
+def missed_ticks(stamps_ns, period_s: float) -> int:
+    """Control periods without a command: gaps between consecutive distinct command *stamps*
+    (the sensor sample times) longer than 1.5 periods, each counted as round(gap / period) - 1.
+    Stamps, not receive times: commands delayed and delivered in a bunch are late, not missed."""
+    st = np.unique(np.asarray(stamps_ns, dtype=np.int64))
+    if st.size < 2 or not period_s > 0:
+        return 0
+    gaps = np.diff(st) * _NS / period_s
+    big = gaps[gaps > 1.5]
+    return int(np.sum(np.rint(big) - 1.0))
+
+
 def percentiles(x, scale: float = 1.0) -> Dict[str, float]:
     """Summary statistics of ``x`` times ``scale``: ``n``, ``mean``, ``min``, ``p50``, ``p90``,
     ``p99``, ``p99.9``, ``max`` (NaN for no data). Percentiles by linear interpolation between
@@ -382,9 +394,10 @@ def _timing(run: RunData, rate_hz: Optional[float], rate_source: str) -> Dict[st
     if rate_hz:
         T_s = 1.0 / rate_hz
         expected = int(round(span * rate_hz)) + 1
+        missed = missed_ticks(cmd.stamp_ns, T_s)
         out["expected_ticks"] = expected
-        out["missed_ticks"] = max(0, expected - n)
-        out["missed_tick_fraction"] = max(0, expected - n) / expected if expected else _nan()
+        out["missed_ticks"] = missed
+        out["missed_tick_fraction"] = missed / expected if expected else _nan()
         out["late_periods"] = int(np.count_nonzero(per > 1.5 * T_s))
         out["late_period_threshold_s"] = 1.5 * T_s
     out["latency_basis"] = ct["latency_basis"]

@@ -6,7 +6,7 @@
 * ``position_error.png``  ỹ = y − y_d [mm] against t, steady-state window shaded (paper Fig. 5)
 * ``pressures.png``       chamber pressures p1, p2 and pΔ = p1 − p2 against pΔd [bar]
 * ``valve_voltage.png``   valve command U [V]
-* ``control_periods.png`` histogram of the command periods (log times) [ms]
+* ``control_periods.png`` histogram of the command periods as sent (publish times) [ms]
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Any, Dict, List, Sequence, Tuple
 import numpy as np
 
 from ..core import topics as T
-from .figures import _pressure_error, error_series, time_origin_ns
+from .figures import _pressure_error, error_series, send_times, time_origin_ns
 from .reading import RunData
 
 __all__ = ["plot_runs", "FIGURES"]
@@ -187,7 +187,8 @@ def plot_runs(
     for run, m, t0, c in series:
         cmd = run.stream(T.VALVE_COMMAND.name)
         if cmd is not None and len(cmd) >= 2:
-            pers.append((run, m, c, np.diff(np.sort(cmd.log_ns)) * 1e-6))
+            sent = send_times(cmd.log_ns, cmd.pub_ns)[0]  # the timing definition of analyze
+            pers.append((run, m, c, np.diff(np.sort(sent)) * 1e-6))
     if pers:
         hi = max(
             max(float(np.percentile(p, 99.9)) * 1.5, 2.0 * float(np.median(p))) for *_, p in pers
@@ -200,7 +201,7 @@ def plot_runs(
                 rates.add(float(r))
     for r in rates:
         ax.axvline(1e3 / r, color="black", lw=0.8, ls=":", label="nominal %.3g ms" % (1e3 / r))
-    ax.set_xlabel("command period (log time) [ms] (last bin: longer)")
+    ax.set_xlabel("command period as sent [ms] (last bin: longer)")
     ax.set_ylabel("count")
     ax.set_title(FIGURES["control_periods.png"])
     ax.grid(True, alpha=0.3)

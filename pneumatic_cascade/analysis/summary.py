@@ -28,7 +28,7 @@ import numpy as np
 from ..core import topics as T
 from ..core.metrics import state_covers
 from .faults import find_faults, format_faults
-from .figures import command_timing
+from .figures import command_timing, missed_ticks
 from .reading import find_config, resolve_topics
 
 #: Share of the expected control ticks that must have produced a command.
@@ -42,17 +42,6 @@ def _config(bag):
 
     cfg, _flat, name, _info, _notes = find_config(bag.metadata_records)
     return (cfg, name) if cfg is not None else (AxisConfig(), None)
-
-
-def _missed(stamps: np.ndarray, period_ms: float) -> int:
-    """Control periods without a command: gaps between consecutive command *stamps* (the sensor
-    sample times) longer than 1.5 periods, each counted as round(gap / period) - 1. Stamps, not
-    receive times: commands delayed and then delivered in a bunch are late, not missed."""
-    if stamps.size < 2:
-        return 0
-    gaps = np.diff(stamps) / 1e6
-    big = gaps[gaps > 1.5 * period_ms]
-    return int(np.sum(np.rint(big / period_ms) - 1.0))
 
 
 def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dict[str, Any]:
@@ -166,7 +155,7 @@ def summarize_run(bag_path, log_window: Optional[Tuple[int, int]] = None) -> Dic
             "ticks_expected": expected,
             "ticks_fraction": n_cmd / expected if expected > 0 else float("nan"),
             "ticks_target": TICKS_TARGET,
-            "missed_ticks": _missed(np.sort(cs), period_ms),
+            "missed_ticks": missed_ticks(cs, period_ms * 1e-3),
             "command_period_ms": ct["period_received"],
             "latency_ms": ct["latency_received"],
             "command_period_sent_ms": ct["period"] if ct["sent"] else None,

@@ -68,8 +68,9 @@ class CommandIntake:
         self.timeout_ns = int(cfg.simulator.command_timeout_s * 1e9)
 
     def command(self, stamp: int, npos: int, u: float, at_ns: int, now_ns: int, seq) -> int:
-        """A decoded ``valve_command`` (stamp, position count, position[0] = U) received at steady
-        time ``at_ns``, taken at the tick of ``now_ns``, publication sequence number ``seq``.
+        """A decoded ``valve_command`` (stamp, position count, position[0] = U; ``npos`` < 0: it
+        did not decode) received at steady time ``at_ns``, taken at the tick of ``now_ns``,
+        publication sequence number ``seq``; the gate sees every message, decoded or not.
         FOLLOWS: the first valid one after the watchdog or the start; REJECTED
         (:attr:`last_rejected`); REFUSED by the gate; else NOTHING."""
         if not self.gate.admit(seq):
@@ -79,7 +80,7 @@ class CommandIntake:
             return REFUSED
         self.refusing = False
         if npos < 1:
-            return self.reject("no position[0]", at_ns)
+            return self.reject("malformed message" if npos < 0 else "no position[0]", at_ns)
         if self.u_min <= u <= self.u_max:  # False for nan
             self.pend.append((at_ns, u, stamp))
             self.u_last = u

@@ -212,9 +212,8 @@ class PlantSimulatorNode(Node):
         try:
             stamp, npos, u, _nv, _v = read_joint_state(data)
         except struct.error:
-            r = intake.reject("malformed message", at_ns)
-        else:
-            r = intake.command(stamp, npos, u, at_ns, now_ns, seq)
+            stamp, npos, u = -1, -1, float("nan")
+        r = intake.command(stamp, npos, u, at_ns, now_ns, seq)
         if r == REJECTED:
             self._log.warn(
                 "reject",
