@@ -418,6 +418,7 @@ def main(argv=None) -> int:
     )
     print("scheduling: " + ("SCHED_FIFO " + ", ".join(rt) if rt else "normal (SCHED_OTHER)"))
     total = 0.0
+    rate_hz = _rates()[0]
     for name, _p in procs:
         if c0[name] is None or c1[name] is None:
             print(f"cpu_{name}_percent: n/a (exited)")
@@ -426,7 +427,7 @@ def main(argv=None) -> int:
         total += pct
         print(f"cpu_{name.replace(',', '+')}_percent: {pct:.1f}")
         # threads scheduled in per control period: the wake-ups the tick costs
-        per_tick = (r1[name] - r0[name]) / (dt * _rates()[0])
+        per_tick = (r1[name] - r0[name]) / (dt * rate_hz)
         print(f"wakeups_{name.replace(',', '+')}_per_tick: {per_tick:.2f}")
     print(f"cpu_total_percent: {total:.1f}  (real system's goal: < 60 of one core)")
     for k, v in figures.items():

@@ -168,9 +168,10 @@ def main(argv=None) -> int:
         tmp = tempfile.mkdtemp(prefix="bench_ros_")
         bag = Path(tmp) / "bag"
     domain = a.domain_id if a.domain_id is not None else 101 + default_domain_id()
+    overrides = _overrides(a.set)
     runner = Runner(
         ros_default_paths(),
-        _overrides(a.set),
+        overrides,
         bag,
         domain,
         output=sys.stderr if a.verbose else None,
@@ -186,7 +187,7 @@ def main(argv=None) -> int:
     runs1 = {}
     from pneumatic_cascade.core.config import load_config
 
-    rate_hz = load_config(ros_default_paths(), _overrides(a.set)).controller.control_rate_hz
+    rate_hz = load_config(ros_default_paths(), overrides).controller.control_rate_hz
     stat = {}
     load = []
     reader = []

@@ -128,7 +128,7 @@ class PlantSampler:
 
     def __init__(self, cfg: AxisConfig):
         self.plant = PneumaticAxis(cfg)
-        self.u = cfg.valve.null_voltage_v  # voltage applied to the plant (ZOH)
+        self.u = self._u_null = cfg.valve.null_voltage_v  # voltage applied to the plant (ZOH)
         self.u_stamp = -1  # sensor stamp that voltage was computed from
         self.pub_stamps = [-2, -3, -4]  # stamps of the last three samples
         self.cmd_late = [0, 0, 0, 0]  # command 0, 1, 2, >= 3 (or none) samples late
@@ -144,12 +144,9 @@ class PlantSampler:
         """The sensor model of ``cfg.simulator`` (the noise generator and the delay ring are
         rebuilt only when their setting changes)."""
         s, v = cfg.simulator, cfg.valve
-        if self.u == getattr(self, "_u_null", self.u) or not (
-            v.voltage_min_v <= self.u <= v.voltage_max_v
-        ):
+        if self.u == self._u_null or not (v.voltage_min_v <= self.u <= v.voltage_max_v):
             self.u = v.null_voltage_v
         self._u_null = v.null_voltage_v
-        self.area_m2 = cfg.cylinder.area_m2
         self.sig_y, self.sig_v, self.sig_p = (
             s.position_noise_m,
             s.velocity_noise_m_s,

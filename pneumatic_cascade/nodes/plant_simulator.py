@@ -258,10 +258,8 @@ class PlantSimulatorNode(Node):
                 f"(> simulator.command_timeout_s): valve at null {intake.u_null:g} V",
             )
         sampler = self._sampler
-        if sampler.plant_ns < 0:
-            n = sampler.advance(now, intake.pend, self._time_left())
-        else:
-            n = sampler.advance(now, intake.pend)
+        # the timer's schedule is read once, to put the grid on it
+        n = sampler.advance(now, intake.pend, self._time_left() if sampler.plant_ns < 0 else None)
         if n == 0:
             return
         t_ns, y, v, p1, p2 = sampler.sample(off)
