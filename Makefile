@@ -2,7 +2,8 @@
 #   make demo   set everything up, run the main job
 #   make test   set everything up, run the whole test suite
 # (make lint: ruff (ruff.toml), run by CI before the tests; make test-fast: the ROS-free tier;
-#  make bench: benchmarks; make soak: 30 min of the ROS system, SOAK_ARGS="--minutes N --no-composed";
+#  make bench: benchmarks; make bench-compensation: tracking through ROS with and without the
+#  identified model (about 20 min); make soak: 30 min of the ROS system, SOAK_ARGS="--minutes N --no-composed";
 #  make venv: only the set-up)
 SHELL := /bin/bash
 VENV ?= .venv
@@ -13,7 +14,7 @@ STAMP := $(VENV)/.installed-$(shell cat requirements.txt setup.py | md5sum | cut
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test test-fast bench soak clean lint
+.PHONY: venv demo test test-fast bench bench-compensation soak clean lint
 
 $(STAMP): requirements.txt setup.py
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else "ROS 2 Jazzy wheels need CPython 3.11, found " + sys.version)'
@@ -42,6 +43,9 @@ test-fast: venv
 
 bench: venv
 	$(PY) scripts/bench.py
+
+bench-compensation: venv
+	$(PY) scripts/bench_compensation.py --identify-payload --true-model --extra
 
 soak: venv
 	$(PY) scripts/soak.py $(SOAK_ARGS)

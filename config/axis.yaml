@@ -59,6 +59,7 @@
     simulator:
       publish_rate_hz: 1000.0
       command_timeout_s: 0.05
+      actuation: next_sample      # a command acts from the next sample instant (synchronous I/O)
       position_noise_m: 0.0
       velocity_noise_m_s: 0.0
       pressure_noise_pa: 0.0

@@ -15,6 +15,8 @@ Arguments:
     emulate     with ``hardware:=modbus``: ``true`` also runs ``pneumatic-cascade emulate`` (the
                 emulated I/O module on 127.0.0.1, driver.port 5020) and enables the driver on
                 start; default ``false``: the device of the config, enabled by ``~/enable``.
+    model       the axis' identified model (``pneumatic-cascade identify --out``), loaded after
+                the config files (default config/model_none.yaml: no compensation).
     realtime    ``true``: plant simulator, controller and trajectory under ``chrt -f`` with the
                 priorities of ``up --realtime``; needs CAP_SYS_NICE or an ``rtprio`` limit, else the
                 node does not start. Default ``false``, as ``chrt`` fails hard where not permitted.
@@ -37,6 +39,8 @@ from launch import LaunchDescription
 
 PACKAGE = "pneumatic_cascade"
 CONFIG_FILES = ("axis.yaml", "controller.yaml", "controller_robust.yaml", "trajectory.yaml")
+#: The controller's model when none is given (``model:=``): no compensation
+DEFAULT_MODEL = "model_none.yaml"
 EXECUTABLES = ("bag_recorder", "plant_simulator", "trajectory_generator", "cascade_controller")
 #: SCHED_FIFO priority per control-loop node with ``realtime:=true`` (= runner.REALTIME_PRIORITIES)
 REALTIME_PRIORITIES = {
@@ -69,7 +73,8 @@ def _rt_prefix(name, realtime):
 
 def generate_launch_description():
     share = get_package_share_directory(PACKAGE)
-    params = [os.path.join(share, "config", name) for name in CONFIG_FILES]
+    model = LaunchConfiguration("model")
+    params = [os.path.join(share, "config", name) for name in CONFIG_FILES] + [model]
     namespace = LaunchConfiguration("namespace")
     bag = LaunchConfiguration("bag")
     no_bag = PythonExpression(["'", bag, "' == ''"])
@@ -83,6 +88,12 @@ def generate_launch_description():
     io_map = LaunchConfiguration("map")
     device = LaunchConfiguration("device")
     actions = [
+        DeclareLaunchArgument(
+            "model",
+            default_value=os.path.join(share, "config", DEFAULT_MODEL),
+            description="the axis' identified model (pneumatic-cascade identify --out), loaded "
+            "after the config files (default: none identified, no compensation)",
+        ),
         DeclareLaunchArgument(
             "hardware", default_value="sim", description="sim (plant_simulator) or modbus"
         ),

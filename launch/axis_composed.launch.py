@@ -12,6 +12,8 @@ Arguments:
                 and the I/O device's params file ``device`` (as axis.launch.py).
     emulate     with ``hardware:=modbus``: ``true`` also runs the emulated I/O module on
                 127.0.0.1:5020 and enables the driver on start (as axis.launch.py).
+    model       the axis' identified model (``pneumatic-cascade identify --out``), loaded after
+                the config files (default config/model_none.yaml: no compensation).
     realtime    ``true``: run the process under ``chrt -f CONTAINER_PRIORITY`` (as ``up
                 --composed --realtime``). Needs CAP_SYS_NICE or an ``rtprio`` limit; without it
                 nothing starts. Default ``false``.
@@ -31,6 +33,8 @@ from launch import LaunchDescription
 
 PACKAGE = "pneumatic_cascade"
 CONFIG_FILES = ("axis.yaml", "controller.yaml", "controller_robust.yaml", "trajectory.yaml")
+#: The controller's model when none is given (``model:=``): no compensation
+DEFAULT_MODEL = "model_none.yaml"
 EXECUTABLE = "axis_container"
 #: SCHED_FIFO priority with ``realtime:=true`` (= runner.CONTAINER_PRIORITY)
 CONTAINER_PRIORITY = 60
@@ -42,7 +46,8 @@ DEFAULT_DEVICE = "device_emulated.yaml"
 
 def generate_launch_description():
     share = get_package_share_directory(PACKAGE)
-    params = [os.path.join(share, "config", name) for name in CONFIG_FILES]
+    model = LaunchConfiguration("model")
+    params = [os.path.join(share, "config", name) for name in CONFIG_FILES] + [model]
     namespace = LaunchConfiguration("namespace")
     bag = LaunchConfiguration("bag")
     no_bag = PythonExpression(["'", bag, "' == ''"])
@@ -66,6 +71,12 @@ def generate_launch_description():
     params = params + [io_map, device, {"driver.enable_on_start": emulate}]
     return LaunchDescription(
         [
+            DeclareLaunchArgument(
+                "model",
+                default_value=os.path.join(share, "config", DEFAULT_MODEL),
+                description="the axis' identified model (pneumatic-cascade identify --out), "
+                "loaded after the config files (default: none identified, no compensation)",
+            ),
             DeclareLaunchArgument(
                 "hardware", default_value="sim", description="sim (plant_simulator) or modbus"
             ),

@@ -246,10 +246,11 @@ def test_composed_launch_mirrors_up_composed(composed_tree):
         for kw in ("namespace", "prefix", "parameters", "condition"):
             assert _kwarg(call, kw) is not None, f"Node at line {call.lineno} has no {kw}"
     declared = [c.args[0].value for c in _calls(composed_tree, "DeclareLaunchArgument")]
-    want = ["namespace", "bag", "realtime", "hardware", "map", "device", "emulate"]
+    want = ["namespace", "bag", "realtime", "hardware", "map", "device", "emulate", "model"]
     assert sorted(declared) == sorted(want)
     assert consts["DEFAULT_MAP"] == runner.DEFAULT_MAP
     assert (REPO / "config" / consts["DEFAULT_DEVICE"]).is_file()
+    assert (REPO / "config" / consts["DEFAULT_MODEL"]).is_file()
 
 
 def test_composed_realtime_prefix_evaluates_as_launch_would(composed_tree):

@@ -41,8 +41,8 @@ def launch_config_files(path: Path) -> tuple:
         if isinstance(n, ast.Constant) and isinstance(n.value, str) and n.value.endswith(".yaml")
     }
     # ... but the register map and the device of hardware:=modbus (io_* / driver.* keys only: no
-    # trip, watchdog or gain)
-    maps = {n for n in literals if n.startswith(("io_", "device_"))}
+    # trip, watchdog or gain), and the default model (model.* keys only: no compensation)
+    maps = {n for n in literals if n.startswith(("io_", "device_", "model_"))}
     assert literals - maps <= set(names), (
         f"{path.name} names params files outside CONFIG_FILES: {literals}"
     )

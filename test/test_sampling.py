@@ -97,7 +97,7 @@ def test_steps_on_the_grid_catch_up_and_drop_only_beyond_the_maximum():
 
 
 def test_the_plant_holds_each_command_from_its_receive_time():
-    cfg = AxisConfig()
+    cfg = AxisConfig().replace(**{"simulator.actuation": "on_receive"})
     s = PlantSampler(cfg)
     s.advance(10 * MS, deque())
     pend = deque([(int(10.4 * MS), 7.0, 42)])
@@ -145,3 +145,29 @@ def test_tick_clock_offset_period_and_count():
     assert abs(clock.off - node_off) < 1_000_000
     st = clock.period.summary()  # (starts a new window)
     assert st["n"] == 2 and st["max"] >= 2.0
+
+
+def test_next_sample_actuation_latches_each_command_at_the_next_sample_instant():
+    """simulator.actuation = next_sample: a command received within (t_k, t_k+1] acts over the
+    whole of [t_k+1, t_k+2], exactly one period after a sample it was computed in time for."""
+    cfg = AxisConfig()
+    assert cfg.simulator.actuation == "next_sample"
+    s = PlantSampler(cfg)
+    s.advance(10 * MS, deque())
+    pend = deque([(int(10.4 * MS), 7.0, 42)])
+    ref = PneumaticAxis(cfg)
+    null = cfg.valve.null_voltage_v
+    ref.step(null, 1e-3)
+    ref.step(null, 1e-3)  # [10, 11] ms: the command arrived after 10 ms, so not yet
+    assert s.advance(11 * MS, pend) == 1
+    assert (s.plant.y, s.plant.p1, s.u, s.u_stamp) == (ref.y, ref.p1, null, -1)
+    assert len(pend) == 1
+    ref.step(7.0, 1e-3)  # [11, 12] ms: latched at 11 ms, held over the whole period
+    assert s.advance(12 * MS, pend) == 1
+    assert (s.plant.y, s.plant.p1, s.u, s.u_stamp) == (ref.y, ref.p1, 7.0, 42)
+    assert not pend
+    # two commands within one period: the newest is latched
+    pend.extend([(int(12.2 * MS), 6.0, 43), (int(12.7 * MS), 8.0, 44)])
+    s.advance(13 * MS, pend)
+    s.advance(14 * MS, pend)
+    assert (s.u, s.u_stamp) == (8.0, 44)

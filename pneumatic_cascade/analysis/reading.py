@@ -863,10 +863,26 @@ def _load(
     return run
 
 
+def compensation_label(cfg) -> str:
+    """What the controller of ``cfg`` compensates from its identified model (``model``
+    section): e.g. ``friction lugre + inertia``, or ``no compensation``."""
+    m = cfg.model
+    parts = []
+    if m.friction_compensation != "none":
+        parts.append("friction " + m.friction_compensation)
+    if m.mass_feedforward and m.mass_kg > 0.0:
+        parts.append("inertia")
+    if m.valve_map == "identified":
+        parts.append("valve map")
+    return " + ".join(parts) if parts else "no compensation"
+
+
 def default_label(run: RunData) -> str:
-    """``M = 3 kg · name`` (mass from the recorded config, name of the bag)."""
+    """``M = 3 kg · name · compensation`` (mass and compensation from the recorded config, name
+    of the bag)."""
     name = Path(run.path.rstrip("/")).name
     if name.endswith(".mcap"):
         name = name[:-5]
-    m = run.mass_kg
-    return ("M = %g kg · %s" % (m, name)) if m is not None else name
+    if run.config is None:
+        return name
+    return "M = %g kg · %s · %s" % (run.mass_kg, name, compensation_label(run.config))

@@ -60,8 +60,9 @@ class ReplayResult:
     reference_guessed: int = 0
     #: guessed ticks whose reference (per controller/state) is not in the bag: reported, not checked
     reference_unrecorded: int = 0
-    #: per tick: False where a stateful controller (differentiator, PID integral) had missed a
-    #: tick of the bag since its last reset, so that its state cannot match the recorded one
+    #: per tick: False where a stateful controller (differentiator, friction observer, full-state
+    #: predictor, PID integral) had missed a tick of the bag since its last reset, so that its
+    #: state cannot match the recorded one
     checkable: Optional[np.ndarray] = None
     notes: List[str] = field(default_factory=list)
 
@@ -298,8 +299,20 @@ def replay(
     )
     law = loop.law
     kind = eff.simulation.controller
-    stateful = (kind == "cascade" and eff.controller.acceleration_source == "differentiator") or (
-        kind == "pid" and eff.pid.ki_v_per_m_s > 0.0
+    stateful = (
+        (
+            kind == "cascade"
+            and (
+                eff.controller.acceleration_source == "differentiator"
+                or eff.model.friction_compensation == "lugre"  # the observer's bristle state
+                or (  # the previous command and pΔ the prediction uses
+                    eff.controller.delay_compensation
+                    and eff.controller.delay_compensation_mode == "full_state"
+                )
+            )
+        )
+        or (kind == "pid" and eff.pid.ki_v_per_m_s > 0.0)
+        or kind == "excitation"
     )
     checkable = np.ones(n, bool)
     res.checkable = checkable
@@ -395,7 +408,13 @@ def replay(
                 res.skipped_no_sample,
                 "; the controller's internal state (%s) misses those ticks, so the "
                 "%d ticks after such a gap (until a reset) are not checkable"
-                % ("differentiator" if kind == "cascade" else "integral", int(n - checkable.sum()))
+                % (
+                    {
+                        "cascade": "differentiator, friction observer or predictor",
+                        "pid": "integral",
+                    }.get(kind, "programme"),
+                    int(n - checkable.sum()),
+                )
                 if stateful
                 else "",
             )

@@ -26,6 +26,8 @@ COMMAND_MODULES = (
     "pneumatic_cascade.cli.bag",  # analyze, replay, play, bag
     "pneumatic_cascade.cli.emulate",  # emulate
     "pneumatic_cascade.cli.calibrate",  # calibrate
+    "pneumatic_cascade.cli.experiment",  # experiment
+    "pneumatic_cascade.cli.identify",  # identify
 )
 
 

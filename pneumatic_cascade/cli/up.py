@@ -711,6 +711,7 @@ def cmd_up(args) -> int:
     from .errors import UserError
 
     files = [Path(f) for f in args.config] if args.config else list(ros_default_paths())
+    files += [Path(f) for f in args.model or ()]  # the identified model: after the gains
     for f in files:
         if not f.is_file():
             raise UserError(f"config file '{f}' not found")
@@ -860,6 +861,14 @@ def register(subparsers) -> None:
         metavar="FILE",
         help="ROS params file for every node (repeatable, in order; default "
         "config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml)",
+    )
+    p.add_argument(
+        "--model",
+        action="append",
+        metavar="FILE",
+        help="the axis' identified model (the file `pneumatic-cascade identify --out` wrote; "
+        "repeatable, e.g. the axis, then the payload): loaded after the config files, so the "
+        "controller compensates friction and inertia with it (docs/MODEL.md §5.3)",
     )
     p.add_argument(
         "--set",

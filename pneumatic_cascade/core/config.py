@@ -307,6 +307,104 @@ class FrictionParams:
 
 
 @dataclass(frozen=True)
+class ModelParams:
+    """The controller's model of the axis, identified on the axis itself (``pneumatic-cascade
+    identify`` writes this section): the friction the compensation uses and the valve map the
+    law inverts. The plant's ``friction`` and ``valve`` sections stay unknown to the controller
+    when ``friction_compensation`` / ``valve_map`` say so (docs/MODEL.md §5.3, §5.8)."""
+
+    friction_compensation: str = _param(
+        "none",
+        "-",
+        "none: the law knows no friction (the paper); stribeck: add the steady-state friction "
+        "of the identified Stribeck curve at the reference velocity to the desired force; "
+        "lugre: add the force of a LuGre observer driven by the reference velocity",
+        choices=("none", "stribeck", "lugre"),
+    )
+    coulomb_n: float = _param(0.0, "N", "identified Coulomb force F_C", *_FORCE_MAG)
+    static_n: float = _param(
+        0.0, "N", "identified static (break-away) force F_S ≥ F_C", *_FORCE_MAG
+    )
+    stribeck_velocity_m_s: float = _param(
+        0.01, "m/s", "identified Stribeck velocity v_s", "(0, 10]", _SPEED[1]
+    )
+    viscous_n_s_per_m: float = _param(
+        0.0,
+        "N s/m",
+        "identified viscous coefficient σ2",
+        "[0, 1e5]",
+        "1 m/s would give 100 kN, above any cylinder's force",
+    )
+    sigma0_n_per_m: float = _param(
+        1.0e6,
+        "N/m",
+        "identified bristle stiffness σ0 (lugre)",
+        "(0, 1e9]",
+        "above identified LuGre stiffnesses (1e4-1e8 N/m)",
+    )
+    sigma1_n_s_per_m: float = _param(
+        0.0,
+        "N s/m",
+        "identified bristle damping σ1 (lugre)",
+        "[0, 1e5]",
+        "1 m/s of bristle rate would give 100 kN",
+    )
+    friction_velocity_band_m_s: float = _param(
+        0.02,
+        "m/s",
+        "stribeck: below this reference speed the compensation fades linearly to zero: at a "
+        "reversal the friction turns over through presliding, within about "
+        "sqrt(6·F_C·|ÿ_d|/σ0) (18 mm/s in the paper scenario), not in one step",
+        "[0, 1]",
+        "a band wider than 1 m/s is no longer a reversal",
+    )
+    compensation_fraction: float = _param(
+        1.0,
+        "-",
+        "share of the identified friction force the law adds (1: all of it)",
+        "[0, 1.5]",
+        "beyond 1.5 x the identified force the compensation itself drives the error",
+    )
+    valve_map: str = _param(
+        "nominal",
+        "-",
+        "nominal: the law inverts the valve section (data sheet); identified: the valve_* "
+        "keys of this section",
+        choices=("nominal", "identified"),
+    )
+    valve_sonic_conductance_m3_per_s_pa: float = _param(
+        2.75e-8,
+        "m^3/(s Pa)",
+        "identified sonic conductance C of one metering edge at full opening",
+        "(0, 1e-6]",
+        "100 dm³/(s bar), above the largest proportional valves",
+    )
+    valve_critical_ratio: float = _param(
+        0.3, "-", "identified critical pressure ratio b", "(0, 1)", "a pressure ratio (ISO 6358)"
+    )
+    valve_null_voltage_v: float = _param(
+        5.0, "V", "identified voltage of the closed mid position U0", *_VOLTS
+    )
+    valve_dead_zone_v: float = _param(
+        0.0, "V", "identified spool overlap", "[0, 30]", _VOLT_SPAN[1]
+    )
+    mass_kg: float = _param(
+        0.0,
+        "kg",
+        "identified moving mass; the law keeps controller.mass_estimate_kg as M̂ (and its "
+        "stability margins), see mass_feedforward; 0 = not identified",
+        "[0, 1e4]",
+        "10 t, beyond any pneumatic axis",
+    )
+    mass_feedforward: bool = _param(
+        False,
+        "-",
+        "add (mass_kg - M̂)·ÿ_d to the desired force: the inertia M̂ does not carry, as a pure "
+        "feedforward of the reference (the feedback gains, M̂ among them, stay as tuned)",
+    )
+
+
+@dataclass(frozen=True)
 class PlantParams:
     """Moving load, end stops, initial state and integrator of the simulated plant."""
 
@@ -437,6 +535,17 @@ class ControllerParams:
         "reference at t + τ before the law runs (not in the paper); τ = the sample's age when the "
         "ROS node computes + delay_compensation_extra_s, offline simulation.command_delay_s",
     )
+    delay_compensation_mode: str = _param(
+        "kinematic",
+        "-",
+        "kinematic: predict y and ẏ over τ = the sample's age + delay_compensation_extra_s "
+        "(constant finite-difference ÿ); full_state: the valve side acts on each command at "
+        "its next sample (simulator.actuation = next_sample, or a driver's I/O cycle), so τ is "
+        "one control period, and the law acts on y, ẏ, p1, p2 predicted over it with the "
+        "command in force, the chamber equations (2), (3) and the controller's valve map "
+        "(docs/MODEL.md §5.4)",
+        choices=("kinematic", "full_state"),
+    )
     delay_compensation_extra_s: float = _param(
         1.0e-4,
         "s",
@@ -505,8 +614,8 @@ class TrajectoryParams:
     type: str = _param(
         "sinusoid",
         "-",
-        "sinusoid | point_to_point | filtered_step",
-        choices=("sinusoid", "point_to_point", "filtered_step"),
+        "sinusoid | point_to_point | filtered_step | velocity_passes",
+        choices=("sinusoid", "point_to_point", "filtered_step", "velocity_passes"),
     )
     center_m: float = _param(0.5, "m", "sinusoid centre (mid-stroke)", *_LENGTH)
     amplitude_m: float = _param(0.45, "m", "sinusoid amplitude (paper: 0.45 m)", *_LENGTH_SPAN)
@@ -531,6 +640,44 @@ class TrajectoryParams:
     move_time_s: float = _param(1.0, "s", "point-to-point move time", *_DURATION)
     t_step_s: float = _param(0.5, "s", "filtered step time", *_DURATION0)
     time_constant_s: float = _param(0.05, "s", "filtered step time constant", *_DURATION)
+    # velocity_passes (pneumatic_cascade.core.trajectory.VelocityPasses; the identification
+    # experiments of pneumatic_cascade.ident.experiments set them)
+    pass_center_m: float = _param(
+        0.5, "m", "velocity passes: centre of the band the passes run in", *_LENGTH
+    )
+    pass_length_min_m: float = _param(
+        0.6, "m", "velocity passes: length of the first (slowest) pass", "(0, 10]", _LENGTH[1]
+    )
+    pass_length_max_m: float = _param(
+        0.6, "m", "velocity passes: length of the last pass = the band width", "(0, 10]", _LENGTH[1]
+    )
+    pass_speed_min_m_s: float = _param(
+        0.003, "m/s", "velocity passes: speed of the first pass", "(0, 10]", _SPEED[1]
+    )
+    pass_speed_max_m_s: float = _param(
+        0.3,
+        "m/s",
+        "velocity passes: speed of the last pass (log-spaced between)",
+        "(0, 10]",
+        _SPEED[1],
+    )
+    pass_count: int = _param(
+        8,
+        "-",
+        "velocity passes: number of speeds, each forward and back",
+        "[1, 1000]",
+        "a thousand passes last hours",
+    )
+    pass_cruise_max_s: float = _param(
+        3.0,
+        "s",
+        "velocity passes: longest constant-velocity segment (shortens slow passes)",
+        *_DURATION,
+    )
+    pass_acceleration_m_s2: float = _param(
+        2.0, "m/s^2", "velocity passes: peak acceleration of the ramps", "(0, 1e4]", "1000 g"
+    )
+    pass_dwell_s: float = _param(0.5, "s", "velocity passes: rest after every pass", *_DURATION0)
     margin_m: float = _param(0.01, "m", "minimum clearance to the end stops", *_LENGTH_SPAN)
     v_max_m_s: float = _param(
         2.0, "m/s", "velocity limit of the axis for the feasibility check", "(0, 10]", _SPEED[1]
@@ -572,6 +719,15 @@ class SimulatorParams:
         "s",
         "no valve command for this long: valve to null; at least one control period",
         *_TIMEOUT,
+    )
+    actuation: str = _param(
+        "next_sample",
+        "-",
+        "when a valve command acts: on_receive (from its arrival, a causal hold) or "
+        "next_sample (from the first sample instant after its arrival, as synchronous I/O "
+        "latches outputs: a command computed in time acts exactly one period after its "
+        "sample, the delay controller.delay_compensation_mode = full_state predicts)",
+        choices=("on_receive", "next_sample"),
     )
     position_noise_m: float = _param(0.0, "m", "white noise std of the position sensor", *_LENGTH)
     velocity_noise_m_s: float = _param(
@@ -648,7 +804,12 @@ class SimulationParams:
     """Offline closed-loop run (pneumatic-cascade simulate / sweep)."""
 
     duration_s: float = _param(10.0, "s", "simulated time", *_DURATION)
-    controller: str = _param("cascade", "-", "cascade | pid", choices=("cascade", "pid"))
+    controller: str = _param(
+        "cascade",
+        "-",
+        "cascade | pid | excitation (open-loop identification, pneumatic_cascade.ident.excitation)",
+        choices=("cascade", "pid", "excitation"),
+    )
     start_on_reference: bool = _param(
         False, "-", "start the plant on the reference (y, dy/dt, z = z_ss) instead of at rest"
     )
@@ -933,6 +1094,7 @@ SECTIONS: Dict[str, type] = {
     "gas": GasParams,
     "valve": ValveParams,
     "friction": FrictionParams,
+    "model": ModelParams,
     "plant": PlantParams,
     "controller": ControllerParams,
     "pid": PidParams,
@@ -957,6 +1119,7 @@ class AxisConfig:
     gas: GasParams = field(default_factory=GasParams)
     valve: ValveParams = field(default_factory=ValveParams)
     friction: FrictionParams = field(default_factory=FrictionParams)
+    model: ModelParams = field(default_factory=ModelParams)
     plant: PlantParams = field(default_factory=PlantParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
     pid: PidParams = field(default_factory=PidParams)
@@ -1124,6 +1287,7 @@ def _cross_checks(cfg: AxisConfig) -> None:
         )
     _sampled_loop_checks(cfg)
     _driver_checks(cfg)
+    _model_checks(cfg)
     if sim.window_periods < 2.0:
         raise ConfigError(
             f"config key 'simulation.window_periods' = {sim.window_periods!r}: the "
@@ -1137,6 +1301,44 @@ def _cross_checks(cfg: AxisConfig) -> None:
         )
     if tr.margin_m * 2 >= c.stroke_m:
         raise ConfigError(f"config key 'trajectory.margin_m' = {tr.margin_m!r}: leaves no stroke")
+
+
+def _model_checks(cfg: AxisConfig) -> None:
+    """The identified model: a compensation needs the values it compensates with."""
+    m, v = cfg.model, cfg.valve
+    if m.friction_compensation != "none" and m.coulomb_n <= 0.0:
+        raise ConfigError(
+            f"config key 'model.friction_compensation' = {m.friction_compensation!r} needs an "
+            f"identified friction: model.coulomb_n = {m.coulomb_n!r} (run pneumatic-cascade "
+            "identify and load the file it writes)"
+        )
+    if m.static_n and m.static_n < m.coulomb_n:
+        raise ConfigError(
+            f"config key 'model.static_n' = {m.static_n!r}: must be >= model.coulomb_n = "
+            f"{m.coulomb_n!r} (the break-away force is the larger one)"
+        )
+    if m.mass_feedforward and m.mass_kg <= 0.0:
+        raise ConfigError(
+            f"config key 'model.mass_feedforward' = True needs an identified mass: model.mass_kg "
+            f"= {m.mass_kg!r} (run pneumatic-cascade identify and load the file it writes)"
+        )
+    if m.valve_map == "identified":
+        if not v.voltage_min_v < m.valve_null_voltage_v < v.voltage_max_v:
+            raise ConfigError(
+                f"config key 'model.valve_null_voltage_v' = {m.valve_null_voltage_v!r}: must lie "
+                f"inside (valve.voltage_min_v, valve.voltage_max_v) = ({v.voltage_min_v}, "
+                f"{v.voltage_max_v})"
+            )
+        if m.valve_dead_zone_v >= v.full_opening_v:
+            raise ConfigError(
+                f"config key 'model.valve_dead_zone_v' = {m.valve_dead_zone_v!r}: must be below "
+                f"valve.full_opening_v = {v.full_opening_v!r}"
+            )
+        if m.valve_critical_ratio >= v.laminar_ratio:
+            raise ConfigError(
+                f"config key 'model.valve_critical_ratio' = {m.valve_critical_ratio!r}: must be "
+                f"below valve.laminar_ratio = {v.laminar_ratio!r}"
+            )
 
 
 #: Registers per data type of a register map (config sections ``io_*``).

@@ -175,7 +175,17 @@ class ControlLoop:
         self.ref.lo_m, self.ref.hi_m = 0.0, L
         self.p_max = PRESSURE_LIMIT_FACTOR * cfg.gas.supply_pressure_pa
         # (re)built on every change: the first sample after it has no ÿ estimate
-        self.comp = DelayCompensator(max_gap_s=c.sensor_timeout_s) if c.delay_compensation else None
+        self.comp = (
+            DelayCompensator(max_gap_s=c.sensor_timeout_s, cfg=self.cfg)
+            if c.delay_compensation
+            else None
+        )
+        # full_state: the valve side latches a command at its next sample, one period on
+        self.comp_full_ns = (
+            int(round(1e9 / c.control_rate_hz))
+            if c.delay_compensation and c.delay_compensation_mode == "full_state"
+            else 0
+        )
         self._comp_prev = 0
         self.comp_extra_ns = int(c.delay_compensation_extra_s * 1e9)
         self.comp_max_ns = min(int(c.delay_compensation_max_s * 1e9), self.sensor_timeout_ns)
@@ -386,7 +396,7 @@ class ControlLoop:
             u = self.law(stamp, self.s_y, self.s_v, self.s_p1, self.s_p2, 0.0, ref, ref, 0.0)
         else:
             # the command acts tau after the sample: its age now plus the transport after this
-            tau = now_ns - stamp + self.comp_extra_ns
+            tau = self.comp_full_ns or now_ns - stamp + self.comp_extra_ns
             if tau < 0:
                 tau = 0
             elif tau > self.comp_max_ns:

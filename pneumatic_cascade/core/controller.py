@@ -22,6 +22,7 @@ Everything per tick is plain floats; :meth:`CascadeController.update` allocates 
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 from .config import AxisConfig
 from .valve import ValveModel
@@ -43,6 +44,34 @@ SIGNAL_NAMES = (
     "saturated",  # 1.0 if the valve saturated this tick
     "prediction_s",  # τ the state was predicted over (DelayCompensator; 0 without)
 )
+
+
+def model_config(cfg: AxisConfig) -> AxisConfig:
+    """``cfg`` with the valve section the law inverts: the identified map of the ``model``
+    section (``model.valve_map = identified``), else ``cfg`` itself (the data sheet values)."""
+    m = cfg.model
+    if m.valve_map != "identified":
+        return cfg
+    return cfg.replace(
+        **{
+            "valve.sonic_conductance_m3_per_s_pa": m.valve_sonic_conductance_m3_per_s_pa,
+            "valve.critical_ratio": m.valve_critical_ratio,
+            "valve.null_voltage_v": m.valve_null_voltage_v,
+            "valve.dead_zone_v": m.valve_dead_zone_v,
+        }
+    )
+
+
+def chamber_volumes(v10: float, v20: float, area: float, stroke: float, y: float):
+    """(V1, V2) [m³] at position y (eqs. 2, 3), floored at 1 % of the dead volumes (end-stop
+    penetration), as the controller's model computes them."""
+    v1 = v10 + area * y
+    v2 = v20 + area * (stroke - y)
+    if v1 < 0.01 * v10:
+        v1 = 0.01 * v10
+    if v2 < 0.01 * v20:
+        v2 = 0.01 * v20
+    return v1, v2
 
 
 def sat(x: float) -> float:
@@ -134,6 +163,80 @@ class _LiveConfig:
         self.ramp.finish(self)
 
 
+class FrictionFeedforward:
+    """Friction compensation from the identified model (``model`` section; an extension, not in
+    the paper; docs/MODEL.md §5.3): the friction force F̂ the axis is expected to meet at the
+    reference velocity ẏ_d, added to the desired force g_d of (16), and its rate to dpΔd/dt.
+
+    * ``stribeck``: the LuGre steady state F̂ = sgn(ẏ_d)·g(ẏ_d) + σ2·ẏ_d, g(v) = F_C + (F_S - F_C)·
+      exp(-(v/v_s)²), faded linearly to zero for |ẏ_d| below ``friction_velocity_band_m_s``;
+    * ``lugre``: a LuGre observer driven by ẏ_d (dz/dt = ẏ_d - σ0·|ẏ_d|·z/g(ẏ_d),
+      F̂ = σ0·z + σ1·dz/dt + σ2·ẏ_d), which turns the force over through presliding at a reversal
+      as the axis does, instead of at one speed.
+
+    Only identified values are used, never the plant's ``friction`` section. Plain floats.
+    """
+
+    __slots__ = ("kind", "fc", "fs_fc", "inv_vs2", "s0", "s1", "s2", "band", "gain", "z", "dt")
+
+    def __init__(self, cfg: AxisConfig):
+        m = cfg.model
+        self.kind = m.friction_compensation
+        self.fc = m.coulomb_n
+        self.fs_fc = max(0.0, m.static_n - m.coulomb_n)
+        self.inv_vs2 = 1.0 / (m.stribeck_velocity_m_s * m.stribeck_velocity_m_s)
+        self.s0, self.s1, self.s2 = m.sigma0_n_per_m, m.sigma1_n_s_per_m, m.viscous_n_s_per_m
+        self.band = m.friction_velocity_band_m_s
+        self.gain = m.compensation_fraction
+        self.dt = 1.0 / cfg.controller.control_rate_hz
+        self.z = 0.0
+
+    def reset(self, vd: float = 0.0) -> None:
+        self.z = 0.0 if vd == 0.0 else math.copysign(self._g(vd), vd) / self.s0
+
+    def _g(self, v: float) -> float:
+        return self.fc + self.fs_fc * math.exp(-v * v * self.inv_vs2)
+
+    def steady_state(self, v: float) -> float:
+        """F_ss(v) = sgn(v)·g(v) + σ2·v [N] of the identified curve (no fade), e.g. for a
+        model of the axis' acceleration."""
+        if v == 0.0:
+            return 0.0
+        return math.copysign(self._g(v), v) + self.s2 * v
+
+    def force(self, vd: float, ad: float):
+        """(F̂ [N], dF̂/dt [N/s]) for the reference velocity and acceleration; advances the
+        observer by one sample (lugre)."""
+        if self.kind == "lugre":
+            g = self._g(vd)
+            a = self.s0 * abs(vd) / g
+            zd = vd - a * self.z
+            f = self.s0 * self.z + self.s1 * zd + self.s2 * vd
+            # rate: σ0·ż + σ2·ÿ_d (the σ1 term's rate is left out: it is a derivative of ż)
+            fd = self.s0 * zd + self.s2 * ad
+            ah = a * self.dt
+            if ah < 1e-9:
+                self.z += zd * self.dt
+            else:  # exact for a frozen ẏ_d (as the plant's LuGre.advance_z)
+                e = math.exp(-ah)
+                self.z = self.z * e + vd * (1.0 - e) / a
+            return self.gain * f, self.gain * fd
+        av = abs(vd)
+        if av == 0.0:
+            return 0.0, 0.0
+        e = self.fs_fc * math.exp(-vd * vd * self.inv_vs2)
+        g = self.fc + e
+        dg = -2.0 * vd * self.inv_vs2 * e  # dg/dv
+        if av < self.band:  # fade: F̂ = (ẏ_d/band)·g + σ2·ẏ_d
+            r = vd / self.band
+            f = r * g + self.s2 * vd
+            df = g / self.band + r * dg + self.s2
+        else:
+            f = math.copysign(g, vd) + self.s2 * vd
+            df = (dg if vd > 0.0 else -dg) + self.s2  # d(sgn(v)·g)/dv = sgn(v)·dg/dv
+        return self.gain * f, self.gain * df * ad
+
+
 class CascadeController(_LiveConfig):
     """Cascade law with a fixed sample time ``1/control_rate_hz``.
 
@@ -162,7 +265,13 @@ class CascadeController(_LiveConfig):
 
     def _load(self, cfg: AxisConfig) -> None:
         c, g, k = cfg.cylinder, cfg.gas, cfg.controller
-        self.valve = ValveModel(cfg)
+        self.valve = ValveModel(model_config(cfg))
+        self.friction_ff = (
+            FrictionFeedforward(cfg) if cfg.model.friction_compensation != "none" else None
+        )
+        m = cfg.model
+        # inertia the law's M̂ does not carry (§5.3); 0 without an identified mass
+        self.m_ff = m.mass_kg - k.mass_estimate_kg if m.mass_feedforward and m.mass_kg > 0 else 0.0
         self.A = c.area_m2
         self.L = c.stroke_m
         self.V10 = c.dead_volume_1_m3
@@ -190,6 +299,12 @@ class CascadeController(_LiveConfig):
         self.prediction_s = 0.0
         self._v_prev = None
         self._acc_f = 0.0
+        self.friction_n = 0.0
+        self._ff_started = False
+
+    def volumes(self, y: float):
+        """(V1, V2) [m³] of the law's model at position y (:func:`chamber_volumes`)."""
+        return chamber_volumes(self.V10, self.V20, self.A, self.L, y)
 
     def _acceleration(self, v, p_delta, a_meas, ad):
         src = self.accel_source
@@ -235,20 +350,27 @@ class CascadeController(_LiveConfig):
         s = de + lam * e  # (17)
         yr_dd = ad - lam * de
         g_d = m_hat * yr_dd - kd * s  # (16)
-        p_d = g_d / A  # (12)
         p_d_dot = (m_hat * (jd - lam * dde) - kd * (dde + lam * de)) / A
+        if self.m_ff != 0.0:
+            g_d += self.m_ff * ad
+            p_d_dot += self.m_ff * jd / A
+        ff = self.friction_ff
+        if ff is not None:  # identified friction at the reference velocity (§5.3)
+            if not self._ff_started:
+                ff.reset(vd)
+                self._ff_started = True
+            f_hat, f_rate = ff.force(vd, ad)
+            self.friction_n = f_hat
+            g_d += f_hat
+            p_d_dot += f_rate / A
+        p_d = g_d / A  # (12)
         if self.limit:
             if p_d > self.p_lim:
                 p_d, p_d_dot = self.p_lim, 0.0
             elif p_d < -self.p_lim:
                 p_d, p_d_dot = -self.p_lim, 0.0
         p_err = p_delta - p_d
-        v1 = self.V10 + A * y
-        v2 = self.V20 + A * (self.L - y)
-        if v1 < 0.01 * self.V10:
-            v1 = 0.01 * self.V10
-        if v2 < 0.01 * self.V20:
-            v2 = 0.01 * self.V20
+        v1, v2 = self.volumes(y)
         h_hat = -self.r * A * v * (p1 / v1 + p2 / v2)  # (10)
         if self.phi > 0.0:
             sw = sat(p_err / self.phi)
@@ -378,47 +500,100 @@ class PidController(_LiveConfig):
 
 
 class DelayCompensator:
-    """Loop-delay compensation by state prediction (an extension, not in the paper).
+    """Loop-delay compensation by state prediction (an extension, not in the paper;
+    docs/MODEL.md §5.4).
 
     A command computed from the sample taken at t acts on the valve only at t + τ (computation
     and transport). The cascade's mechanical loop at λ·K_D = 50 000 N/m loses stability beyond
-    about 1 ms of such delay. The compensator lets the law act on the state predicted to t + τ,
-    with constant acceleration (y + τ·ẏ + τ²·ÿ/2, ẏ + τ·ÿ), ÿ the finite difference of the last
-    two samples' velocities; the caller evaluates the reference at t + τ. The horizon is capped at
-    ``controller.delay_compensation_max_s``. Limit: a *missing* sample (the valve holds the last
-    command for two periods or more) is not compensated. Evidence and figures:
-    docs/decisions/robust-preset.md.
+    about 1 ms of such delay. The compensator lets the law act on the state predicted to t + τ;
+    the caller evaluates the reference at t + τ. Two modes (``controller.delay_compensation_mode``):
 
-    The pressures are not predicted (the pressure loop's k/Φ = 200 1/s tolerates the delay).
-    The recorded ``y_err_m`` and ``v_err_m_s`` stay the errors *at the sample* (what the axis did);
-    the other signals are those of the predicted state the law acted on; ``prediction_s`` is τ.
+    * ``kinematic``: y and ẏ with constant acceleration (y + τ·ẏ + τ²·ÿ/2, ẏ + τ·ÿ), ÿ the finite
+      difference of the last two samples' velocities; the pressures as sampled. τ is the
+      sample's age (variable), capped at ``controller.delay_compensation_max_s``.
+    * ``full_state``: for a valve side that latches each command at its next sample, so that
+      τ is one period and the command in force over [t, t + τ] is the law's previous output.
+      The pressures are integrated over τ (Heun) with that command, the chamber equations
+      (2), (3) and the law's valve map; ÿ is the finite difference moved on by the change of
+      the pneumatic force A·ΔpΔ/M (identified mass ``model.mass_kg``; friction and load held
+      over τ, a disturbance-observer form that needs no friction model), trapezoidal over τ.
+
+    Limit: a *missing* or late command (the valve holding a command for two periods or more) is
+    not compensated. The recorded ``y_err_m`` and ``v_err_m_s`` stay the errors *at the sample*
+    (what the axis did); the other signals are those of the predicted state the law acted on;
+    ``prediction_s`` is τ. Evidence: docs/decisions/robust-preset.md,
+    docs/decisions/loop-delay.md.
     """
 
-    def __init__(self, max_gap_s: float = 0.01):
+    def __init__(self, max_gap_s: float = 0.01, cfg: Optional[AxisConfig] = None):
         #: Samples further apart than this [s] give no acceleration estimate (ÿ = 0 then).
         self.max_gap_s = max_gap_s
+        self.full = cfg is not None and cfg.controller.delay_compensation_mode == "full_state"
+        if self.full:
+            c, g, m = cfg.cylinder, cfg.gas, cfg.model
+            self.A, self.L = c.area_m2, c.stroke_m
+            self.V10, self.V20 = c.dead_volume_1_m3, c.dead_volume_2_m3
+            self.r = g.heat_ratio
+            #: the valve map the law inverts (identified or nominal), for any controller kind
+            self.valve = ValveModel(model_config(cfg))
+            #: A/M [m²/kg]: the acceleration per Pa of pΔ (identified mass; 0 if unknown)
+            self.A_m = c.area_m2 / m.mass_kg if m.mass_kg > 0.0 else 0.0
         self.reset()
 
     def reset(self) -> None:
         self._v = 0.0
+        self._dp = 0.0
         self._have = False
         self.accel = 0.0
+
+    def _pressure_rates(self, o, p1, p2, y, v):
+        """(dp1/dt, dp2/dt) [Pa/s] of (2), (3) at opening ``o``."""
+        A = self.A
+        v1, v2 = chamber_volumes(self.V10, self.V20, A, self.L, y)
+        valve = self.valve
+        q1, q2 = valve.flows(o, p1, p2)
+        rRT = valve.rRT
+        return (
+            (rRT * q1 - self.r * A * v * p1) / v1,
+            (self.r * A * v * p2 - rRT * q2) / v2,
+        )
+
+    def predict(self, u, y, v, p1, p2, h):
+        """(y, ẏ, p1, p2) after ``h`` [s] under the voltage ``u`` (full_state)."""
+        o = self.valve.opening(u)
+        d1, d2 = self._pressure_rates(o, p1, p2, y, v)
+        a0 = self.accel
+        y_e, v_e = y + h * v, v + h * a0
+        e1, e2 = self._pressure_rates(o, p1 + h * d1, p2 + h * d2, y_e, v_e)
+        p1n, p2n = p1 + 0.5 * h * (d1 + e1), p2 + 0.5 * h * (d2 + e2)
+        # the force changes with the pressures; friction and load held over h
+        a1 = a0 + self.A_m * ((p1n - p2n) - (p1 - p2))
+        return y + h * (v + h * (2.0 * a0 + a1) / 6.0), v + 0.5 * h * (a0 + a1), p1n, p2n
 
     def update(self, ctrl, y, v, p1, p2, a_meas, gap_s, tau_s, ref, ref_ahead) -> float:
         """The valve voltage [V] of ``ctrl`` for the sample (y [m], ẏ [m/s], p1, p2 [Pa], measured
         ÿ [m/s²] as for ``ctrl.update``) taken ``gap_s`` [s] after the previous one, acting
         ``tau_s`` [s] after it was taken; ``ref`` is the reference (y_d, ẏ_d, ÿ_d, y⃛_d) at the
         sample time, ``ref_ahead`` at sample time + τ."""
+        dp = p1 - p2
         if self._have and 0.0 < gap_s <= self.max_gap_s:
             self.accel = (v - self._v) / gap_s
+            if self.full:  # the difference is ÿ half a gap ago: on to now with the force
+                self.accel += 0.5 * self.A_m * (dp - self._dp)
         else:
             self.accel = 0.0
         self._v = v
+        self._dp = dp
         self._have = True
-        a = self.accel
-        u = ctrl.update(
-            y + tau_s * (v + 0.5 * tau_s * a), v + tau_s * a, p1, p2, a_meas, *ref_ahead
-        )
+        if self.full and tau_s > 0.0:
+            # ctrl.voltage: the previous output, in force until the new one is latched
+            yp, vp, p1p, p2p = self.predict(ctrl.voltage, y, v, p1, p2, tau_s)
+            u = ctrl.update(yp, vp, p1p, p2p, a_meas, *ref_ahead)
+        else:
+            a = self.accel
+            u = ctrl.update(
+                y + tau_s * (v + 0.5 * tau_s * a), v + tau_s * a, p1, p2, a_meas, *ref_ahead
+            )
         ctrl.y_err = y - ref[0]
         ctrl.v_err = v - ref[1]
         ctrl.prediction_s = tau_s
@@ -426,10 +601,15 @@ class DelayCompensator:
 
 
 def make_controller(cfg: AxisConfig, kind: str | None = None):
-    """The controller named by ``kind`` (default ``cfg.simulation.controller``): cascade | pid."""
+    """The controller named by ``kind`` (default ``cfg.simulation.controller``): cascade | pid |
+    excitation (the open-loop programme of an identification run)."""
     kind = kind or cfg.simulation.controller
     if kind == "cascade":
         return CascadeController(cfg)
     if kind == "pid":
         return PidController(cfg)
-    raise ValueError(f"simulation.controller = {kind!r}: must be cascade or pid")
+    if kind == "excitation":  # open-loop identification runs (pneumatic_cascade.ident)
+        from ..ident.excitation import ExcitationController
+
+        return ExcitationController(cfg)
+    raise ValueError(f"simulation.controller = {kind!r}: must be cascade, pid or excitation")

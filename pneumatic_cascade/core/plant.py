@@ -330,3 +330,12 @@ def hold_interval(step, u: float, stamp: int, a_ns: int, b_ns: int, pend):
     if b_ns > a:
         step(u, (b_ns - a) * 1e-9)
     return u, stamp
+
+
+def latch(u: float, stamp: int, a_ns: int, pend):
+    """The command a *synchronous* output latches at the sample instant ``a_ns`` (steady time
+    [ns]): the newest of ``pend`` (as :func:`hold_interval`) received at or before ``a_ns``, held
+    over the whole next period; later ones stay queued. Returns ``(U, stamp)``."""
+    while pend and pend[0][0] <= a_ns:
+        _tc, u, stamp = pend.popleft()
+    return u, stamp

@@ -13,7 +13,9 @@ per sample-clock tick. The plant simulator drives both classes; a valve driver d
   after a
   late tick (up to :data:`MAX_CATCHUP_S`; beyond it the time is dropped and counted), and the
   sensor model (:class:`~pneumatic_cascade.core.sensors.SensorModel`: a transport delay of whole
-  steps, white noise, bias and quantisation).
+  steps, white noise, bias and quantisation). With ``simulator.actuation = next_sample`` a
+  command acts from the first sample instant after it arrived
+  (:func:`~pneumatic_cascade.core.plant.latch`), as a synchronous I/O's output latch.
 
 Times are steady-clock ns; per-tick methods use plain floats and preallocated state.
 """
@@ -24,7 +26,7 @@ from collections import deque
 from typing import Optional
 
 from .config import AxisConfig
-from .plant import PneumaticAxis, hold_interval
+from .plant import PneumaticAxis, hold_interval, latch
 from .sensors import SensorModel
 
 #: Most simulated time one tick may catch up with the steady clock [s].
@@ -145,6 +147,7 @@ class PlantSampler:
         """The sensor model of ``cfg.simulator`` (the noise generator and the delay ring are
         rebuilt only when their setting changes)."""
         s, v = cfg.simulator, cfg.valve
+        self.next_sample = s.actuation == "next_sample"
         if self.u == self._u_null or not (v.voltage_min_v <= self.u <= v.voltage_max_v):
             self.u = v.null_voltage_v
         self._u_null = v.null_voltage_v
@@ -196,9 +199,14 @@ class PlantSampler:
         st = self.u_stamp
         push = self.sensors.push
         a = self.plant_ns
+        latched = self.next_sample
         for _ in range(n):
             b = a + dt_ns
-            if pend and pend[0][0] < b:
+            if latched:  # from the first sample instant after its receive time
+                if pend and pend[0][0] <= a:
+                    u, st = latch(u, st, a, pend)
+                step(u, dt)
+            elif pend and pend[0][0] < b:
                 u, st = hold_interval(step, u, st, a, b, pend)  # from its receive time
             else:
                 step(u, dt)

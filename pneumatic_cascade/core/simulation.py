@@ -71,6 +71,19 @@ def trajectory_params(cfg: AxisConfig, start_position_m: Optional[float] = None)
             goal_m=tr.goal_m,
             move_time_s=tr.move_time_s,
         )
+    elif tr.type == "velocity_passes":
+        params.update(
+            start_m=tr.start_m if start_position_m is None else start_position_m,
+            pass_center_m=tr.pass_center_m,
+            pass_length_min_m=tr.pass_length_min_m,
+            pass_length_max_m=tr.pass_length_max_m,
+            pass_speed_min_m_s=tr.pass_speed_min_m_s,
+            pass_speed_max_m_s=tr.pass_speed_max_m_s,
+            pass_count=tr.pass_count,
+            pass_cruise_max_s=tr.pass_cruise_max_s,
+            pass_acceleration_m_s2=tr.pass_acceleration_m_s2,
+            pass_dwell_s=tr.pass_dwell_s,
+        )
     else:
         params.update(
             start_m=tr.start_m if start_position_m is None else start_position_m,

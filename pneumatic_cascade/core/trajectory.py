@@ -24,6 +24,8 @@ Kinds:
   with dwell times, holding the last waypoint afterwards.
 * :class:`FilteredStep` -- a step through a 4th-order critically damped low-pass ``1/(tau s +
 1)^4``.
+* :class:`VelocityPasses` -- constant-velocity passes in both directions at a range of speeds
+  and lengths (friction identification), C3 velocity ramps.
 
 :func:`make_trajectory` builds one from a parameter dict (ROS parameters, YAML);
 :func:`check_feasible`
@@ -47,6 +49,7 @@ __all__ = [
     "Sinusoid",
     "PointToPoint",
     "FilteredStep",
+    "VelocityPasses",
     "smoothstep7",
     "make_trajectory",
     "check_feasible",
@@ -655,6 +658,212 @@ class FilteredStep(Trajectory):
 
 
 # --------------------------------------------------------------------------------------------------
+# Constant-velocity passes (friction identification: Stribeck curve, presliding)
+# --------------------------------------------------------------------------------------------------
+
+
+#: Peak speed of the positioning move to the passes' band at least this [m/s] (else the pass
+#: speed_max), so that a slow presliding set does not crawl to its band.
+POSITIONING_SPEED_M_S = 0.1
+#: Segment kinds of :class:`VelocityPasses`: rest, velocity ramp / cruise, rest-to-rest move.
+_HOLD, _RAMP, _MOVE = 0, 1, 2
+
+
+class VelocityPasses(Trajectory):
+    """Passes at constant velocity in both directions, for friction identification.
+
+    A C3 move from ``start`` to the band's low end ``lo = center - length_max/2`` (peak speed
+    ``max(speed_max, 0.1 m/s)``, peak acceleration ``acceleration``), a dwell, then for each pass
+    ``i = 0 .. count-1`` the speed ``v_i`` and length ``l_i``, both geometric from min to max
+    (``v_i = v_min (v_max/v_min)^(i/(count-1))``; ``count = 1``: the maxima): a move
+    ``lo -> lo + l_i``, a dwell, the move back, a dwell. The reference holds ``lo`` afterwards.
+
+    A pass whose velocity ramps fit in its length is ramp - cruise - ramp: the velocity follows
+    the 7th-order smoothstep ``v = v_i S(tau/T_r)``, so ``y'' = v_i S'/T_r`` and
+    ``y''' = v_i S''/T_r^2`` vanish at every junction (C3, bounded jerk ``7.513 v_i/T_r^2``) and
+    the position is ``y_a + v_i T_r I(tau/T_r)`` (``I = ∫S``);
+    ``T_r = max(2.1875 v_i/acceleration, ramp_min_s)`` (peak acceleration at most
+    ``acceleration``). The cruise at exactly ``v_i`` lasts
+    ``l_i/v_i - T_r``, at most ``cruise_max_s`` (a longer pass is cut to
+    ``v_i (T_r + cruise_max_s)``). A pass too short for its ramps is one smoothstep move
+    ``y_a + D S(tau/T)``, ``T = max(2.1875 l_i/v_i, sqrt(7.513 l_i/acceleration))`` (peak speed
+    ``v_i``, no cruise): the small reversals of a presliding set.
+
+    :attr:`cruise_windows` lists ``(t_begin [s], t_end [s], velocity [m/s])`` of every cruise.
+
+    Args:
+        start_m: start position [m] (the axis' current position).
+        center_m: centre of the band the passes run in [m].
+        length_min_m, length_max_m: pass lengths [m], 0 < min <= max.
+        speed_min_m_s, speed_max_m_s: pass speeds [m/s], 0 < min <= max.
+        count: number of passes (each forward and back), >= 1.
+        acceleration_m_s2: peak acceleration of the ramps and moves [m/s^2], > 0.
+        cruise_max_s: longest cruise [s], > 0.
+        dwell_s: rest after every move [s], >= 0.
+        ramp_min_s: shortest velocity ramp [s], > 0 (bounds the jerk of the slow passes).
+    """
+
+    __slots__ = (
+        "start_m",
+        "center_m",
+        "lengths_m",
+        "speeds_m_s",
+        "acceleration_m_s2",
+        "cruise_max_s",
+        "dwell_s",
+        "ramp_min_s",
+        "cruise_windows",
+        "_t0",
+        "_seg",
+        "_bounds",
+    )
+
+    def __init__(
+        self,
+        start_m: float,
+        center_m: float,
+        length_min_m: float,
+        length_max_m: float,
+        speed_min_m_s: float,
+        speed_max_m_s: float,
+        count: int,
+        acceleration_m_s2: float,
+        cruise_max_s: float = _INF,
+        dwell_s: float = 0.0,
+        ramp_min_s: float = 0.2,
+    ) -> None:
+        self.start_m = _real("start_m", start_m)
+        self.center_m = _real("pass_center_m", center_m)
+        l_lo = _positive("pass_length_min_m", length_min_m)
+        l_hi = _positive("pass_length_max_m", length_max_m)
+        v_lo = _positive("pass_speed_min_m_s", speed_min_m_s)
+        v_hi = _positive("pass_speed_max_m_s", speed_max_m_s)
+        if l_lo > l_hi:
+            raise TrajectoryError(
+                f"pass_length_min_m = {l_lo!r} must be <= pass_length_max_m = {l_hi!r}"
+            )
+        if v_lo > v_hi:
+            raise TrajectoryError(
+                f"pass_speed_min_m_s = {v_lo!r} must be <= pass_speed_max_m_s = {v_hi!r}"
+            )
+        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+            raise TrajectoryError(f"pass_count = {count!r} must be an integer >= 1")
+        a = self.acceleration_m_s2 = _positive("pass_acceleration_m_s2", acceleration_m_s2)
+        if cruise_max_s == _INF:
+            self.cruise_max_s = _INF
+        else:
+            self.cruise_max_s = _positive("pass_cruise_max_s", cruise_max_s)
+        self.dwell_s = _non_negative("pass_dwell_s", dwell_s)
+        self.ramp_min_s = _positive("pass_ramp_min_s", ramp_min_s)
+        n = count
+        f = [i / (n - 1) for i in range(n)] if n > 1 else [1.0]
+        self.speeds_m_s = tuple(v_lo * (v_hi / v_lo) ** x for x in f)
+        self.lengths_m = tuple(l_lo * (l_hi / l_lo) ** x for x in f)
+        lo = self.center_m - 0.5 * l_hi
+        segs = []  # (t_begin, y_a, v0, c0, c1, c2, c3, inv_T, kind)
+        cruises = []
+        peaks = [0.0, 0.0, 0.0]  # |v|, |a|, |j|
+        t, y = 0.0, self.start_m
+
+        def move(D: float, T: float) -> None:
+            nonlocal t, y
+            it = 1.0 / T
+            segs.append((t, y, 0.0, D, D * it, D * it * it, D * it * it * it, it, _MOVE))
+            aD = abs(D)
+            peaks[0] = max(peaks[0], _S1_MAX * aD * it)
+            peaks[1] = max(peaks[1], _S2_MAX * aD * it * it)
+            peaks[2] = max(peaks[2], _S3_MAX * aD * it * it * it)
+            t += T
+            y += D
+
+        def ramp(v0: float, dv: float, T: float) -> None:
+            nonlocal t, y
+            it = 1.0 / T
+            segs.append((t, y, v0, dv * T, dv, dv * it, dv * it * it, it, _RAMP))
+            peaks[0] = max(peaks[0], abs(v0), abs(v0 + dv))
+            peaks[1] = max(peaks[1], _S1_MAX * abs(dv) * it)
+            peaks[2] = max(peaks[2], _S2_MAX * abs(dv) * it * it)
+            t += T
+            y += v0 * T + 0.5 * dv * T
+
+        def dwell() -> None:
+            nonlocal t
+            if self.dwell_s > 0.0:
+                segs.append((t, y, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _HOLD))
+                t += self.dwell_s
+
+        def rest_to_rest(D: float, v_peak: float) -> None:
+            aD = abs(D)
+            move(D, max(_S1_MAX * aD / v_peak, sqrt(_S2_MAX * aD / a)))
+
+        D0 = lo - self.start_m
+        if D0 != 0.0:
+            rest_to_rest(D0, max(v_hi, POSITIONING_SPEED_M_S))
+        dwell()
+        for v, length in zip(self.speeds_m_s, self.lengths_m):
+            T_r = max(_S1_MAX * v / a, self.ramp_min_s)
+            length = min(length, v * (T_r + self.cruise_max_s))
+            for d in (1.0, -1.0):
+                if length > v * T_r:
+                    ramp(0.0, d * v, T_r)
+                    T_c = length / v - T_r
+                    cruises.append((t, t + T_c, d * v))
+                    segs.append((t, y, d * v, 0.0, 0.0, 0.0, 0.0, 1.0 / T_c, _RAMP))
+                    t += T_c
+                    y += d * v * T_c
+                    ramp(d * v, -d * v, T_r)
+                else:
+                    rest_to_rest(d * length, v)
+                dwell()
+            y = lo  # the return pass ends on lo up to rounding: no drift over the passes
+        self.duration_s = t
+        segs.append((t, y, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _HOLD))
+        self._t0 = tuple(s[0] for s in segs)
+        self._seg = tuple(segs)
+        self.cruise_windows = tuple(cruises)
+        ends = [self.start_m] + [s[1] for s in segs]  # every segment is monotone
+        self._bounds = _bounds_dict(min(ends), max(ends), peaks[0], peaks[1], peaks[2])
+
+    def sample(self, t: float) -> Sample:
+        """``(y_d [m], dy_d [m/s], d2y_d [m/s^2], d3y_d [m/s^3])`` at ``t`` [s]."""
+        t = float(t)
+        if not t > 0.0:
+            _check_time(t)
+            return (self.start_m, 0.0, 0.0, 0.0)
+        tb, ya, v0, c0, c1, c2, c3, inv_T, kind = self._seg[bisect_right(self._t0, t) - 1]
+        if kind == _HOLD:
+            return (ya, 0.0, 0.0, 0.0)
+        tau = t - tb
+        x = tau * inv_T
+        u = x * (1.0 - x)
+        if kind == _RAMP:  # y = y_a + v0 tau + dv T I(x), I = 7x^5 - 14x^6 + 10x^7 - 2.5x^8
+            return (
+                ya + v0 * tau + c0 * x * x * x * x * x * (7.0 + x * (-14.0 + x * (10.0 - 2.5 * x))),
+                v0 + c1 * x * x * x * x * (35.0 + x * (-84.0 + x * (70.0 - 20.0 * x))),
+                c2 * 140.0 * u * u * u,
+                c3 * 420.0 * u * u * (1.0 - 2.0 * x),
+            )
+        return (  # rest-to-rest move: y = y_a + D S(x)
+            ya + c0 * x * x * x * x * (35.0 + x * (-84.0 + x * (70.0 - 20.0 * x))),
+            c1 * 140.0 * u * u * u,
+            c2 * 420.0 * u * u * (1.0 - 2.0 * x),
+            c3 * 840.0 * u * (1.0 - 5.0 * u),
+        )
+
+    def bounds(self) -> Dict[str, float]:
+        """Analytic extremes (see :meth:`Trajectory.bounds`)."""
+        return dict(self._bounds)
+
+    def __repr__(self) -> str:
+        return (
+            f"VelocityPasses(start_m={self.start_m!r}, center_m={self.center_m!r}, "
+            f"{len(self.speeds_m_s)} passes at {self.speeds_m_s[0]:.4g}..{self.speeds_m_s[-1]:.4g} "
+            f"m/s over {self.lengths_m[0]:.4g}..{self.lengths_m[-1]:.4g} m, "
+            f"acceleration_m_s2={self.acceleration_m_s2!r}, duration {self.duration_s:.1f} s)"
+        )
+
+
+# --------------------------------------------------------------------------------------------------
 # Factory
 # --------------------------------------------------------------------------------------------------
 
@@ -669,6 +878,23 @@ TRAJECTORY_TYPES: Dict[str, Tuple[Tuple[str, ...], Dict[str, Any]]] = {
         {"goal_m": None, "waypoints_m": None, "dwell_s": 0.0},
     ),
     "filtered_step": (("start_m", "goal_m", "time_constant_s"), {"t_step_s": 0.0}),
+    "velocity_passes": (
+        (
+            "start_m",
+            "pass_center_m",
+            "pass_length_max_m",
+            "pass_speed_min_m_s",
+            "pass_speed_max_m_s",
+            "pass_count",
+            "pass_acceleration_m_s2",
+        ),
+        {
+            "pass_length_min_m": None,
+            "pass_cruise_max_s": _INF,
+            "pass_dwell_s": 0.0,
+            "pass_ramp_min_s": 0.2,
+        },
+    ),
 }
 
 _ALL_KEYS = {"type"} | {k for req, opt in TRAJECTORY_TYPES.values() for k in (*req, *opt)}
@@ -686,6 +912,10 @@ def make_trajectory(params: Mapping[str, Any], strict: bool = True) -> Trajector
       exactly one of ``goal_m`` (scalar) or ``waypoints_m`` (list); ``dwell_s`` (0; scalar or list).
     * ``'filtered_step'``: ``start_m``, ``goal_m``, ``time_constant_s`` (required); ``t_step_s``
     (0).
+    * ``'velocity_passes'``: ``start_m``, ``pass_center_m``, ``pass_length_max_m``,
+      ``pass_speed_min_m_s``, ``pass_speed_max_m_s``, ``pass_count``, ``pass_acceleration_m_s2``
+      (required); ``pass_length_min_m`` (= max), ``pass_cruise_max_s`` (inf), ``pass_dwell_s`` (0),
+      ``pass_ramp_min_s`` (0.2); :class:`VelocityPasses`.
 
     A value of None counts as "not given". Keys that no trajectory type knows always raise; keys of
     another type raise when ``strict`` (default) and are ignored otherwise (useful when a node
@@ -747,6 +977,20 @@ def make_trajectory(params: Mapping[str, Any], strict: bool = True) -> Trajector
                 f"goal_m = {goal!r} must be one position; use waypoints_m for a list"
             )
         return PointToPoint(p["start_m"], goal, p["move_time_s"], p["dwell_s"])
+    if kind == "velocity_passes":
+        return VelocityPasses(
+            p["start_m"],
+            p["pass_center_m"],
+            p["pass_length_max_m"] if p["pass_length_min_m"] is None else p["pass_length_min_m"],
+            p["pass_length_max_m"],
+            p["pass_speed_min_m_s"],
+            p["pass_speed_max_m_s"],
+            p["pass_count"],
+            p["pass_acceleration_m_s2"],
+            p["pass_cruise_max_s"],
+            p["pass_dwell_s"],
+            p["pass_ramp_min_s"],
+        )
     return FilteredStep(p["start_m"], p["goal_m"], p["time_constant_s"], p["t_step_s"])
 
 

@@ -68,7 +68,7 @@ from ..runtime.stats import RingStats
 from ..runtime.subscriptions import PolledSubscription
 
 NODE_NAME = "cascade_controller"
-SECTIONS = ("cylinder", "gas", "valve", "controller", "pid")
+SECTIONS = ("cylinder", "gas", "valve", "model", "controller", "pid")
 EXTRA_KEYS = ("simulation.controller",)
 #: A timer period longer than this many nominal periods counts as a missed tick.
 MISSED_TICK_FACTOR = 1.5
