@@ -39,6 +39,7 @@ __all__ = [
     "resolve_topics",
     "parse_remaps",
     "find_config",
+    "require_streams",
     "STREAMS",
 ]
 
@@ -861,6 +862,19 @@ def _load(
     if not run.label:
         run.label = default_label(run)
     return run
+
+
+def require_streams(run: "RunData", topics, action: str, error=None) -> list:
+    """The streams of ``run`` for the contract ``topics`` (Topic objects), in order; a missing one
+    raises ``error`` (default :class:`AnalysisError`): "<bag>: cannot <action>, the bag has no
+    <topics>"."""
+    streams = [run.stream(t.name) for t in topics]
+    missing = [t.name for t, s in zip(topics, streams) if s is None]
+    if missing:
+        raise (error or AnalysisError)(
+            "%s: cannot %s, the bag has no %s" % (run.path, action, ", ".join(missing))
+        )
+    return streams
 
 
 def compensation_label(cfg) -> str:

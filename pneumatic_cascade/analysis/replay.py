@@ -28,7 +28,7 @@ from ..core.config import AxisConfig, from_flat, parse_override, read_params_fil
 from ..core.control_loop import ControlLoop, point_index
 from ..core.trajectory import extrapolate
 from .figures import _match, time_origin_ns
-from .reading import AnalysisError, RunData
+from .reading import AnalysisError, RunData, require_streams
 
 __all__ = ["ReplayResult", "replay", "replay_config", "extrapolate", "reference_mode_of"]
 
@@ -161,23 +161,11 @@ def replay(
 
     ``reference``: ``auto`` (:func:`reference_mode_of`), ``stamp`` or ``extrapolate``;
     ``tolerance_v``: a tick differs if |ΔU| exceeds it [V]."""
-    cmd = run.stream(T.VALVE_COMMAND.name)
-    js = run.stream(T.JOINT_STATES.name)
-    s1, s2 = run.stream(T.CHAMBER1_PRESSURE.name), run.stream(T.CHAMBER2_PRESSURE.name)
-    ref = run.stream(T.REFERENCE.name)
-    missing = [
-        k
-        for k, s in (
-            (T.VALVE_COMMAND.name, cmd),
-            (T.JOINT_STATES.name, js),
-            (T.CHAMBER1_PRESSURE.name, s1),
-            (T.CHAMBER2_PRESSURE.name, s2),
-            (T.REFERENCE.name, ref),
-        )
-        if s is None
-    ]
-    if missing:
-        raise AnalysisError("%s: cannot replay, the bag has no %s" % (run.path, ", ".join(missing)))
+    cmd, js, s1, s2, ref = require_streams(
+        run,
+        (T.VALVE_COMMAND, T.JOINT_STATES, T.CHAMBER1_PRESSURE, T.CHAMBER2_PRESSURE, T.REFERENCE),
+        "replay",
+    )
     mode = reference_mode_of(run) if reference == "auto" else reference
     if mode not in ("stamp", "extrapolate"):
         raise AnalysisError("reference mode %r: use auto, stamp or extrapolate" % reference)

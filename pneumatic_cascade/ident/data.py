@@ -27,7 +27,7 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 
 from ..analysis.figures import _match
-from ..analysis.reading import AnalysisError, RunData, load_run
+from ..analysis.reading import AnalysisError, RunData, load_run, require_streams
 from ..core import topics as T
 from ..core.config import AxisConfig
 
@@ -254,21 +254,12 @@ def ident_data_from_run(
             "%s: the bag %s: the cylinder and gas constants the identification needs are "
             "unknown" % (run.path, why)
         )
-    js = run.stream(T.JOINT_STATES.name)
-    s1, s2 = run.stream(T.CHAMBER1_PRESSURE.name), run.stream(T.CHAMBER2_PRESSURE.name)
-    cmd = run.stream(T.VALVE_COMMAND.name)
-    missing = [
-        k
-        for k, s in (
-            (T.JOINT_STATES.name, js),
-            (T.CHAMBER1_PRESSURE.name, s1),
-            (T.CHAMBER2_PRESSURE.name, s2),
-            (T.VALVE_COMMAND.name, cmd),
-        )
-        if s is None
-    ]
-    if missing:
-        raise IdentError("%s: cannot identify, the bag has no %s" % (run.path, ", ".join(missing)))
+    js, s1, s2, cmd = require_streams(
+        run,
+        (T.JOINT_STATES, T.CHAMBER1_PRESSURE, T.CHAMBER2_PRESSURE, T.VALVE_COMMAND),
+        "identify",
+        IdentError,
+    )
     stamp = js.stamp_ns
     keep = np.ones(stamp.size, bool)
     keep[1:] = np.diff(stamp) > 0  # one row per stamp
