@@ -86,9 +86,10 @@ def identify_axis(tmp: Path, domain: int) -> Path:
 
 
 def identify_payload(bag: Path, out: Path) -> bool:
-    """``pneumatic-cascade identify`` on a run of the payload (its mass, and what else that run
-    excites); False if it failed."""
+    """``pneumatic-cascade identify --only mass`` on a run of the payload; False if it
+    failed."""
     argv = [sys.executable, "-m", "pneumatic_cascade.cli", "identify", str(bag), "--out", str(out)]
+    argv += ["--only", "mass"]
     r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True)
     if r.returncode != 0:
         print(f"identify {bag}: exit {r.returncode}: {r.stderr.strip()[-300:]}", flush=True)

@@ -69,6 +69,17 @@ def test_identify_writes_a_params_file_that_loads(fast_bag, tmp_path, capsys):
     assert all(line.startswith("#") for line in head.splitlines())
 
 
+def test_only_mass_writes_the_payload_keys_alone(fast_bag, tmp_path, capsys):
+    """A payload re-identified from an ordinary run: its mass, without the valve and friction
+    keys that would replace the axis' own (identified from the experiments)."""
+    out = tmp_path / "payload.yaml"
+    assert main(["identify", str(fast_bag), "--out", str(out), "--only", "mass"]) == 0
+    capsys.readouterr()
+    flat = read_params_file(out)
+    assert set(flat) == {"model.mass_kg", "model.mass_feedforward", "estimator.mass_kg"}
+    assert flat["model.mass_feedforward"] is True and abs(flat["model.mass_kg"] - 1.0) < 0.1
+
+
 def test_delay_override_is_reported(fast_bag, tmp_path, capsys):
     out = tmp_path / "late.yaml"
     assert main(["identify", str(fast_bag), "--out", str(out), "--delay-samples", "1"]) == 0

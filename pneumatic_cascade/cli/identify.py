@@ -19,6 +19,26 @@ from typing import Any, Dict, List
 from ..analysis.reading import AnalysisError as UserError
 
 DEFAULT_OUT = "config/identified.yaml"
+#: ``--only`` groups: the keys each writes (of those identified)
+ONLY = {
+    "mass": ("model.mass_kg", "model.mass_feedforward", "estimator.mass_kg"),
+    "friction": (
+        "model.friction_compensation",
+        "model.coulomb_n",
+        "model.static_n",
+        "model.stribeck_velocity_m_s",
+        "model.viscous_n_s_per_m",
+        "model.sigma0_n_per_m",
+        "model.sigma1_n_s_per_m",
+    ),
+    "valve": (
+        "model.valve_map",
+        "model.valve_sonic_conductance_m3_per_s_pa",
+        "model.valve_critical_ratio",
+        "model.valve_null_voltage_v",
+        "model.valve_dead_zone_v",
+    ),
+}
 
 
 def _nonneg_int(text: str) -> int:
@@ -124,6 +144,9 @@ def cmd_identify(args) -> int:
         print("valve: conductance per metering edge against the voltage [1e-8 m^3/(s Pa)]")
         print(ident.valve.curve.format())
     params = to_params(ident)
+    if args.only:
+        keep = {k for group in args.only for k in ONLY[group]}
+        params = {k: v for k, v in params.items() if k in keep}
     for key in list(params):
         try:
             params[key] = coerce(key, params[key])
@@ -167,6 +190,13 @@ def register(sub) -> None:
         default=DEFAULT_OUT,
         metavar="FILE",
         help=f"params file to write (default {DEFAULT_OUT})",
+    )
+    p.add_argument(
+        "--only",
+        action="append",
+        choices=sorted(ONLY),
+        help="write only this group's keys (repeatable), e.g. --only mass to re-identify a "
+        "payload from an ordinary run without replacing the axis' valve and friction",
     )
     p.add_argument(
         "--delay-samples",
