@@ -219,3 +219,26 @@ def test_the_default_model_file_holds_only_model_keys():
 
     keys = read_params_file(default_paths()[0].parent / "model_none.yaml")
     assert keys and all(k.startswith("model.") for k in keys)
+
+
+def test_full_state_predicts_to_the_next_latch_instant_after_the_command_arrives():
+    """τ = one period for a command computed in time, whole periods more when it is late."""
+    from pneumatic_cascade.core.control_loop import ControlLoop
+
+    cfg = load_config((*default_paths(), ROBUST))
+    assert cfg.controller.delay_compensation_mode == "full_state"
+    MS = 1_000_000
+    now = [0]
+    loop = ControlLoop(cfg, steady_ns=lambda: now[0])
+    t = [k * MS for k in range(40)]
+    loop.reference(t, [0.5] * 40, [0.0] * 40, [0.0] * 40, [0.0] * 40)
+    taus = []
+    for k, age_us in ((1, 300), (2, 1500), (3, 2200)):
+        stamp = k * MS
+        loop.joint_state(stamp, 1, 0.5, 1, 0.0)
+        loop.pressure(1, stamp, 4e5)
+        loop.pressure(2, stamp, 4e5)
+        now[0] = stamp + age_us * 1000
+        loop.compute(now[0])
+        taus.append(round(loop.ctrl.prediction_s * 1e3, 6))
+    assert taus == [1.0, 2.0, 3.0]

@@ -541,7 +541,8 @@ class ControllerParams:
         "kinematic: predict y and ẏ over τ = the sample's age + delay_compensation_extra_s "
         "(constant finite-difference ÿ); full_state: the valve side acts on each command at "
         "its next sample (simulator.actuation = next_sample, or a driver's I/O cycle), so τ is "
-        "one control period, and the law acts on y, ẏ, p1, p2 predicted over it with the "
+        "one control period (whole periods more for a command computed late), and the law acts "
+        "on y, ẏ, p1, p2 predicted over it with the "
         "command in force, the chamber equations (2), (3) and the controller's valve map "
         "(docs/MODEL.md §5.4)",
         choices=("kinematic", "full_state"),

@@ -180,7 +180,8 @@ class ControlLoop:
             if c.delay_compensation
             else None
         )
-        # full_state: the valve side latches a command at its next sample, one period on
+        # full_state: the valve side latches a command at its next sample instant: one period
+        # on, or more when the command is computed that late
         self.comp_full_ns = (
             int(round(1e9 / c.control_rate_hz))
             if c.delay_compensation and c.delay_compensation_mode == "full_state"
@@ -396,7 +397,10 @@ class ControlLoop:
             u = self.law(stamp, self.s_y, self.s_v, self.s_p1, self.s_p2, 0.0, ref, ref, 0.0)
         else:
             # the command acts tau after the sample: its age now plus the transport after this
-            tau = self.comp_full_ns or now_ns - stamp + self.comp_extra_ns
+            tau = now_ns - stamp + self.comp_extra_ns
+            full = self.comp_full_ns
+            if full:  # latched at the first sample instant after the command arrives
+                tau = full * max(1, -(-tau // full))
             if tau < 0:
                 tau = 0
             elif tau > self.comp_max_ns:

@@ -512,7 +512,9 @@ class DelayCompensator:
       difference of the last two samples' velocities; the pressures as sampled. τ is the
       sample's age (variable), capped at ``controller.delay_compensation_max_s``.
     * ``full_state``: for a valve side that latches each command at its next sample, so that
-      τ is one period and the command in force over [t, t + τ] is the law's previous output.
+      τ is one period (the first sample instant after the command's expected arrival, in the
+      ROS node: more periods when it computes late) and the command in force over [t, t + τ]
+      is the law's previous output.
       The pressures are integrated over τ (Heun) with that command, the chamber equations
       (2), (3) and the law's valve map; ÿ is the finite difference moved on by the change of
       the pneumatic force A·ΔpΔ/M (identified mass ``model.mass_kg``; friction and load held
