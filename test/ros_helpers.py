@@ -391,7 +391,7 @@ class Listener:
 
         return AsyncParameterClient(self.node, node_name)
 
-    def call(self, future, timeout: float = 10.0):
+    def call(self, future, timeout: float = 30.0):
         deadline = time.monotonic() + timeout
         while not future.done():
             if time.monotonic() > deadline:
