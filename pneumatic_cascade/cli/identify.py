@@ -55,6 +55,13 @@ def _fmt(x: float) -> str:
     return "%.5g" % x
 
 
+def _residual(f) -> str:
+    """ "<RMS> <unit> over <n> samples" of one fit ("" if it did not run)."""
+    if f.samples and f.rms_residual == f.rms_residual:
+        return "%s %s over %d samples" % (_fmt(f.rms_residual), f.residual_unit, f.samples)
+    return ""
+
+
 def format_table(ident) -> str:
     """Parameter, value, unit, 95 % interval and config key per fit, then the residuals."""
     rows = [("fit", "parameter", "value", "unit", "95 % CI", "written to")]
@@ -67,13 +74,8 @@ def format_table(ident) -> str:
     lines.insert(1, "  ".join("-" * w for w in widths))
     lines.append("")
     for f in ident.fits:
-        if f.samples and f.rms_residual == f.rms_residual:
-            lines.append(
-                "%-10s residual RMS %s %s over %d samples"
-                % (f.fit, _fmt(f.rms_residual), f.residual_unit, f.samples)
-            )
-        else:
-            lines.append("%-10s no fit" % f.fit)
+        r = _residual(f)
+        lines.append("%-10s residual RMS %s" % (f.fit, r) if r else "%-10s no fit" % f.fit)
     return "\n".join(lines)
 
 
@@ -92,13 +94,7 @@ def params_file_text(ident, data, params: Dict[str, Any]) -> str:
         head.append("  %s (recorded from %s, command delay %d sample(s))" % (src, _when(t0), d))
     head.append("Fit residuals (RMS):")
     for f in ident.fits:
-        if f.samples and f.rms_residual == f.rms_residual:
-            head.append(
-                "  %s: %s %s over %d samples"
-                % (f.fit, _fmt(f.rms_residual), f.residual_unit, f.samples)
-            )
-        else:
-            head.append("  %s: no fit" % f.fit)
+        head.append("  %s: %s" % (f.fit, _residual(f) or "no fit"))
     if ident.not_identified:
         head.append("Not identified (the keys are not written):")
         head += ["  " + m for m in ident.not_identified]
