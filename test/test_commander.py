@@ -12,6 +12,7 @@ from pneumatic_cascade.core.commander import (
     UNKNOWN_NAMESPACE,
     UNKNOWN_NODE_NAME,
     CommandGate,
+    applies_commands_of,
     resolve_node_name,
     writer_name,
 )
@@ -165,3 +166,19 @@ def test_schema_field_and_rule():
         assert "simulator.commander_node" in str(err.value) and repr(bad) in str(err.value)
     with pytest.raises(ConfigError, match="must be a string"):
         load_config((), {"simulator.commander_node": 3})
+
+
+def test_applies_commands_of_reads_the_plant_status_the_trajectory_waits_for():
+    ok = {"commander": "/cascade_controller", "command_source": ACCEPTING, "watchdog": "ok"}
+    assert applies_commands_of(ok, ["/cascade_controller"]) is True
+    assert applies_commands_of(ok, ["/other", "/cascade_controller"]) is True
+    assert applies_commands_of(ok, ["/ns/cascade_controller"]) is False  # another node
+    assert applies_commands_of(ok, []) is False
+    assert applies_commands_of({**ok, "watchdog": "waiting"}, ["/cascade_controller"]) is False
+    assert applies_commands_of({**ok, "watchdog": "tripped"}, ["/cascade_controller"]) is False
+    for state in (NO_WRITER, IDENTIFYING, FAULT):
+        assert (
+            applies_commands_of({**ok, "command_source": state}, ["/cascade_controller"]) is False
+        )
+    # a plant of another package (no command items): nothing to judge
+    assert applies_commands_of({"y_m": "0.5"}, ["/cascade_controller"]) is None

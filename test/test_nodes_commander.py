@@ -115,3 +115,31 @@ def test_handover_by_the_parameter(rig):
     )
     assert vals["commander"] == FOREIGN and vals["foreign_writers"] == "-"
     assert st.level != ERROR, st.message
+
+
+def test_trajectory_waits_until_the_plant_applies_the_controllers_commands(rig):
+    """The controller's writer may match before the plant's reader: the trajectory starts only
+    once the plant says in /diagnostics that it applies that controller's commands. Here the
+    simulator names another commander, so the controller is a foreign writer; naming the
+    controller starts the trajectory."""
+    lis = rig.listener
+    lis.subscribe(T.DIAGNOSTICS)
+    lis.subscribe(T.REFERENCE)
+    files = DEFAULT_PARAM_FILES + (CONFIG / "controller_robust.yaml",)
+    rig.start(SIM, {"simulator.commander_node": "test_listener"}, param_files=files)
+    rig.start("cascade_controller", param_files=files)
+    rig.start("trajectory_generator", param_files=files)
+    client = lis.param_client(SIM)
+    assert client.wait_for_services(timeout_sec=20.0)
+    want = f"waiting for {SIM} to apply the valve_command of /cascade_controller"
+    lis.wait_diag("trajectory_generator", lambda v, s: want in s.message, timeout=60)
+    t0 = time.monotonic()
+    lis.wait_diag(  # two more statuses: still waiting, nothing streamed
+        "trajectory_generator", lambda v, s: want in s.message, timeout=20, since=t0 + 1.0
+    )
+    assert lis.counts["reference"] == 0
+    r = _set_commander(lis, client, "cascade_controller")
+    assert r.successful, r.reason
+    lis.wait_count("reference", 1, timeout=30)
+    vals, st = lis.wait_diag(SIM, lambda v, s: v["command_source"] == "accepting", timeout=20)
+    assert vals["commander"] == "/cascade_controller"

@@ -416,3 +416,29 @@ def test_trajectory_waits_for_a_controller_that_computes_on_current_samples(rig)
     assert lis.counts["reference"] == 0
     current.append(True)
     lis.wait_count("reference", 1, timeout=20)
+
+
+def test_controller_stamps_no_sample_until_its_reference_reader_matches(rig):
+    """Before any reference writer is matched the controller's safe commands carry its own clock;
+    with one (no message needed) they carry the sample's stamp: the trajectory's start proof then
+    includes the controller's reference reader."""
+    from pneumatic_cascade.bag.cdr import read_joint_state
+
+    lis = rig.listener
+    lis.subscribe(T.JOINT_STATES, parse=read_joint_state)
+    lis.subscribe(T.VALVE_COMMAND, parse=read_joint_state)
+    rig.start("plant_simulator")
+    rig.start("cascade_controller")
+    lis.wait_count("joint_states", 200, timeout=60)
+    lis.wait_count("valve_command", 200, timeout=60)
+
+    def matching(t):
+        samples = {m[0] for m in lis.since("joint_states", t - 1.0)}
+        return [m for m in lis.since("valve_command", t) if m[0] in samples]
+
+    t0 = time.monotonic()
+    lis.wait_count("valve_command", 500, timeout=30)
+    assert matching(t0) == []
+    JointTrajectory = message_class(T.REFERENCE)
+    lis.node.create_publisher(JointTrajectory, T.REFERENCE.name, T.qos_profile(T.REFERENCE))
+    lis.wait_for(lambda: matching(time.monotonic() - 0.5), 30, "a command on a sample's stamp")

@@ -12,6 +12,7 @@ import os
 import re
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -631,3 +632,27 @@ def test_a_transient_safe_voltage_span_is_reported_and_the_run_succeeds(tmp_path
         text,
         re.M,
     ), (text, faults_of_bag(bag))
+
+
+def test_a_trip_while_starting_ends_the_wait_for_running(tmp_path):
+    """The controller's first law run tripped (its reference came late): it will not report
+    running, so ``up`` stops waiting at its trip line instead of after RUNNING_TIMEOUT_S."""
+    r = runner.Runner(default_paths(), {}, tmp_path / "bag", 42, output=None)
+    line = (
+        "[ERROR] [1.0] [cascade_controller]: safe voltage 5 V: following error 185.4 mm beyond "
+        "controller.max_following_error_m = 0.05 m (latched: deactivate and activate the "
+        "controller to reset)"
+    )
+    script = f"import sys, time; print({line!r}, flush=True); time.sleep(30)"
+    popen = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    proc = runner.NodeProcess("cascade_controller", [], popen, time.monotonic())
+    pump = threading.Thread(target=r._pump, args=(proc,), daemon=True)
+    pump.start()
+    try:
+        t0 = time.monotonic()
+        assert not r._wait_ready(proc, runner.RUNNING_TIMEOUT_S, None)
+        assert time.monotonic() - t0 < runner.RUNNING_TIMEOUT_S / 2
+        assert "following error 185.4 mm" in proc.trip_line
+    finally:
+        popen.kill()
+        popen.wait()

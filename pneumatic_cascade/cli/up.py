@@ -68,6 +68,8 @@ READY_MARKERS = {
     EMULATOR: r"emulate: listening on ",
 }
 _LISTENING = re.compile(r"emulate: listening on (\S+):(\d+)")
+#: The controller's latched trip (logged once at ERROR): it will not report running until reset.
+_TRIPPED = re.compile(r"following error .* beyond controller\.max_following_error_m")
 #: Seconds to wait for the emulator to listen.
 EMULATOR_READY_TIMEOUT_S = 30.0
 #: Streams (contract names) each node publishes; before the controller (the last node) starts,
@@ -224,6 +226,7 @@ class NodeProcess:
     thread: Optional[threading.Thread] = None
     stop_signal: Optional[str] = None  # the signal that ended it ("SIGINT", ...), None: by itself
     topics_seen: set = field(default_factory=set)  # recorder: topics with a first message
+    trip_line: str = ""  # controller: its trip line, once logged
 
     @property
     def pid(self) -> int:
@@ -450,6 +453,8 @@ class Runner:
             proc.lines.append(line)
             if marker is not None and not proc.ready.is_set() and marker.search(line):
                 proc.ready.set()
+            if proc.name in ("cascade_controller", CONTAINER) and _TRIPPED.search(line):
+                proc.trip_line = line
             if proc.name == "bag_recorder":
                 m = _FIRST_MESSAGE.search(line)
                 if m:
@@ -473,12 +478,14 @@ class Runner:
     def _wait_ready(
         self, proc: NodeProcess, timeout: float, stop: Optional[threading.Event]
     ) -> bool:
-        """True when ``proc`` printed its ready line; False on timeout, exit or ``stop``."""
+        """True when ``proc`` printed its ready line; False on timeout, exit, a trip or ``stop``."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if proc.ready.wait(0.05):
                 return True
             if proc.returncode is not None or (stop is not None and stop.is_set()):
+                return False
+            if proc.trip_line:
                 return False
         return False
 
@@ -544,10 +551,13 @@ class Runner:
         if ctrl is not None and not self._wait_ready(ctrl, running_timeout, stop):
             if (stop is not None and stop.is_set()) or self.failed():
                 return False
-            self._log(
-                f"cascade_controller did not report running within {running_timeout:g} s; "
-                "carrying on"
-            )
+            if ctrl.trip_line:
+                self._log("cascade_controller tripped while starting; carrying on")
+            else:
+                self._log(
+                    f"cascade_controller did not report running within {running_timeout:g} s; "
+                    "carrying on"
+                )
         self.running_since = time.monotonic()
         return True
 

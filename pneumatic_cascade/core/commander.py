@@ -40,7 +40,7 @@ opened. The commander must publish from one writer (two writers of one node brea
 
 from __future__ import annotations
 
-from typing import Iterable, List, Optional, Sequence, Tuple
+from typing import Iterable, List, Mapping, Optional, Sequence, Tuple
 
 #: rmw's placeholders for an endpoint whose node the graph does not know yet.
 UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
@@ -49,6 +49,26 @@ UNKNOWN_NAMESPACE = "_NODE_NAMESPACE_UNKNOWN_"
 IDENTIFY_TIMEOUT_S = 5.0
 
 ACCEPTING, NO_WRITER, IDENTIFYING, FAULT = "accepting", "no writer", "identifying", "fault"
+
+#: ``/diagnostics`` keys of a sampling-side node's command input (runtime/command_input.py), read
+#: by the trajectory's start gate (:func:`applies_commands_of`).
+DIAG_COMMANDER, DIAG_SOURCE, DIAG_WATCHDOG = "commander", "command_source", "watchdog"
+#: ``watchdog`` value while valid commands arrive within the timeout.
+WATCHDOG_OK = "ok"
+
+
+def applies_commands_of(values: Mapping[str, str], controllers: Iterable[str]) -> Optional[bool]:
+    """From the ``/diagnostics`` values of a node that publishes ``joint_states``: True when it
+    applies the commands of one of ``controllers`` (fully qualified names) now (its commander,
+    gate accepting, watchdog ok), False when not, None when the status has no command items (a
+    plant not of this package: nothing to judge)."""
+    if DIAG_COMMANDER not in values:
+        return None
+    return (
+        values[DIAG_COMMANDER] in set(controllers)
+        and values.get(DIAG_SOURCE) == ACCEPTING
+        and values.get(DIAG_WATCHDOG) == WATCHDOG_OK
+    )
 
 
 def resolve_node_name(name: str, namespace: str) -> str:

@@ -104,6 +104,7 @@ class CascadeControllerNode(LifecycleNode):
         self._pubs = []
         self._subs = []
         self._polled = []  # (PolledSubscription, handler) of the polled inputs
+        self._ref_sub = None
         self._state_label = "unconfigured"
         self._new_sample = False
         self._reset_stats()
@@ -181,6 +182,7 @@ class CascadeControllerNode(LifecycleNode):
                 self._on_reference,
             ),
         ]
+        self._ref_sub = self._polled[2][0]
         self._configured = True
         self._state_label = "inactive"
         self.get_logger().info(
@@ -226,6 +228,7 @@ class CascadeControllerNode(LifecycleNode):
         for sub, _handler in self._polled:
             sub.destroy()
         self._polled = []
+        self._ref_sub = None
         for p in self._pubs:
             self.destroy_publisher(p)
         self._subs, self._pubs = [], []
@@ -306,6 +309,8 @@ class CascadeControllerNode(LifecycleNode):
         stamp = loop.s_stamp
         ev = loop.event
         if not loop.law_ran:
+            if not loop.ref.have and not self._reference_matched():
+                stamp = self._now_ns()  # no sample's stamp: see _reference_matched
             self._publish_safe(stamp)
             if ev == EV_TRIPPED:
                 # once until reset, whatever was logged before; in the bag at once
@@ -338,6 +343,14 @@ class CascadeControllerNode(LifecycleNode):
     def _enter_fault(self, fault, stamp: int) -> None:
         if self._loop.enter_fault(fault, stamp):
             self._log_fault(*fault)
+
+    def _reference_matched(self) -> bool:
+        """True when the ``reference`` subscription is matched to a writer. Until then a safe
+        command carries this node's clock, not the sample's stamp: the trajectory starts only on a
+        command with a sample's stamp (docs/decisions/start-order.md), so a reference reader that
+        matches late cannot meet a motion already under way."""
+        sub = self._ref_sub
+        return sub is not None and sub.handle.get_publisher_count() > 0
 
     def _publish_safe(self, stamp: int) -> None:
         if not self._pubs:

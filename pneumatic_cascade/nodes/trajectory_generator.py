@@ -3,8 +3,11 @@
 Start (docs/decisions/start-order.md): waits for the first valid ``joint_states`` (a polled
 subscription) and, with ``trajectory.wait_for_controller``, for a controller: a node in the graph
 that subscribes ``reference`` and publishes ``valve_command``, every ``reference`` reader matched,
-and a ``valve_command`` carrying the stamp of a ``joint_states`` sample this node saw, all for
-:data:`START_SETTLE_S` in a row. Then it starts the configured trajectory from the axis' current
+and a ``valve_command`` carrying the stamp of a ``joint_states`` sample this node saw (the
+controller stamps so only once its ``reference`` reader matched too), all for
+:data:`START_SETTLE_S` in a row; then every plant (a node publishing ``joint_states``) saying in
+``/diagnostics`` that it applies that controller's commands (:data:`PLANT_STATUS_WAIT_S` for a
+plant without a status). Then it starts the configured trajectory from the axis' current
 position with the soft start (:func:`pneumatic_cascade.core.simulation.build_trajectory`).
 
 Output: every ``trajectory.publish_every_ticks`` control periods (K) one JointTrajectory of
@@ -26,14 +29,23 @@ import sys
 import time
 from collections import deque
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from ..bag.cdr import joint_trajectory_point_packer, read_joint_state
+from ..core.commander import applies_commands_of, resolve_node_name
 from ..core.config import AxisConfig, ConfigError
 from ..core.simulation import build_trajectory, trajectory_params
-from ..core.topics import AXIS_JOINT, JOINT_STATES, REFERENCE, VALVE_COMMAND, qos_profile
+from ..core.topics import (
+    AXIS_JOINT,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    REFERENCE,
+    VALVE_COMMAND,
+    qos_profile,
+)
 from ..core.trajectory import TrajectoryError
 from ..runtime.clock import make_now_ns, steady_clock
 from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items
@@ -55,6 +67,10 @@ START_POLL_S = 0.01
 # so that
 #: it is over before the motion starts.
 START_SETTLE_S = 0.5
+#: How long after the settle to wait for the first ``/diagnostics`` status of a plant (a node
+#: publishing ``joint_states``) before starting without it [s]: statuses come at 1 Hz, discovery
+#: of a late endpoint repeats every 3 s; a plant of another package may publish none.
+PLANT_STATUS_WAIT_S = 10.0
 #: Keys that change how the reference is streamed, not the trajectory (no restart).
 STREAM_KEYS = frozenset(
     {
@@ -114,6 +130,14 @@ class TrajectoryGeneratorNode(Node):
         )
         self._js_stamps = deque(maxlen=64)  # stamps of the latest samples seen [ns]
         self._commanding = False
+        # until the start: the plants' statuses, to see that the plant applies the controller's
+        # commands (the controller's writer can match before the plant's reader does)
+        self._plant_status = {}  # status name -> its latest values
+        self._plant_warned = False
+        self._diag_sub = self.create_subscription(
+            DiagnosticArray, DIAGNOSTICS.name, self._on_diagnostics, qos_profile(DIAGNOSTICS)
+        )
+        self._controllers = ()
         self._wait_timer = self.create_timer(
             START_POLL_S, self._wait_for_position, clock=self._steady
         )
@@ -200,7 +224,12 @@ class TrajectoryGeneratorNode(Node):
             (p.node_name, p.node_namespace)
             for p in self.get_publishers_info_by_topic(self.resolve_topic_name(VALVE_COMMAND.name))
         }
-        if not any((s.node_name, s.node_namespace) in drivers for s in subs):
+        self._controllers = [
+            resolve_node_name(s.node_name, s.node_namespace)
+            for s in subs
+            if (s.node_name, s.node_namespace) in drivers
+        ]
+        if not self._controllers:
             self._waiting = (
                 "waiting for a controller (a node subscribing reference and "
                 "publishing valve_command)"
@@ -218,7 +247,37 @@ class TrajectoryGeneratorNode(Node):
         if not self._ready_ns:
             self._ready_ns = now_ns
         self._waiting = "controller matched, settling"
-        return now_ns - self._ready_ns >= int(START_SETTLE_S * 1e9)
+        waited = now_ns - self._ready_ns - int(START_SETTLE_S * 1e9)
+        return waited >= 0 and self._plant_follows(waited)
+
+    def _on_diagnostics(self, msg) -> None:
+        for st in msg.status:
+            self._plant_status[st.name] = {kv.key: kv.value for kv in st.values}
+
+    def _plant_follows(self, waited_ns: int) -> bool:
+        """True when every plant (a node publishing ``joint_states``) said in its latest
+        ``/diagnostics`` status that it applies the controller's commands, or publishes no command
+        items; a plant without any status is given PLANT_STATUS_WAIT_S."""
+        topic = self.resolve_topic_name(JOINT_STATES.name)
+        for p in self.get_publishers_info_by_topic(topic):
+            name = resolve_node_name(p.node_name, p.node_namespace).lstrip("/")
+            if name not in self._plant_status:
+                if waited_ns < int(PLANT_STATUS_WAIT_S * 1e9):
+                    self._waiting = f"waiting for the first /diagnostics status of {name}"
+                    return False
+                if not self._plant_warned:
+                    self._plant_warned = True
+                    self.get_logger().warning(
+                        f"no /diagnostics status of {name} within {PLANT_STATUS_WAIT_S:g} s: "
+                        "starting without its word that it applies the controller's commands"
+                    )
+            elif applies_commands_of(self._plant_status[name], self._controllers) is False:
+                self._waiting = (
+                    f"waiting for {name} to apply the valve_command of "
+                    f"{', '.join(self._controllers)} (its /diagnostics)"
+                )
+                return False
+        return True
 
     def _controller_commanding(self) -> bool:
         """True once a ``valve_command`` carries the stamp of a sample seen here: the controller
@@ -255,6 +314,9 @@ class TrajectoryGeneratorNode(Node):
         if self._cmd is not None:  # not needed any more: no delivery per command
             self._cmd.destroy()
             self._cmd = None
+        if self._diag_sub is not None:
+            self.destroy_subscription(self._diag_sub)
+            self._diag_sub = None
 
     # ------------------------------------------------------------------ streaming
     def _start_timer(self, cfg: AxisConfig) -> None:

@@ -12,7 +12,16 @@ import time
 from sensor_msgs.msg import JointState
 
 from ..bag.cdr import read_joint_state
-from ..core.commander import FAULT, IDENTIFYING, CommandGate, resolve_node_name
+from ..core.commander import (
+    DIAG_COMMANDER,
+    DIAG_SOURCE,
+    DIAG_WATCHDOG,
+    FAULT,
+    IDENTIFYING,
+    WATCHDOG_OK,
+    CommandGate,
+    resolve_node_name,
+)
 from ..core.config import AxisConfig, ConfigError
 from ..core.sampling import FOLLOWS, NOTHING, REJECTED, WATCHDOG, CommandIntake
 from ..core.topics import VALVE_COMMAND, qos_profile
@@ -147,9 +156,9 @@ class CommandInput:
         """The command items of ``/diagnostics`` (resets the rejected-in-window count)."""
         c = self.intake
         g = c.gate
-        wd = "waiting" if not c.have_cmd else "tripped" if c.tripped else "ok"
+        wd = "waiting" if not c.have_cmd else "tripped" if c.tripped else WATCHDOG_OK
         out = [
-            ("watchdog", wd),
+            (DIAG_WATCHDOG, wd),
             ("watchdog_trips", c.trips),
             ("watchdog_trip_after_ms", c.trip_after_ms),
             ("valve_command_last_v", c.u_last),
@@ -157,8 +166,8 @@ class CommandInput:
             ("commands_rejected", c.n_rejected),
             ("commands_rejected_window", c.win_rejected),
             ("last_rejected", c.last_rejected or "-"),
-            ("commander", g.commander),
-            ("command_source", g.state),
+            (DIAG_COMMANDER, g.commander),
+            (DIAG_SOURCE, g.state),
             ("valve_command_writers", ", ".join(g.writers) or "-"),
             ("foreign_writers", ", ".join(g.foreign) or "-"),
             ("commands_refused", g.refused),
