@@ -4,6 +4,7 @@ the emulated Modbus module in test_valve_driver_modbus.py."""
 
 from __future__ import annotations
 
+import signal
 import time
 
 import pytest
@@ -117,7 +118,12 @@ def test_deactivate_nulls_and_an_inactive_driver_refuses_to_enable(rig):
     assert st.level == b"\x01" and "inactive" in st.message
     res = _enable(lis)
     assert not res.success and "not active" in res.message
+    # the reference ends before the re-activation: the lifecycle is under test, not a restart
+    # into a reference that ran on while the valve was at null (the law then lunges at the error
+    # and may drive a chamber past its sensor's range, a latched fault: the safety net's job)
+    next(p for p in rig.procs if p.name == "trajectory_generator").stop(signal.SIGINT)
     assert transition(Transition.TRANSITION_ACTIVATE).success
     res = _enable(lis)
     assert res.success, res.message
-    lis.wait_diag(DRIVER, lambda v, s: v["output"] == "enabled", since=time.monotonic())
+    vals, st = lis.wait_diag(DRIVER, lambda v, s: v["output"] == "enabled", since=time.monotonic())
+    assert vals["fault"] == "-", vals["fault"]
