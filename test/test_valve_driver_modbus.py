@@ -19,6 +19,8 @@ import time
 import pytest
 from ros_helpers import CONFIG, DEFAULT_PARAM_FILES, Proc, ros_env, start_driven_axis
 
+from pneumatic_cascade.bag.cdr import read_joint_state
+from pneumatic_cascade.core import topics as T
 from pneumatic_cascade.hardware.emulator import (
     CONTROL_ADDRESS,
     CONTROL_FAULT,
@@ -103,9 +105,20 @@ def wait_fault(lis, code: str, since: float, timeout: float = 10.0):
     ],
 )
 def test_device_fault_nulls_the_valve_and_is_named(rig, device, fault, code):
+    if fault == "freeze":
+        rig.listener.subscribe(T.JOINT_STATES, parse=read_joint_state)
     start_axis(rig, device)
-    if fault == "freeze":  # frozen registers matter once the reference moves the axis
+    if fault == "freeze":
+        # frozen registers matter once the reference moves the axis; frozen mid-stroke, where the
+        # law's rate-limited pressure loop opens the valve past driver.open_threshold_v (near a
+        # stroke end its opening stays below it: not detected, README's fault table)
         time.sleep(3.0)
+
+        def mid_stroke():
+            last = rig.listener.latest("joint_states")  # (received, (stamp, n, y, ...))
+            return last is not None and 0.35 < last[1][2] < 0.65
+
+        rig.listener.wait_for(mid_stroke, 20, "the axis mid-stroke")
     t0 = time.monotonic()
     device.fault(fault)
     if fault == "freeze":  # detected once the controller opens the valve on the frozen position
