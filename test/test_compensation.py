@@ -41,7 +41,6 @@ def test_stribeck_feedforward_is_the_plant_steady_state_beyond_the_band():
     lugre = LuGre(AxisConfig().friction)
     for v in (-0.5, -0.05, -0.02, -0.003, 0.0011, 0.01, 0.02, 0.3):
         assert ff.force(v, 0.0)[0] == pytest.approx(lugre.steady_state_force(v), rel=1e-12)
-        assert ff.steady_state(v) == pytest.approx(lugre.steady_state_force(v), rel=1e-12)
 
 
 def test_stribeck_feedforward_fades_continuously_and_its_rate_is_the_chain_rule():
@@ -64,7 +63,7 @@ def test_lugre_observer_converges_to_the_steady_state_and_turns_over_in_preslidi
     ff.reset(0.0)
     for _ in range(200):  # 0.2 s at 0.05 m/s
         f, _ = ff.force(0.05, 0.0)
-    assert f == pytest.approx(ff.steady_state(0.05), rel=1e-3)
+    assert f == pytest.approx(LuGre(AxisConfig().friction).steady_state_force(0.05), rel=1e-3)
     # reversal with a constant deceleration: the force changes sign over a few 10 µm of travel,
     # as the plant's bristles do (F_C/σ0 = 30 µm), not in one step
     dt, a, v, x = 1e-3, -2.0, 0.01, 0.0

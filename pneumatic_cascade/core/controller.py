@@ -197,13 +197,6 @@ class FrictionFeedforward:
     def _g(self, v: float) -> float:
         return self.fc + self.fs_fc * math.exp(-v * v * self.inv_vs2)
 
-    def steady_state(self, v: float) -> float:
-        """F_ss(v) = sgn(v)·g(v) + σ2·v [N] of the identified curve (no fade), e.g. for a
-        model of the axis' acceleration."""
-        if v == 0.0:
-            return 0.0
-        return math.copysign(self._g(v), v) + self.s2 * v
-
     def force(self, vd: float, ad: float):
         """(F̂ [N], dF̂/dt [N/s]) for the reference velocity and acceleration; advances the
         observer by one sample (lugre)."""
