@@ -385,3 +385,30 @@ def test_ros_layout_without_controller_state_guesses_the_reference(tmp_path):
     assert s["reference_guessed"] == 2000 and s["reference_identified"] == 0
     assert s["law_ticks"] == 2000  # no state: every command taken as computed
     assert s["max_abs_du_v"] > 0  # the 30 % older references (and the fault window)
+
+
+def test_controller_state_names_what_a_missed_tick_leaves_different():
+    """Which controllers carry state from tick to tick (replay marks the ticks after a missing
+    sample as not checkable for them); the full-state predictor does for any kind."""
+    from pneumatic_cascade.analysis.replay import controller_state
+    from pneumatic_cascade.core.config import AxisConfig
+
+    def state(**over):
+        return controller_state(AxisConfig().replace(**over))
+
+    assert state(**{"controller.acceleration_source": "reference"}) is None
+    assert state(**{"controller.acceleration_source": "differentiator"}) == "differentiator"
+    assert state(**{"model.friction_compensation": "lugre", "model.coulomb_n": 30.0,
+                    "model.static_n": 40.0, "model.stribeck_velocity_m_s": 0.02,
+                    "model.sigma0_n_per_m": 1e6}) == "friction observer"  # fmt: skip
+    assert state(**{"simulation.controller": "pid", "pid.ki_v_per_m_s": 0.0}) is None
+    assert state(**{"simulation.controller": "pid", "pid.ki_v_per_m_s": 1.0}) == "integral"
+    assert state(**{"simulation.controller": "excitation"}) == "programme"
+    full = {"controller.delay_compensation": True,
+            "controller.delay_compensation_mode": "full_state"}  # fmt: skip
+    assert state(**{"simulation.controller": "pid", "pid.ki_v_per_m_s": 0.0, **full}) == (
+        "full-state predictor"
+    )
+    assert state(**{"controller.acceleration_source": "differentiator", **full}) == (
+        "differentiator, full-state predictor"
+    )

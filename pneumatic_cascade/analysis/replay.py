@@ -30,7 +30,14 @@ from ..core.trajectory import extrapolate
 from .figures import _match, time_origin_ns
 from .reading import AnalysisError, RunData, require_streams
 
-__all__ = ["ReplayResult", "replay", "replay_config", "extrapolate", "reference_mode_of"]
+__all__ = [
+    "ReplayResult",
+    "replay",
+    "replay_config",
+    "extrapolate",
+    "reference_mode_of",
+    "controller_state",
+]
 
 _NS = 1e-9
 #: Offsets (in recorder receive order) around the newest reference recorded before a command that
@@ -147,6 +154,24 @@ def reference_mode_of(run: RunData) -> str:
     """``stamp`` for a ``simulate --bag`` run, ``extrapolate`` for anything else (a ROS run)."""
     src = str(run.recording.get("source", ""))
     return "stamp" if src.startswith("pneumatic-cascade simulate") else "extrapolate"
+
+
+def controller_state(cfg: AxisConfig) -> Optional[str]:
+    """The internal state the configured controller carries from tick to tick (so that a tick
+    missing from the bag leaves the replay's state different until a reset), or None."""
+    kind, c = cfg.simulation.controller, cfg.controller
+    parts = []
+    if kind == "cascade" and c.acceleration_source == "differentiator":
+        parts.append("differentiator")
+    if kind == "cascade" and cfg.model.friction_compensation == "lugre":
+        parts.append("friction observer")  # the bristle state
+    if kind == "pid" and cfg.pid.ki_v_per_m_s > 0.0:
+        parts.append("integral")
+    if kind == "excitation":
+        parts.append("programme")
+    if c.delay_compensation and c.delay_compensation_mode == "full_state":
+        parts.append("full-state predictor")  # the previous command and pΔ, any kind
+    return ", ".join(parts) or None
 
 
 def replay(
@@ -286,22 +311,8 @@ def replay(
         notes=notes,
     )
     law = loop.law
-    kind = eff.simulation.controller
-    stateful = (
-        (
-            kind == "cascade"
-            and (
-                eff.controller.acceleration_source == "differentiator"
-                or eff.model.friction_compensation == "lugre"  # the observer's bristle state
-                or (  # the previous command and pΔ the prediction uses
-                    eff.controller.delay_compensation
-                    and eff.controller.delay_compensation_mode == "full_state"
-                )
-            )
-        )
-        or (kind == "pid" and eff.pid.ki_v_per_m_s > 0.0)
-        or kind == "excitation"
-    )
+    state = controller_state(eff)
+    stateful = state is not None
     checkable = np.ones(n, bool)
     res.checkable = checkable
     tainted = False
@@ -396,13 +407,7 @@ def replay(
                 res.skipped_no_sample,
                 "; the controller's internal state (%s) misses those ticks, so the "
                 "%d ticks after such a gap (until a reset) are not checkable"
-                % (
-                    {
-                        "cascade": "differentiator, friction observer or predictor",
-                        "pid": "integral",
-                    }.get(kind, "programme"),
-                    int(n - checkable.sum()),
-                )
+                % (state, int(n - checkable.sum()))
                 if stateful
                 else "",
             )
