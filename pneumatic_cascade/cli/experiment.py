@@ -88,8 +88,7 @@ def cmd_experiment(args) -> int:
         up.register(parser.add_subparsers())
         print(f"experiment {exp.name}: pneumatic-cascade {' '.join(argv)}", file=sys.stderr)
         return up.cmd_up(parser.parse_args(argv))
-    if bag.exists() and (not bag.is_dir() or any(bag.iterdir())) and not args.overwrite:
-        raise UserError(f"bag path '{bag}' exists already (choose another --bag or --overwrite)")
+    up.refuse_existing_bag(bag, args.overwrite)
     res = run_offline(exp.name, bag, files, overrides)
     y, e = res.array("y_m"), res.array("y_err_m")
     print(

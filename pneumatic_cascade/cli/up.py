@@ -716,6 +716,17 @@ def _check_device(cfg) -> None:
         hw.close()
 
 
+def refuse_existing_bag(bag: Path, overwrite: bool) -> None:
+    """A user error for a bag path that exists (a file, or a non-empty directory), unless
+    ``overwrite``."""
+    from .errors import UserError
+
+    if bag.exists() and (not bag.is_dir() or any(bag.iterdir())) and not overwrite:
+        raise UserError(
+            f"bag path '{bag}' exists already (choose another --bag or pass --overwrite)"
+        )
+
+
 def cmd_up(args) -> int:
     from ..core.config import coerce, config_dir, load_config, parse_override, ros_default_paths
     from .errors import UserError
@@ -759,10 +770,7 @@ def cmd_up(args) -> int:
     else:
         bag = default_bag_path()
     overrides.pop("recorder.output_path", None)
-    if bag.exists() and (not bag.is_dir() or any(bag.iterdir())) and not args.overwrite:
-        raise UserError(
-            f"bag path '{bag}' exists already (choose another --bag or pass --overwrite)"
-        )
+    refuse_existing_bag(bag, args.overwrite)
     domain_id = resolve_domain_id(args.domain_id)
 
     stop = threading.Event()
