@@ -87,7 +87,7 @@ def _when(start_ns: int) -> str:
 def params_file_text(ident, data, params: Dict[str, Any]) -> str:
     """The ROS 2 params file: a header (bags, their start times, residuals, what was not
     identified) and ``/**: ros__parameters:`` with the identified keys."""
-    import yaml
+    from ..core.config import params_yaml
 
     head: List[str] = ["Identified by pneumatic-cascade identify from:"]
     for src, t0, d in zip(data.sources, data.start_ns, data.delay_samples):
@@ -98,12 +98,7 @@ def params_file_text(ident, data, params: Dict[str, Any]) -> str:
     if ident.not_identified:
         head.append("Not identified (the keys are not written):")
         head += ["  " + m for m in ident.not_identified]
-    nested: Dict[str, Dict[str, Any]] = {}
-    for key, value in params.items():
-        sec, name = key.split(".", 1)
-        nested.setdefault(sec, {})[name] = value
-    body = yaml.safe_dump({"/**": {"ros__parameters": nested}}, sort_keys=False)
-    return "".join("# %s\n" % h for h in head) + body
+    return "".join("# %s\n" % h for h in head) + params_yaml(params)
 
 
 def cmd_identify(args) -> int:

@@ -1155,13 +1155,19 @@ class AxisConfig:
 
     def to_params_yaml(self, node: str = "/**") -> str:
         """This configuration as a ROS 2 params file (for ``--params-file``)."""
-        import yaml
+        return params_yaml(self.to_flat(), node)
 
-        nested: Dict[str, Dict[str, Any]] = {}
-        for key, value in self.to_flat().items():
-            sec, name = key.split(".", 1)
-            nested.setdefault(sec, {})[name] = value
-        return yaml.safe_dump({node: {"ros__parameters": nested}}, sort_keys=False)
+
+def params_yaml(flat: Mapping[str, Any], node: str = "/**") -> str:
+    """``{"section.field": value}`` as a ROS 2 params file (``node: ros__parameters: section:
+    field: value``), in the given order."""
+    import yaml
+
+    nested: Dict[str, Dict[str, Any]] = {}
+    for key, value in flat.items():
+        sec, name = key.split(".", 1)
+        nested.setdefault(sec, {})[name] = value
+    return yaml.safe_dump({node: {"ros__parameters": nested}}, sort_keys=False)
 
 
 def schema() -> Dict[str, dataclasses.Field]:

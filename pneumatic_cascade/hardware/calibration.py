@@ -599,12 +599,6 @@ def calibrate(
 def params_yaml(res: CalibrationResult) -> str:
     """The corrected keys as a ROS 2 params file (``/**: ros__parameters: ...``) with a
     comment header of when and what was measured."""
-    import yaml
-
-    nested: Dict[str, Dict[str, object]] = {}
-    for key, value in res.keys.items():
-        sec, name = key.split(".", 1)
-        nested.setdefault(sec, {})[name] = value
     head = [
         f"# Axis calibration by pneumatic-cascade calibrate, {res.started}",
         f"# device: {res.device}",
@@ -614,8 +608,9 @@ def params_yaml(res: CalibrationResult) -> str:
         for label, val in st.rows:
             head.append(f"#   {st.name}: {label}: {val}")
     head.append("# Load it after the axis files and the register map (--config ... FILE).")
-    body = yaml.safe_dump({"/**": {"ros__parameters": nested}}, sort_keys=False)
-    return "\n".join(head) + "\n" + body
+    from ..core.config import params_yaml as keys_yaml
+
+    return "\n".join(head) + "\n" + keys_yaml(res.keys)
 
 
 def write_params(res: CalibrationResult, path) -> Path:
