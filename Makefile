@@ -4,6 +4,7 @@
 # (make lint: ruff (ruff.toml), run by CI before the tests; make test-fast: the ROS-free tier;
 #  make bench: benchmarks; make bench-compensation: tracking through ROS with and without the
 #  identified model (about 20 min); make soak: 30 min of the ROS system, SOAK_ARGS="--minutes N --no-composed";
+#  make bench-hardware: modbus loop stalls, trips, e-stop latency, BENCH_ARGS="--runs N --estop-calls 50";
 #  make venv: only the set-up)
 SHELL := /bin/bash
 VENV ?= .venv
@@ -14,7 +15,7 @@ STAMP := $(VENV)/.installed-$(shell cat requirements.txt setup.py | md5sum | cut
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test test-fast bench bench-compensation soak clean lint
+.PHONY: venv demo test test-fast bench bench-compensation bench-hardware soak clean lint
 
 $(STAMP): requirements.txt setup.py
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else "ROS 2 Jazzy wheels need CPython 3.11, found " + sys.version)'
@@ -46,6 +47,9 @@ bench: venv
 
 bench-compensation: venv
 	$(PY) scripts/bench_compensation.py --identify-payload --true-model --extra
+
+bench-hardware: venv
+	$(PY) scripts/bench_hardware_loop.py $(BENCH_ARGS)
 
 soak: venv
 	$(PY) scripts/soak.py $(SOAK_ARGS)

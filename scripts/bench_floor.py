@@ -137,9 +137,7 @@ def _nodes(roles, sensor_messages: int, state: bool):
             pub_js.publish(pack_js(sec, nsec, 0.1, 0.0, 0.0))
 
         if len(roles) == 1:  # its own process: the sample clock thread, as the node
-            import threading
-
-            n.sample_clock = SteadyLoop(period, plant_tick, threading.Lock(), name="plant_loop")
+            n.sample_clock = SteadyLoop(period, plant_tick, name="plant_loop")
         else:  # the container keeps the rclpy timer, as the node there
             n.create_timer(period, plant_tick, clock=steady_clock())
         nodes.append(n)

@@ -1037,6 +1037,38 @@ def test_a_latched_command_source_fault_is_reported():
     assert f["command_fault"] is None
 
 
+def test_a_valve_driver_fault_latched_at_the_end_is_a_latched_run():
+    """The driver's last status decides: a fault shown there (e-stop, I/O, sensor) is reported
+    and makes ``up`` exit 3; one reset before the end is not."""
+    from pneumatic_cascade.analysis.faults import find_faults, format_faults
+    from pneumatic_cascade.bag.cdr import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    def drv(stamp, fault, message):
+        values = {"output": "fault" if fault != "-" else "enabled", "fault": fault}
+        values["fault_message"] = message
+        return DiagnosticArray(
+            stamp=stamp,
+            status=(
+                DiagnosticStatus(
+                    level=2 if fault != "-" else 0,
+                    name="valve_driver",
+                    message=message,
+                    hardware_id="pneumatic_axis",
+                    values=tuple(KeyValue(key=k, value=v) for k, v in values.items()),
+                ),
+            ),
+            frame_id="",
+        )
+
+    cmd = [i * 1_000_000 for i in range(5)]
+    args = dict(t0_ns=0, last_reference_ns=None, safe_voltage_v=5.0)
+    f = find_faults(cmd, cmd, [6.0] * 5, cmd, [drv(1, "-", "-"), drv(2, "estop", "e-stop")], **args)
+    assert f["driver_fault"] == {"node": "valve_driver", "fault": "estop", "reason": "e-stop"}
+    assert "valve_driver fault latched (estop): e-stop" in format_faults(f)
+    f = find_faults(cmd, cmd, [6.0] * 5, cmd, [drv(2, "estop", "e-stop"), drv(3, "-", "-")], **args)
+    assert f["driver_fault"] is None
+
+
 def test_missed_ticks_one_definition_for_analyze_and_the_summary():
     from pneumatic_cascade.analysis.figures import missed_ticks
 

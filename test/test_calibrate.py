@@ -265,7 +265,9 @@ def _cli(*extra):
 
 def test_cli_null_polarity(tmp_path, capsys):
     out = tmp_path / "cal.yaml"
-    with Emulator(true_axis(), port=0) as emu:
+    # watchdog off: u_end is the voltage calibrate leaves written, however long main() takes
+    # after its last write to report and write the file
+    with Emulator(true_axis(), port=0, watchdog_s=0.0) as emu:
         args = _cli("--steps", "null-polarity", "--out", str(out), "--port", str(emu.port))
         code = main(args)
         u_end = emu.u_v

@@ -158,7 +158,6 @@ def _run_loop(fn_of, period_s=1e-3):
     box["loop"] = loop = SteadyLoop(
         period_s,
         fn,
-        threading.Lock(),
         on_error=errors.append,
         clock_ns=clock.now,
         sleep=clock.sleep,
@@ -215,26 +214,27 @@ def test_steady_loop_hands_an_exception_to_on_error_and_stops():
     assert len(errors) == 1 and isinstance(errors[0], ZeroDivisionError)
 
 
-def test_steady_loop_cancel_with_the_lock_held_means_no_further_call():
+def test_steady_loop_cancel_from_fn_means_no_further_call():
     import threading
 
     from pneumatic_cascade.runtime.steady_loop import SteadyLoop
 
-    lock = threading.Lock()
-    calls = []
-    first = threading.Event()
+    calls, errors = [], []
+    done, made = threading.Event(), threading.Event()
+    box = {}
 
     def fn():
+        made.wait()
         calls.append(1)
-        first.set()
+        if len(calls) == 3:
+            box["loop"].cancel()  # as a restart requested at the cycle
+            done.set()
 
-    loop = SteadyLoop(1e-3, fn, lock)
-    assert first.wait(5.0)
-    with lock:  # as a parameter callback that retires the loop
-        loop.cancel()
-        n = len(calls)
+    box["loop"] = loop = SteadyLoop(1e-3, fn, on_error=errors.append)
+    made.set()
+    assert done.wait(5.0)
     loop.join(timeout=5.0)
-    assert len(calls) == n
+    assert len(calls) == 3 and not errors
 
 
 @pytest.mark.ros

@@ -10,6 +10,7 @@ The one owner of this logic: ``up``, ``bag_summary`` and ``analyze`` all call :f
 * **reason**: the trip, else the fault the controller's ``/diagnostics`` list for the span's start
   (``fault_<i>``, ``fault_<i>_stamp_ns``, else the next status' ``last_fault``).
 * **command_fault**: the last status holds a latched command-source fault (a foreign writer).
+* **driver_fault**: the valve driver's last status holds a latched fault (e-stop, I/O, sensor).
 * **tripped**: the run ended latched (``following_error_trip_stamp_ns`` of the last status).
 
 Times are seconds from ``t0_ns`` (the trajectory start, as in the rest of the analysis).
@@ -165,6 +166,7 @@ def find_faults(
         "tripped": tripped,
         "trip": trip,
         "command_fault": _command_fault(diagnostics),
+        "driver_fault": _driver_fault(diagnostics),
         "spans": spans,
         "trips": sum(1 for s in spans if s["trip"]),
         "safe_voltage_spans": len(spans),
@@ -188,6 +190,20 @@ def _command_fault(diagnostics: Sequence[Any]) -> Optional[Dict[str, Any]]:
     if last is None or last[2] != "fault":
         return None
     return {"node": last[0], "reason": last[1]}
+
+
+def _driver_fault(diagnostics: Sequence[Any]) -> Optional[Dict[str, Any]]:
+    """The valve driver's latched fault (:mod:`pneumatic_cascade.hardware.driver`) if its last
+    status holds one: ``{"node", "fault", "reason"}``, else None."""
+    last = None
+    for arr in diagnostics:
+        for st in arr.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if "fault_message" in values and "output" in values:
+                last = (st.name, values.get("fault", "-"), values["fault_message"])
+    if last is None or last[1] in ("-", ""):
+        return None
+    return {"node": last[0], "fault": last[1], "reason": last[2]}
 
 
 def run_faults(run, t0_ns: Optional[int]) -> Dict[str, Any]:
@@ -246,6 +262,9 @@ def format_faults(f: Dict[str, Any]) -> List[str]:
     if f.get("command_fault"):
         cf = f["command_fault"]
         lines.append(f"valve commands refused (latched) by {cf['node']}: {cf['reason']}")
+    if f.get("driver_fault"):
+        df = f["driver_fault"]
+        lines.append(f"{df['node']} fault latched ({df['fault']}): {df['reason']}")
     if f.get("tripped"):
         lines.append(f"tripped at t = {f['trip']['t_s']:.3f} s: {f['trip']['reason']}")
         spans = [s for s in spans if not (s["trip"] and s["until_end"])]

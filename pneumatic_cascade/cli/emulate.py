@@ -94,7 +94,7 @@ def cmd_emulate(args) -> int:
         )
         while not stop.wait(0.2):
             if emu.error is not None:
-                raise UserError(f"emulate: the plant loop stopped: {emu.error!r}")
+                raise UserError(f"emulate: the scan thread stopped: {emu.error!r}")
     finally:
         emu.stop()
         if link is not None:
@@ -127,8 +127,8 @@ def register(sub) -> None:
         "--rate",
         type=_positive_float,
         metavar="HZ",
-        help="refresh rate of the registers between requests (default 200 Hz; a read always "
-        "converts at its arrival)",
+        help="scan rate of the device between reads: the plant kept current and the output "
+        "watchdog checked this often; a read converts at its arrival (default 1000 Hz)",
     )
     p.add_argument(
         "--control-address",

@@ -856,8 +856,10 @@ def cmd_up(args) -> int:
             clean = False
     if not clean:
         return 1
-    if faults is not None and (faults["tripped"] or faults.get("command_fault")):
-        log(f"the axis ended tripped: exit code {EXIT_TRIPPED}")
+    if faults is not None and (
+        faults["tripped"] or faults.get("command_fault") or faults.get("driver_fault")
+    ):
+        log(f"the axis ended latched: exit code {EXIT_TRIPPED}")
         return EXIT_TRIPPED
     return 0
 
@@ -870,8 +872,8 @@ def register(subparsers) -> None:
         description="Start bag_recorder, plant_simulator, trajectory_generator and "
         "cascade_controller as separate processes (DDS on localhost only), run for --duration "
         "seconds or until Ctrl-C, stop them (trajectory first, recorder last) and leave a bag. "
-        f"Exit code {EXIT_TRIPPED} when the axis ended tripped (latched safe voltage; "
-        "1: a node failed, 2: a user error).",
+        f"Exit code {EXIT_TRIPPED} when the axis ended latched (a controller trip, a refused "
+        "commander, a valve driver fault; 1: a node failed, 2: a user error).",
     )
     p.add_argument(
         "--config",

@@ -32,7 +32,7 @@ piston while the pressures build).
 
 from __future__ import annotations
 
-from typing import Callable, Optional, Tuple
+from typing import Callable, NamedTuple, Optional, Tuple
 
 from ..core.config import AxisConfig
 from .interface import (
@@ -59,6 +59,53 @@ CYCLE_FAULTS = {
 OUT_OF_RANGE = "sensor_out_of_range"
 FROZEN = "sensor_frozen"
 _SIGNALS = ("position", "pressure 1", "pressure 2")
+#: Operator requests (the node's services), applied in the order they were made.
+ENABLE, DISABLE, RESET = "enable", "disable", "reset"
+
+
+class OperatorView(NamedTuple):
+    """What an operator request is decided on: the driver's own state, or the node's prediction
+    of it with the requests still queued for the cycle applied (:func:`decide` on each)."""
+
+    fault: str
+    fault_message: str
+    connected: bool
+    has_sample: bool
+    enabled: bool
+    last_error: str
+
+
+def decide(view: OperatorView, kind: str, active: bool) -> Tuple[bool, str, OperatorView]:
+    """(accepted, message, the view after) of operator request ``kind`` on ``view``; ``active``:
+    the lifecycle node is active. The one rule of enable, disable, reset and e-stop."""
+    if kind == ENABLE:
+        if not active:
+            return False, "refused: the node is not active (lifecycle)", view
+        if view.fault:
+            return False, f"refused: fault latched ({view.fault_message}); reset first", view
+        if not view.connected:
+            why = view.last_error or "not opened"
+            return False, f"refused: device not connected ({why})", view
+        if not view.has_sample:
+            return False, "refused: no sensor sample yet", view
+        if view.enabled:
+            return True, "already enabled", view
+        return True, "enabled: the valve follows the commands", view._replace(enabled=True)
+    if kind == DISABLE:
+        return True, "disabled: valve at null", view._replace(enabled=False)
+    if kind == ESTOP:
+        after = view._replace(enabled=False)
+        if not view.fault:
+            after = after._replace(fault=ESTOP, fault_message="e-stop requested")
+        return True, "e-stop latched: valve at null; reset, then enable", after
+    if kind == RESET:
+        if not view.fault:
+            return True, "nothing latched", view
+        if view.fault == CONNECTION_LOST and not view.connected:
+            return False, f"refused: still not connected ({view.last_error})", view
+        after = view._replace(fault="", fault_message="")
+        return True, f"reset ({view.fault_message}); output disabled until enabled", after
+    raise ValueError(f"unknown operator request {kind!r}")
 
 
 class DriverCore:
@@ -149,43 +196,50 @@ class DriverCore:
         self.last_error_kind = exc.kind
 
     # ------------------------------------------------------------------ operator requests
+    def view(self) -> "OperatorView":
+        """The state an operator request is decided on (:func:`decide`)."""
+        return OperatorView(
+            self.fault,
+            self.fault_message,
+            self.connected,
+            self.sample is not None,
+            self.enabled,
+            self.last_error,
+        )
+
+    def request(self, kind: str, active: bool = True) -> Tuple[bool, str]:
+        """Apply the operator request ``kind`` (ENABLE, DISABLE, RESET, ESTOP) as
+        :func:`decide` rules; null written at once where it asks for null."""
+        ok, message, after = decide(self.view(), kind, active)
+        if kind == ESTOP:
+            self.latch(ESTOP, "e-stop requested")
+        elif kind == DISABLE:
+            self.enabled = False
+            self._force_null()
+        elif kind == ENABLE:
+            if after.enabled and not self.enabled:
+                self.enabled = True
+                self._t_out = self._now_ns()
+        elif kind == RESET and ok and self.fault:
+            self.fault = self.fault_message = ""
+            self._frozen[:] = (0, 0, 0)
+            self._opened[:] = (0, 0, 0)
+        return ok, message
+
     def enable(self, active: bool = True) -> Tuple[bool, str]:
         """Energise the output (refused while inactive, disconnected or a fault is latched)."""
-        if not active:
-            return False, "refused: the node is not active (lifecycle)"
-        if self.fault:
-            return False, f"refused: fault latched ({self.fault_message}); reset first"
-        if not self.connected:
-            return False, f"refused: device not connected ({self.last_error or 'not opened'})"
-        if self.sample is None:
-            return False, "refused: no sensor sample yet"
-        if not self.enabled:
-            self.enabled = True
-            self._t_out = self._now_ns()
-            return True, "enabled: the valve follows the commands"
-        return True, "already enabled"
+        return self.request(ENABLE, active)
 
     def disable(self) -> str:
-        self.enabled = False
-        self._force_null()
-        return "disabled: valve at null"
+        return self.request(DISABLE)[1]
 
     def estop(self) -> str:
-        """Latched emergency stop: null written now, from the caller's thread."""
-        self.latch(ESTOP, "e-stop requested")
-        return "e-stop latched: valve at null; reset, then enable"
+        """Latched emergency stop: null written now."""
+        return self.request(ESTOP)[1]
 
     def reset(self) -> Tuple[bool, str]:
         """Clear a latched fault or e-stop (the output stays disabled)."""
-        if not self.fault:
-            return True, "nothing latched"
-        if self.fault == CONNECTION_LOST and not self.connected:
-            return False, f"refused: still not connected ({self.last_error})"
-        was = self.fault_message
-        self.fault = self.fault_message = ""
-        self._frozen[:] = (0, 0, 0)
-        self._opened[:] = (0, 0, 0)
-        return True, f"reset ({was}); output disabled until enabled"
+        return self.request(RESET)
 
     def latch(self, code: str, message: str) -> None:
         """Latch fault ``code`` (the first one stays), disable, write null now."""
@@ -312,3 +366,65 @@ class DriverCore:
     @property
     def state(self) -> str:
         return FAULTED if self.fault else ENABLED if self.enabled else DISABLED
+
+
+class OperatorRequests:
+    """Operator requests to a :class:`DriverCore` whose state a cycle thread owns, without a
+    shared lock: :meth:`request` (executor) answers at once on the view the cycle last published
+    with the requests still queued applied (:func:`decide`), and posts the accepted ones to
+    ``link`` (:class:`~pneumatic_cascade.core.handoff.CycleLink`); the cycle applies them at its
+    top, in order, and calls :meth:`publish_view` at its end. A request the cycle then refuses
+    (the state changed in between: a fault latched, the link dropped) is logged on ``log``."""
+
+    def __init__(self, link, log, now_ns: Callable[[], int]):
+        from collections import deque
+
+        self._link, self._log, self._now_ns = link, log, now_ns
+        self._seq = 0
+        self._posted = deque()  # (seq, kind) posted, not yet applied (executor side)
+        self._applied = 0  # seq of the last request applied (cycle side)
+        self._view: Tuple[int, Optional[OperatorView]] = (0, None)  # published by the cycle
+        self.estop_latency_ms = float("nan")  # request -> null written, at the driver
+
+    def request(self, core: "DriverCore", kind: str, active: bool) -> Tuple[bool, str]:
+        """Executor side: the answer to ``kind``; applied now while no cycle runs."""
+        if not self._link.running:
+            t0 = self._now_ns()
+            ok, msg = core.request(kind, active)
+            if kind == ESTOP:
+                self.estop_latency_ms = (self._now_ns() - t0) * 1e-6
+            return ok, msg
+        applied, view = self._view
+        if view is None:
+            view = core.view()
+        posted = self._posted
+        while posted and posted[0][0] <= applied:
+            posted.popleft()
+        for _seq, k in posted:
+            view = decide(view, k, active)[2]
+        ok, msg, _after = decide(view, kind, active)
+        if ok:
+            self._seq += 1
+            seq, t0 = self._seq, self._now_ns()
+            posted.append((seq, kind))
+            self._link.post(lambda: self._apply(core, seq, kind, t0))
+        return ok, msg
+
+    def _apply(self, core: "DriverCore", seq: int, kind: str, t0_ns: int) -> None:
+        ok, msg = core.request(kind, True)  # the cycle runs only while the node is active
+        self._applied = seq
+        if kind == ESTOP:
+            self.estop_latency_ms = (self._now_ns() - t0_ns) * 1e-6
+        if not ok:
+            self._log.warning(f"{kind} refused at the I/O cycle: {msg}")
+
+    def publish_view(self, core: "DriverCore") -> None:
+        """Cycle side, at the end of each cycle: the view the next answers start from."""
+        view = core.view()
+        if view != self._view[1] or self._applied != self._view[0]:
+            self._view = (self._applied, view)
+
+    def reset(self, core: "DriverCore") -> None:
+        """Before a cycle starts (or after it ended): the view is the driver's own."""
+        self._posted.clear()
+        self._view = (self._applied, core.view())

@@ -1,18 +1,25 @@
 """A Modbus device that emulates the axis behind a register map: the test bench of the valve
 driver without hardware (``pneumatic-cascade emulate``, and the ROS-free driver tests).
 
-The plant and its sensor model are :class:`~pneumatic_cascade.core.sampling.PlantSampler`, the
-same code as the ROS plant simulator. The inputs are converted when they are read, as a DAQ in
-command-response mode does (the plant integrated exactly to the request's arrival and the sensor
-model sampled there, :meth:`~pneumatic_cascade.core.sampling.PlantSampler.advance_to`); a
-:class:`~pneumatic_cascade.runtime.steady_loop.SteadyLoop` at :data:`REFRESH_RATE_HZ` keeps the
-plant and the registers current between requests. Every write of the ``io_valve`` register(s) is
-decoded to volts and held from its steady receive time (causal zero-order hold, as the simulator
-holds a ``valve_command``); after each plant step the sensor sample goes into the ``io_*`` input
-registers through the map's inverse scaling with ADC quantisation (``raw_quantum``; one count for
-integer types). The server is pymodbus' (TCP, or RTU on a serial device); it answers every unit
-id. Only the map's registers exist (from the lowest to the highest register of each table, gaps
-read as 0) plus the control block; anything else is answered with exception 2 (illegal address).
+Device model. A read converts the inputs at its arrival, as a DAQ in command-response mode does:
+the plant integrated exactly to the request's arrival and the sensor model sampled there
+(:meth:`~pneumatic_cascade.core.sampling.PlantSampler.advance_to`). Between requests a scan thread
+on absolute steady-clock deadlines (:data:`SCAN_RATE_HZ`, ``rate_hz``) keeps the plant current
+and the watchdog acting. Each conversion publishes the sensed input registers (the map's inverse
+scaling with ADC quantisation: ``raw_quantum``, one count for integer types) as one immutable
+snapshot. The plant is taken with ``acquire(blocking=False)`` by whichever side converts: a read
+that finds the scan thread converting is answered from the newest snapshot, and the scan thread
+skips a scan while a read converts, so neither waits on the other and a slow plant step never
+delays a reply. The plant and its sensor model are
+:class:`~pneumatic_cascade.core.sampling.PlantSampler`, the code of the ROS plant simulator.
+
+Every write of the ``io_valve`` register(s) is decoded to volts (DAC step) in the request hook,
+stamped with its steady receive time and queued; the next conversion takes the queue and holds
+each voltage from its receive time (causal zero-order hold, as the simulator holds a
+``valve_command``), so a write acts when it arrives. The server is
+pymodbus' (TCP, or RTU on a serial device), on its own asyncio thread; it answers every unit id.
+Only the map's registers exist (from the lowest to the highest register of each table, gaps read
+as 0) plus the control block; anything else is answered with exception 2 (illegal address).
 
 Control registers (holding, from ``control_address``, default 60000), for tests and procedures
 run against an emulator in another process; reading them returns the current setting:
@@ -35,12 +42,18 @@ register  name        values
 A request that touches the control block is always served and answered, whatever the fault, so
 a fault set over Modbus can be cleared over Modbus. Under mute and exception the valve writes are
 not applied (the device is gone or failing); under garbage they are (only the reply is corrupted).
+A fault acts on the next request: the hook reads it as an attribute (freeze serves the snapshot
+of the moment it was set, out of range replaces the position registers of each reply). A supply
+change is taken by the next conversion.
 
 Output watchdog (``watchdog_s``, default :data:`WATCHDOG_S`): no valve write for that long puts
 the valve output at null (``valve.null_voltage_v``) until the next write, as the communication
 watchdog of a fieldbus coupler or DAQ does; a lost connection or a mute device then leaves the
-valve at null without the driver. :attr:`valve_log` keeps the last applied voltages with their times
-(for latency measurements).
+valve at null without the driver. It acts on wall time: the null holds from exactly the last
+write's receive time plus ``watchdog_s``, also when the scan that sees it runs late.
+:attr:`valve_log` keeps the last applied voltages with their steady times (for latency
+measurements); :attr:`watchdog_trips`, :attr:`requests` and :attr:`valve_writes` count, and
+:attr:`error` holds what stopped the scan thread.
 
 Garbage frames: pymodbus' server has no call that sends raw bytes, but its public
 ``trace_packet`` hook sees each outgoing frame and may return different bytes; the emulator
@@ -66,16 +79,15 @@ from pymodbus.simulator import DataType, SimData, SimDevice
 
 from ..core.config import AxisConfig, ConfigError
 from ..core.sampling import PlantSampler
-from ..runtime.steady_loop import SteadyLoop
 from .iomap import RegisterMap
 from .modbus import quiet_pymodbus
 
 #: Fault names, index = the value of the fault control register.
 FAULTS = ("none", "mute", "exception", "garbage", "freeze", "position_out_of_range")
 NONE, MUTE, EXCEPTION, GARBAGE, FREEZE, POSITION_OUT_OF_RANGE = range(len(FAULTS))
-#: Refresh rate of the registers between requests [Hz]: the plant runs on while no client reads
-#: (a read converts at its arrival, whatever this rate).
-REFRESH_RATE_HZ = 200.0
+#: Scan rate of the emulated device [Hz]: between reads the plant is kept current this often
+#: (a read converts at its arrival; it returns the newest scan only while one is under way).
+SCAN_RATE_HZ = 1000.0
 #: Output watchdog of the emulated device [s]: no valve write for this long -> the valve output
 #: to null, as a fieldbus coupler's or DAQ's communication watchdog does (0: off).
 WATCHDOG_S = 0.04
@@ -84,6 +96,14 @@ CONTROL_ADDRESS = 60000
 #: Offsets in the control block.
 CONTROL_FAULT, CONTROL_SUPPLY, CONTROL_OUTPUT = 0, 1, 2
 CONTROL_REGISTERS = 3
+#: Most valve writes queued for the scan thread: far more than one catch-up of the plant needs
+#: (the oldest go first when a stalled scan thread lets the queue fill).
+INBOX_WRITES = 4096
+
+
+def _millivolts(u: float) -> int:
+    """The output register's value for ``u`` [V]."""
+    return min(max(int(round(u * 1000.0)), 0), 65535)
 
 
 class EmulatorError(Exception):
@@ -95,9 +115,14 @@ class Emulator:
 
     TCP on ``host:port`` (``port=0``: any free port, then :attr:`port`), or RTU on the serial
     device ``serial_port`` (``driver.baud_rate``, ``parity``, ``stop_bits``). ``rate_hz``: the
-    refresh rate of the registers between requests (default :data:`REFRESH_RATE_HZ`; a read
-    always converts at its arrival). Use as a context manager, or
-    :meth:`start` / :meth:`stop`."""
+    scan rate (default :data:`SCAN_RATE_HZ`). Use as a context manager, or :meth:`start` /
+    :meth:`stop`.
+
+    Threads: the server's asyncio thread writes the request-side state (register tables,
+    :attr:`u_v`, :attr:`valve_log`, the output register); the plant and the snapshot belong to
+    whichever side holds :attr:`_plant` (taken without waiting); they meet in attributes swapped
+    by one assignment and in a deque. :meth:`set_fault` and :meth:`set_supply` are such
+    assignments, safe from any thread."""
 
     def __init__(
         self,
@@ -113,39 +138,61 @@ class Emulator:
         self.cfg = cfg
         self.map = RegisterMap(cfg)
         self.host, self.port, self.serial_port = host, port, serial_port
-        self.rate_hz = float(rate_hz or REFRESH_RATE_HZ)
+        self.rate_hz = float(rate_hz or SCAN_RATE_HZ)
         self.control_address = control_address
-        self._lock = threading.Lock()
-        self._regs = {"input": [0] * 65536, "holding": [0] * 65536}
         self._check_control()
-        self.sampler = PlantSampler(cfg)
-        if self.rate_hz != cfg.simulator.publish_rate_hz:
-            self.sampler.start(self.rate_hz)
-        self._pend: deque = deque(maxlen=256)  # (steady receive time [ns], U [V], -1)
+        self._regs = {"input": [0] * 65536, "holding": [0] * 65536}  # as written by requests
+        s = self.sampler = PlantSampler(cfg)
+        s.start(self.rate_hz)
+        s.next_sample = False  # a device's output follows a write when it arrives
+        p = s.plant
+        s.sensors.load(cfg.simulator, self.rate_hz, p.y, p.v, p.p1, p.p2)  # delay in scans
+        self._null = cfg.valve.null_voltage_v
         self.fault = NONE
         self.supply_on = True
-        self.u_v = cfg.valve.null_voltage_v  # last valve voltage written
+        self.u_v = self._null  # the valve voltage applied now (last write, or watchdog null)
         self.requests = 0
         self.valve_writes = 0
         self.watchdog_ns = int(watchdog_s * 1e9)
         self.watchdog_trips = 0
-        self._t_write = time.monotonic_ns()  # last valve write
-        self._null = cfg.valve.null_voltage_v
         self.valve_log: deque = deque(maxlen=1000)  # (steady time [ns], U [V]) applied, newest
-        self.error: Optional[BaseException] = None  # what stopped the plant loop
-        self._oor_raw = self.map.position.out_of_range_raw()
+        self.error: Optional[BaseException] = None  # what stopped the scan thread
+        # the plant and its hold queue: taken by a read (convert at the read) or by the scan
+        # thread, each only when free (acquire(blocking=False)): neither side waits on it
+        self._plant = threading.Lock()
+        # hook -> conversion: the valve writes, (steady receive time [ns], U [V])
+        self._inbox: deque = deque(maxlen=INBOX_WRITES)
+        self._writing = False  # the hook is between stamping a write and queuing it
+        self._t_write = time.monotonic_ns()  # hook: receive time of the last valve write
+        # the converting side only (with _plant held)
+        self._pend: deque = deque()  # the hold queue (t_ns, U, -1)
+        self._wd_t = 0  # receive time of the last write taken from the inbox
+        self._wd_armed = False  # that write put the valve off null
+        self._supply_model = True  # the supply the model runs with
+        # the snapshot: the sensed registers of position, pressure1, pressure2, concatenated
+        self._slots = []  # (holding table, address, count, offset in the snapshot)
+        k = 0
+        for c in self.map.inputs:
+            self._slots.append((self.map.fc23 or c.table == "holding", c.address, c.count, k))
+            k += c.count
+        self._buf = [0] * k
+        c = self.map.position
+        oor = [0] * c.count
+        c.raw_into(c.out_of_range_raw(), oor)
+        self._oor = tuple(oor)
         self._rng = random.Random(0x5EED)
         self._answer = False  # the reply being sent answers a control request
-        self._loop = self._thread = self._server = self._plant_loop = None
+        self._loop = self._thread = self._server = self._scanner = None
+        self._stop = threading.Event()
         self._ready = threading.Event()
         self._start_error: Optional[BaseException] = None
         v = self.map.valve
-        v.encode(self.u_v, self._regs["holding"], v.address)
         hr = self._regs["holding"]
+        v.encode(self.u_v, hr, v.address)
         hr[control_address + CONTROL_SUPPLY] = 1
-        hr[control_address + CONTROL_OUTPUT] = int(round(self.u_v * 1000.0))
-        _t, y, _v, p1, p2 = self.sampler.sample(0)
-        self._write_inputs(y, p1, p2)
+        hr[control_address + CONTROL_OUTPUT] = _millivolts(self.u_v)
+        self._publish()
+        self._frozen = self._snap  # the snapshot a freeze serves
 
     # ------------------------------------------------------------------ public
     @property
@@ -158,11 +205,12 @@ class Emulator:
         return self.serial_port if self.serial_port else f"{self.host}:{self.port}"
 
     def start(self) -> "Emulator":
-        """Start the server and the plant loop; returns once the server listens."""
+        """Start the server and the scan thread; returns once the server listens."""
         if self._thread is not None:
             return self
         if self.serial_port and not os.path.exists(self.serial_port):
             raise EmulatorError(f"emulate: serial device '{self.serial_port}' does not exist")
+        t0 = time.monotonic_ns()  # the scan grid's origin, before any request can arrive
         self._ready.clear()
         self._thread = threading.Thread(target=self._serve, name="emulator-server", daemon=True)
         self._thread.start()
@@ -172,16 +220,18 @@ class Emulator:
             self._thread.join(2.0)
             self._thread = None
             raise EmulatorError(str(err) if err else "emulate: the server did not start")
-        self._plant_loop = SteadyLoop(
-            1.0 / self.rate_hz, self._tick, self._lock, name="emulator-plant", on_error=self._fail
-        )
+        self.sampler.plant_ns = t0
+        self._stop.clear()
+        self._scanner = threading.Thread(target=self._run, name="emulator-scan", daemon=True)
+        self._scanner.start()
         return self
 
     def stop(self) -> None:
-        """Stop the plant loop and the server, close every connection (idempotent)."""
-        if self._plant_loop is not None:
-            self._plant_loop.join()
-            self._plant_loop = None
+        """Stop the scan thread and the server, close every connection (idempotent)."""
+        if self._scanner is not None:
+            self._stop.set()
+            self._scanner.join(2.0)
+            self._scanner = None
         loop, thread = self._loop, self._thread
         if loop is not None and thread is not None and thread.is_alive():
             try:
@@ -199,70 +249,118 @@ class Emulator:
         self.stop()
 
     def set_fault(self, name: str) -> None:
-        """Inject a fault by name (:data:`FAULTS`); ``"none"`` clears it."""
+        """Inject a fault by name (:data:`FAULTS`); ``"none"`` clears it. Acts on the next
+        request."""
         if name not in FAULTS:
             raise ValueError(f"unknown emulator fault {name!r}: one of {', '.join(FAULTS)}")
-        with self._lock:
-            self._set_fault(FAULTS.index(name))
+        self._set_fault(FAULTS.index(name))
 
     def set_supply(self, on: bool) -> None:
-        """Supply pressure on, or off (the supply port at atmosphere)."""
-        with self._lock:
-            self._set_supply(bool(on))
+        """Supply pressure on, or off (the supply port at atmosphere), from the next scan."""
+        self._set_supply(bool(on))
 
-    # ---------------------------------------------------------------- plant side
-    def _tick(self) -> None:
-        now = time.monotonic_ns()
-        if self.watchdog_ns and self.u_v != self._null and now - self._t_write > self.watchdog_ns:
-            self._apply_valve(now, self._null)
-            self.watchdog_trips += 1
-        self._acquire(now)
+    # ---------------------------------------------------------------- scan thread
+    def _run(self) -> None:
+        """:meth:`_convert` on absolute steady-clock deadlines, one scan period apart, when no
+        read converted within the period and no read is converting now; a missed deadline is
+        skipped."""
+        period = self.sampler.dt_ns
+        mono, sleep, stopped = time.monotonic_ns, time.sleep, self._stop.is_set
+        lock, sampler = self._plant, self.sampler
+        nxt = sampler.plant_ns + period
+        try:
+            while not stopped():
+                d = nxt - mono()
+                if d > 0:
+                    sleep(d * 1e-9)
+                now = mono()
+                if now - sampler.plant_ns >= period and lock.acquire(blocking=False):
+                    try:
+                        self._convert(now)
+                    finally:
+                        lock.release()
+                nxt += period
+                late = mono() - nxt
+                if late >= 0:
+                    nxt += (late // period + 1) * period
+        except BaseException as exc:  # noqa: BLE001 - reported through error (emulate exits)
+            self.error = exc
 
-    def _apply_valve(self, t_ns: int, u: float) -> None:
-        """The valve output from ``t_ns`` (a write, or the watchdog's null)."""
-        self._pend.append((t_ns, u, -1))
-        self.valve_log.append((t_ns, u))
-        self.u_v = u
-        out = int(round(u * 1000.0))
-        self._regs["holding"][self.control_address + CONTROL_OUTPUT] = min(max(out, 0), 65535)
-
-    def _acquire(self, now_ns: int) -> None:
-        """The plant advanced to ``now_ns`` and its sensors sampled there, into the registers."""
+    def _convert(self, now_ns: int) -> None:
+        """With the plant held (:attr:`_plant`, never waited for): the queued writes and the
+        watchdog into the hold queue, the supply switch, the plant to ``now_ns``, the sensors
+        sampled there into the snapshot."""
+        while self._writing:  # a write stamped before now_ns is about to be queued
+            time.sleep(0)
+        inbox, pend, wd = self._inbox, self._pend, self.watchdog_ns
+        while inbox:
+            t, u = inbox.popleft()
+            if self._wd_armed and wd and t - self._wd_t > wd:
+                self._trip()  # the gap lies between two writes
+            pend.append((t, u, -1))
+            self._wd_t = t
+            self._wd_armed = u != self._null
+        if self._wd_armed and wd and now_ns - self._wd_t > wd:
+            self._trip()
+        on = self.supply_on
+        if on != self._supply_model:
+            self._supply_model = on
+            g, p = self.cfg.gas, self.sampler.plant
+            p._p_s = p.valve.p_s = g.supply_pressure_pa if on else g.atmosphere_pressure_pa
         s = self.sampler
-        s.advance_to(now_ns, self._pend)
-        if self.fault != FREEZE:
-            _t, y, _v, p1, p2 = s.sample(0)
-            self._write_inputs(y, p1, p2)
+        t = s.plant_ns
+        s.advance_to(now_ns, pend)
+        if s.plant_ns != t:
+            self._publish()
 
-    def _write_inputs(self, y: float, p1: float, p2: float) -> None:
-        m, regs = self.map, self._regs
-        c = m.position
-        if self.fault == POSITION_OUT_OF_RANGE:
-            c.raw_into(self._oor_raw, regs[c.table], c.address)
-        else:
-            c.sense(y, regs[c.table], c.address)
-        c = m.pressure1
-        c.sense(p1, regs[c.table], c.address)
-        c = m.pressure2
-        c.sense(p2, regs[c.table], c.address)
+    def _trip(self) -> None:
+        """The output watchdog: the valve at null from the last write's time + watchdog_s."""
+        t_last = self._wd_t
+        t = t_last + self.watchdog_ns
+        self._pend.append((t, self._null, -1))
+        self._wd_armed = False
+        self.watchdog_trips += 1
+        loop = self._loop
+        if loop is not None:
+            try:
+                loop.call_soon_threadsafe(self._tripped, t_last, t)
+            except RuntimeError:  # the server is stopping
+                pass
+
+    def _publish(self) -> None:
+        """The newest sensor sample as input registers, published by one assignment."""
+        t, y, _v, p1, p2 = self.sampler.sample(0)
+        m, b, slots = self.map, self._buf, self._slots
+        m.position.sense(y, b, 0)
+        m.pressure1.sense(p1, b, slots[1][3])
+        m.pressure2.sense(p2, b, slots[2][3])
+        self._snap = (t, tuple(b))
+
+    # ---------------------------------------------------------------- request side
+    def _tripped(self, t_last: int, t_ns: int) -> None:
+        """Server thread: the watchdog's null at ``t_ns`` in the output state, unless a write
+        came after the trip (the null then goes before it in :attr:`valve_log`)."""
+        log, u = self.valve_log, self._null
+        if self._t_write == t_last:
+            log.append((t_ns, u))
+            self._regs["holding"][self.control_address + CONTROL_OUTPUT] = _millivolts(u)
+            self.u_v = u
+            return
+        newer = []
+        while log and log[-1][0] > t_ns:
+            newer.append(log.pop())
+        log.append((t_ns, u))
+        log.extend(reversed(newer))
 
     def _set_fault(self, code: int) -> None:
+        if code == FREEZE and self.fault != FREEZE:
+            self._frozen = self._snap
         self.fault = code
         self._regs["holding"][self.control_address + CONTROL_FAULT] = code
-        if code == POSITION_OUT_OF_RANGE:
-            c = self.map.position
-            c.raw_into(self._oor_raw, self._regs[c.table], c.address)
 
     def _set_supply(self, on: bool) -> None:
-        g = self.cfg.gas
-        p = self.sampler.plant
-        p_s = g.supply_pressure_pa if on else g.atmosphere_pressure_pa
-        p._p_s = p.valve.p_s = p_s  # the model's supply pressure (PneumaticAxis caches it)
         self.supply_on = on
         self._regs["holding"][self.control_address + CONTROL_SUPPLY] = 1 if on else 0
-
-    def _fail(self, exc: BaseException) -> None:
-        self.error = exc
 
     def _check_control(self) -> None:
         lo, hi = self.control_address, self.control_address + CONTROL_REGISTERS
@@ -278,7 +376,6 @@ class Emulator:
                     f"emulator's control registers {lo}..{hi - 1}"
                 )
 
-    # ---------------------------------------------------------------- server side
     def _device(self):
         spans = {"input": [], "holding": []}
         for c in self.map.inputs + (self.map.valve,):
@@ -309,43 +406,69 @@ class Emulator:
         )
 
     async def _action(self, fc, start, address, count, registers, values):
-        """pymodbus' register hook: serve from (and write into) the emulator's tables."""
+        """pymodbus' register hook (server thread): reads from the newest snapshot, writes into
+        the tables and the scan thread's queue; never waits for the scan thread."""
+        if fc in (1, 2, 5, 15):
+            return ExcCodes.ILLEGAL_ADDRESS
         ca = self.control_address
-        with self._lock:
-            if fc in (1, 2, 5, 15):
-                return ExcCodes.ILLEGAL_ADDRESS
-            table = self._regs["input" if fc == 4 else "holding"]
-            control = fc != 4 and address < ca + CONTROL_REGISTERS and ca < address + count
-            if control:
-                self._answer = True  # its reply goes out whatever the fault (_trace_packet)
-            if values is not None:
-                if control:
-                    for k, val in enumerate(values):
-                        r = address + k - ca
-                        if r == CONTROL_FAULT:
-                            self._set_fault(val if 0 <= val < len(FAULTS) else NONE)
-                        elif r == CONTROL_SUPPLY:
-                            self._set_supply(val != 0)
-                    if address >= ca and address + count <= ca + CONTROL_REGISTERS:
-                        return None
-                f = self.fault
-                if f == EXCEPTION or f == MUTE:
-                    return None if control else ExcCodes.DEVICE_FAILURE
-                table[address : address + count] = values
-                v = self.map.valve
-                if fc != 4 and address < v.address + v.count and v.address < address + count:
-                    u = v.to_si(v.quantise(v.raw_from(table, v.address)))  # DAC step
-                    self._t_write = t = time.monotonic_ns()
-                    self._apply_valve(t, u)
-                    self.valve_writes += 1
+        holding = fc != 4
+        control = holding and address < ca + CONTROL_REGISTERS and ca < address + count
+        if control:
+            self._answer = True  # its reply goes out whatever the fault (_trace_packet)
+        if values is not None:
+            return self._write(address, count, values, control)
+        f = self.fault
+        if f == EXCEPTION and not control:
+            return ExcCodes.DEVICE_FAILURE
+        if not control and self._plant.acquire(blocking=False):  # else: the newest scan
+            try:
+                self._convert(time.monotonic_ns())  # converted at the read
+            finally:
+                self._plant.release()
+        end = address + count
+        o = address - start
+        registers[o : o + count] = self._regs["holding" if holding else "input"][address:end]
+        snap = (self._frozen if f == FREEZE else self._snap)[1]
+        if f == POSITION_OUT_OF_RANGE:
+            snap = self._oor + snap[len(self._oor) :]
+        for hold, a, n, k in self._slots:
+            if hold == holding and a < end and address < a + n:
+                lo, hi = max(a, address), min(a + n, end)
+                registers[o + lo - address : o + hi - address] = snap[k + lo - a : k + hi - a]
+        return None
+
+    def _write(self, address: int, count: int, values, control: bool):
+        """A write request: the control block, then the tables and the valve."""
+        ca = self.control_address
+        hr = self._regs["holding"]
+        if control:
+            for k, val in enumerate(values):
+                r = address + k - ca
+                if r == CONTROL_FAULT:
+                    self._set_fault(val if 0 <= val < len(FAULTS) else NONE)
+                elif r == CONTROL_SUPPLY:
+                    self._set_supply(val != 0)
+            if address >= ca and address + count <= ca + CONTROL_REGISTERS:
                 return None
-            if self.fault == EXCEPTION and not control:
-                return ExcCodes.DEVICE_FAILURE
-            if not control:  # converted when read (command-response acquisition)
-                self._acquire(time.monotonic_ns())
-            o = address - start
-            registers[o : o + count] = table[address : address + count]
-            return None
+        f = self.fault
+        if f == EXCEPTION or f == MUTE:
+            return None if control else ExcCodes.DEVICE_FAILURE
+        hr[address : address + count] = values
+        v = self.map.valve
+        if address < v.address + v.count and v.address < address + count:
+            u = v.to_si(v.quantise(v.raw_from(hr, v.address)))  # DAC step
+            self._writing = True
+            try:
+                t = time.monotonic_ns()
+                self._inbox.append((t, u))
+            finally:
+                self._writing = False
+            self._t_write = t
+            self.valve_log.append((t, u))
+            hr[ca + CONTROL_OUTPUT] = _millivolts(u)
+            self.u_v = u
+            self.valve_writes += 1
+        return None
 
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
         """pymodbus' packet hook: the mute and garbage faults act on the outgoing bytes."""

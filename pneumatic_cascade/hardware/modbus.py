@@ -1,5 +1,9 @@
 """The Modbus backend of the hardware interface: a Modbus TCP or RTU I/O device read and written
-through the register map (:mod:`pneumatic_cascade.hardware.iomap`) with pymodbus' sync clients.
+through the register map (:mod:`pneumatic_cascade.hardware.iomap`). pymodbus' sync clients open
+and close the connection; over TCP each cycle's requests are framed here on the client's socket
+(MBAP header, one ``sendall``, the reply read to its length), a fraction of the CPU per
+transaction of pymodbus' client, which the I/O cycle shares the interpreter with the executor
+for; RTU goes through pymodbus' serial client.
 
 One cycle is one write of the valve register(s) (function 6, or 16 for a 32-bit value) and the
 read block(s) of the map (function 4/3), or a single function-23 transaction
@@ -154,6 +158,18 @@ class _WriteRegisters(_WriteRegister):
 
 
 _HH = struct.Struct(">HH")
+#: Modbus TCP: MBAP header (transaction, protocol 0, length, unit) and the request PDUs.
+_MBAP = struct.Struct(">HHHB")
+_PDU_R = struct.Struct(">BHH")  # function 3/4: address, count
+_PDU_W1 = struct.Struct(">BHH")  # function 6: address, value
+_PDU_WN = struct.Struct(">BHHB")  # function 16: address, count, byte count (+ words)
+_PDU_RW = struct.Struct(">BHHHHB")  # function 23: read address/count, write address/count, bytes
+
+
+class _Garbage(Exception):
+    """A reply that does not frame (Modbus TCP)."""
+
+
 _RESPONSES = (_Registers, _InputRegisters, _ReadWriteRegisters, _WriteRegister, _WriteRegisters)
 
 
@@ -195,6 +211,10 @@ class ModbusHardware(HardwareInterface):
         self._steps: Tuple = ()
         self._write_step = None
         self.acquired_ns = 0
+        self._framed = not self.rtu  # TCP requests framed here; RTU through pymodbus' client
+        self._tid = 0  # Modbus TCP transaction id of the last request
+        self._timeout_ns = int(self.timeout_s * 1e9)
+        self._partial = False
 
     # ------------------------------------------------------------------ interface
     def open(self) -> None:
@@ -249,10 +269,16 @@ class ModbusHardware(HardwareInterface):
             self._reconnect()
         t0 = time.perf_counter_ns()
         blocks: List = []
-        for step in self._steps:
-            r = self._transact(*step)
-            if r is not None:
-                blocks.append(r.registers)
+        if not self._framed:
+            for step in self._steps:
+                r = self._transact(*step)
+                if r is not None:
+                    blocks.append(r.registers)
+        else:
+            for step in self._steps:
+                r = step[0](*step[1:])
+                if r is not None:
+                    blocks.append(r)
         self.cycle_ms.add((time.perf_counter_ns() - t0) * 1e-6)
         self.cycles += 1
         return self.map.decode(blocks)
@@ -261,7 +287,10 @@ class ModbusHardware(HardwareInterface):
         self.map.encode_valve(u_v)
         if not self._connected:
             self._reconnect()
-        self._transact(*self._write_step)
+        if not self._framed:
+            self._transact(*self._write_step)
+        else:
+            self._write_step[0](*self._write_step[1:])
 
     def close(self) -> None:
         c, self._client = self._client, None
@@ -304,6 +333,8 @@ class ModbusHardware(HardwareInterface):
     # ------------------------------------------------------------------ internals
     def _build_steps(self) -> None:
         """The cycle's transactions as (call, expected function code, register count)."""
+        if self._framed:
+            return self._build_tcp_steps()
         c, m, uid = self._client, self.map, self.device_id
         v, buf = m.valve, m._vbuf
         if v.count == 1:
@@ -337,6 +368,128 @@ class ModbusHardware(HardwareInterface):
             fn = c.read_input_registers if b.table == "input" else c.read_holding_registers
             steps.append((_reader(fn, b.address, b.count, uid), b.function_code, b.count, "read"))
         self._steps = tuple(steps)
+
+    def _build_tcp_steps(self) -> None:
+        """Modbus TCP: the cycle's requests as PDU builders for :meth:`_transact_tcp` (framed on
+        the socket directly; pymodbus' client costs several times the CPU per transaction)."""
+        m = self.map
+        v, buf = m.valve, m._vbuf
+        if v.count == 1:
+            w = (lambda: _PDU_W1.pack(6, v.address, buf[0]), 6, 0, "write")
+        else:
+            n = v.count
+
+            def w16():
+                return _PDU_WN.pack(16, v.address, n, 2 * n) + _words(2 * n).pack(*buf)
+
+            w = (w16, 16, 0, "write")
+        self._write_step = (self._transact_tcp,) + w
+        if m.fc23:
+            r, n = m.reads[0], v.count
+
+            def rw():
+                head = _PDU_RW.pack(23, r.address, r.count, v.address, n, 2 * n)
+                return head + _words(2 * n).pack(*buf)
+
+            self._steps = ((self._transact_tcp, rw, 23, r.count, "read/write"),)
+            return
+        steps = [self._write_step]
+        for r in m.reads:
+            pdu = _PDU_R.pack(r.function_code, r.address, r.count)
+            steps.append(
+                (self._transact_tcp, (lambda pdu=pdu: pdu), r.function_code, r.count, "read")
+            )
+        self._steps = tuple(steps)
+
+    def _transact_tcp(self, build, fc: int, count: int, what: str):
+        """One Modbus TCP request and its reply on the client's socket, with up to
+        ``driver.retries`` retries: the registers read (a read), None (a write), or
+        HardwareError of the kind the failure is (see the module doc)."""
+        attempt = 0
+        while True:
+            if self._dirty:
+                self._drain()
+            sock = self._client.socket if self._client is not None else None
+            if sock is None:
+                self._drop()
+                raise self._fail(CONNECTION, f"{self.description}: {what}: not connected")
+            tid = self._tid = (self._tid + 1) & 0xFFFF
+            pdu = build()
+            t0 = time.monotonic_ns()
+            self.transactions += 1
+            got = 0  # bytes of the reply received
+            try:
+                sock.sendall(_MBAP.pack(tid, 0, len(pdu) + 1, self.device_id) + pdu)
+                deadline = t0 + self._timeout_ns
+                head = self._recv(sock, 7, deadline)
+                got = 7
+                rtid, pid, length, uid = _MBAP.unpack(head)
+                if pid != 0 or rtid != tid or uid != self.device_id or not 2 <= length <= 254:
+                    raise _Garbage(f"MBAP header {head.hex()} for transaction {tid}")
+                body = self._recv(sock, length - 1, deadline)
+            except _Garbage as exc:
+                kind, msg = GARBAGE, f"{self.description}: {what}: no valid reply ({exc})"
+            except TimeoutError:
+                kind = GARBAGE if got or self._partial else TIMEOUT
+                msg = f"{self.description}: {what}: " + (
+                    f"no valid reply within {self.timeout_s:g} s (a partial frame)"
+                    if kind == GARBAGE
+                    else f"no reply within {self.timeout_s:g} s"
+                )
+            except OSError as exc:
+                self._drop()
+                why = exc.strerror or str(exc) or type(exc).__name__
+                raise self._fail(CONNECTION, f"{self.description}: {what}: {why}") from None
+            else:
+                t1 = time.monotonic_ns()
+                self.rtt_ms.add((t1 - t0) * 1e-6)
+                rfc = body[0]
+                if rfc == fc:
+                    if not count:
+                        return None
+                    n = body[1] if len(body) > 1 else -1
+                    if n >= 2 * count and n == len(body) - 2 and not n & 1:
+                        self.acquired_ns = (t0 + t1) >> 1  # sampled between request and reply
+                        return _words(n).unpack_from(body, 2)
+                    kind = GARBAGE
+                    msg = (
+                        f"{self.description}: {what}: reply of function {rfc} with {n} data "
+                        f"bytes to function {fc} for {count} registers"
+                    )
+                elif rfc == fc | 0x80 and len(body) >= 2:
+                    code = body[1]
+                    raise self._fail(
+                        EXCEPTION,
+                        f"{self.description}: {what}: Modbus exception {code} "
+                        f"({_EXCEPTION_NAMES.get(code, 'unknown')}) to function {fc}",
+                    )
+                else:
+                    kind = GARBAGE
+                    msg = f"{self.description}: {what}: reply of function {rfc} to function {fc}"
+            self._dirty = True
+            if attempt >= self.retries:
+                raise self._fail(kind, msg)
+            attempt += 1
+
+    def _recv(self, sock, n: int, deadline_ns: int) -> bytes:
+        """Exactly ``n`` bytes before ``deadline_ns`` (TimeoutError; OSError on a closed
+        connection); :attr:`_partial` tells whether any byte came."""
+        self._partial = False
+        data = b""
+        while len(data) < n:
+            left = deadline_ns - time.monotonic_ns()
+            if left <= 0:
+                raise TimeoutError
+            sock.settimeout(left * 1e-9)
+            try:
+                chunk = sock.recv(n - len(data))
+            except socket.timeout:
+                raise TimeoutError from None
+            if not chunk:
+                raise ConnectionResetError("connection closed by the device")
+            data += chunk
+            self._partial = True
+        return data
 
     def _trace(self, sending: bool, data: bytes) -> bytes:
         if not sending:

@@ -1,14 +1,12 @@
 """plant_simulator: the servo-pneumatic axis in real time, as a ROS node.
 
-ROS glue around :class:`~pneumatic_cascade.core.sampling.CommandIntake` (valve commands, commander
-gate,
-watchdog) and :class:`~pneumatic_cascade.core.sampling.PlantSampler` (the plant on the sample grid
-under
-a causal zero-order hold, the sensor model): parameters, endpoints, the sample clock, logging and
-``/diagnostics``.
+ROS glue around :class:`~pneumatic_cascade.core.sampling.CommandIntake` (valve commands,
+commander gate, watchdog) and :class:`~pneumatic_cascade.core.sampling.PlantSampler` (the plant
+on the sample grid under a causal zero-order hold, the sensor model): parameters, endpoints, the
+sample clock, logging and ``/diagnostics``.
 
 The sample clock runs at ``simulator.publish_rate_hz``: its own thread on absolute steady-clock
-deadlines (:class:`~.common.SteadyLoop`, as a hardware sampler;
+deadlines (:class:`~..runtime.steady_loop.SteadyLoop`, as a hardware sampler;
 docs/decisions/sample-clock-thread.md), or an rclpy timer in the one-process ``axis_container``.
 Per tick it takes every queued ``valve_command`` with its middleware receive time, advances the
 plant to now and publishes one sample: ``chamber1/pressure``, ``chamber2/pressure`` (absolute Pa,
@@ -18,30 +16,34 @@ with the sample's grid time as ``header.stamp`` (the acquisition time, not the p
 :class:`~pneumatic_cascade.core.estimator.VelocityEstimator` on the published y, p1, p2 (as a rig
 without a velocity sensor would see it).
 
+The sample clock owns the simulator's state and shares no lock with the executor: parameter
+changes and the commander gate's graph result are posted to it and applied at the top of its
+next tick, ``/diagnostics`` come from a snapshot it builds when asked, its log lines are written
+by the executor (:class:`~pneumatic_cascade.core.handoff.CycleLink`).
+
 Command source: only ``simulator.commander_node`` may command the valve
 (:mod:`pneumatic_cascade.core.commander`); the graph check runs in the executor (matched-writer
-count
-polled at 10 Hz, the 1 Hz diagnostics, a parameter change), never per tick.
+count polled at 10 Hz, the 1 Hz diagnostics, a parameter change), never per tick.
 Parameters: sections ``cylinder gas valve friction plant simulator estimator``, all live, applied
-between
-two ticks under the sample clock's lock (``plant.mass_kg`` / ``plant.external_force_n`` act
-directly, other model keys rebuild the model from the current state).
+at the top of the next tick (``plant.mass_kg`` / ``plant.external_force_n`` act directly, other
+model keys rebuild the model from the current state; a new ``simulator.publish_rate_hz``
+restarts the clock).
 """
 
 from __future__ import annotations
 
 import sys
-import threading
 import time
 
 from rclpy.node import Node
 
 from ..core.config import AxisConfig
 from ..core.estimator import VelocityEstimator
+from ..core.handoff import CycleLink
 from ..core.sampling import PlantSampler
 from ..runtime.clock import TickClock, make_now_ns, steady_clock
 from ..runtime.command_input import CommandInput
-from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items
+from ..runtime.diagnostics import CycleDiagnostics, Diagnostics, LogThrottle, fmt
 from ..runtime.params import SchemaParams
 from ..runtime.process import run_node
 from ..runtime.sensor_output import SensorOutput
@@ -57,23 +59,23 @@ _MODEL_SECTIONS = ("cylinder", "gas", "valve", "friction", "plant")
 
 class PlantSimulatorNode(Node):
     """The simulator node. ``loop_thread`` (default): the sample clock is its own thread
-    (:class:`~.common.SteadyLoop`); False: an rclpy timer of the executor (``axis_container``)."""
+    (:class:`~..runtime.steady_loop.SteadyLoop`); False: an rclpy timer of the executor
+    (``axis_container``)."""
 
     def __init__(self, loop_thread: bool = True):
         super().__init__(NODE_NAME)
         self._loop_thread = loop_thread
-        self._lock = threading.Lock()
+        self._link = CycleLink()  # executor -> sample clock: parameters, the gate's graph
         self.params = SchemaParams(self, SECTIONS, validate=self._validate, apply=self._apply)
         cfg = self.params.cfg
         self._steady = steady_clock()
         self._now_ns = make_now_ns(self)
-        self._log = LogThrottle(self.get_logger())
+        self._log = LogThrottle(self._link.log)  # lines of the tick, written by the executor
         self._out = SensorOutput(self, cfg.cylinder.area_m2)
         # polled at the tick: a command is used only from the next integration step anyway
-        self._input = CommandInput(self, cfg, self._lock, self._log, self._steady)
+        self._input = CommandInput(self, cfg, self._link, self._log, self._steady)
         self._intake = self._input.intake
         self._sampler = PlantSampler(cfg)
-        self._diag = Diagnostics(self)
         self._tick_clock = TickClock(self._now_ns, RingStats())
         self._compute = RingStats()
         self._diag_t0_ns = time.monotonic_ns()
@@ -83,7 +85,9 @@ class PlantSimulatorNode(Node):
         self._est_fresh = False  # reset it at the next sample
         self._load_settings(cfg)
         self._start_timer(cfg)
-        self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+        self._diag = CycleDiagnostics(
+            self, self._link, self._diagnostics_snapshot, self._input.check, clock=self._steady
+        )
         self.get_logger().info(
             f"plant simulator at {cfg.simulator.publish_rate_hz:g} Hz, "
             f"mass {cfg.plant.mass_kg:g} kg, "
@@ -108,18 +112,26 @@ class PlantSimulatorNode(Node):
         elif key != self._est_key:  # rebuilt (and reset) only when its own settings change
             self._est, self._est_key, self._est_fresh = VelocityEstimator(cfg), key, True
 
+    def _stop_timer(self) -> None:
+        """End the sample clock (waits for a tick under way); the executor then owns the
+        state and applies what was still queued."""
+        timer, self._timer = self._timer, None
+        if isinstance(timer, SteadyLoop):
+            timer.join()
+        elif timer is not None:
+            self.destroy_timer(timer)
+        self._link.running = False
+        self._link.drain()
+
     def _start_timer(self, cfg: AxisConfig) -> None:
-        if self._timer is not None:
-            if isinstance(self._timer, SteadyLoop):
-                self._timer.cancel()  # under the lock: it never calls _tick again, and ends
-            else:
-                self.destroy_timer(self._timer)
+        self._stop_timer()
         rate = cfg.simulator.publish_rate_hz
         self._sampler.start(rate)
         self._tick_clock.last_ns = time.monotonic_ns()
         if self._loop_thread:
-            self._timer = SteadyLoop(1.0 / rate, self._tick, self._lock, name="plant_loop")
-        else:
+            self._link.running = True  # the thread owns the state from here on
+            self._timer = SteadyLoop(1.0 / rate, self._tick, name="plant_loop")
+        else:  # the tick runs on the executor: requests apply at once
             self._timer = self.create_timer(1.0 / rate, self._tick, clock=self._steady)
 
     def _validate(self, new: AxisConfig, keys):
@@ -127,14 +139,25 @@ class PlantSimulatorNode(Node):
         return self._input.validate_handover(new, keys)
 
     def _apply(self, old: AxisConfig, new: AxisConfig, keys, commander) -> None:
-        with self._lock:
+        def load():
             if commander is not None:
                 self._input.hand_over(commander)
-            self._apply_locked(keys, new)
+            self._load_model(keys, new)
+
+        if "simulator.publish_rate_hz" in keys:
+            self._stop_timer()  # a new grid: the old clock ends first
+            load()
+            self._start_timer(new)
+        else:
+            self._link.post(load)  # at the top of the next tick
         if commander is not None:
             self._input.check()
+        self.get_logger().info(
+            "parameters applied: "
+            + ", ".join(f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys))
+        )
 
-    def _apply_locked(self, keys, new: AxisConfig) -> None:
+    def _load_model(self, keys, new: AxisConfig) -> None:
         model_keys = {k for k in keys if k.split(".", 1)[0] in _MODEL_SECTIONS}
         if model_keys - _LIVE_PLANT_KEYS:
             self._sampler.rebuild(new)
@@ -144,12 +167,6 @@ class PlantSimulatorNode(Node):
             if "plant.external_force_n" in keys:
                 self.plant.set_external_force(new.plant.external_force_n)
         self._load_settings(new)
-        if "simulator.publish_rate_hz" in keys:
-            self._start_timer(new)
-        self.get_logger().info(
-            "parameters applied: "
-            + ", ".join(f"{k} = {fmt(self.params.value(k))}" for k in sorted(keys))
-        )
 
     # ------------------------------------------------------------------ real-time loop
     def _time_left(self):
@@ -161,14 +178,19 @@ class PlantSimulatorNode(Node):
     def _tick(self) -> None:
         clock = self._tick_clock
         now = clock.tick()
+        self._link.drain()
         off = clock.off  # node clock - steady clock [ns]
         self._input.take(now, off)  # oldest first: each acts from its receive time
         intake = self._intake
         sampler = self._sampler
         # the timer's schedule is read once, to put the grid on it
         n = sampler.advance(now, intake.pend, self._time_left() if sampler.plant_ns < 0 else None)
-        if n == 0:
-            return
+        if n:
+            self._publish_sample(n, off, now)
+        self._link.offer(self._diagnostics_snapshot)
+
+    def _publish_sample(self, n: int, off: int, now: int) -> None:
+        sampler = self._sampler
         t_ns, y, v, p1, p2 = sampler.sample(off)
         est = self._est
         if est is not None:
@@ -180,13 +202,6 @@ class PlantSimulatorNode(Node):
         self._compute.add((time.monotonic_ns() - now) * 1e-6)
 
     # ------------------------------------------------------------------ diagnostics
-    def _publish_diagnostics(self) -> None:
-        self._input.check()
-        # the snapshot under the loop lock, the message built and published outside it
-        with self._lock:
-            snapshot = self._diagnostics_snapshot()
-        self._diag.publish(*snapshot)
-
     def _diagnostics_snapshot(self):
         now = time.monotonic_ns()
         s, c = self._sampler, self._intake
@@ -194,8 +209,6 @@ class PlantSimulatorNode(Node):
         steps = s.steps - self._diag_steps0
         self._diag_t0_ns, self._diag_steps0 = now, s.steps
         rtf = steps * s.dt_s / wall if wall > 0 else float("nan")
-        per = self._tick_clock.period.summary()
-        comp = self._compute.summary()
         p = s.plant
         level, msg = self._input.status(Diagnostics.OK, "running")
         items = [
@@ -223,16 +236,21 @@ class PlantSimulatorNode(Node):
             ("command_2_samples_late", s.cmd_late[2]),
             ("command_older_or_none", s.cmd_late[3]),
         ]
-        items += stats_items("tick_period", per)
-        items += stats_items("tick_compute", comp)
-        items += stats_items("command_delay", self._input.delay.summary())
         items = self._input.items() + items
-        return level, msg, items
+        clock, inp = self._tick_clock, self._input
+        rings = [
+            ("tick_period", clock.period),
+            ("tick_compute", self._compute),
+            ("command_delay", inp.delay),
+        ]  # summarised by the executor; the tick goes on in fresh ones
+        clock.period, self._compute, inp.delay = RingStats(), RingStats(), RingStats()
+        return level, msg, items, rings
 
     def destroy_node(self):
         """Stops the sample clock thread (and waits for it) before the node's entities go."""
         if isinstance(self._timer, SteadyLoop):
             self._timer.join()
+            self._link.running = False
         return super().destroy_node()
 
 

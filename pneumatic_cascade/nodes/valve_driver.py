@@ -16,12 +16,21 @@ starts the I/O cycle (its own thread on absolute steady deadlines at
 output and stops the cycle; cleanup and shutdown close the device. The node configures and
 activates itself at start (``autostart``), as a lifecycle manager with autostart would.
 
-Services: ``~/enable`` (std_srvs/SetBool: true energises the output, refused while inactive, on
-a latched fault or without a sensor sample; false disables it), ``~/estop`` (std_srvs/Trigger:
-null written at once, latched), ``~/reset`` (std_srvs/Trigger: clears a latched fault or e-stop;
-the output stays disabled until a new enable). ``driver.enable_on_start``: the node enables
-itself once active (emulated I/O). SIGINT/SIGTERM, an error in the cycle and the end of the
-process write null before the device is closed.
+While active the cycle owns the driver's state, as in ros2_control's async hardware components:
+the executor shares no lock with it and never waits on its I/O. Services and parameters post
+requests (:class:`~pneumatic_cascade.core.handoff.CycleLink`) that the cycle applies at its
+top, in order; ``/diagnostics`` come from a snapshot the cycle builds when asked; the cycle's log
+lines are written by the executor (docs/decisions/hardware-cycle.md).
+
+Services, answered at once on the state the cycle last published with the requests still queued
+applied (:func:`~pneumatic_cascade.hardware.driver.decide`): ``~/enable`` (std_srvs/SetBool:
+true energises the output, refused while inactive, on a latched fault or without a sensor sample;
+false disables it), ``~/estop`` (std_srvs/Trigger: latched, null written at the cycle's next
+start), ``~/reset`` (std_srvs/Trigger: clears a latched fault or e-stop; the output stays
+disabled until a new enable). A request the cycle then refuses (the state changed meanwhile) is
+logged. ``driver.enable_on_start``: the node enables itself at the first sample once active
+(emulated I/O). SIGINT/SIGTERM, an error in the cycle and the end of the process write null
+before the device is closed.
 
 Parameters: the model sections (the ``sim`` backend), ``simulator`` (rate, command timeout,
 commander, the sim backend's sensor model), ``estimator``, ``driver``, ``io_*`` (the register
@@ -32,19 +41,20 @@ map). The device, the map and the rate are taken at configure: set while active 
 from __future__ import annotations
 
 import sys
-import threading
 import time
+from typing import Tuple
 
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from std_srvs.srv import SetBool, Trigger
 
 from ..core.config import ConfigError
 from ..core.estimator import VelocityEstimator
-from ..hardware.driver import DriverCore
+from ..core.handoff import CycleLink
+from ..hardware.driver import DISABLE, ENABLE, ESTOP, RESET, DriverCore, OperatorRequests
 from ..hardware.interface import make_backend
 from ..runtime.clock import TickClock, make_now_ns, steady_clock
 from ..runtime.command_input import CommandInput
-from ..runtime.diagnostics import Diagnostics, LogThrottle, fmt, stats_items
+from ..runtime.diagnostics import CycleDiagnostics, Diagnostics, LogThrottle, fmt
 from ..runtime.params import SchemaParams
 from ..runtime.process import fail_process, run_node
 from ..runtime.sensor_output import SensorOutput
@@ -94,15 +104,14 @@ class ValveDriverNode(LifecycleNode):
     def __init__(self, autostart: bool = True):
         super().__init__(NODE_NAME)
         self._autostart = autostart
-        self._lock = threading.Lock()
+        self._link = CycleLink()  # executor <-> I/O cycle; no lock is shared with the cycle
         self.params = SchemaParams(self, SECTIONS, validate=self._validate, apply=self._apply)
         cfg = self.params.cfg
         self._steady = steady_clock()
         self._now_ns = make_now_ns(self)
-        self._log = LogThrottle(self.get_logger())
+        self._log = LogThrottle(self._link.log)  # lines of the cycle, written by the executor
         self._out = SensorOutput(self, cfg.cylinder.area_m2)
-        self._input = CommandInput(self, cfg, self._lock, self._log, self._steady)
-        self._diag = Diagnostics(self)
+        self._input = CommandInput(self, cfg, self._link, self._log, self._steady)
         self._tick_clock = TickClock(self._now_ns, RingStats())
         self._compute = RingStats()
         self._core = None
@@ -110,15 +119,18 @@ class ValveDriverNode(LifecycleNode):
         self._active = False
         self._estimator = None
         self._published = 0
-        self._estop_latency_ms = float("nan")
         self._was_connected = False
         self._estimator_reset = True
+        self._auto_enable = False  # driver.enable_on_start: enable at the first sample
         self._sample_ns = 0  # steady time of the last published sample
         self._configure_error = ""
+        self._requests = OperatorRequests(self._link, self._link.log, time.monotonic_ns)
         self.create_service(SetBool, "~/enable", self._srv_enable)
         self.create_service(Trigger, "~/estop", self._srv_estop)
         self.create_service(Trigger, "~/reset", self._srv_reset)
-        self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+        self._diag = CycleDiagnostics(
+            self, self._link, self._diagnostics_snapshot, self._input.check, clock=self._steady
+        )
 
     def start(self) -> None:
         """Called by ``run_node`` once made: configure and activate (autostart)."""
@@ -132,9 +144,8 @@ class ValveDriverNode(LifecycleNode):
     def stop(self) -> None:
         """Called by ``run_node`` on the way out (SIGINT/SIGTERM, error): null, then close."""
         self._stop_loop()
-        with self._lock:
-            if self._core is not None:
-                self._core.shutdown()
+        if self._core is not None:
+            self._core.shutdown()
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state) -> TransitionCallbackReturn:
@@ -148,10 +159,9 @@ class ValveDriverNode(LifecycleNode):
         core = DriverCore(cfg, hw, time.monotonic_ns)
         if not core.connect():
             return self._refuse(f"{hw.description}: cannot open the device: {core.last_error}")
-        with self._lock:
-            self._core = core
-            self._estimator = VelocityEstimator(cfg)
-            self._estimator_reset = True
+        self._core = core
+        self._estimator = VelocityEstimator(cfg)
+        self._estimator_reset = True
         self.get_logger().info(
             f"configured: {hw.description}, {cfg.simulator.publish_rate_hz:g} Hz; "
             "valve at null, output disabled"
@@ -169,24 +179,24 @@ class ValveDriverNode(LifecycleNode):
         rate = cfg.simulator.publish_rate_hz
         self._tick_clock.last_ns = time.monotonic_ns()
         self._active = True
+        self._auto_enable = bool(cfg.driver.enable_on_start)
+        self._requests.reset(self._core)
+        self._link.running = True  # from here on the cycle owns the driver's state
         self._loop = SteadyLoop(
             1.0 / rate,
             self._tick,
-            self._lock,
             name="driver_loop",
             on_error=self._on_loop_error,
             run_late=True,  # an I/O cycle near the period: a late sample beats a lost one
         )
-        if cfg.driver.enable_on_start:
-            self._enable_when_ready()
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
         self._stop_loop()
-        with self._lock:
-            self._active = False
-            if self._core is not None:
-                self._core.disable()
+        self._active = False
+        self._auto_enable = False
+        if self._core is not None:
+            self._core.disable()
         self.get_logger().info("deactivated: valve at null, output disabled")
         return TransitionCallbackReturn.SUCCESS
 
@@ -205,39 +215,25 @@ class ValveDriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _stop_loop(self) -> None:
+        """End the cycle (waits for the one under way); the executor then owns the state and
+        applies what was still queued."""
         loop, self._loop = self._loop, None
         if loop is not None:
             loop.join()
-        self._active = False
+        self._link.running = False
+        self._link.drain()
 
     def _close(self) -> None:
-        with self._lock:
-            core, self._core = self._core, None
-            if core is not None:
-                core.shutdown()
+        core, self._core = self._core, None
+        if core is not None:
+            core.shutdown()
 
     def _on_loop_error(self, exc: BaseException) -> None:
-        """An error in the cycle: null written (best effort), then the process ends with it."""
-        with self._lock:
-            if self._core is not None:
-                self._core.shutdown()
+        """An error in the cycle (its own thread): null written (best effort), then the process
+        ends with it."""
+        if self._core is not None:
+            self._core.shutdown()
         fail_process(exc)
-
-    def _enable_when_ready(self) -> None:
-        """driver.enable_on_start: enable at the first cycle with a sensor sample."""
-
-        def poll():
-            with self._lock:
-                core = self._core
-                if core is None or not self._active:
-                    return
-                if core.sample is None:
-                    return
-                ok, why = core.enable(self._active)
-            timer.cancel()
-            self.get_logger().info(f"enable_on_start: {why}")
-
-        timer = self.create_timer(0.01, poll, clock=self._steady)
 
     # ------------------------------------------------------------------ parameters
     def _validate(self, new, keys):
@@ -256,16 +252,22 @@ class ValveDriverNode(LifecycleNode):
         return self._input.validate_handover(new, keys)
 
     def _apply(self, old, new, keys, commander) -> None:
-        with self._lock:
+        estimator = None
+        if any(k.startswith("estimator.") for k in keys) or self._estimator is None:
+            estimator = VelocityEstimator(new)  # made here, swapped in by the cycle
+
+        def load():
             if commander is not None:
                 self._input.hand_over(commander)
             self._input.intake.load(new)
             if self._core is not None:
                 self._core.load(new)
-            if any(k.startswith("estimator.") for k in keys) or self._estimator is None:
-                self._estimator = VelocityEstimator(new)
+            if estimator is not None:
+                self._estimator = estimator
                 self._estimator_reset = True
             self._out.area_m2 = new.cylinder.area_m2
+
+        self._link.post(load)
         if commander is not None:
             self._input.check()
         self.get_logger().info(
@@ -274,82 +276,78 @@ class ValveDriverNode(LifecycleNode):
         )
 
     # ------------------------------------------------------------------ services
+    def _request(self, kind: str) -> Tuple[bool, str]:
+        """An operator request (executor): never waits on the cycle's I/O."""
+        core = self._core
+        if core is None:
+            return False, "refused: the node is not configured"
+        out = self._requests.request(core, kind, self._active)
+        if not self._link.running:
+            self._log_new_fault(core)
+        return out
+
+    def _log_new_fault(self, core) -> None:
+        if core.new_fault:
+            core.new_fault = False
+            self._log.latched(f"fault latched: {core.fault_message}: valve at null")
+
     def _srv_enable(self, request, response):
-        with self._lock:
-            core = self._core
-            if core is None:
-                response.success, response.message = False, "refused: the node is not configured"
-            elif request.data:
-                response.success, response.message = core.enable(self._active)
-            else:
-                response.success, response.message = True, core.disable()
+        kind = ENABLE if request.data else DISABLE
+        response.success, response.message = self._request(kind)
         self.get_logger().info(f"enable({request.data}): {response.message}")
         return response
 
     def _srv_estop(self, request, response):
-        t0 = time.monotonic_ns()
-        with self._lock:
-            core = self._core
-            if core is None:
-                response.success, response.message = False, "the node is not configured"
-            else:
-                response.message = core.estop()
-                response.success = True
-                self._estop_latency_ms = (time.monotonic_ns() - t0) * 1e-6
-        if core is not None and core.new_fault:
-            core.new_fault = False
-            self._log.latched(f"fault latched: {core.fault_message}: valve at null")
+        if self._core is None:
+            response.success, response.message = False, "the node is not configured"
+            return response
+        response.success, response.message = self._request(ESTOP)
         return response
 
     def _srv_reset(self, request, response):
-        with self._lock:
-            core = self._core
-            if core is None:
-                response.success, response.message = False, "the node is not configured"
-            else:
-                response.success, response.message = core.reset()
+        response.success, response.message = self._request(RESET)
         self.get_logger().info(f"reset: {response.message}")
         return response
 
     # ------------------------------------------------------------------ real-time loop
     def _tick(self) -> None:
+        """One I/O cycle (its own thread): requests, commands in, write + read, publish."""
         clock = self._tick_clock
         now = clock.tick()
+        self._link.drain()
         off = clock.off  # node clock - steady clock [ns]
         self._input.take(now, off)
         core = self._core
         core.take_commands(self._input.intake.pend)
         got = core.cycle(now)
-        if core.new_fault:
-            core.new_fault = False
-            self._log.latched(f"fault latched: {core.fault_message}: valve at null")
+        self._log_new_fault(core)
         if core.connected != self._was_connected:
             self._was_connected = core.connected
             if core.connected:
                 self._log.info("conn", f"{core.hw.description}: connected; output disabled")
-        if got is None:
-            return
-        y, p1, p2 = got
-        t_acq = core.hw.acquired_ns  # the sample's acquisition time: its stamp
-        est = self._estimator
-        if self._estimator_reset or t_acq - self._sample_ns > ESTIMATOR_GAP_NS:
-            self._estimator_reset = False  # first sample, or after a lost connection
-            est.reset(y)
-        else:  # the time since the last sample (a skipped cycle: two periods)
-            est.update(y, p1, p2, (t_acq - self._sample_ns) * 1e-9)
-        self._sample_ns = t_acq
-        self._out.publish(t_acq + off, y, est.v, p1, p2)
-        self._published += 1
-        self._compute.add((time.monotonic_ns() - now) * 1e-6)
+        if got is not None:
+            if self._auto_enable:
+                self._auto_enable = False
+                self._log.logger.info(f"enable_on_start: {core.request(ENABLE, True)[1]}")
+            y, p1, p2 = got
+            t_acq = core.hw.acquired_ns  # the sample's acquisition time: its stamp
+            est = self._estimator
+            if self._estimator_reset or t_acq - self._sample_ns > ESTIMATOR_GAP_NS:
+                self._estimator_reset = False  # first sample, or after a lost connection
+                est.reset(y)
+            else:  # the time since the last sample (a skipped cycle: two periods)
+                est.update(y, p1, p2, (t_acq - self._sample_ns) * 1e-9)
+            self._sample_ns = t_acq
+            self._out.publish(t_acq + off, y, est.v, p1, p2)
+            self._published += 1
+            self._compute.add((time.monotonic_ns() - now) * 1e-6)
+        self._requests.publish_view(core)
+        self._link.offer(self._diagnostics_snapshot)
 
     # ------------------------------------------------------------------ diagnostics
-    def _publish_diagnostics(self) -> None:
-        self._input.check()
-        with self._lock:
-            snapshot = self._diagnostics_snapshot()
-        self._diag.publish(*snapshot)
-
     def _diagnostics_snapshot(self):
+        """(level, message, items, stats rings) of the state now: on the cycle while it runs.
+        The rings are swapped for fresh ones, so the executor summarises them undisturbed."""
         core = self._core
         if core is None:
             level, msg = Diagnostics.WARN, "not configured"
@@ -389,15 +387,19 @@ class ValveDriverNode(LifecycleNode):
                 ("reconnects", core.reconnects),
                 ("soft_limited_cycles", core.soft_limited),
                 ("slew_limited_cycles", core.slew_limited),
-                ("estop_latency_ms", self._estop_latency_ms),
+                ("estop_latency_ms", self._requests.estop_latency_ms),
             ]
             items += [(f"io_{k}", v) for k, v in core.hw.health().items()]
         items += self._input.items()
         items += [("ticks", self._tick_clock.ticks), ("samples_published", self._published)]
-        items += stats_items("tick_period", self._tick_clock.period.summary())
-        items += stats_items("tick_compute", self._compute.summary())
-        items += stats_items("command_delay", self._input.delay.summary())
-        return level, msg, items
+        clock, inp = self._tick_clock, self._input
+        rings = [
+            ("tick_period", clock.period),
+            ("tick_compute", self._compute),
+            ("command_delay", inp.delay),
+        ]
+        clock.period, self._compute, inp.delay = RingStats(), RingStats(), RingStats()
+        return level, msg, items, rings
 
     def destroy_node(self):
         self._stop_loop()

@@ -2,7 +2,9 @@
 ``valve_driver``: the polled subscription, :class:`~pneumatic_cascade.core.sampling.CommandIntake`
 (commander gate, range checks, watchdog), the gate's graph check in the executor (matched-writer
 count polled at 10 Hz, on the diagnostics and on a handover; never per tick) and the command
-items of ``/diagnostics``."""
+items of ``/diagnostics``. The gate's state belongs to the sample clock's cycle: the executor's
+graph result is handed to it through the node's :class:`~pneumatic_cascade.core.handoff.CycleLink`
+(never a lock the cycle holds across its I/O or publishing)."""
 
 from __future__ import annotations
 
@@ -35,11 +37,12 @@ COMMANDER_KEY = "simulator.commander_node"
 
 
 class CommandInput:
-    """``valve_command`` of ``node`` into a :class:`CommandIntake` (``intake``); ``lock`` is the
-    sample clock's lock, ``log`` a :class:`~.diagnostics.LogThrottle`."""
+    """``valve_command`` of ``node`` into a :class:`CommandIntake` (``intake``); ``link`` is the
+    sample clock's :class:`~pneumatic_cascade.core.handoff.CycleLink`, ``log`` a
+    :class:`~.diagnostics.LogThrottle` written from the cycle."""
 
-    def __init__(self, node, cfg: AxisConfig, lock, log, steady_clock):
-        self._node, self._lock, self._log = node, lock, log
+    def __init__(self, node, cfg: AxisConfig, link, log, steady_clock):
+        self._node, self._link, self._log = node, link, log
         self._sub = PolledSubscription(
             node, JointState, VALVE_COMMAND.name, qos_profile(VALVE_COMMAND)
         )
@@ -96,17 +99,21 @@ class CommandInput:
         return [(i.node_name, i.node_namespace) for i in infos], matched
 
     def check(self) -> None:
-        """The gate's graph check (executor thread, never per tick)."""
+        """The gate's graph check: the graph read here (executor thread, never per tick), judged
+        by the cycle at its next tick."""
         gate = self.intake.gate
         breaks = gate.breaks  # before the graph: a break meanwhile keeps it shut
         writers, matched = self.writers()
-        with self._lock:
-            event = gate.assess(writers, matched, time.monotonic(), breaks)
+        now_s = time.monotonic()
+        self._link.post(lambda: self._assess(writers, matched, now_s, breaks))
+
+    def _assess(self, writers, matched: int, now_s: float, breaks: int) -> None:
+        event = self.intake.gate.assess(writers, matched, now_s, breaks)
         if event is not None:
             if event[0] == FAULT:
-                self._node.get_logger().error(event[1])
+                self._log.logger.error(event[1])
             else:
-                self._node.get_logger().info(event[1])
+                self._log.logger.info(event[1])
 
     def _recheck(self) -> None:
         # polled, not a matched-event waitable: on the EventsExecutor that stalled the whole
@@ -127,7 +134,7 @@ class CommandInput:
         return fq
 
     def hand_over(self, commander) -> None:
-        """Under the loop lock: the gate now admits ``commander`` (validated)."""
+        """On the cycle (a posted request): the gate now admits ``commander`` (validated)."""
         self.intake.gate.hand_over(commander)
 
     # ------------------------------------------------------------------ diagnostics

@@ -95,3 +95,70 @@ class Diagnostics:
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.node.get_clock().now().to_msg()
         self.pub.publish(arr)
+
+
+class CycleDiagnostics:
+    """``/diagnostics`` of a node whose state a real-time cycle owns, through its
+    :class:`~pneumatic_cascade.core.handoff.CycleLink` (``link``): every ``service_period_s`` the
+    executor writes the cycle's queued log lines and publishes a snapshot the cycle built; every
+    ``period_s`` it runs ``before()`` (e.g. the commander gate's graph check) and asks the cycle
+    for a snapshot (built at once on the executor while no cycle runs). ``build()`` returns
+    ``(level, message, items, rings)``; ``rings`` are ``(prefix, RingStats)`` the cycle no longer
+    writes, summarised here. A snapshot asked and not built within ``stall_s``: STALE."""
+
+    def __init__(
+        self,
+        node,
+        link,
+        build,
+        before=None,
+        clock=None,
+        period_s: float = 1.0,
+        service_period_s: float = 0.05,
+        stall_s: float = 2.0,
+    ):
+        self._node, self._link, self._build, self._before = node, link, build, before
+        self.diag = Diagnostics(node)
+        self._period_s, self._stall_ns = period_s, int(stall_s * 1e9)
+        self._next = 0.0
+        self._asked_ns = 0  # when a snapshot was asked of the cycle (0: none outstanding)
+        node.create_timer(service_period_s, self._service, clock=clock)
+
+    def publish_snapshot(self, snap) -> None:
+        level, msg, items, rings = snap
+        items = list(items)
+        for prefix, ring in rings:
+            items += stats_items(prefix, ring.summary())
+        self.diag.publish(level, msg, items)
+
+    def now(self) -> None:
+        """Publish now (the executor owns the state, or the cycle is asked for it)."""
+        self._next = 0.0
+        self._service()
+
+    def _service(self) -> None:
+        link = self._link
+        link.log.flush(self._node.get_logger())
+        snap = link.take_snapshot()
+        if snap is not None:
+            self._asked_ns = 0
+            self.publish_snapshot(snap)
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + self._period_s
+        if self._before is not None:
+            self._before()
+        if not link.running:
+            self.publish_snapshot(self._build())
+            return
+        t = time.monotonic_ns()
+        if self._asked_ns and t - self._asked_ns > self._stall_ns:
+            waited = (t - self._asked_ns) * 1e-9
+            self.diag.publish(
+                Diagnostics.STALE, f"real-time cycle stalled: no snapshot for {waited:.1f} s", []
+            )
+            return
+        if not self._asked_ns:
+            self._asked_ns = t
+        link.want_snapshot()

@@ -23,9 +23,10 @@ class SteadyLoop:
     keeps its rate instead of losing every overrun's sample.
     The thread inherits the process' scheduling (SCHED_FIFO when started with ``--realtime``).
 
-    ``fn`` runs with ``lock`` held; whatever else touches the state ``fn`` uses (parameter
-    callbacks, lifecycle transitions) takes the same lock. An exception in ``fn`` stops the loop
-    and is handed to ``on_error`` (``run_nodes`` then ends the process with it, as an exception
+    No lock is held around ``fn``: the owner hands requests to the cycle through a
+    :class:`~pneumatic_cascade.core.handoff.CycleLink` (a lock held across the cycle's I/O or
+    publishing makes whatever takes it wait on them). An exception in ``fn`` stops the loop and
+    is handed to ``on_error`` (``run_nodes`` then ends the process with it, as an exception
     in a timer callback would). Always on the steady clock: a simulated ``/clock`` does not drive
     it (a real-time loop, like a hardware sampler, runs on wall time).
     """
@@ -34,7 +35,6 @@ class SteadyLoop:
         self,
         period_s: float,
         fn: Callable[[], None],
-        lock,
         name: str = "loop",
         on_error: Optional[Callable[[BaseException], None]] = None,
         *,
@@ -48,7 +48,6 @@ class SteadyLoop:
         self._clock_ns, self._sleep = clock_ns, sleep  # injectable for tests
         self._fn = fn
         self._run_late = run_late
-        self._lock = lock
         self._on_error = on_error or fail_process
         self._stop = threading.Event()
         self._next_ns = 0
@@ -60,12 +59,12 @@ class SteadyLoop:
         return self._next_ns - self._clock_ns()
 
     def cancel(self) -> None:
-        """Stop the loop: ``fn`` is not called again once the caller holds ``lock`` or a running
-        call has returned (safe to call with ``lock`` held, e.g. from a parameter callback)."""
+        """Stop the loop: ``fn`` is not called again once a running call has returned (at once
+        when called from ``fn``)."""
         self._stop.set()
 
     def join(self, timeout: float = 2.0) -> None:
-        """:meth:`cancel` and wait for the thread to end (not with ``lock`` held)."""
+        """:meth:`cancel` and wait for the thread to end."""
         import threading
 
         self._stop.set()
@@ -74,10 +73,9 @@ class SteadyLoop:
 
     def _run(self) -> None:
         period = self.period_ns
-        mono, sleep, lock, fn, stopped = (
+        mono, sleep, fn, stopped = (
             self._clock_ns,
             self._sleep,
-            self._lock,
             self._fn,
             self._stop.is_set,
         )
@@ -90,10 +88,9 @@ class SteadyLoop:
                 if d > 0:
                     sleep(d * 1e-9)
                 self._next_ns = nxt + period  # as a timer's during its callback
-                with lock:
-                    if stopped():
-                        break
-                    fn()
+                if stopped():
+                    break
+                fn()
                 nxt += period
                 now = mono()
                 if now >= nxt:  # missed deadlines are skipped, not queued
