@@ -6,16 +6,17 @@ Runs (``--runs N`` of each hardware; ``--hardware both`` alternates modbus and s
 side by side): ``python -m pneumatic_cascade.cli up --hardware H --duration D --bag ... --domain-id
 <own> --summary`` as a subprocess (output to a log file), then from its bag and summary: exit code,
 tripped (exit code 3 or "tripped" in the summary), the longest gap between consecutive
-``valve_command`` messages stamped after the run's first second (run time as ``up``'s
-``--duration`` and summary: t = 0 at the trajectory's start, once the controller runs) by header
-stamp (the sensor sample each command was computed from), by publish time (DDS source timestamp)
-and by the recorder's log time, and the p99.9 of those periods; ticks % and peak / RMS
-|y - y_d| from the summary; the floor: a 1 ms ``time.sleep`` loop in a process of its own beside
-the run, its longest period in the window the gaps are measured in (and over the whole run,
-start-up included; a plain loop stays under ~5 ms here: more means the machine itself stalled).
-A stamp or publish-time gap of more than ``--stall-ms`` (default ``controller.sensor_timeout_s``,
-the staleness at which the controller trips) is a stall. Exit code 0 whatever the verdict
-(printed last).
+``valve_command`` messages stamped after the run's first second (run time as ``up``'s ``--duration``
+and summary: t = 0 at the trajectory's start, once the controller runs) by header stamp (the sensor
+sample each command was computed from), by publish time (DDS source timestamp) and by the recorder's
+log time, and the p99.9 of those periods; ticks % and peak / RMS |y - y_d| from the summary (its
+ticks span the whole bag, start-up included) and the window's ticks (distinct sample stamps
+commanded per control period after the first second); the floor: a 1 ms ``time.sleep`` loop in a
+process of its own beside the run, its longest period in the window the gaps are measured in (and
+over the whole run, start-up included; a plain loop stays under ~5 ms on an idle machine: more means
+the machine itself stalled). A stamp or publish-time gap of more than ``--stall-ms`` (default
+``controller.sensor_timeout_s``, the staleness at which the controller trips) is a stall. Exit code
+0 whatever the verdict (printed last).
 
 E-stop latency (``--estop-calls N``): ``up --hardware modbus --duration 600 --set
 controller.max_following_error_m=0.5`` in the background; once the controller runs, N times: wait
@@ -281,6 +282,10 @@ def bag_figures(bag: Path, skip_s: float = 1.0) -> dict:
         out["error"] = f"fewer than 3 commands {skip_s:g} s or more into the run"
         return out
     out["window_log_ns"] = [int(s.log_ns[keep].min()), int(s.log_ns[keep].max())]
+    # ticks in the window: distinct sample stamps commanded per control period of its span
+    st = np.unique(s.stamp_ns[keep])
+    rate = run.config.controller.control_rate_hz if run.config is not None else 1000.0
+    out["window_ticks_percent"] = 100.0 * st.size / ((st[-1] - st[0]) * 1e-9 * rate + 1.0)
     for key, t in (("stamp", s.stamp_ns), ("pub", s.pub_ns), ("log", s.log_ns)):
         if t is None:
             continue
@@ -404,7 +409,8 @@ def run_line(rec: dict, n: int, stall_ms: float) -> str:
         f"gap stamp/pub/log {_f(g.get('stamp'))}/{_f(g.get('pub'))}/{_f(g.get('log'))} ms "
         f"at {'/'.join(_f(at.get(k), '.1f') for k in ('stamp', 'pub', 'log'))} s  "
         f"p99.9 {_f(p.get('stamp'))}/{_f(p.get('pub'))}/{_f(p.get('log'))} ms  "
-        f"ticks {_f(rec.get('ticks_percent'))} %  peak {_f(rec.get('peak_mm'), '.3f')} "
+        f"ticks {_f(rec.get('ticks_percent'))} % "
+        f"(window {_f(rec.get('window_ticks_percent'))} %)  peak {_f(rec.get('peak_mm'), '.3f')} "
         f"RMS {_f(rec.get('rms_mm'), '.3f')} mm  "
         f"floor {_floor(fl)} ms (whole run {_f(fl.get('max_ms'))})"
     )
@@ -439,6 +445,9 @@ def summarize_runs(recs, stall_ms: float) -> dict:
             "stalls": sum(_stalled(r, stall_ms) for r in rs),
             "max_gap_ms": {k: max(v) if v else None for k, v in gaps.items()},
             "min_ticks_percent": min(vals(lambda r: r.get("ticks_percent")), default=None),
+            "min_window_ticks_percent": min(
+                vals(lambda r: r.get("window_ticks_percent")), default=None
+            ),
             "median_peak_mm": statistics.median(peaks) if peaks else None,
             "median_rms_mm": (
                 statistics.median(vals(lambda r: r.get("rms_mm"))) if peaks else None
@@ -469,7 +478,8 @@ def print_summary(s: dict) -> None:
             f"{hw:<6} runs {h['runs']}  trips {h['trips']}  failed {h['failed']}  "
             f"stalls (> {s['stall_ms']:g} ms) {h['stalls']}  max gap stamps {_f(g['stamp'])} ms, "
             f"pub {_f(g['pub'])} ms, log {_f(g['log'])} ms  min ticks "
-            f"{_f(h['min_ticks_percent'])} %  median peak {_f(h['median_peak_mm'], '.3f')} mm, "
+            f"{_f(h['min_ticks_percent'])} % (window {_f(h['min_window_ticks_percent'])} %)  "
+            f"median peak {_f(h['median_peak_mm'], '.3f')} mm, "
             f"RMS {_f(h['median_rms_mm'], '.3f')} mm",
             flush=True,
         )

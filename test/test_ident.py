@@ -465,3 +465,30 @@ def test_short_gaps_are_filled_on_the_grid_and_long_ones_split():
     assert np.allclose(yg[:7], np.arange(7) * 1e-3)  # the 2-sample gap: linear
     assert np.isnan(yg[7 : 7 + FILL_MAX_SAMPLES + 1]).all()  # the long gap stays a gap
     assert np.allclose(ug[3:5], u[2])  # the valve held the last command
+
+
+def test_a_gap_start_state_the_data_does_not_fix_is_held_not_blamed_on_sigma0():
+    """A segment's bristle start state (after a gap) that no sample depends on has an infinite
+    interval: the presliding fit holds that state at 0 and goes on fitting σ0 (it once held σ0
+    instead, and then failed with ``KeyError: 'sigma0'`` on a bag with dropped samples)."""
+    from pneumatic_cascade.ident.fit import _fit_dropping, _Param, _presliding_unresolved
+
+    x = np.linspace(0.0, 1.0, 200)
+    noise = 1e-3 * np.random.default_rng(1).standard_normal(x.size)
+    target = 2.0e6 * x + noise * 1e6
+
+    def residual(th):  # z0 has no effect on any sample
+        return (th["sigma0"] * x - target) * 1e-6
+
+    params = [
+        _Param("sigma0", "N/m", 1e6, 1e3, 1e9, 1e6, 0.0, "model.sigma0_n_per_m", limit_rel=0.25),
+        _Param("z0", "-", 0.0, -1.0, 1.0, 1.0, math.inf),
+    ]
+    sol, fixed, msgs = _fit_dropping(residual, params, {}, 1, _presliding_unresolved)
+    assert fixed == {"z0": 0.0}
+    assert msgs == [
+        "presliding: the bristle state where a segment starts after a gap (z0) is not "
+        "determined by its samples: held at 0"
+    ]
+    assert sol.values["sigma0"] == pytest.approx(2.0e6, rel=1e-2)
+    assert math.isfinite(sol.ci95["sigma0"])

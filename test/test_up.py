@@ -215,8 +215,24 @@ def _publishers(bag) -> dict:
     }
 
 
-#: A command gap longer than this [ms] is a stalled machine (the emulator's watchdog: 40 ms)
+#: The longest ``valve_command`` gap [ms] allowed after the trajectory's first second: half the
+#: emulated module's output watchdog (40 ms). A stall is a failure, not a skip.
 STALL_MS = 20.0
+
+
+def _command_gap_ms(bag, skip_s: float = 1.0) -> float:
+    """Longest gap [ms] between ``valve_command`` stamps ``skip_s`` or more after the trajectory's
+    start (first ``reference``: stamp − time_from_start)."""
+    import numpy as np
+
+    from pneumatic_cascade.analysis.reading import load_run
+
+    run = load_run(bag, streams=["valve_command", "reference"], progress=False)
+    cmd, ref = run.stream("valve_command").stamp_ns, run.stream("reference").points
+    i = int(np.argmin(ref["log_ns"]))
+    origin = int(ref["stamp_ns"][i] - round(ref["tfs"][i] * 1e9))
+    t = np.sort(cmd[cmd >= origin + int(skip_s * 1e9)])
+    return float(np.diff(t).max()) * 1e-6
 
 
 @pytest.mark.ros
@@ -224,8 +240,9 @@ STALL_MS = 20.0
 def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(tmp_path):
     """``up --hardware modbus``: the emulated I/O module first, the valve driver in the
     simulator's place (one process), realistic sensors, 10 s; exit 0, the emulator stopped last,
-    the bag's records name the valve driver as the sensors' publisher, and the axis tracks (the
-    paired figures against the simulator are scripts/bench_modbus.py's)."""
+    the bag's records name the valve driver as the sensors' publisher, no command gap after the
+    first second longer than STALL_MS, and the axis tracks (the paired figures against the
+    simulator are scripts/bench_hardware_loop.py's)."""
     bag = tmp_path / "bag"
     files = [*ros_default_paths(), REPO / "config" / "sensors_realistic.yaml"]
     cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--hardware", "modbus"]
@@ -254,11 +271,8 @@ def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(
     assert diags["valve_driver"]["output"] == "enabled" and diags["valve_driver"]["fault"] == "-"
     m = re.search(r"tracking error\s+peak ([\d.]+) mm", out)
     assert m, out
-    gap = re.search(r"command period .* max ([\d.]+) ms", out)
-    if gap and float(gap.group(1)) > STALL_MS and float(m.group(1)) >= 5.0:
-        # a starved machine, not the loop: a gap beyond the I/O module's output watchdog nulls
-        # the valve (the tracking figures of a free machine are scripts/bench_modbus.py's)
-        pytest.skip(f"the machine stalled the loop for {gap.group(1)} ms: tracking not judged")
+    gap_ms = _command_gap_ms(bag)
+    assert gap_ms < STALL_MS, f"valve_command gap {gap_ms:.1f} ms\n{out}"
     assert float(m.group(1)) < 5.0, out
 
 

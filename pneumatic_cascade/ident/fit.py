@@ -1035,6 +1035,28 @@ class _PreslidingProblem:
         return np.concatenate([part[1][part[2]] - p for part, p in zip(self.parts, pred)])
 
 
+def _presliding_unresolved(name: str, sol: _Solution) -> Tuple[str, Dict[str, float]]:
+    """What the presliding fit holds when ``name`` is the worst-determined parameter."""
+    if name.startswith("z"):  # a segment's start state (a gap's): held, never sigma0
+        return (
+            "presliding: the bristle state where a segment starts after a gap (%s) is not "
+            "determined by its samples: held at 0" % name,
+            {name: 0.0},
+        )
+    if name == "sigma1":
+        return (
+            "presliding: bristle damping sigma1 not identifiable (%.3g ± %.3g N s/m): the "
+            "presliding velocities are too small for sigma1·dz/dt to stand out of the "
+            "force noise" % (sol.values["sigma1"], sol.ci95["sigma1"]),
+            {"sigma1": 0.0},
+        )
+    return (
+        "presliding: bristle stiffness sigma0 not identifiable (%.3g ± %.3g N/m)"
+        % (sol.values["sigma0"], sol.ci95["sigma0"]),
+        {"sigma0": sol.values["sigma0"]},
+    )
+
+
 def fit_presliding(
     data: IdentData, mechanics: FitResult, window: Optional[int] = None
 ) -> FitResult:
@@ -1090,21 +1112,9 @@ def fit_presliding(
         _Param("z%d" % j, "-", 0.0, -1.0, 1.0, 1.0, math.inf) for j in range(prob.free_starts)
     ]
 
-    def unresolved(name, sol):
-        if name == "sigma1":
-            return (
-                "presliding: bristle damping sigma1 not identifiable (%.3g ± %.3g N s/m): the "
-                "presliding velocities are too small for sigma1·dz/dt to stand out of the "
-                "force noise" % (sol.values["sigma1"], sol.ci95["sigma1"]),
-                {"sigma1": 0.0},
-            )
-        return (
-            "presliding: bristle stiffness sigma0 not identifiable (%.3g ± %.3g N/m)"
-            % (sol.values["sigma0"], sol.ci95["sigma0"]),
-            {"sigma0": sol.values["sigma0"]},
-        )
-
-    sol, fixed, msgs = _fit_dropping(prob.residual, params, {}, 4 * w, unresolved)
+    sol, fixed, msgs = _fit_dropping(prob.residual, params, {}, 4 * w, _presliding_unresolved)
+    out.notes += [m for m in msgs if "bristle state" in m]
+    msgs = [m for m in msgs if "bristle state" not in m]
     out.rms_residual = sol.rms
     s0 = sol.values["sigma0"]
     disp = mech["F_S"] / s0
