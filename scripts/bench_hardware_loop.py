@@ -15,8 +15,10 @@ commanded per control period after the first second); the floor: a 1 ms ``time.s
 process of its own beside the run, its longest period in the window the gaps are measured in (and
 over the whole run, start-up included; a plain loop stays under ~5 ms on an idle machine: more means
 the machine itself stalled). A stamp or publish-time gap of more than ``--stall-ms`` (default
-``controller.sensor_timeout_s``, the staleness at which the controller trips) is a stall. Exit code
-0 whatever the verdict (printed last).
+``controller.sensor_timeout_s``, the staleness at which the controller trips) is a stall. CPU: user
++ system time of ``up`` and of every process it ran (getrusage of the reaped children) per second
+of ``up``'s wall time, start-up included (% of one core). Exit code 0 whatever the verdict
+(printed last).
 
 E-stop latency (``--estop-calls N``): ``up --hardware modbus --duration 600 --set
 controller.max_following_error_m=0.5`` in the background; once the controller runs, N times: wait
@@ -40,6 +42,7 @@ import inspect
 import json
 import os
 import re
+import resource
 import shlex
 import shutil
 import signal
@@ -328,6 +331,7 @@ def one_run(index: int, hw: str, args, tmp: Path, domains: Domains) -> dict:
     try:
         with open(log, "w") as f:
             floor.start()
+            ru0, t_up = resource.getrusage(resource.RUSAGE_CHILDREN), time.monotonic()
             proc = subprocess.Popen(
                 argv, stdout=f, stderr=f, cwd=ROOT, env=_env(domain), start_new_session=True
             )
@@ -337,6 +341,11 @@ def one_run(index: int, hw: str, args, tmp: Path, domains: Domains) -> dict:
                 rec["timed_out"] = True
             finally:  # also on Ctrl-C: nothing left behind
                 rec["rc"] = _end(proc)
+            # up and the processes it waited for (node processes, emulator); the floor is not
+            # reaped yet
+            ru1, t_up = resource.getrusage(resource.RUSAGE_CHILDREN), time.monotonic() - t_up
+            cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+            rec["cpu_s"], rec["cpu_percent"] = cpu, 100.0 * cpu / t_up
     finally:
         rec["floor"] = floor.stop()
         domains.release(domain)
@@ -412,7 +421,8 @@ def run_line(rec: dict, n: int, stall_ms: float) -> str:
         f"ticks {_f(rec.get('ticks_percent'))} % "
         f"(window {_f(rec.get('window_ticks_percent'))} %)  peak {_f(rec.get('peak_mm'), '.3f')} "
         f"RMS {_f(rec.get('rms_mm'), '.3f')} mm  "
-        f"floor {_floor(fl)} ms (whole run {_f(fl.get('max_ms'))})"
+        f"floor {_floor(fl)} ms (whole run {_f(fl.get('max_ms'))})  "
+        f"CPU {_f(rec.get('cpu_percent'), '.0f')} %"
     )
     if (fl.get("window_max_ms") or 0.0) > FLOOR_STALL_MS:
         text += "  [the machine stalled]"
@@ -424,6 +434,10 @@ def run_line(rec: dict, n: int, stall_ms: float) -> str:
     for ln in rec.get("log_tail", ()):
         text += f"\n    | {ln}"
     return text
+
+
+def _median(xs):
+    return statistics.median(xs) if xs else None
 
 
 def summarize_runs(recs, stall_ms: float) -> dict:
@@ -452,6 +466,8 @@ def summarize_runs(recs, stall_ms: float) -> dict:
             "median_rms_mm": (
                 statistics.median(vals(lambda r: r.get("rms_mm"))) if peaks else None
             ),
+            "median_window_ticks_percent": _median(vals(lambda r: r.get("window_ticks_percent"))),
+            "median_cpu_percent": _median(vals(lambda r: r.get("cpu_percent"))),
         }
     floors = [r["floor"] for r in recs if "window_max_ms" in r.get("floor", {})]
     # in the runs' measured windows; 2.0: no period over 2 ms in any
@@ -480,7 +496,9 @@ def print_summary(s: dict) -> None:
             f"pub {_f(g['pub'])} ms, log {_f(g['log'])} ms  min ticks "
             f"{_f(h['min_ticks_percent'])} % (window {_f(h['min_window_ticks_percent'])} %)  "
             f"median peak {_f(h['median_peak_mm'], '.3f')} mm, "
-            f"RMS {_f(h['median_rms_mm'], '.3f')} mm",
+            f"RMS {_f(h['median_rms_mm'], '.3f')} mm  median window ticks "
+            f"{_f(h['median_window_ticks_percent'])} %  median CPU "
+            f"{_f(h['median_cpu_percent'], '.0f')} % of one core",
             flush=True,
         )
     if "peak_ratio_modbus_over_sim" in s:

@@ -180,5 +180,9 @@ def test_applies_commands_of_reads_the_plant_status_the_trajectory_waits_for():
         assert (
             applies_commands_of({**ok, "command_source": state}, ["/cascade_controller"]) is False
         )
+    # an output stage (the valve driver's) applies commands only while enabled
+    assert applies_commands_of({**ok, "output": "enabled"}, ["/cascade_controller"]) is True
+    for state in ("disabled", "fault"):
+        assert applies_commands_of({**ok, "output": state}, ["/cascade_controller"]) is False
     # a plant of another package (no command items): nothing to judge
     assert applies_commands_of({"y_m": "0.5"}, ["/cascade_controller"]) is None

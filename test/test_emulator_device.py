@@ -221,3 +221,55 @@ def test_a_read_converts_at_its_arrival_or_returns_the_newest_scan():
         t1 = time.monotonic_ns()
         assert t0 <= emu._snap[0] <= t1 and after != a and after != first  # new noise
         c.close()
+
+
+def test_the_tcp_server_speaks_modbus_to_an_independent_client(emu, client):
+    """Functions 3, 4, 6, 16, 23 and the exception replies, as pymodbus' client reads them."""
+    from pymodbus.pdu import ExceptionResponse
+
+    v, b = emu.map.valve, emu.map.reads[0]
+    raw = emu.map.encode_valve(6.0)[0]
+    assert not client.write_registers(v.address, [raw]).isError()  # function 16
+    assert emu.u_v == pytest.approx(6.0, abs=1e-3)
+    r = client.readwrite_registers(  # function 23: the write, then the read (holding table)
+        read_address=CONTROL_ADDRESS + CONTROL_OUTPUT,
+        read_count=1,
+        write_address=v.address,
+        values=[emu.map.encode_valve(4.0)[0]],
+    )
+    assert not r.isError() and r.registers == [round(1000 * emu.u_v)]
+    assert emu.u_v == pytest.approx(4.0, abs=1e-3)
+    assert len(read_inputs(emu, client)) == b.count  # function 4
+    for resp, code in (
+        (client.read_input_registers(b.address + b.count, count=1), 2),  # beyond the map
+        (client.read_holding_registers(CONTROL_ADDRESS, count=CONTROL_OUTPUT + 2), 2),
+        (client.write_register(CONTROL_ADDRESS + 50, 1), 2),
+        (client.read_coils(0, count=1), 2),  # no coils
+    ):
+        assert isinstance(resp, ExceptionResponse) and resp.exception_code == code, resp
+    assert emu.requests == 7
+
+
+def test_a_request_in_two_segments_and_a_foreign_frame(emu):
+    """A request split across TCP segments is answered once it is whole; a count beyond 125 and
+    an unknown function get their exception replies; a frame whose protocol
+    id is not Modbus closes the connection (never a reply a client could take)."""
+    import socket
+    import struct
+
+    b = emu.map.reads[0]
+    frame = struct.pack(">HHHBBHH", 7, 0, 6, 1, 4, b.address, b.count)
+    with socket.create_connection(("127.0.0.1", emu.port), timeout=1.0) as s:
+        s.sendall(frame[:5])
+        time.sleep(0.02)
+        s.sendall(frame[5:])
+        head = s.recv(9)
+        assert struct.unpack(">HHHBBB", head) == (7, 0, 3 + 2 * b.count, 1, 4, 2 * b.count)
+        s.recv(64)
+        s.sendall(struct.pack(">HHHBBHH", 9, 0, 6, 1, 4, b.address, 126))  # > 125 registers
+        assert s.recv(64) == struct.pack(">HHHBBB", 9, 0, 3, 1, 0x84, 3)
+        s.sendall(struct.pack(">HHHBB", 10, 0, 2, 1, 0x2B))  # a function the device lacks
+        assert s.recv(64) == struct.pack(">HHHBBB", 10, 0, 3, 1, 0xAB, 1)
+    with socket.create_connection(("127.0.0.1", emu.port), timeout=1.0) as s:
+        s.sendall(struct.pack(">HHHBBHH", 8, 5, 6, 1, 4, b.address, b.count))
+        assert s.recv(64) == b""  # closed, no reply

@@ -238,3 +238,38 @@ def test_a_live_parameter_change_keeps_the_slew_limit():
     c.load(cfg.replace(**{"driver.clamp_max_v": 9.0}))  # as the node's parameter callback
     run(c, clock, 9.0)  # 1 ms at 1000 V/s from 6 V: at most 7 V
     assert hw.written[-1] == pytest.approx(7.0)
+
+
+class SlowFirst(Scripted):
+    """Its first ``n`` writes time out, each after ``timeout_ns`` of the clock."""
+
+    def __init__(self, clock, n, timeout_ns=20 * MS):
+        super().__init__()
+        self.clock, self.n, self.timeout_ns = clock, n, timeout_ns
+
+    def write(self, u):
+        if self.n > 0:
+            self.n -= 1
+            self.clock.t += self.timeout_ns
+            raise HardwareError(TIMEOUT, "no reply within 0.02 s")
+        super().write(u)
+
+
+def test_configure_waits_out_a_slow_first_reply_the_cycle_does_not():
+    """At configure the null write is repeated on a timeout for CONNECT_PATIENCE_S; a reconnect
+    from the cycle (no patience) fails at once, and patience never outlasts its bound."""
+    clock = Clock()
+    hw = SlowFirst(clock, 3)
+    c = D.DriverCore(AxisConfig(), hw, clock)
+    assert c.connect(D.CONNECT_PATIENCE_S) and hw.written == [c.null]
+    hw2 = SlowFirst(clock, 1)
+    assert not D.DriverCore(AxisConfig(), hw2, clock).connect()
+    n = int(D.CONNECT_PATIENCE_S / 0.02) + 5  # times out for longer than the patience
+    c3 = D.DriverCore(AxisConfig(), SlowFirst(clock, n), clock)
+    t0 = clock.t
+    assert not c3.connect(D.CONNECT_PATIENCE_S) and c3.last_error_kind == TIMEOUT
+    assert clock.t - t0 <= D.CONNECT_PATIENCE_S * 1e9 + 20 * MS
+    frozen = Clock()  # a clock that does not move: the attempts bound it
+    hw4 = SlowFirst(frozen, 10**6, timeout_ns=0)
+    assert not D.DriverCore(AxisConfig(), hw4, frozen).connect(D.CONNECT_PATIENCE_S)
+    assert hw4.n == 10**6 - D.CONNECT_ATTEMPTS

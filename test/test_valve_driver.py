@@ -53,12 +53,17 @@ def test_driver_publishes_the_contract_and_holds_null_until_enabled(rig):
     vals, st = lis.wait_diag(DRIVER, lambda v, s: int(v["commands_valid"]) > 100, timeout=20)
     assert st.level == b"\x01" and "output disabled" in st.message
     assert float(vals["valve_written_v"]) == NULL_V
+    # the trajectory waits for the output (a reference run against a held valve would slam the
+    # axis at the enable)
+    _, traj = lis.wait_diag("trajectory_generator", timeout=10)
+    assert traj.level == b"\x01" and "output disabled" in traj.message, traj.message
     y0 = lis.latest("joint_states")[1].position[0]
     res = _enable(lis)
     assert res.success, res.message
     t_on = time.monotonic()
     vals, st = lis.wait_diag(DRIVER, lambda v, s: s.level == b"\x00", timeout=10, since=t_on)
     assert vals["output"] == "enabled" and st.message == "running"
+    lis.wait_diag("trajectory_generator", lambda v, s: s.level == b"\x00", timeout=10)
     lis.wait_for(
         lambda: abs(lis.latest("joint_states")[1].position[0] - y0) > 0.02, 10, "the axis moving"
     )

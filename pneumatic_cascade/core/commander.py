@@ -55,19 +55,24 @@ ACCEPTING, NO_WRITER, IDENTIFYING, FAULT = "accepting", "no writer", "identifyin
 DIAG_COMMANDER, DIAG_SOURCE, DIAG_WATCHDOG = "commander", "command_source", "watchdog"
 #: ``watchdog`` value while valid commands arrive within the timeout.
 WATCHDOG_OK = "ok"
+#: ``/diagnostics`` key of a node whose output stage is switched (the valve driver: disabled,
+#: enabled, fault); a node without it applies what it accepts.
+DIAG_OUTPUT, OUTPUT_ENABLED = "output", "enabled"
 
 
 def applies_commands_of(values: Mapping[str, str], controllers: Iterable[str]) -> Optional[bool]:
     """From the ``/diagnostics`` values of a node that publishes ``joint_states``: True when it
     applies the commands of one of ``controllers`` (fully qualified names) now (its commander,
-    gate accepting, watchdog ok), False when not, None when the status has no command items (a
-    plant not of this package: nothing to judge)."""
+    gate accepting, watchdog ok, its output stage enabled where it has one), False when not,
+    None when the status has no command items (a plant not of this package: nothing to
+    judge)."""
     if DIAG_COMMANDER not in values:
         return None
     return (
         values[DIAG_COMMANDER] in set(controllers)
         and values.get(DIAG_SOURCE) == ACCEPTING
         and values.get(DIAG_WATCHDOG) == WATCHDOG_OK
+        and values.get(DIAG_OUTPUT, OUTPUT_ENABLED) == OUTPUT_ENABLED
     )
 
 

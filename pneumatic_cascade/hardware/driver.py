@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple, Optional, Tuple
 
+from ..core.commander import OUTPUT_ENABLED
 from ..core.config import AxisConfig
 from .interface import (
     CONFIG,
@@ -45,7 +46,11 @@ from .interface import (
     HardwareInterface,
 )
 
-DISABLED, ENABLED, FAULTED = "disabled", "enabled", "fault"
+DISABLED, ENABLED, FAULTED = "disabled", OUTPUT_ENABLED, "fault"
+#: How long the configure-time :meth:`DriverCore.connect` repeats a null write that timed out
+#: [s], at most CONNECT_ATTEMPTS times.
+CONNECT_PATIENCE_S = 1.0
+CONNECT_ATTEMPTS = 50
 ESTOP = "estop"
 CONNECTION_LOST = "connection_lost"
 #: Fault code of ``driver.max_failed_cycles`` consecutive failed cycles, by failure kind.
@@ -162,11 +167,22 @@ class DriverCore:
             self.u_cmd = self.null
 
     # ------------------------------------------------------------------ connection
-    def connect(self) -> bool:
-        """Open the device and write null; False (and :attr:`last_error`) when it fails."""
+    def connect(self, patience_s: float = 0.0) -> bool:
+        """Open the device and write null; False (and :attr:`last_error`) when it fails. A null
+        write that times out is repeated for up to ``patience_s`` (at configure,
+        :data:`CONNECT_PATIENCE_S`: the first request after a connect may wait on the device's or
+        the machine's start-up; the cycle, reconnecting, keeps ``driver.timeout_s``)."""
         try:
             self.hw.open()
-            self.hw.write(self.null)
+            give_up = self._now_ns() + int(patience_s * 1e9)
+            for attempt in range(1, CONNECT_ATTEMPTS + 1):
+                try:
+                    self.hw.write(self.null)
+                    break
+                except HardwareError as exc:
+                    late = self._now_ns() >= give_up or attempt == CONNECT_ATTEMPTS
+                    if exc.kind != TIMEOUT or late:
+                        raise
         except HardwareError as exc:
             self._error(exc)
             self.hw.close()

@@ -16,10 +16,11 @@ delays a reply. The plant and its sensor model are
 Every write of the ``io_valve`` register(s) is decoded to volts (DAC step) in the request hook,
 stamped with its steady receive time and queued; the next conversion takes the queue and holds
 each voltage from its receive time (causal zero-order hold, as the simulator holds a
-``valve_command``), so a write acts when it arrives. The server is
-pymodbus' (TCP, or RTU on a serial device), on its own asyncio thread; it answers every unit id.
-Only the map's registers exist (from the lowest to the highest register of each table, gaps read
-as 0) plus the control block; anything else is answered with exception 2 (illegal address).
+``valve_command``), so a write acts when it arrives. Over TCP the server is
+:class:`~pneumatic_cascade.hardware.mbtcp.TcpServer` (one thread, functions 3, 4, 6, 16 and 23);
+over RTU on a serial device pymodbus' serial server on an asyncio thread. It answers every unit
+id. Only the map's registers exist (from the lowest to the highest register of each table, gaps
+read as 0) plus the control block; anything else is answered with exception 2 (illegal address).
 
 Control registers (holding, from ``control_address``, default 60000), for tests and procedures
 run against an emulator in another process; reading them returns the current setting:
@@ -55,10 +56,9 @@ write's receive time plus ``watchdog_s``, also when the scan that sees it runs l
 measurements); :attr:`watchdog_trips`, :attr:`requests` and :attr:`valve_writes` count, and
 :attr:`error` holds what stopped the scan thread.
 
-Garbage frames: pymodbus' server has no call that sends raw bytes, but its public
-``trace_packet`` hook sees each outgoing frame and may return different bytes; the emulator
-returns random bytes of the same length there (for TCP with a non-zero protocol id, so a client
-can never take them for a reply). Mute returns no bytes from the same hook.
+Garbage frames: each outgoing frame passes one hook (:meth:`Emulator._trace_packet`, pymodbus'
+``trace_packet`` for RTU), which returns random bytes of the same length instead (for TCP with a
+non-zero protocol id, so a client can never take them for a reply). Mute sends nothing.
 """
 
 from __future__ import annotations
@@ -67,6 +67,7 @@ import asyncio
 import os
 import random
 import select
+import struct
 import threading
 import time
 from collections import deque
@@ -74,12 +75,26 @@ from typing import Optional
 
 from pymodbus import FramerType
 from pymodbus.constants import ExcCodes
-from pymodbus.server import ModbusSerialServer, ModbusTcpServer
+from pymodbus.server import ModbusSerialServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from ..core.config import AxisConfig, ConfigError
 from ..core.sampling import PlantSampler
 from .iomap import RegisterMap
+from .mbtcp import (
+    DEVICE_FAILURE,
+    ILLEGAL_ADDRESS,
+    ILLEGAL_FUNCTION,
+    ILLEGAL_VALUE,
+    MAX_READ,
+    PDU_R,
+    PDU_RW,
+    PDU_W1,
+    PDU_WN,
+    TcpServer,
+    exception_pdu,
+    words,
+)
 from .modbus import quiet_pymodbus
 
 #: Fault names, index = the value of the fault control register.
@@ -183,6 +198,16 @@ class Emulator:
         self._rng = random.Random(0x5EED)
         self._answer = False  # the reply being sent answers a control request
         self._loop = self._thread = self._server = self._scanner = None
+        self._tcp: Optional[TcpServer] = None
+        # the registers that exist, per table (holding: True): the map's span and the control block
+        spans = {True: [], False: []}
+        for c in self.map.inputs + (self.map.valve,):
+            spans[self.map.fc23 or c.table == "holding"].append((c.address, c.address + c.count))
+        self._blocks = {
+            h: ([(min(a for a, _ in v), max(b for _, b in v))] if v else [])
+            for h, v in spans.items()
+        }
+        self._blocks[True].append((control_address, control_address + CONTROL_REGISTERS))
         self._stop = threading.Event()
         self._ready = threading.Event()
         self._start_error: Optional[BaseException] = None
@@ -206,11 +231,15 @@ class Emulator:
 
     def start(self) -> "Emulator":
         """Start the server and the scan thread; returns once the server listens."""
-        if self._thread is not None:
+        if self._thread is not None or self._tcp is not None:
             return self
         if self.serial_port and not os.path.exists(self.serial_port):
             raise EmulatorError(f"emulate: serial device '{self.serial_port}' does not exist")
         t0 = time.monotonic_ns()  # the scan grid's origin, before any request can arrive
+        if not self.serial_port:
+            self._start_tcp()
+            self._start_scan(t0)
+            return self
         self._ready.clear()
         self._thread = threading.Thread(target=self._serve, name="emulator-server", daemon=True)
         self._thread.start()
@@ -220,11 +249,30 @@ class Emulator:
             self._thread.join(2.0)
             self._thread = None
             raise EmulatorError(str(err) if err else "emulate: the server did not start")
+        self._start_scan(t0)
+        return self
+
+    def _start_tcp(self) -> None:
+        tcp = TcpServer(
+            self.host,
+            self.port,
+            self._request,
+            lambda frame: self._trace_packet(True, frame),
+            name="emulator-server",
+        )
+        try:
+            tcp.start()
+        except OSError as exc:
+            raise EmulatorError(
+                f"emulate: cannot listen on {self.host}:{self.port}: {exc.strerror or exc}"
+            ) from None
+        self._tcp, self.port = tcp, tcp.port
+
+    def _start_scan(self, t0: int) -> None:
         self.sampler.plant_ns = t0
         self._stop.clear()
         self._scanner = threading.Thread(target=self._run, name="emulator-scan", daemon=True)
         self._scanner.start()
-        return self
 
     def stop(self) -> None:
         """Stop the scan thread and the server, close every connection (idempotent)."""
@@ -232,6 +280,9 @@ class Emulator:
             self._stop.set()
             self._scanner.join(2.0)
             self._scanner = None
+        if self._tcp is not None:
+            self._tcp.stop()
+            self._tcp = None
         loop, thread = self._loop, self._thread
         if loop is not None and thread is not None and thread.is_alive():
             try:
@@ -320,8 +371,10 @@ class Emulator:
         self._pend.append((t, self._null, -1))
         self._wd_armed = False
         self.watchdog_trips += 1
-        loop = self._loop
-        if loop is not None:
+        tcp, loop = self._tcp, self._loop
+        if tcp is not None:
+            tcp.call_soon(lambda: self._tripped(t_last, t))
+        elif loop is not None:
             try:
                 loop.call_soon_threadsafe(self._tripped, t_last, t)
             except RuntimeError:  # the server is stopping
@@ -377,21 +430,15 @@ class Emulator:
                 )
 
     def _device(self):
-        spans = {"input": [], "holding": []}
-        for c in self.map.inputs + (self.map.valve,):
-            spans["holding" if self.map.fc23 else c.table].append((c.address, c.count))
+        """pymodbus' device for RTU: the registers of :attr:`_blocks` (one entry per table at
+        least: pymodbus needs one)."""
 
-        def block(items, extra=()):
-            out = []
-            if items:
-                lo = min(a for a, _ in items)
-                hi = max(a + n for a, n in items)
-                out.append(SimData(lo, count=hi - lo, values=0, datatype=DataType.REGISTERS))
-            for a, n in extra:
-                out.append(SimData(a, count=n, values=0, datatype=DataType.REGISTERS))
-            if not out:  # pymodbus needs one entry per table
-                out.append(SimData(0, count=1, values=0, datatype=DataType.REGISTERS))
-            return out
+        def block(spans):
+            out = [
+                SimData(lo, count=hi - lo, values=0, datatype=DataType.REGISTERS)
+                for lo, hi in spans
+            ]
+            return out or [SimData(0, count=1, values=0, datatype=DataType.REGISTERS)]
 
         bits = [SimData(0, values=False, datatype=DataType.BITS)]
         return SimDevice(
@@ -399,43 +446,120 @@ class Emulator:
             simdata=(
                 bits,
                 [SimData(0, values=False, datatype=DataType.BITS)],
-                block(spans["holding"], [(self.control_address, CONTROL_REGISTERS)]),
-                block(spans["input"]),
+                block(self._blocks[True]),
+                block(self._blocks[False]),
             ),
             action=self._action,
         )
 
     async def _action(self, fc, start, address, count, registers, values):
-        """pymodbus' register hook (server thread): reads from the newest snapshot, writes into
-        the tables and the scan thread's queue; never waits for the scan thread."""
+        """pymodbus' register hook (RTU; server thread): :meth:`_read` or :meth:`_write`."""
         if fc in (1, 2, 5, 15):
             return ExcCodes.ILLEGAL_ADDRESS
-        ca = self.control_address
         holding = fc != 4
-        control = holding and address < ca + CONTROL_REGISTERS and ca < address + count
+        control = self._is_control(holding, address, count)
         if control:
             self._answer = True  # its reply goes out whatever the fault (_trace_packet)
         if values is not None:
-            return self._write(address, count, values, control)
+            code = self._write(address, count, values, control)
+        else:
+            got = self._read(holding, address, count, control)
+            if isinstance(got, int):
+                code = got
+            else:
+                o = address - start
+                registers[o : o + count] = got
+                code = None
+        return None if code is None else ExcCodes(code)
+
+    def _is_control(self, holding: bool, address: int, count: int) -> bool:
+        ca = self.control_address
+        return holding and address < ca + CONTROL_REGISTERS and ca < address + count
+
+    def _exists(self, holding: bool, address: int, count: int) -> bool:
+        """The registers ``address`` .. + ``count`` lie in one block of the device (TCP)."""
+        end = address + count
+        return any(lo <= address and end <= hi for lo, hi in self._blocks[holding])
+
+    def _request(self, pdu: bytes) -> Optional[bytes]:
+        """One Modbus TCP request (server thread): the reply PDU, or None (mute). A request that
+        touches the control block is always answered (:attr:`_answer`, for :meth:`_outgoing`)."""
+        self.requests += 1
+        self._answer = False
+        fc = pdu[0]
+        try:
+            reply = self._dispatch(fc, pdu)
+        except struct.error:  # a request shorter than its function's fields
+            reply = exception_pdu(fc, ILLEGAL_VALUE)
+        if self.fault == MUTE and not self._answer:
+            return None
+        return reply
+
+    def _dispatch(self, fc: int, pdu: bytes) -> bytes:
+        if fc in (3, 4):
+            _, address, count = PDU_R.unpack_from(pdu)
+            return self._read_reply(fc, fc == 3, address, count)
+        if fc == 6:
+            _, address, value = PDU_W1.unpack_from(pdu)
+            return self._write_reply(fc, address, 1, (value,)) or pdu[:5]
+        if fc == 16:
+            _, address, count, nbytes = PDU_WN.unpack_from(pdu)
+            if not 1 <= count <= 123 or nbytes != 2 * count or len(pdu) != 6 + nbytes:
+                return exception_pdu(fc, ILLEGAL_VALUE)
+            values = words(nbytes).unpack_from(pdu, 6)
+            return self._write_reply(fc, address, count, values) or pdu[:5]
+        if fc == 23:  # the write first, then the read (Modbus application protocol 6.17)
+            _, ra, rn, wa, wn, nbytes = PDU_RW.unpack_from(pdu)
+            if not 1 <= wn <= 121 or nbytes != 2 * wn or len(pdu) != 10 + nbytes:
+                return exception_pdu(fc, ILLEGAL_VALUE)
+            values = words(nbytes).unpack_from(pdu, 10)
+            return self._write_reply(fc, wa, wn, values) or self._read_reply(fc, True, ra, rn)
+        if fc in (1, 2, 5, 15):  # coils and discrete inputs: none on this device
+            return exception_pdu(fc, ILLEGAL_ADDRESS)
+        return exception_pdu(fc, ILLEGAL_FUNCTION)
+
+    def _read_reply(self, fc: int, holding: bool, address: int, count: int) -> bytes:
+        if not 1 <= count <= MAX_READ:
+            return exception_pdu(fc, ILLEGAL_VALUE)
+        if not self._exists(holding, address, count):
+            return exception_pdu(fc, ILLEGAL_ADDRESS)
+        control = self._is_control(holding, address, count)
+        self._answer |= control
+        got = self._read(holding, address, count, control)
+        if isinstance(got, int):
+            return exception_pdu(fc, got)
+        return bytes((fc, 2 * count)) + words(2 * count).pack(*got)
+
+    def _write_reply(self, fc: int, address: int, count: int, values) -> Optional[bytes]:
+        """None if written, else the exception reply."""
+        if not self._exists(True, address, count):
+            return exception_pdu(fc, ILLEGAL_ADDRESS)
+        control = self._is_control(True, address, count)
+        self._answer |= control
+        code = self._write(address, count, values, control)
+        return None if code is None else exception_pdu(fc, code)
+
+    def _read(self, holding: bool, address: int, count: int, control: bool):
+        """The registers read (a list), or an exception code: from the tables, the sensed ones
+        converted at the read (or the newest scan while the scan thread converts)."""
         f = self.fault
         if f == EXCEPTION and not control:
-            return ExcCodes.DEVICE_FAILURE
+            return DEVICE_FAILURE
         if not control and self._plant.acquire(blocking=False):  # else: the newest scan
             try:
                 self._convert(time.monotonic_ns())  # converted at the read
             finally:
                 self._plant.release()
         end = address + count
-        o = address - start
-        registers[o : o + count] = self._regs["holding" if holding else "input"][address:end]
+        registers = self._regs["holding" if holding else "input"][address:end]
         snap = (self._frozen if f == FREEZE else self._snap)[1]
         if f == POSITION_OUT_OF_RANGE:
             snap = self._oor + snap[len(self._oor) :]
         for hold, a, n, k in self._slots:
             if hold == holding and a < end and address < a + n:
                 lo, hi = max(a, address), min(a + n, end)
-                registers[o + lo - address : o + hi - address] = snap[k + lo - a : k + hi - a]
-        return None
+                registers[lo - address : hi - address] = snap[k + lo - a : k + hi - a]
+        return registers
 
     def _write(self, address: int, count: int, values, control: bool):
         """A write request: the control block, then the tables and the valve."""
@@ -452,7 +576,7 @@ class Emulator:
                 return None
         f = self.fault
         if f == EXCEPTION or f == MUTE:
-            return None if control else ExcCodes.DEVICE_FAILURE
+            return None if control else DEVICE_FAILURE
         hr[address : address + count] = values
         v = self.map.valve
         if address < v.address + v.count and v.address < address + count:
@@ -510,47 +634,31 @@ class Emulator:
             loop.close()
 
     async def _listen(self) -> None:
-        device = self._device()
+        """RTU on :attr:`serial_port` (pymodbus' serial server; TCP is :meth:`_start_tcp`)."""
         d = self.cfg.driver
-        if self.serial_port:
-            self._server = ModbusSerialServer(
-                device,
-                framer=FramerType.RTU,
-                port=self.serial_port,
-                baudrate=d.baud_rate,
-                parity=d.parity,
-                stopbits=d.stop_bits,
-                trace_packet=self._trace_packet,
-            )
-        else:
-            self._server = ModbusTcpServer(
-                device, address=(self.host, self.port), trace_packet=self._trace_packet
-            )
+        self._server = ModbusSerialServer(
+            self._device(),
+            framer=FramerType.RTU,
+            port=self.serial_port,
+            baudrate=d.baud_rate,
+            parity=d.parity,
+            stopbits=d.stop_bits,
+            trace_packet=self._trace_packet,
+        )
         try:
             await self._server.serve_forever(background=True)
         except RuntimeError:
             raise EmulatorError(self._why_not_listening()) from None
-        if not self.serial_port:
-            self.port = self._server.transport.sockets[0].getsockname()[1]
 
     def _why_not_listening(self) -> str:
-        """One line: why the server could not listen (pymodbus only logs the reason)."""
-        if self.serial_port:
-            try:
-                import serial
-
-                serial.Serial(self.serial_port).close()
-            except Exception as exc:  # noqa: BLE001 - the reason is the message
-                return f"emulate: cannot open serial device '{self.serial_port}': {exc}"
-            return f"emulate: cannot open serial device '{self.serial_port}'"
-        import socket
-
+        """One line: why the serial server could not start (pymodbus only logs the reason)."""
         try:
-            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-                s.bind((self.host, self.port))
-        except OSError as exc:
-            return f"emulate: cannot listen on {self.host}:{self.port}: {exc.strerror or exc}"
-        return f"emulate: cannot listen on {self.host}:{self.port}"
+            import serial
+
+            serial.Serial(self.serial_port).close()
+        except Exception as exc:  # noqa: BLE001 - the reason is the message
+            return f"emulate: cannot open serial device '{self.serial_port}': {exc}"
+        return f"emulate: cannot open serial device '{self.serial_port}'"
 
     async def _shutdown(self) -> None:
         if self._server is not None:

@@ -37,7 +37,6 @@ from __future__ import annotations
 import logging
 import os
 import socket
-import struct
 import time
 from typing import Callable, Dict, List, Optional, Tuple
 
@@ -57,6 +56,7 @@ from .interface import (
     HardwareInterface,
 )
 from .iomap import RegisterMap
+from .mbtcp import HH, MBAP, PDU_R, PDU_RW, PDU_W1, PDU_WN, words
 
 KINDS = (TIMEOUT, EXCEPTION, GARBAGE, CONNECTION, CONFIG)
 _EXCEPTION_NAMES = {
@@ -100,16 +100,6 @@ class _SerialClient(ModbusSerialClient):
             raise ConnectionException(str(self)) from None
 
 
-_WORDS: Dict[int, struct.Struct] = {}
-
-
-def _words(nbytes: int) -> struct.Struct:
-    s = _WORDS.get(nbytes)
-    if s is None:
-        s = _WORDS[nbytes] = struct.Struct(f">{nbytes // 2}H")
-    return s
-
-
 class _Registers(ModbusPDU):
     """Reply of a register read: byte count, then big-endian words."""
 
@@ -120,7 +110,7 @@ class _Registers(ModbusPDU):
         n = data[0]
         if n & 1 or n + 1 > len(data):
             raise ValueError(f"byte count {n} for {len(data) - 1} data bytes")
-        self.registers = list(_words(n).unpack_from(data, 1))
+        self.registers = list(words(n).unpack_from(data, 1))
 
     def __str__(self) -> str:
         return self.__class__.__name__
@@ -141,7 +131,7 @@ class _WriteRegister(ModbusPDU):
     rtu_frame_size = 8
 
     def decode(self, data: bytes) -> None:
-        self.address, value = _HH.unpack_from(data, 0)
+        self.address, value = HH.unpack_from(data, 0)
         self.registers = [value]
 
     def __str__(self) -> str:
@@ -154,16 +144,7 @@ class _WriteRegisters(_WriteRegister):
     function_code = 16
 
     def decode(self, data: bytes) -> None:
-        self.address, self.count = _HH.unpack_from(data, 0)
-
-
-_HH = struct.Struct(">HH")
-#: Modbus TCP: MBAP header (transaction, protocol 0, length, unit) and the request PDUs.
-_MBAP = struct.Struct(">HHHB")
-_PDU_R = struct.Struct(">BHH")  # function 3/4: address, count
-_PDU_W1 = struct.Struct(">BHH")  # function 6: address, value
-_PDU_WN = struct.Struct(">BHHB")  # function 16: address, count, byte count (+ words)
-_PDU_RW = struct.Struct(">BHHHHB")  # function 23: read address/count, write address/count, bytes
+        self.address, self.count = HH.unpack_from(data, 0)
 
 
 class _Garbage(Exception):
@@ -375,12 +356,12 @@ class ModbusHardware(HardwareInterface):
         m = self.map
         v, buf = m.valve, m._vbuf
         if v.count == 1:
-            w = (lambda: _PDU_W1.pack(6, v.address, buf[0]), 6, 0, "write")
+            w = (lambda: PDU_W1.pack(6, v.address, buf[0]), 6, 0, "write")
         else:
             n = v.count
 
             def w16():
-                return _PDU_WN.pack(16, v.address, n, 2 * n) + _words(2 * n).pack(*buf)
+                return PDU_WN.pack(16, v.address, n, 2 * n) + words(2 * n).pack(*buf)
 
             w = (w16, 16, 0, "write")
         self._write_step = (self._transact_tcp,) + w
@@ -388,14 +369,14 @@ class ModbusHardware(HardwareInterface):
             r, n = m.reads[0], v.count
 
             def rw():
-                head = _PDU_RW.pack(23, r.address, r.count, v.address, n, 2 * n)
-                return head + _words(2 * n).pack(*buf)
+                head = PDU_RW.pack(23, r.address, r.count, v.address, n, 2 * n)
+                return head + words(2 * n).pack(*buf)
 
             self._steps = ((self._transact_tcp, rw, 23, r.count, "read/write"),)
             return
         steps = [self._write_step]
         for r in m.reads:
-            pdu = _PDU_R.pack(r.function_code, r.address, r.count)
+            pdu = PDU_R.pack(r.function_code, r.address, r.count)
             steps.append(
                 (self._transact_tcp, (lambda pdu=pdu: pdu), r.function_code, r.count, "read")
             )
@@ -419,11 +400,11 @@ class ModbusHardware(HardwareInterface):
             self.transactions += 1
             got = 0  # bytes of the reply received
             try:
-                sock.sendall(_MBAP.pack(tid, 0, len(pdu) + 1, self.device_id) + pdu)
+                sock.sendall(MBAP.pack(tid, 0, len(pdu) + 1, self.device_id) + pdu)
                 deadline = t0 + self._timeout_ns
                 head = self._recv(sock, 7, deadline)
                 got = 7
-                rtid, pid, length, uid = _MBAP.unpack(head)
+                rtid, pid, length, uid = MBAP.unpack(head)
                 if pid != 0 or rtid != tid or uid != self.device_id or not 2 <= length <= 254:
                     raise _Garbage(f"MBAP header {head.hex()} for transaction {tid}")
                 body = self._recv(sock, length - 1, deadline)
@@ -450,7 +431,7 @@ class ModbusHardware(HardwareInterface):
                     n = body[1] if len(body) > 1 else -1
                     if n >= 2 * count and n == len(body) - 2 and not n & 1:
                         self.acquired_ns = (t0 + t1) >> 1  # sampled between request and reply
-                        return _words(n).unpack_from(body, 2)
+                        return words(n).unpack_from(body, 2)
                     kind = GARBAGE
                     msg = (
                         f"{self.description}: {what}: reply of function {rfc} with {n} data "

@@ -35,7 +35,12 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from ..bag.cdr import joint_trajectory_point_packer, read_joint_state
-from ..core.commander import applies_commands_of, resolve_node_name
+from ..core.commander import (
+    DIAG_OUTPUT,
+    OUTPUT_ENABLED,
+    applies_commands_of,
+    resolve_node_name,
+)
 from ..core.config import AxisConfig, ConfigError
 from ..core.simulation import build_trajectory, trajectory_params
 from ..core.topics import (
@@ -272,9 +277,12 @@ class TrajectoryGeneratorNode(Node):
                         "starting without its word that it applies the controller's commands"
                     )
             elif applies_commands_of(self._plant_status[name], self._controllers) is False:
+                output = self._plant_status[name].get(DIAG_OUTPUT, OUTPUT_ENABLED)
                 self._waiting = (
                     f"waiting for {name} to apply the valve_command of "
-                    f"{', '.join(self._controllers)} (its /diagnostics)"
+                    f"{', '.join(self._controllers)} (its /diagnostics"
+                    + ("" if output == OUTPUT_ENABLED else f": output {output}, call its ~/enable")
+                    + ")"
                 )
                 return False
         return True

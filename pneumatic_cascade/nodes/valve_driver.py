@@ -47,10 +47,19 @@ from typing import Tuple
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from std_srvs.srv import SetBool, Trigger
 
+from ..core.commander import DIAG_OUTPUT
 from ..core.config import ConfigError
 from ..core.estimator import VelocityEstimator
 from ..core.handoff import CycleLink
-from ..hardware.driver import DISABLE, ENABLE, ESTOP, RESET, DriverCore, OperatorRequests
+from ..hardware.driver import (
+    CONNECT_PATIENCE_S,
+    DISABLE,
+    ENABLE,
+    ESTOP,
+    RESET,
+    DriverCore,
+    OperatorRequests,
+)
 from ..hardware.interface import make_backend
 from ..runtime.clock import TickClock, make_now_ns, steady_clock
 from ..runtime.command_input import CommandInput
@@ -157,7 +166,7 @@ class ValveDriverNode(LifecycleNode):
             )
         hw = make_backend(cfg, time.monotonic_ns)
         core = DriverCore(cfg, hw, time.monotonic_ns)
-        if not core.connect():
+        if not core.connect(CONNECT_PATIENCE_S):
             return self._refuse(f"{hw.description}: cannot open the device: {core.last_error}")
         self._core = core
         self._estimator = VelocityEstimator(cfg)
@@ -371,7 +380,7 @@ class ValveDriverNode(LifecycleNode):
         if core is not None:
             s = core.sample or (float("nan"),) * 3
             items += [
-                ("output", core.state),
+                (DIAG_OUTPUT, core.state),
                 ("fault", core.fault or "-"),
                 ("fault_message", core.fault_message or "-"),
                 ("connected", core.connected),
