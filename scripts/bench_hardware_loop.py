@@ -72,6 +72,8 @@ _RUNNING = re.compile(r"inputs valid: controller running")
 EXIT_TRIPPED = 3
 #: A floor period over this [ms]: the machine itself stalled (a plain 1 ms loop stays under it).
 FLOOR_STALL_MS = 5.0
+#: The goals the summary judges (the figures a hardware loop must show on 20 runs in a row).
+GOAL_GAP_MS, GOAL_TICKS_PERCENT, GOAL_PEAK_RATIO = 5.0, 99.9, 1.1
 #: Domains: 101..232 with a file lock per id, the scheme of the tests (test/ros_helpers.py), so
 #: the bench never shares a domain with a test run or another bench on this host.
 DOMAIN_IDS = tuple(range(101, 233))
@@ -463,6 +465,9 @@ def summarize_runs(recs, stall_ms: float) -> dict:
                 vals(lambda r: r.get("window_ticks_percent")), default=None
             ),
             "median_peak_mm": statistics.median(peaks) if peaks else None,
+            "median_peak_untripped_mm": _median(
+                [r["peak_mm"] for r in rs if r.get("peak_mm") is not None and not r["tripped"]]
+            ),
             "median_rms_mm": (
                 statistics.median(vals(lambda r: r.get("rms_mm"))) if peaks else None
             ),
@@ -477,10 +482,35 @@ def summarize_runs(recs, stall_ms: float) -> dict:
         (r["floor"]["max_ms"] for r in recs if r.get("floor")), default=None
     )
     m, s = out.get("modbus", {}), out.get("sim", {})
-    if m.get("median_peak_mm") and s.get("median_peak_mm"):
-        out["peak_ratio_modbus_over_sim"] = m["median_peak_mm"] / s["median_peak_mm"]
+    if m.get("median_peak_untripped_mm") and s.get("median_peak_untripped_mm"):
+        # runs that tripped compare nothing but the trip
+        out["peak_ratio_modbus_over_sim"] = (
+            m["median_peak_untripped_mm"] / s["median_peak_untripped_mm"]
+        )
     if m:
         out["claim_holds"] = m["trips"] == 0 and m["stalls"] == 0 and m["failed"] == 0
+        ratio = out.get("peak_ratio_modbus_over_sim")
+        out["goals"] = {
+            name: (value, value is not None and ok(value))
+            for name, value, ok in (
+                ("modbus trips == 0", m["trips"] + m["failed"], lambda v: v == 0),
+                (
+                    f"modbus longest stamp gap <= {GOAL_GAP_MS:g} ms",
+                    m["max_gap_ms"]["stamp"],
+                    lambda v: v <= GOAL_GAP_MS,
+                ),
+                (
+                    f"modbus window ticks >= {GOAL_TICKS_PERCENT:g} % in every run",
+                    m["min_window_ticks_percent"],
+                    lambda v: v >= GOAL_TICKS_PERCENT,
+                ),
+                (
+                    f"median peak modbus / sim <= {GOAL_PEAK_RATIO:g}",
+                    ratio,
+                    lambda v: v <= GOAL_PEAK_RATIO,
+                ),
+            )
+        }
     return out
 
 
@@ -502,13 +532,18 @@ def print_summary(s: dict) -> None:
             flush=True,
         )
     if "peak_ratio_modbus_over_sim" in s:
-        print(f"median peak modbus / sim: {s['peak_ratio_modbus_over_sim']:.3f}")
+        print(
+            f"median peak modbus / sim (runs that did not trip): "
+            f"{s['peak_ratio_modbus_over_sim']:.3f}"
+        )
     print(
         f"max floor (1 ms sleep loop) in the measured windows: {_f(s['max_floor_ms'])} ms "
         f"(2.00: none over 2 ms); over the whole runs, start and stop included: "
         f"{_f(s['max_floor_whole_runs_ms'])} ms; runs with a floor over {FLOOR_STALL_MS:g} ms "
         f"(the machine stalled): {s['machine_stalled_runs']}"
     )
+    for name, (value, met) in s.get("goals", {}).items():
+        print(f"goal {name}: {'met' if met else 'NOT MET'} ({_f(value, '.3g')})")
     if "claim_holds" in s:
         verdict = "HOLDS" if s["claim_holds"] else "DISPROVED"
         print(
