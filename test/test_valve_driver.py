@@ -55,15 +55,28 @@ def test_driver_publishes_the_contract_and_holds_null_until_enabled(rig):
     assert float(vals["valve_written_v"]) == NULL_V
     # the trajectory waits for the output (a reference run against a held valve would slam the
     # axis at the enable)
-    _, traj = lis.wait_diag("trajectory_generator", timeout=10)
+    _, traj = lis.wait_diag(
+        "trajectory_generator", lambda v, s: s.level != b"\x01" or "output disabled" in s.message
+    )
+    assert traj.level == b"\x01", traj.message
+    # a live trajectory change meanwhile is taken, and still waits for the gate
+    from rclpy.parameter import Parameter
+
+    client = lis.param_client("trajectory_generator")
+    assert client.wait_for_services(timeout_sec=20.0)
+    res = lis.call(client.set_parameters([Parameter("trajectory.amplitude_m", value=0.2)]))
+    assert res.results[0].successful, res.results[0].reason
+    vals, traj = lis.wait_diag("trajectory_generator", timeout=10, since=time.monotonic() + 0.1)
     assert traj.level == b"\x01" and "output disabled" in traj.message, traj.message
+    assert vals["restarts"] == "0"
     y0 = lis.latest("joint_states")[1].position[0]
     res = _enable(lis)
     assert res.success, res.message
     t_on = time.monotonic()
     vals, st = lis.wait_diag(DRIVER, lambda v, s: s.level == b"\x00", timeout=10, since=t_on)
     assert vals["output"] == "enabled" and st.message == "running"
-    lis.wait_diag("trajectory_generator", lambda v, s: s.level == b"\x00", timeout=10)
+    vals, _ = lis.wait_diag("trajectory_generator", lambda v, s: s.level == b"\x00", timeout=10)
+    assert "amplitude_m=0.2" in vals["trajectory"]
     lis.wait_for(
         lambda: abs(lis.latest("joint_states")[1].position[0] - y0) > 0.02, 10, "the axis moving"
     )

@@ -190,7 +190,7 @@ class TrajectoryGeneratorNode(Node):
     def _apply(self, old: AxisConfig, new: AxisConfig, keys, prepared) -> None:
         if STREAM_KEYS & set(keys):
             self._start_timer(new)
-        if prepared is not None and self._n_js:
+        if prepared is not None and self._traj is not None:  # before: the start gate decides
             self._restarts += 1
             self._start(prepared, "trajectory restarted")
         self.get_logger().info(
