@@ -9,9 +9,11 @@ Arguments:
                 the contract's topic names are relative, so a second axis runs beside the first.
     bag         the recorder's ``recorder.output_path`` (default: the value in config/axis.yaml).
     hardware    ``sim`` (default): plant_simulator; ``modbus``: valve_driver in its place, with the
-                register map ``map`` (default config/io_generic16.yaml) and then ``device``
+                register map ``map`` and then ``device`` added to its params.
+    map         the register map of ``hardware:=modbus`` (default config/io_generic16.yaml).
+    device      the I/O device's params file of ``hardware:=modbus``, loaded after the map
                 (default config/device_emulated.yaml: driver.* of the I/O device, and where a
-                calibration goes) added to its params.
+                calibration goes).
     emulate     with ``hardware:=modbus``: ``true`` also runs ``pneumatic-cascade emulate`` (the
                 emulated I/O module on 127.0.0.1, driver.port 5020) and enables the driver on
                 start; default ``false``: the device of the config, enabled by ``~/enable``.

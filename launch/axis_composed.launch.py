@@ -10,6 +10,9 @@ Arguments:
     hardware    ``sim`` (default) or ``modbus``: the valve driver in the simulator's place
                 (``axis_container --sampling-node valve_driver``), with the register map ``map``
                 and the I/O device's params file ``device`` (as axis.launch.py).
+    map         the register map of ``hardware:=modbus`` (default config/io_generic16.yaml).
+    device      the I/O device's params file of ``hardware:=modbus``, loaded after the map
+                (default config/device_emulated.yaml).
     emulate     with ``hardware:=modbus``: ``true`` also runs the emulated I/O module on
                 127.0.0.1:5020 and enables the driver on start (as axis.launch.py).
     model       the axis' identified model (``pneumatic-cascade identify --out``), loaded after

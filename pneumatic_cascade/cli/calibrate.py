@@ -6,7 +6,6 @@ map (``pneumatic-cascade up --config ... --config FILE``, the valve driver's
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -114,17 +113,21 @@ def register(sub) -> None:
         "valve.polarity) as a params file to load after the map. pressure-zero needs the supply "
         "off and the chambers vented, null-polarity and ends the supply on; on a terminal the "
         "command asks before each switch.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add_map_args(p, "driver.backend=modbus_rtu")
     p.add_argument(
         "--steps",
         default="safe-state,pressure-zero,null-polarity,ends",
-        help="comma-separated steps (run in this order: safe-state, pressure-zero, "
-        "null-polarity, ends)",
+        help="comma-separated steps, run in this order whatever the order given: safe-state "
+        "(always, first), pressure-zero, null-polarity, ends (default: all four)",
     )
     p.add_argument("--out", metavar="FILE", required=True, help="params file to write")
-    p.add_argument("--host", default=None, help="Modbus TCP host (default: driver.host)")
+    p.add_argument(
+        "--host",
+        default=None,
+        help="Modbus TCP host (default: driver.host); with --host or --port the backend is "
+        "modbus_tcp",
+    )
     p.add_argument("--port", type=int, default=None, help="Modbus TCP port (default: driver.port)")
     p.add_argument(
         "--rate",

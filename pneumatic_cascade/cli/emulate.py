@@ -111,17 +111,21 @@ def register(sub) -> None:
         description="Serve the simulated axis (plant + sensor model) as a Modbus device with "
         "the registers of a map file, until SIGINT/SIGTERM. Fault injection: control "
         "registers (see pneumatic_cascade/hardware/emulator.py).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add_map_args(p, "plant.mass_kg=3")
-    p.add_argument("--host", default="127.0.0.1", help="TCP address to listen on")
-    p.add_argument("--port", type=int, default=5020, help="TCP port (0: any free port)")
+    p.add_argument(
+        "--host", default="127.0.0.1", help="TCP address to listen on (default 127.0.0.1)"
+    )
+    p.add_argument(
+        "--port", type=int, default=5020, help="TCP port (0: any free port; default 5020)"
+    )
     p.add_argument(
         "--rtu",
         metavar="DEVICE",
         default=None,
         help="serve Modbus RTU on this serial device instead of TCP (driver.baud_rate, "
-        "parity, stop_bits); 'pty': a pseudo-terminal pair, the driver's end is printed",
+        "parity, stop_bits); 'pty': a pseudo-terminal pair, the driver's end is printed "
+        "(default: TCP)",
     )
     p.add_argument(
         "--rate",
@@ -135,7 +139,7 @@ def register(sub) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="first control (fault injection) holding register (default: 60000)",
+        help="first control (fault injection) holding register (default 60000)",
     )
     p.add_argument(
         "--watchdog",

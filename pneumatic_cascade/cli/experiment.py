@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import List
 
+from ..core.config import ROS_FILES
 from .errors import UserError
 
 
@@ -122,8 +123,11 @@ def register(sub) -> None:
         "-c",
         action="append",
         metavar="FILE",
-        help="ROS params file loaded after the ROS defaults, before the experiment's keys "
-        "(repeatable; e.g. your axis, config/sensors_realistic.yaml)",
+        help="ROS params file (repeatable, in order; e.g. your axis, "
+        "config/sensors_realistic.yaml). Unlike up's and simulate's --config, which replace "
+        "the default files, these are appended: loaded after the ROS system's files (config/"
+        + ", ".join(ROS_FILES)
+        + "), before the experiment's keys",
     )
     p.add_argument(
         "--set",
@@ -137,9 +141,26 @@ def register(sub) -> None:
     g = p.add_argument_group("ROS system (passed to `pneumatic-cascade up`)")
     g.add_argument("--hardware", choices=("sim", "modbus"), help="valve side (default sim)")
     g.add_argument("--map", metavar="FILE", help="register map (--hardware modbus)")
-    g.add_argument("--emulate", action=argparse.BooleanOptionalAction, default=None)
-    g.add_argument("--composed", action=argparse.BooleanOptionalAction, default=None)
-    g.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=None)
+    g.add_argument(
+        "--emulate",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="--hardware modbus: start the emulated I/O module (default, as up); "
+        "--no-emulate: the device of the config (driver.*)",
+    )
+    g.add_argument(
+        "--composed",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the four nodes in one process (default, as up); --no-composed: one process per node",
+    )
+    g.add_argument(
+        "--realtime",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="SCHED_FIFO where permitted (default, as up; see up --help); --no-realtime: "
+        "normal scheduling",
+    )
     g.add_argument("--domain-id", type=int, metavar="N", help="ROS_DOMAIN_ID")
     g.add_argument("--quiet", action="store_true", help="do not forward the nodes' output")
     g.add_argument("--summary", action="store_true", help="print the bag summary at the end")

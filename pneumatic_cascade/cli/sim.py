@@ -16,7 +16,14 @@ import sys
 from pathlib import Path
 from typing import Dict, List, Sequence, Tuple
 
-from ..core.config import AxisConfig, ConfigError, config_dir, default_paths, load_config
+from ..core.config import (
+    DEFAULT_FILES,
+    AxisConfig,
+    ConfigError,
+    config_dir,
+    default_paths,
+    load_config,
+)
 
 #: Built-in controller variants for ``sweep --variant``: (extra config files, overrides, label).
 VARIANTS: Dict[str, Tuple[Tuple[str, ...], Dict[str, object], str]] = {
@@ -41,8 +48,8 @@ def add_config_set_args(p: argparse.ArgumentParser, config_help: str, set_exampl
         action="append",
         metavar="FILE",
         default=None,
-        help=f"{config_help} (default: config/axis.yaml, config/controller.yaml, "
-        "config/trajectory.yaml)",
+        help=f"{config_help} (repeatable, in order; given, the --config files replace the "
+        "default files " + ", ".join(f"config/{n}" for n in DEFAULT_FILES) + ")",
     )
     p.add_argument(
         "--set",
@@ -50,7 +57,7 @@ def add_config_set_args(p: argparse.ArgumentParser, config_help: str, set_exampl
         action="append",
         metavar="KEY=VALUE",
         default=[],
-        help=f"override one parameter, e.g. --set {set_example}",
+        help=f"override one parameter (repeatable), e.g. --set {set_example}",
     )
 
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, TextIO, Tuple
 
-from ..core.config import DEFAULT_MAP
+from ..core.config import DEFAULT_MAP, ROS_FILES
 
 #: The emulated I/O module of ``up --hardware modbus`` (``pneumatic-cascade emulate``): started
 #: first, stopped last (it is the axis).
@@ -867,11 +867,13 @@ def cmd_up(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "up",
-        help="run the four ROS nodes (recorder, plant simulator, controller, trajectory) "
-        "as separate processes and record a bag",
-        description="Start bag_recorder, plant_simulator, trajectory_generator and "
-        "cascade_controller as separate processes (DDS on localhost only), run for --duration "
-        "seconds or until Ctrl-C, stop them (trajectory first, recorder last) and leave a bag. "
+        help="run the four ROS nodes (recorder, plant simulator or valve driver, trajectory, "
+        "controller), by default in one process, and record a bag",
+        description="Start bag_recorder, the valve side (plant_simulator; valve_driver with "
+        "--hardware modbus), trajectory_generator and cascade_controller, by default in one "
+        f"process ({CONTAINER}, one executor; --no-composed: one process per node), DDS on "
+        "localhost only; run for --duration seconds or until Ctrl-C, stop them (trajectory "
+        "first, recorder last) and leave a bag. "
         f"Exit code {EXIT_TRIPPED} when the axis ended latched (a controller trip, a refused "
         "commander, a valve driver fault; 1: a node failed, 2: a user error).",
     )
@@ -879,8 +881,10 @@ def register(subparsers) -> None:
         "--config",
         action="append",
         metavar="FILE",
-        help="ROS params file for every node (repeatable, in order; default "
-        "config/axis.yaml, controller.yaml, controller_robust.yaml, trajectory.yaml)",
+        help="ROS params file for every node (repeatable, in order). Given, the --config "
+        "files replace the default files (config/" + ", ".join(ROS_FILES) + "), so name "
+        "each one the run needs; the --map file is loaded before them, the --model files "
+        "after them",
     )
     p.add_argument(
         "--model",
@@ -923,10 +927,16 @@ def register(subparsers) -> None:
         "--realtime",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="run plant_simulator, cascade_controller and trajectory_generator with "
-        "SCHED_FIFO priorities 55/60/50 where permitted (CAP_SYS_NICE or an rtprio "
-        "limit), as ros2_control's controller manager does; otherwise normal "
-        "scheduling, with a warning (default: on; --no-realtime: normal scheduling)",
+        help="SCHED_FIFO where permitted (CAP_SYS_NICE or an rtprio limit), as "
+        "ros2_control's controller manager does: the one process (the default layout) at "
+        f"priority {CONTAINER_PRIORITY}; with --no-composed plant_simulator at "
+        f"{REALTIME_PRIORITIES['plant_simulator']}, valve_driver at "
+        f"{REALTIME_PRIORITIES['valve_driver']}, cascade_controller at "
+        f"{REALTIME_PRIORITIES['cascade_controller']}, trajectory_generator at "
+        f"{REALTIME_PRIORITIES['trajectory_generator']}, bag_recorder normal scheduling "
+        f"(nice +{RECORDER_NICE}); the emulated I/O module (--hardware modbus --emulate) at "
+        f"{REALTIME_PRIORITIES[EMULATOR]}. Where not permitted: normal scheduling, with a "
+        "warning (default: on; --no-realtime: normal scheduling)",
     )
     p.add_argument(
         "--composed",
