@@ -39,9 +39,6 @@ README_MAX_BYTES = 10_000
 #: Files the docs cite that a command writes, not the repository: path -> (subcommand, option)
 #: whose default it is (checked below).
 GENERATED = {"config/identified.yaml": ("identify", "--out")}
-#: Stale citations in files this test may not fix itself: (doc, citation). Each must still be
-#: there (remove the entry once the doc is fixed).
-KNOWN_STALE = {("docs/performance.md", "nodes/common")}
 
 #: A repository path in running text: config/..., docs/..., pneumatic_cascade/..., scripts/...
 PATH_RE = re.compile(
@@ -165,8 +162,6 @@ def test_cited_repository_paths_exist(doc):
         if cited not in GENERATED and not (REPO / cited).exists():
             missing.append(cited)
     for cited in sorted(set(MODULE_RE.findall(text))):
-        if (_rel(doc), cited) in KNOWN_STALE:
-            continue
         base = REPO / "pneumatic_cascade" / cited
         if not (base.with_suffix(".py").exists() or base.is_dir()):
             missing.append(cited)
@@ -196,17 +191,13 @@ def test_code_spans_are_closed(doc):
     assert text.count("`") % 2 == 0, f"{_rel(doc)}: an odd number of backticks"
 
 
-def test_exemptions_still_hold():
-    """GENERATED paths are what a command writes by default; KNOWN_STALE citations are still
-    there (drop the entry once the doc is fixed)."""
+def test_generated_paths_are_command_defaults():
+    """GENERATED paths are what a command writes by default."""
     parsers = dict(_all_parsers())
     for path, (command, option) in GENERATED.items():
         action = next(a for a in parsers[(command,)]._actions if option in a.option_strings)
         assert str(action.default) == path, (path, command, option, action.default)
         assert not (REPO / path).exists() or path in GENERATED
-    for doc, cited in KNOWN_STALE:
-        assert cited in (REPO / doc).read_text(), f"{doc} no longer cites {cited}: drop it here"
-        assert not (REPO / "pneumatic_cascade" / cited).with_suffix(".py").exists()
 
 
 # ------------------------------------------------------------------ topic contract

@@ -220,9 +220,9 @@ def _publishers(bag) -> dict:
 STALL_MS = 20.0
 
 
-def _command_gap_ms(bag, skip_s: float = 1.0) -> float:
-    """Longest gap [ms] between ``valve_command`` stamps ``skip_s`` or more after the trajectory's
-    start (first ``reference``: stamp − time_from_start)."""
+def _command_gap_ms(bag, skip_s: float = 1.0):
+    """(longest gap [ms] between ``valve_command`` stamps ``skip_s`` or more after the
+    trajectory's start (first ``reference``: stamp − time_from_start), that start [wall ns])."""
     import numpy as np
 
     from pneumatic_cascade.analysis.reading import load_run
@@ -232,7 +232,33 @@ def _command_gap_ms(bag, skip_s: float = 1.0) -> float:
     i = int(np.argmin(ref["log_ns"]))
     origin = int(ref["stamp_ns"][i] - round(ref["tfs"][i] * 1e9))
     t = np.sort(cmd[cmd >= origin + int(skip_s * 1e9)])
-    return float(np.diff(t).max()) * 1e-6
+    return float(np.diff(t).max()) * 1e-6, origin
+
+
+def _floor():
+    """scripts/bench_hardware_loop.py's floor: a 1 ms sleep loop in a process of its own."""
+    import importlib.util
+
+    path = REPO / "scripts" / "bench_hardware_loop.py"
+    spec = importlib.util.spec_from_file_location("bench_hardware_loop", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.Floor()
+
+
+def _floor_line(fl: dict, origin_ns) -> str:
+    """The floor's periods over 5 ms, in run time when the trajectory's start is known: whether
+    the machine stalled beside a failing run is evidence in its message, not a reason to skip."""
+    if not fl:
+        return "floor: not measured"
+    slow = [(end - d, d) for end, d in fl["slow"] if d > 5_000_000]
+    at = ", ".join(
+        f"{d * 1e-6:.1f} ms at "
+        + (f"t = {(t0 - origin_ns) * 1e-9:.2f} s" if origin_ns else f"{t0 * 1e-9:.2f}")
+        for t0, d in slow[:20]
+    )
+    head = f"floor (1 ms sleep loop beside the run): max {fl['max_ms']:.1f} ms"
+    return f"{head}; over 5 ms: {at or 'none'}"
 
 
 @pytest.mark.ros
@@ -249,11 +275,21 @@ def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(
     for f in files:
         cmd += ["--config", str(f)]
     cmd += ["--duration", "10", "--bag", str(bag), "--quiet", "--summary"]
-    p = subprocess.run(
-        cmd, cwd=str(REPO), env=ros_env(new_domain_id()), capture_output=True, text=True,
-        timeout=300,
-    )  # fmt: skip
-    out = p.stdout + p.stderr
+    floor = _floor().start()
+    try:
+        p = subprocess.run(
+            cmd, cwd=str(REPO), env=ros_env(new_domain_id()), capture_output=True, text=True,
+            timeout=300,
+        )  # fmt: skip
+    finally:
+        fl = floor.stop()
+    gap_ms = origin = None
+    if (bag / "metadata.yaml").exists():
+        try:
+            gap_ms, origin = _command_gap_ms(bag)
+        except Exception:  # noqa: BLE001 - an unreadable bag fails below, with the run's output
+            gap_ms = None
+    out = p.stdout + p.stderr + "\n" + _floor_line(fl, origin)
     assert p.returncode == 0, out
     pids = {m.group(1): int(m.group(2)) for m in re.finditer(r"started (\w+) \(pid (\d+)\)", out)}
     assert list(pids) == [runner.EMULATOR, runner.CONTAINER], out
@@ -271,8 +307,7 @@ def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(
     assert diags["valve_driver"]["output"] == "enabled" and diags["valve_driver"]["fault"] == "-"
     m = re.search(r"tracking error\s+peak ([\d.]+) mm", out)
     assert m, out
-    gap_ms = _command_gap_ms(bag)
-    assert gap_ms < STALL_MS, f"valve_command gap {gap_ms:.1f} ms\n{out}"
+    assert gap_ms is not None and gap_ms < STALL_MS, f"valve_command gap {gap_ms} ms\n{out}"
     assert float(m.group(1)) < 5.0, out
 
 
