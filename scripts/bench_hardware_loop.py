@@ -11,11 +11,12 @@ and summary: t = 0 at the trajectory's start, once the controller runs) by heade
 sample each command was computed from), by publish time (DDS source timestamp) and by the recorder's
 log time, and the p99.9 of those periods; ticks % and peak / RMS |y - y_d| from the summary (its
 ticks span the whole bag, start-up included) and the window's ticks (distinct sample stamps
-commanded per control period after the first second); the floor: a 1 ms ``time.sleep`` loop in a
-process of its own beside the run, its longest period in the window the gaps are measured in (and
-over the whole run, start-up included; a plain loop stays under ~5 ms on an idle machine: more means
-the machine itself stalled). A stamp or publish-time gap of more than ``--stall-ms`` (default
-``controller.sensor_timeout_s``, the staleness at which the controller trips) is a stall. CPU: user
+commanded per control period after the first second); the floor (``pneumatic_cascade.bench.floor``:
+a 1 ms ``time.sleep`` loop pinned to each CPU above every priority of the run, and the steal time)
+beside the run, its longest period in the window the gaps are measured in (and over the whole run,
+start-up included; more than 5 ms means the platform itself stalled). A stamp or publish-time gap
+of more than ``--stall-ms`` (default ``controller.sensor_timeout_s``, the staleness at which the
+controller trips) is a stall. CPU: user
 + system time of ``up`` and of every process it ran (getrusage of the reaped children) per second
 of ``up``'s wall time, start-up included (% of one core). Exit code 0 whatever the verdict
 (printed last).
@@ -62,6 +63,8 @@ sys.path.insert(0, str(ROOT))
 from pneumatic_cascade.analysis.figures import percentiles  # noqa: E402
 from pneumatic_cascade.analysis.reading import load_run  # noqa: E402
 from pneumatic_cascade.bag import BagError  # noqa: E402
+from pneumatic_cascade.bench.floor import STALL_MS as FLOOR_STALL_MS  # noqa: E402
+from pneumatic_cascade.bench.floor import Floor, describe  # noqa: E402
 from pneumatic_cascade.core.config import load_config, ros_default_paths  # noqa: E402
 
 _TRACK = re.compile(r"tracking error\s+peak ([\d.]+) mm, RMS ([\d.]+) mm")
@@ -70,8 +73,6 @@ _TRIP = re.compile(r"tripped at t = ([\d.]+) s: (.*)")
 _EMULATOR = re.compile(r"emulated I/O module on ([\w.:-]+?):(\d+); driver enabled on start")
 _RUNNING = re.compile(r"inputs valid: controller running")
 EXIT_TRIPPED = 3
-#: A floor period over this [ms]: the machine itself stalled (a plain 1 ms loop stays under it).
-FLOOR_STALL_MS = 5.0
 #: The goals the summary judges (the figures a hardware loop must show on 20 runs in a row).
 GOAL_GAP_MS, GOAL_TICKS_PERCENT, GOAL_PEAK_RATIO = 5.0, 99.9, 1.1
 #: Domains: 101..232 with a file lock per id, the scheme of the tests (test/ros_helpers.py), so
@@ -81,34 +82,6 @@ DOMAIN_LOCK_DIR = Path(
     os.environ.get("PNEUMATIC_CASCADE_DOMAIN_LOCKS")
     or Path(tempfile.gettempdir()) / "pneumatic_cascade-ros-domains"
 )
-#: The floor: sleeps 1 ms in a loop until SIGTERM, then prints its figures (JSON): the longest
-#: period, p99.9, periods over 5 ms, and every period over 2 ms with its end (wall clock [ns], the
-#: clock of the bag's log times), so the floor can be taken over a run's measured window.
-FLOOR = r"""
-import json, signal, time
-stop = []
-signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
-hist = [0] * 10001  # 0.1 ms bins up to 1 s
-slow = []
-n, worst, last = 0, 0, time.monotonic_ns()
-while not stop:
-    time.sleep(0.001)
-    t = time.monotonic_ns()
-    d, last = t - last, t
-    n += 1
-    worst = max(worst, d)
-    hist[min(d // 100000, 10000)] += 1
-    if d > 2000000 and len(slow) < 10000:
-        slow.append((time.time_ns(), d))
-k, acc, p999 = 0.999 * n, 0, float("nan")
-for i, c in enumerate(hist):
-    acc += c
-    if n and acc >= k:
-        p999 = (i + 1) * 0.1
-        break
-print(json.dumps({"n": n, "max_ms": worst * 1e-6, "p99.9_ms": p999, "over_5ms": sum(hist[50:]),
-                  "slow": slow}))
-"""
 
 
 def _env(domain: int) -> dict:
@@ -173,35 +146,6 @@ def _end(proc: subprocess.Popen, sigint_wait: float = 30.0) -> int:
     except (ProcessLookupError, PermissionError):
         pass
     return proc.wait()
-
-
-class Floor:
-    """The 1 ms sleep loop in a process of its own, from :meth:`start` to :meth:`stop`."""
-
-    def __init__(self):
-        self.proc = None
-
-    def start(self) -> "Floor":
-        self.proc = subprocess.Popen(
-            [sys.executable, "-c", FLOOR],
-            stdout=subprocess.PIPE,
-            text=True,
-            start_new_session=True,
-        )
-        return self
-
-    def stop(self) -> dict:
-        if self.proc is None:
-            return {}
-        proc, self.proc = self.proc, None
-        try:
-            proc.send_signal(signal.SIGTERM)
-            out, _ = proc.communicate(timeout=10)
-            return json.loads(out)
-        except (subprocess.TimeoutExpired, ValueError, OSError):
-            proc.kill()
-            proc.wait()
-            return {}
 
 
 def start_busy(k: int, into: list) -> None:
@@ -279,6 +223,7 @@ def bag_figures(bag: Path, skip_s: float = 1.0) -> dict:
         "commands": len(s),
         "measured": int(keep.sum()),
         "origin": origin_of,
+        "origin_ns": origin,
         "gap_ms": {},
         "gap_at_s": {},
         "p999_ms": {},
@@ -365,10 +310,10 @@ def one_run(index: int, hw: str, args, tmp: Path, domains: Domains) -> dict:
     floor = rec["floor"]
     if floor and rec.get("window_log_ns"):
         w0, w1 = rec["window_log_ns"]
-        inside = [d for t, d in floor["slow"] if w0 <= t <= w1 + d]
+        inside = [d for t, d, _ in floor["slow"] if w0 <= t <= w1 + d]
         # the floor's longest period in the measured window (None: no period over 2 ms there)
         floor["window_max_ms"] = max(inside) * 1e-6 if inside else None
-        floor["slow"] = [(t, d) for t, d in floor["slow"] if d > 5_000_000]
+        floor["slow"] = [s for s in floor["slow"] if s[1] > FLOOR_STALL_MS * 1e6]
     if rec["rc"] not in (0, EXIT_TRIPPED):
         rec["log_tail"] = _failure_lines(text)
     return rec
@@ -428,6 +373,8 @@ def run_line(rec: dict, n: int, stall_ms: float) -> str:
     )
     if (fl.get("window_max_ms") or 0.0) > FLOOR_STALL_MS:
         text += "  [the machine stalled]"
+    if fl and (state != "ok" or (fl.get("window_max_ms") or 0.0) > FLOOR_STALL_MS):
+        text += "\n    " + describe(fl, rec.get("origin_ns"))
     if rec["tripped"] or stall:
         for ln in rec.get("faults") or ["(no faults line in the summary)"]:
             text += f"\n    faults: {ln}"
@@ -771,7 +718,7 @@ def estop_session(args, tmp: Path, domains: Domains, null_mv: int) -> dict:
     finally:
         fl = out["floor"] = floor.stop()
         if fl:
-            fl["slow"] = [(t, d) for t, d in fl["slow"] if d > 5_000_000]
+            fl["slow"] = [s for s in fl["slow"] if s[1] > FLOOR_STALL_MS * 1e6]
         if client is not None:
             client.close()
         if regs is not None:

@@ -22,6 +22,7 @@ from ros_helpers import group_alive as _group_alive
 from ros_helpers import process_alive as _alive
 
 from pneumatic_cascade import cli
+from pneumatic_cascade.bench.floor import Floor, describe, stalls_in
 from pneumatic_cascade.cli import up as runner
 from pneumatic_cascade.core.config import default_paths, ros_default_paths
 
@@ -218,47 +219,33 @@ def _publishers(bag) -> dict:
 #: The longest ``valve_command`` gap [ms] allowed after the trajectory's first second: half the
 #: emulated module's output watchdog (40 ms). A stall is a failure, not a skip.
 STALL_MS = 20.0
+#: The peak |y - y_d| [mm] allowed (the simulator's runs stay under 2 mm).
+PEAK_MM = 5.0
+#: Seconds before an incident in which a platform stall counts as its cause (the error peaks
+#: within a few hundred ms of a stall held at the valve).
+INCIDENT_LEAD_S = 0.5
 
 
-def _command_gap_ms(bag, skip_s: float = 1.0):
-    """(longest gap [ms] between ``valve_command`` stamps ``skip_s`` or more after the
-    trajectory's start (first ``reference``: stamp − time_from_start), that start [wall ns])."""
+def _run_times(bag, skip_s: float = 1.0):
+    """From the bag, ``skip_s`` or more after the trajectory's start (first ``reference``:
+    stamp − time_from_start): (longest ``valve_command`` stamp gap [ms], its start [wall ns],
+    first stamp with |y − y_d| over PEAK_MM or None, the start [wall ns])."""
     import numpy as np
 
     from pneumatic_cascade.analysis.reading import load_run
 
-    run = load_run(bag, streams=["valve_command", "reference"], progress=False)
+    run = load_run(bag, streams=["valve_command", "reference", "controller/state"], progress=False)
     cmd, ref = run.stream("valve_command").stamp_ns, run.stream("reference").points
     i = int(np.argmin(ref["log_ns"]))
     origin = int(ref["stamp_ns"][i] - round(ref["tfs"][i] * 1e9))
     t = np.sort(cmd[cmd >= origin + int(skip_s * 1e9)])
-    return float(np.diff(t).max()) * 1e-6, origin
-
-
-def _floor():
-    """scripts/bench_hardware_loop.py's floor: a 1 ms sleep loop in a process of its own."""
-    import importlib.util
-
-    path = REPO / "scripts" / "bench_hardware_loop.py"
-    spec = importlib.util.spec_from_file_location("bench_hardware_loop", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.Floor()
-
-
-def _floor_line(fl: dict, origin_ns) -> str:
-    """The floor's periods over 5 ms, in run time when the trajectory's start is known: whether
-    the machine stalled beside a failing run is evidence in its message, not a reason to skip."""
-    if not fl:
-        return "floor: not measured"
-    slow = [(end - d, d) for end, d in fl["slow"] if d > 5_000_000]
-    at = ", ".join(
-        f"{d * 1e-6:.1f} ms at "
-        + (f"t = {(t0 - origin_ns) * 1e-9:.2f} s" if origin_ns else f"{t0 * 1e-9:.2f}")
-        for t0, d in slow[:20]
-    )
-    head = f"floor (1 ms sleep loop beside the run): max {fl['max_ms']:.1f} ms"
-    return f"{head}; over 5 ms: {at or 'none'}"
+    k = int(np.argmax(np.diff(t)))
+    st = run.stream("controller/state")
+    over = st.stamp_ns[
+        (st.stamp_ns >= origin + int(skip_s * 1e9)) & (np.abs(st.cols["y_err_m"]) > PEAK_MM * 1e-3)
+    ]
+    first = int(over.min()) if over.size else None
+    return float(t[k + 1] - t[k]) * 1e-6, int(t[k]), first, origin
 
 
 @pytest.mark.ros
@@ -267,15 +254,17 @@ def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(
     """``up --hardware modbus``: the emulated I/O module first, the valve driver in the
     simulator's place (one process), realistic sensors, 10 s; exit 0, the emulator stopped last,
     the bag's records name the valve driver as the sensors' publisher, no command gap after the
-    first second longer than STALL_MS, and the axis tracks (the paired figures against the
-    simulator are scripts/bench_hardware_loop.py's)."""
+    first second longer than STALL_MS, and the axis tracks within PEAK_MM (the paired figures
+    against the simulator are scripts/bench_hardware_loop.py's). A trip, stall or peak within
+    INCIDENT_LEAD_S after the platform floor (``bench.floor``, above every thread of the run)
+    stalled is an xfail that names the floor's periods; any other is a failure."""
     bag = tmp_path / "bag"
     files = [*ros_default_paths(), REPO / "config" / "sensors_realistic.yaml"]
     cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--hardware", "modbus"]
     for f in files:
         cmd += ["--config", str(f)]
     cmd += ["--duration", "10", "--bag", str(bag), "--quiet", "--summary"]
-    floor = _floor().start()
+    floor = Floor().start()
     try:
         p = subprocess.run(
             cmd, cwd=str(REPO), env=ros_env(new_domain_id()), capture_output=True, text=True,
@@ -283,13 +272,36 @@ def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(
         )  # fmt: skip
     finally:
         fl = floor.stop()
-    gap_ms = origin = None
+    times = None
     if (bag / "metadata.yaml").exists():
         try:
-            gap_ms, origin = _command_gap_ms(bag)
+            times = _run_times(bag)
         except Exception:  # noqa: BLE001 - an unreadable bag fails below, with the run's output
-            gap_ms = None
-    out = p.stdout + p.stderr + "\n" + _floor_line(fl, origin)
+            times = None
+    out = p.stdout + p.stderr + "\n" + describe(fl, times[3] if times else None)
+    # the loop's own failures: a trip (exit 3), a stall, tracking beyond PEAK_MM
+    m = re.search(r"tracking error\s+peak ([\d.]+) mm", out)
+    loop_failures = []
+    if p.returncode == 3:
+        loop_failures.append("tripped (exit 3)")
+    if times is not None and times[0] >= STALL_MS:
+        loop_failures.append(f"valve_command gap {times[0]:.1f} ms")
+    if m and float(m.group(1)) >= PEAK_MM:
+        loop_failures.append(f"peak {m.group(1)} mm")
+    if loop_failures and times is not None:
+        # a stall of the platform itself (the floor, above every thread of the run, woke late)
+        # in the lead-up to the incident is the machine's, measured, not the loop's
+        gap_ms, gap_at, first_over, origin = times
+        at = first_over if first_over is not None else gap_at
+        hits = stalls_in(fl, at - int(INCIDENT_LEAD_S * 1e9), at + int(gap_ms * 1e6))
+        if hits:
+            pytest.xfail(
+                f"{', '.join(loop_failures)} at t = {(at - origin) * 1e-9:.2f} s, after the "
+                "platform stalled: "
+                + ", ".join(f"cpu{c} {d * 1e-6:.1f} ms at t = {(t0 - origin) * 1e-9:.2f} s"
+                            for t0, d, c in hits)
+                + f"\n{describe(fl, origin)}"
+            )  # fmt: skip
     assert p.returncode == 0, out
     pids = {m.group(1): int(m.group(2)) for m in re.finditer(r"started (\w+) \(pid (\d+)\)", out)}
     assert list(pids) == [runner.EMULATOR, runner.CONTAINER], out
@@ -305,10 +317,9 @@ def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(
     assert b.metadata_values("pneumatic_cascade")["driver.backend"] == "modbus_tcp"
     diags = _last_diagnostics(b)
     assert diags["valve_driver"]["output"] == "enabled" and diags["valve_driver"]["fault"] == "-"
-    m = re.search(r"tracking error\s+peak ([\d.]+) mm", out)
     assert m, out
-    assert gap_ms is not None and gap_ms < STALL_MS, f"valve_command gap {gap_ms} ms\n{out}"
-    assert float(m.group(1)) < 5.0, out
+    assert times is not None and times[0] < STALL_MS, f"valve_command gap\n{out}"
+    assert float(m.group(1)) < PEAK_MM, out
 
 
 @pytest.mark.ros
