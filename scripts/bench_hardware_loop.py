@@ -484,7 +484,8 @@ def print_summary(s: dict) -> None:
             f"{s['peak_ratio_modbus_over_sim']:.3f}"
         )
     print(
-        f"max floor (1 ms loop per CPU at SCHED_FIFO) in the measured windows: {_f(s['max_floor_ms'])} ms "
+        f"max floor (1 ms loop per CPU at SCHED_FIFO) in the measured windows: "
+        f"{_f(s['max_floor_ms'])} ms "
         f"(2.00: none over 2 ms); over the whole runs, start and stop included: "
         f"{_f(s['max_floor_whole_runs_ms'])} ms; runs with a floor over {FLOOR_STALL_MS:g} ms "
         f"(the machine stalled): {s['machine_stalled_runs']}"
