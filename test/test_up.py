@@ -248,16 +248,10 @@ def _run_times(bag, skip_s: float = 1.0):
     return float(t[k + 1] - t[k]) * 1e-6, int(t[k]), first, origin
 
 
-@pytest.mark.ros
-@pytest.mark.slow
-def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(tmp_path):
-    """``up --hardware modbus``: the emulated I/O module first, the valve driver in the
-    simulator's place (one process), realistic sensors, 10 s; exit 0, the emulator stopped last,
-    the bag's records name the valve driver as the sensors' publisher, no command gap after the
-    first second longer than STALL_MS, and the axis tracks within PEAK_MM (the paired figures
-    against the simulator are scripts/bench_hardware_loop.py's). A trip, stall or peak within
-    INCIDENT_LEAD_S after the platform floor (``bench.floor``, above every thread of the run)
-    stalled is an xfail that names the floor's periods; any other is a failure."""
+def _modbus_up(tmp_path):
+    """``up --hardware modbus`` with realistic sensors for 10 s, the floor (``bench.floor``,
+    above every thread of the run) beside it: (the process, its output with the floor's
+    periods, ``_run_times`` of the bag or None, the floor, the summary's peak [mm] or None)."""
     bag = tmp_path / "bag"
     files = [*ros_default_paths(), REPO / "config" / "sensors_realistic.yaml"]
     cmd = [sys.executable, "-m", "pneumatic_cascade.cli", "up", "--hardware", "modbus"]
@@ -276,33 +270,27 @@ def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(
     if (bag / "metadata.yaml").exists():
         try:
             times = _run_times(bag)
-        except Exception:  # noqa: BLE001 - an unreadable bag fails below, with the run's output
+        except Exception:  # noqa: BLE001 - an unreadable bag fails the caller, with the output
             times = None
     out = p.stdout + p.stderr + "\n" + describe(fl, times[3] if times else None)
-    # the loop's own failures: a trip (exit 3), a stall, tracking beyond PEAK_MM
     m = re.search(r"tracking error\s+peak ([\d.]+) mm", out)
-    loop_failures = []
-    if p.returncode == 3:
-        loop_failures.append("tripped (exit 3)")
-    if times is not None and times[0] >= STALL_MS:
-        loop_failures.append(f"valve_command gap {times[0]:.1f} ms")
-    if m and float(m.group(1)) >= PEAK_MM:
-        loop_failures.append(f"peak {m.group(1)} mm")
-    if loop_failures and times is not None:
-        # a stall of the platform itself (the floor, above every thread of the run, woke late)
-        # in the lead-up to the incident is the machine's, measured, not the loop's
-        gap_ms, gap_at, first_over, origin = times
-        at = first_over if first_over is not None else gap_at
-        hits = stalls_in(fl, at - int(INCIDENT_LEAD_S * 1e9), at + int(gap_ms * 1e6))
-        if hits:
-            pytest.xfail(
-                f"{', '.join(loop_failures)} at t = {(at - origin) * 1e-9:.2f} s, after the "
-                "platform stalled: "
-                + ", ".join(f"cpu{c} {d * 1e-6:.1f} ms at t = {(t0 - origin) * 1e-9:.2f} s"
-                            for t0, d, c in hits)
-                + f"\n{describe(fl, origin)}"
-            )  # fmt: skip
-    assert p.returncode == 0, out
+    return p, out, times, fl, (float(m.group(1)) if m else None)
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(tmp_path):
+    """``up --hardware modbus``: the emulated I/O module first, the valve driver in the
+    simulator's place (one process), realistic sensors, 10 s. It ends with exit 0, or with
+    runner.EXIT_TRIPPED and the trip's line; the emulator started first and stopped last, no
+    process left; the bag is whole and readable, its records name the valve driver as the
+    sensors' publisher; after a run that did not trip the driver's output is enabled without a
+    fault. The tracking goals (no trip, no stall, peak within PEAK_MM) do not hold on every run
+    yet: test_acceptance_up_hardware_modbus_never_stalls_or_trips judges them."""
+    p, out, times, _fl, peak = _modbus_up(tmp_path)
+    assert p.returncode in (0, runner.EXIT_TRIPPED), out
+    if p.returncode == runner.EXIT_TRIPPED:
+        assert re.search(r"^tripped at t = \d+\.\d+ s: ", p.stdout, re.M), out
     pids = {m.group(1): int(m.group(2)) for m in re.finditer(r"started (\w+) \(pid (\d+)\)", out)}
     assert list(pids) == [runner.EMULATOR, runner.CONTAINER], out
     stopped = [m.group(1) for m in re.finditer(r"up: stopping (\w+)", out)]
@@ -312,14 +300,47 @@ def test_up_hardware_modbus_runs_the_paper_scenario_through_the_emulated_module(
 
     from pneumatic_cascade.bag import open_bag
 
-    b = open_bag(bag)
+    b = open_bag(tmp_path / "bag")
+    assert b.has_summary and not b.truncated
     assert _publishers(b)["/joint_states"] == ["/valve_driver"]
     assert b.metadata_values("pneumatic_cascade")["driver.backend"] == "modbus_tcp"
-    diags = _last_diagnostics(b)
-    assert diags["valve_driver"]["output"] == "enabled" and diags["valve_driver"]["fault"] == "-"
-    assert m, out
-    assert times is not None and times[0] < STALL_MS, f"valve_command gap\n{out}"
-    assert float(m.group(1)) < PEAK_MM, out
+    assert times is not None and peak is not None, out
+    if p.returncode == 0:
+        diags = _last_diagnostics(b)
+        assert diags["valve_driver"]["output"] == "enabled", out
+        assert diags["valve_driver"]["fault"] == "-", out
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.acceptance
+def test_acceptance_up_hardware_modbus_never_stalls_or_trips(tmp_path):
+    """Issue goal, not met on every run yet (figures: docs/performance.md): no trip, no
+    ``valve_command`` gap of STALL_MS after the first second, peak within PEAK_MM. A failure
+    within INCIDENT_LEAD_S after the platform floor stalled is an xfail that names the floor's
+    periods; any other is a failure. ``pytest -m acceptance``."""
+    p, out, times, fl, peak = _modbus_up(tmp_path)
+    assert times is not None and peak is not None, out
+    loop_failures = []
+    if p.returncode == runner.EXIT_TRIPPED:
+        loop_failures.append("tripped (exit 3)")
+    if times[0] >= STALL_MS:
+        loop_failures.append(f"valve_command gap {times[0]:.1f} ms")
+    if peak >= PEAK_MM:
+        loop_failures.append(f"peak {peak} mm")
+    gap_ms, gap_at, first_over, origin = times
+    at = first_over if first_over is not None else gap_at
+    hits = stalls_in(fl, at - int(INCIDENT_LEAD_S * 1e9), at + int(gap_ms * 1e6))
+    if loop_failures and hits:
+        # the platform itself (the floor, above every thread of the run) woke late just before
+        pytest.xfail(
+            f"{', '.join(loop_failures)} at t = {(at - origin) * 1e-9:.2f} s, after the "
+            "platform stalled: "
+            + ", ".join(f"cpu{c} {d * 1e-6:.1f} ms at t = {(t0 - origin) * 1e-9:.2f} s"
+                        for t0, d, c in hits)
+            + f"\n{describe(fl, origin)}"
+        )  # fmt: skip
+    assert not loop_failures, out
 
 
 @pytest.mark.ros
