@@ -9,7 +9,11 @@
 # Loop-delay compensation (DelayCompensator, not in the paper, docs/MODEL.md §5.4): the valve side
 # latches each command at its next sample (simulator.actuation: next_sample, axis.yaml), and the
 # law acts on y, ẏ, p1, p2 predicted over that period (full_state).
-# Figures: docs/decisions/robust-preset.md, docs/decisions/loop-delay.md.
+# A held or missed command (a stalled I/O cycle) leaves a pressure error far outside the boundary
+# layer, which the switching term alone closes at k = 5 MPa/s: reaching_rate_per_s adds a rate
+# proportional to the excess beyond Phi (docs/MODEL.md §5.1), nothing inside the layer.
+# Figures: docs/decisions/robust-preset.md, docs/decisions/loop-delay.md,
+# docs/decisions/hardware-cycle.md.
 /**:
   ros__parameters:
     controller:
@@ -20,3 +24,4 @@
       lambda_per_s: 250.0
       k_pa_per_s: 5.0e6
       boundary_layer_pa: 25000.0
+      reaching_rate_per_s: 20.0

@@ -57,6 +57,26 @@ def test_equations_16_to_21_by_hand():
     assert len(c.signals()) == len(SIGNAL_NAMES)
 
 
+@pytest.mark.parametrize("p2", [1.70e5, 3.0e5, 1.0e5])  # inside the layer, beyond it either side
+def test_reaching_rate_acts_only_beyond_the_boundary_layer(p2):
+    """(21) with -q·dz(p̃Δ), dz(x) = x - Φ·sat(x/Φ): zero inside the layer, q·(|p̃Δ| - Φ) beyond
+    it, with the sign of p̃Δ (docs/MODEL.md §5.1)."""
+    args = (0.4, 0.3, 4.2e5, p2, 1.0, 0.401, 0.31, 0.9, -2.0)
+    base = CascadeController(CFG)
+    base.update(*args)
+    q = 60.0
+    c = CascadeController(CFG.replace(**{"controller.reaching_rate_per_s": q}))
+    c.update(*args)
+    phi, p_err = CFG.controller.boundary_layer_pa, base.p_delta_err
+    dz = math.copysign(max(abs(p_err) - phi, 0.0), p_err)
+    assert c.p_delta_err == base.p_delta_err
+    assert c.u_hat == pytest.approx(base.u_hat - q * dz, rel=1e-12, abs=1e-9)
+    if abs(p_err) <= phi:
+        assert c.u_hat == base.u_hat
+    else:
+        assert dz != 0.0 and (c.u_hat - base.u_hat) * p_err < 0.0  # V_pneu falls faster
+
+
 def test_lyapunov_function_does_not_increase_in_the_ideal_case():
     """No friction, exact mass (M = M̂), true acceleration, 10 kHz: V = V1 + V2 of eq. (27) falls
     monotonically from a perturbed start until it reaches the small residual set of the sampling."""

@@ -50,6 +50,7 @@ GAIN_KEYS = (
     "controller.k_pa_per_s",
     "controller.boundary_layer_pa",
     "controller.kp_pressure_per_s",
+    "controller.reaching_rate_per_s",
     "controller.acceleration_source",
     "controller.pressure_demand_limit",
 )

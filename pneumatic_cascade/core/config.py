@@ -477,6 +477,14 @@ class ControllerParams:
         "[0, 1e5]",
         "kp·T_s ≤ 1 at the highest control rate (the sampled pressure loop is unstable beyond 2)",
     )
+    reaching_rate_per_s: float = _param(
+        0.0,
+        "1/s",
+        "q: a proportional reaching rate -q·(p̃Δ - Φ·sat(p̃Δ/Φ)) outside the boundary layer "
+        f"(none inside it); also (kp + q)·T_s ≤ {KP_PRESSURE_TS_MAX:g}",
+        "[0, 1e5]",
+        "(kp + q)·T_s ≤ 1 at the highest control rate, as kp",
+    )
     coupling_term: bool = _param(
         True, "-", "include the -A·s term of (21) (numerically negligible in SI)"
     )
@@ -564,7 +572,7 @@ class ControllerParams:
     gain_ramp_s: float = _param(
         0.1,
         "s",
-        "a live change of the gains (cascade: M̂, K_D, λ, k, Φ, kp; pid: kp, ki, kd, "
+        "a live change of the gains (cascade: M̂, K_D, λ, k, Φ, kp, q; pid: kp, ki, kd, "
         "kp_pressure) moves them linearly from the values in force to the new ones over this "
         "time, starting at the next sample (bumpless); 0 = at the next sample",
         "[0, 1]",
@@ -1465,6 +1473,14 @@ def _sampled_loop_checks(cfg: AxisConfig) -> None:
             f"config key 'controller.kp_pressure_per_s' = {k.kp_pressure_per_s!r}: kp·T_s = "
             f"{k.kp_pressure_per_s * ts:.4g} with {rate}; must be <= {KP_PRESSURE_TS_MAX:g} "
             "(beyond it the sampled pressure loop, an integrator under ZOH, is unstable)"
+        )
+    q_ts = (k.kp_pressure_per_s + k.reaching_rate_per_s) * ts
+    if q_ts > KP_PRESSURE_TS_MAX:
+        raise ConfigError(
+            f"config key 'controller.reaching_rate_per_s' = {k.reaching_rate_per_s!r}: "
+            f"(kp + q)·T_s = {q_ts:.4g} with {rate}, controller.kp_pressure_per_s = "
+            f"{k.kp_pressure_per_s!r}; must be <= {KP_PRESSURE_TS_MAX:g} (beyond it the sampled "
+            "pressure loop outside the boundary layer is unstable)"
         )
     for key, val in (
         ("controller.sensor_timeout_s", k.sensor_timeout_s),

@@ -7,7 +7,8 @@ Per sample (docs/MODEL.md), with ỹ = y - y_d (measured minus desired):
 3. ``dpΔd/dt = [M̂·(y⃛_d - λ·ddỹ) - K_D·(ddỹ + λ·dỹ)]/A`` (needs ÿ: see ``acceleration_source``)
 4. ``p̃Δ = (p1 - p2) - pΔd``                                                 (12)
 5. ``ĥ = -r·A·ẏ·(p1/V1 + p2/V2)``                                           (10)
-6. ``û = dpΔd/dt - ĥ - k·sat(p̃Δ/Φ) - kp·p̃Δ - A·s``                         (21)
+6. ``û = dpΔd/dt - ĥ - k·sat(p̃Δ/Φ) - kp·p̃Δ - q·dz(p̃Δ) - A·s``              (21)
+   with ``dz(x) = x - Φ·sat(x/Φ)``, zero inside the boundary layer (§5.1)
 7. ``U = U0 + inverse valve map(û)`` with dead-zone inverse and saturation    (9), §3.4
 
 The mass estimate ``M̂`` (0.3 kg in the paper) does not follow the plant, and the law knows nothing
@@ -238,8 +239,8 @@ class CascadeController(_LiveConfig):
     attributes (and :meth:`signals`).
     """
 
-    #: Ramped on a live change (:class:`GainRamp`): M̂, K_D, λ, k, Φ, kp.
-    GAINS = ("m_hat", "kd", "lam", "k", "phi", "kp")
+    #: Ramped on a live change (:class:`GainRamp`): M̂, K_D, λ, k, Φ, kp, q.
+    GAINS = ("m_hat", "kd", "lam", "k", "phi", "kp", "q")
 
     def __init__(self, cfg: AxisConfig):
         self._init_config(cfg)
@@ -254,6 +255,7 @@ class CascadeController(_LiveConfig):
             k.k_pa_per_s,
             k.boundary_layer_pa,
             k.kp_pressure_per_s,
+            k.reaching_rate_per_s,
         )
 
     def _load(self, cfg: AxisConfig) -> None:
@@ -370,6 +372,12 @@ class CascadeController(_LiveConfig):
         else:
             sw = 1.0 if p_err > 0.0 else (-1.0 if p_err < 0.0 else 0.0)
         u_hat = p_d_dot - h_hat - self.k * sw - self.kp * p_err  # (21)
+        if self.q != 0.0:  # a proportional reaching rate beyond the layer (V̇ only falls)
+            phi = self.phi
+            if p_err > phi:
+                u_hat -= self.q * (p_err - phi)
+            elif p_err < -phi:
+                u_hat -= self.q * (p_err + phi)
         if self.coupling:
             u_hat -= A * s
         voltage, opening, saturated = self.valve.invert(u_hat, p1, p2, v1, v2, self.g_min)
