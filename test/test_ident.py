@@ -17,8 +17,6 @@ import pytest
 
 from pneumatic_cascade.bag.offline import OfflineBagWriter
 from pneumatic_cascade.core.config import AxisConfig, config_dir, default_paths, load_config
-from pneumatic_cascade.core.estimator import VelocityEstimator
-from pneumatic_cascade.core.sensors import SensorModel
 from pneumatic_cascade.core.simulation import simulate
 from pneumatic_cascade.ident import (
     IdentError,
@@ -53,44 +51,16 @@ HEAVY = {
 }
 
 
-class _Sensed:
-    """The sample the controller saw (the run's sensor model and estimator, same seed, fed the
-    same true states): the bag records sensed values, as the ROS simulator publishes them."""
-
-    __slots__ = ("y", "v", "p1", "p2", "cfg", "sens", "est", "dt")
-
-    def __init__(self, cfg: AxisConfig):
-        self.cfg, self.sens, self.dt = cfg, None, 1.0 / cfg.controller.control_rate_hz
-        src = cfg.estimator.velocity_source
-        self.est = None if src in ("sensor", "auto") else VelocityEstimator(cfg)
-
-    def update(self, plant):
-        first = self.sens is None
-        if first:
-            self.sens = SensorModel(
-                self.cfg.simulator, 1.0 / self.dt, plant.y, plant.v, plant.p1, plant.p2
-            )
-        self.sens.push(plant.y, plant.v, plant.p1, plant.p2)
-        self.y, self.v, self.p1, self.p2 = self.sens.read()
-        if self.est is not None:
-            if first:
-                self.est.reset(self.y)
-            self.v = self.est.update(self.y, self.p1, self.p2, self.dt)
-        return self
-
-
 def write_run(path, overrides, sensors=True, skip_ticks=()):
     """Simulate ``overrides`` over the default axis (+ realistic sensors) into a bag at ``path``
     holding the sensed samples; ticks in ``skip_ticks`` are not written (missing samples)."""
     cfg = load_config([*default_paths(), *([SENSORS] if sensors else [])], overrides)
     writer = OfflineBagWriter(path, cfg, START_NS)
-    sensed = _Sensed(cfg) if cfg.simulation.sensor_model else None
     k = [0]
 
-    def on_tick(t, plant, ctrl, ref):
-        view = sensed.update(plant) if sensed is not None else plant
+    def on_tick(t, sample, ctrl, ref):
         if k[0] not in skip_ticks:
-            writer.on_tick(t, view, ctrl, ref)
+            writer.on_tick(t, sample, ctrl, ref)
         k[0] += 1
 
     try:

@@ -54,6 +54,31 @@ def test_recorded_gains_replay_with_zero_deviation(sim_bag, tmp_path):
     assert s["reference_mode"] == "stamp" and s["config_changes"] == {}
 
 
+def test_a_bag_with_the_sensor_model_holds_what_the_controller_saw(tmp_path_factory, tmp_path):
+    """``simulate --bag`` with realistic sensors records the sensed samples (quantised, noisy,
+    the estimator's velocity), as the ROS simulator publishes them, not the true state: the
+    positions lie on the sensor's grid, differ from the true positions, and the commands
+    replay from them exactly."""
+    d = tmp_path_factory.mktemp("sensed")
+    bag = d / "bag"
+    files = ["config/axis.yaml", "config/controller.yaml", "config/trajectory.yaml"]
+    args = ["simulate", "--duration", "2", "--out", str(d / "out"), "--bag", str(bag), "-q"]
+    for f in (*files, "config/sensors_realistic.yaml"):
+        args += ["--config", str(REPO / f)]
+    assert main(args) == 0
+    run = load_run(bag)
+    js = run.stream(T.JOINT_STATES.name)
+    y = js.cols["y"]
+    q = 1.0 / 32767
+    assert np.abs(y / q - np.round(y / q)).max() < 1e-6, "positions on the 16-bit grid"
+    true_y = np.genfromtxt(d / "out" / "timeseries.csv", delimiter=",", names=True)["y_m"]
+    n = min(len(true_y), len(y))
+    assert 1e-6 < np.abs(y[:n] - true_y[:n]).mean() < 1e-4, "sensed, not the true state"
+    r = _cli("replay", str(bag), "--check", "--json", str(tmp_path / "r.json"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert json.loads((tmp_path / "r.json").read_text())["max_abs_du_v"] == 0.0
+
+
 def test_other_gains_give_a_deviation(sim_bag, tmp_path):
     png = tmp_path / "cmp.png"
     r = _cli(

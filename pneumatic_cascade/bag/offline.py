@@ -71,8 +71,10 @@ class OfflineBagWriter:
             )
         )
 
-    def on_tick(self, t, plant, ctrl, ref) -> None:
-        """Write one control tick: the sample the controller used, its reference and its output."""
+    def on_tick(self, t, sample, ctrl, ref) -> None:
+        """Write one control tick: the sample the controller used (``simulate``'s
+        :class:`~pneumatic_cascade.core.simulation.Sample`: sensed values with
+        ``simulation.sensor_model``), its reference and its output."""
         stamp = self.t0 + int(round(t * _NS))
         w = self.writer.write
         w(
@@ -81,16 +83,16 @@ class OfflineBagWriter:
                 JointState(
                     stamp,
                     (topics.AXIS_JOINT,),
-                    (plant.y,),
-                    (plant.v,),
-                    (self.A * (plant.p1 - plant.p2),),
+                    (sample.y,),
+                    (sample.v,),
+                    (self.A * (sample.p1 - sample.p2),),
                     "",
                 )
             ),
             stamp,
         )
-        w(self.p1, encode_fluid_pressure(FluidPressure(stamp, plant.p1, 0.0, "")), stamp)
-        w(self.p2, encode_fluid_pressure(FluidPressure(stamp, plant.p2, 0.0, "")), stamp)
+        w(self.p1, encode_fluid_pressure(FluidPressure(stamp, sample.p1, 0.0, "")), stamp)
+        w(self.p2, encode_fluid_pressure(FluidPressure(stamp, sample.p2, 0.0, "")), stamp)
         yd, vd, ad, jd = ref
         w(
             self.ref,

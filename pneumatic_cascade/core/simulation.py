@@ -24,7 +24,7 @@ import time
 from array import array
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict, NamedTuple, Optional
 
 from .config import AxisConfig
 from .control_loop import ControlLoop
@@ -110,6 +110,17 @@ def steady_window(cfg: AxisConfig) -> tuple:
     return sim.window_start_s, sim.window_start_s + sim.window_periods * period
 
 
+class Sample(NamedTuple):
+    """One tick's sample as the controller saw it, what the ROS simulator publishes: the sensor
+    model's y, p1, p2 and the velocity of ``estimator.velocity_source`` with
+    ``simulation.sensor_model``, the true state without."""
+
+    y: float
+    v: float
+    p1: float
+    p2: float
+
+
 @dataclass
 class SimResult:
     """Time series of one closed-loop run (columns ``BASE_COLUMNS + SIGNAL_NAMES``), its config."""
@@ -168,9 +179,9 @@ def simulate(
     """Run one closed-loop simulation of ``cfg`` for ``duration_s`` (default
     ``simulation.duration_s``).
 
-    ``progress(fraction)`` is called about every 0.5 simulated seconds; ``on_tick(t, plant, ctrl,
-    ref)``
-    (if given) after every controller update, e.g. to write a bag.
+    ``progress(fraction)`` is called about every 0.5 simulated seconds; ``on_tick(t, sample, ctrl,
+    ref)`` (if given) after every controller update with the :class:`Sample` the controller saw,
+    e.g. to write a bag.
     """
     duration = cfg.simulation.duration_s if duration_s is None else duration_s
     plant = PneumaticAxis(cfg)
@@ -233,7 +244,7 @@ def simulate(
             base((t, y, v, a, p1, p2, yd, vd, ad, jd, plant.z))
             sig(signals())
         if on_tick is not None:
-            on_tick(t, plant, ctrl, (yd, vd, ad, jd))
+            on_tick(t, Sample(ym, vm, p1m, p2m), ctrl, (yd, vd, ad, jd))
         if delay_frac == 0.0 and not queue:
             step(u, dt)
         else:

@@ -258,41 +258,6 @@ def duration_s(cfg: AxisConfig, start_m: Optional[float] = None) -> float:
     return t + TAIL_S
 
 
-class _Sensed:
-    """The sample the controller saw offline (``simulation.sensor_model``): a twin of the
-    simulation's sensor model and velocity estimator, started on the plant's state at the first
-    tick and fed the same true states in the same order (so the same noise draws), for the bag
-    (the ROS simulator publishes sensed values too)."""
-
-    __slots__ = ("y", "v", "p1", "p2", "_cfg", "_push", "_read", "_est", "_dt")
-
-    def __init__(self, cfg: AxisConfig):
-        self._cfg = cfg
-        self._dt = 1.0 / cfg.controller.control_rate_hz
-        self._push = None
-
-    def update(self, plant) -> "_Sensed":
-        if self._push is None:
-            from ..core.estimator import VelocityEstimator
-            from ..core.sensors import SensorModel
-
-            cfg = self._cfg
-            sens = SensorModel(cfg.simulator, 1.0 / self._dt, plant.y, plant.v, plant.p1, plant.p2)
-            self._push, self._read = sens.push, sens.read
-            src = cfg.estimator.velocity_source
-            self._est = None if src in ("sensor", "auto") else VelocityEstimator(cfg)
-            first = True
-        else:
-            first = False
-        self._push(plant.y, plant.v, plant.p1, plant.p2)
-        self.y, self.v, self.p1, self.p2 = self._read()
-        if self._est is not None:
-            if first:
-                self._est.reset(self.y)
-            self.v = self._est.update(self.y, self.p1, self.p2, self._dt)
-        return self
-
-
 def run_offline(
     name: str,
     path: Union[str, Path],
@@ -313,15 +278,8 @@ def run_offline(
         {"name": exp.name, "purpose": exp.purpose, "duration_s": t_end},
         name="pneumatic_cascade.experiment",
     )
-    on_tick = writer.on_tick
-    if cfg.simulation.sensor_model:
-        sensed, write = _Sensed(cfg), writer.on_tick
-
-        def on_tick(t, plant, ctrl, ref):
-            write(t, sensed.update(plant), ctrl, ref)
-
     try:
-        return simulate(cfg, duration_s=t_end, on_tick=on_tick)
+        return simulate(cfg, duration_s=t_end, on_tick=writer.on_tick)
     finally:
         writer.close()
 
