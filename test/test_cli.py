@@ -27,6 +27,7 @@ def _cli(*args):
         (["simulate", "--set", "trajectory.amplitude_m=0.7"], "leaves the stroke"),
         (["simulate", "--set", "trajectory.omega_rad_s=20.0"], "axis limit"),
         (["simulate", "--mass", "abc"], "--mass"),
+        (["simulate", "--model", "/nonexistent_model.yaml"], "/nonexistent_model.yaml"),
         (["sweep", "--masses", "1,x"], "--masses"),
         (["sweep", "--variant", "fancy"], "--variant"),
         (["fly"], "invalid choice"),
@@ -59,6 +60,25 @@ def test_simulate_writes_time_series_and_summary(tmp_path, capsys):
     assert len(rows) == 1001
     out = capsys.readouterr().out
     assert "peak |e|" in out and "warning" not in out
+
+
+def test_simulate_model_is_loaded_after_the_default_files(tmp_path):
+    """``simulate --model FILE`` as ``up --model``: the default files keep their gains, the
+    model file's keys come after them (and after --config files), --set last."""
+    model = tmp_path / "identified.yaml"
+    model.write_text(
+        "/**:\n  ros__parameters:\n    model:\n      mass_kg: 2.5\n"
+        "      mass_feedforward: true\n    controller:\n      kd_n_s_per_m: 900.0\n"
+    )
+    out = tmp_path / "out"
+    args = ["simulate", "--duration", "0.2", "--out", str(out), "-q", "--model", str(model)]
+    assert main(args) == 0
+    c = json.loads((out / "summary.json").read_text())["config"]
+    assert c["model.mass_kg"] == 2.5 and c["model.mass_feedforward"] is True
+    assert c["controller.kd_n_s_per_m"] == 900.0 and c["controller.lambda_per_s"] == 60.0
+    assert main([*args, "--set", "controller.kd_n_s_per_m=700"]) == 0
+    c = json.loads((out / "summary.json").read_text())["config"]
+    assert c["controller.kd_n_s_per_m"] == 700.0
 
 
 def test_sweep_json_records_and_figures(tmp_path, capsys):

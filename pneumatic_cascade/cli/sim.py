@@ -61,10 +61,23 @@ def add_config_set_args(p: argparse.ArgumentParser, config_help: str, set_exampl
     )
 
 
+def add_model_arg(p: argparse.ArgumentParser) -> None:
+    """``--model FILE`` (repeatable): identified model files loaded after the config files."""
+    p.add_argument(
+        "--model",
+        action="append",
+        metavar="FILE",
+        help="the axis' identified model (the file `pneumatic-cascade identify --out` wrote; "
+        "repeatable, e.g. the axis, then the payload): loaded after the config files, so the "
+        "controller compensates friction and inertia with it (docs/MODEL.md §5.3)",
+    )
+
+
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     add_config_set_args(
         p, "ROS params YAML file(s), loaded in order", "controller.kd_n_s_per_m=800"
     )
+    add_model_arg(p)
     p.add_argument(
         "--controller", choices=("cascade", "pid"), help="controller (simulation.controller)"
     )
@@ -87,6 +100,7 @@ def _positive_float(text: str) -> float:
 def _config_from_args(args, extra_files: Sequence[str] = (), extra_overrides=None) -> AxisConfig:
     files: List[Path] = [Path(f) for f in (args.config or default_paths())]
     files += [config_dir() / f for f in extra_files]
+    files += [Path(f) for f in getattr(args, "model", None) or ()]  # after the gains
     overrides: Dict[str, object] = dict(extra_overrides or {})
     from ..core.config import parse_override
 

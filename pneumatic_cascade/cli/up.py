@@ -865,6 +865,8 @@ def cmd_up(args) -> int:
 
 
 def register(subparsers) -> None:
+    from .sim import add_model_arg
+
     p = subparsers.add_parser(
         "up",
         help="run the four ROS nodes (recorder, plant simulator or valve driver, trajectory, "
@@ -886,14 +888,7 @@ def register(subparsers) -> None:
         "each one the run needs; the --map file is loaded before them, the --model files "
         "after them",
     )
-    p.add_argument(
-        "--model",
-        action="append",
-        metavar="FILE",
-        help="the axis' identified model (the file `pneumatic-cascade identify --out` wrote; "
-        "repeatable, e.g. the axis, then the payload): loaded after the config files, so the "
-        "controller compensates friction and inertia with it (docs/MODEL.md §5.3)",
-    )
+    add_model_arg(p)
     p.add_argument(
         "--set",
         action="append",
