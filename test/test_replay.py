@@ -69,7 +69,7 @@ def test_a_bag_with_the_sensor_model_holds_what_the_controller_saw(tmp_path_fact
     run = load_run(bag)
     js = run.stream(T.JOINT_STATES.name)
     y = js.cols["y"]
-    q = 1.0 / 32767
+    q = run.config.simulator.position_quantum_m
     assert np.abs(y / q - np.round(y / q)).max() < 1e-6, "positions on the 16-bit grid"
     true_y = np.genfromtxt(d / "out" / "timeseries.csv", delimiter=",", names=True)["y_m"]
     n = min(len(true_y), len(y))
