@@ -112,15 +112,16 @@ def test_stopped_controller_is_caught_by_the_watchdog_and_latches_the_trip(axis)
     assert cfg.controller.max_following_error_m > 0.0  # test_safe_defaults.py
     ctrl = start_axis(lis, runner, procs)
 
-    def trajectory_time():
-        last = lis.latest("reference")
-        if last is None or not last[1].points:
-            return -1.0
-        tfs = last[1].points[0].time_from_start
-        return tfs.sec + 1e-9 * tfs.nanosec
-
+    # the stop is scheduled on the trajectory's own clock (system time): a reference message says
+    # when its point 0 applies (stamp) and where on the trajectory it is (time_from_start), so
+    # stamp - time_from_start is the trajectory's start whatever this process's lag in reading it
+    first = lis.wait_for(lambda: lis.latest("reference"), 90, "the first reference")[1]
+    tfs = first.points[0].time_from_start
+    t_start_ns = _stamp_ns(first) - (tfs.sec * 10**9 + tfs.nanosec)
     t_stop_traj = STOP_MID_TRAJECTORY_S - STOP_S / 2.0
-    lis.wait_for(lambda: trajectory_time() >= t_stop_traj, 90, "the axis in mid-motion")
+    lead_s = (t_start_ns + int(t_stop_traj * 1e9) - time.time_ns()) * 1e-9
+    assert lead_s > 0.0, f"the first reference came {-lead_s:.2f} s after the stop time"
+    time.sleep(lead_s)
     newest = {kv.key: kv.value for kv in lis.diag("cascade_controller").values}
     assert newest["following_error_trip"] == "-", "tripped before the stop: " + str(newest)
     os.kill(ctrl.pid, signal.SIGSTOP)
@@ -129,6 +130,12 @@ def test_stopped_controller_is_caught_by_the_watchdog_and_latches_the_trip(axis)
     t_cont_ns = time.time_ns()
     os.kill(ctrl.pid, signal.SIGCONT)
     t_cont = time.monotonic()
+    # the stimulus as meant: the reference ran on far while the axis was held (near a turning
+    # point it would come back to the held axis, and no trip would be due)
+    lis.wait_for(lambda: _stamp_ns(lis.latest("reference")[1]) > t_cont_ns, 30, "a reference")
+    travel_m = abs(reference_at(lis, t_cont_ns) - reference_at(lis, t_stop_ns))
+    print(f"the reference ran {1e3 * travel_m:.1f} mm during the stop")
+    assert travel_m > 2.0 * cfg.controller.max_following_error_m
     # after SIGCONT: the controller trips (documented: latched until reset) ...
     vals, st = lis.wait_diag(
         "cascade_controller",
@@ -148,7 +155,26 @@ def test_stopped_controller_is_caught_by_the_watchdog_and_latches_the_trip(axis)
     codes = runner.stop()
     assert all(rc == 0 for rc in codes.values()), codes
 
-    _check_bag(runner.bag_path, cfg, t_stop_ns, t_cont_ns)
+    _check_bag(runner.bag_path, cfg, t_stop_ns, t_cont_ns, t_stop_traj)
+
+
+def _stamp_ns(msg):
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def reference_at(lis, t_ns):
+    """y_d [m] at system time ``t_ns`` from the reference messages the listener holds (the
+    message applying then, its point nearest ``t_ns``)."""
+    msgs = lis.since("reference", 0.0)
+    msg = max((m for m in msgs if _stamp_ns(m) <= t_ns), key=_stamp_ns)
+    dt_ns = [
+        (p.time_from_start.sec - msg.points[0].time_from_start.sec) * 10**9
+        + p.time_from_start.nanosec
+        - msg.points[0].time_from_start.nanosec
+        for p in msg.points
+    ]
+    i = int(np.argmin(np.abs(_stamp_ns(msg) + np.array(dt_ns) - t_ns)))
+    return msg.points[i].positions[0]
 
 
 def adiabatic_constants(plant, gamma, y_m, p1_pa, p2_pa):
@@ -193,7 +219,7 @@ def _statuses(run, node):
     ]
 
 
-def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
+def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns, t_stop_traj):
     from pneumatic_cascade.analysis.faults import run_faults
     from pneumatic_cascade.analysis.figures import error_series, time_origin_ns
     from pneumatic_cascade.analysis.reading import load_run
@@ -208,6 +234,12 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns):
         return np.sort(
             np.array([p for _n, _l, p, _d in bag.iter_messages(topics={topic})], np.int64)
         )
+
+    ref = run.stream(T.REFERENCE.name)
+    k = int(np.searchsorted(ref.stamp_ns, t_stop_ns))
+    assert 0 < k < ref.stamp_ns.size, "reference messages around the stop"
+    at_stop_s = float(ref.cols["tfs"][k])
+    print(f"stop at trajectory time {at_stop_s:.3f} s (meant {t_stop_traj:.3f} s)")
 
     pub = publish_times(T.VALVE_COMMAND.name)
     before = pub[pub <= t_stop_ns]

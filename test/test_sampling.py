@@ -56,6 +56,18 @@ def test_bad_commands_put_the_valve_at_null_and_say_why():
     assert not c.have_cmd
 
 
+def test_a_command_older_than_the_watchdog_timeout_is_rejected():
+    # a controller stopped (SIGSTOP, a stall) between its sample and its publish sends, on
+    # resuming, a command for a sample long gone: the watchdog's timeout bounds a command's age
+    c = intake(**{"simulator.command_timeout_s": 0.05})
+    assert c.command(1, 1, 6.0, 10 * MS, 10 * MS, 1, age_ns=49 * MS) == FOLLOWS
+    assert c.command(2, 1, 4.0, 11 * MS, 11 * MS, 2, age_ns=508 * MS) == REJECTED
+    assert c.last_rejected == (
+        "computed from a sample 508.0 ms old (> simulator.command_timeout_s = 0.05 s)"
+    )
+    assert list(c.pend)[-1] == (11 * MS, c.u_null, -1) and c.u_last == 6.0
+
+
 def test_a_refused_or_closed_gate_holds_null_once():
     c = CommandIntake(AxisConfig(), OpenGate(admit=False))
     assert c.command(1, 1, 6.0, 5, 5, 1) == REFUSED

@@ -4,10 +4,10 @@ per sample-clock tick. The plant simulator drives both classes; a valve driver d
 
 * :class:`CommandIntake`: ``valve_command`` messages with their receive times, the commander gate
   (:mod:`pneumatic_cascade.core.commander`), range checks (a bad command puts the valve at null from
-  that moment, never clipped), and the watchdog (no valid command for
-  ``simulator.command_timeout_s`` -> null). It keeps the queue of ``(t_ns, U, stamp)`` commands,
-  each
-  acting from the moment it was received (causal zero-order hold).
+  that moment, never clipped; so does a command computed from a sample older than the watchdog's
+  timeout), and the watchdog (no valid command for ``simulator.command_timeout_s`` -> null). It
+  keeps the queue of ``(t_ns, U, stamp)`` commands, each acting from the moment it was received
+  (causal zero-order hold).
 * :class:`PlantSampler`: the plant advanced on the sample clock's grid in whole steps of the sample
   period, under that hold (:func:`~pneumatic_cascade.core.plant.hold_interval`), with catch-up
   after a
@@ -70,12 +70,16 @@ class CommandIntake:
         self.u_null = v.null_voltage_v
         self.timeout_ns = int(cfg.simulator.command_timeout_s * 1e9)
 
-    def command(self, stamp: int, npos: int, u: float, at_ns: int, now_ns: int, seq) -> int:
+    def command(
+        self, stamp: int, npos: int, u: float, at_ns: int, now_ns: int, seq, age_ns: int = 0
+    ) -> int:
         """A decoded ``valve_command`` (stamp, position count, position[0] = U; ``npos`` < 0: it
         did not decode) received at steady time ``at_ns``, taken at the tick of ``now_ns``,
-        publication sequence number ``seq``; the gate sees every message, decoded or not.
-        FOLLOWS: the first valid one after the watchdog or the start; REJECTED
-        (:attr:`last_rejected`); REFUSED by the gate; else NOTHING."""
+        publication sequence number ``seq``, ``age_ns`` after its stamp (the sample it was
+        computed from); the gate sees every message, decoded or not. FOLLOWS: the first valid one
+        after the watchdog or the start; REJECTED (:attr:`last_rejected`; also a command older
+        than the watchdog's timeout: a controller stopped between its sample and its publish);
+        REFUSED by the gate; else NOTHING."""
         if not self.gate.admit(seq):
             if not self.refusing:
                 self.refusing = True
@@ -84,6 +88,12 @@ class CommandIntake:
         self.refusing = False
         if npos < 1:
             return self.reject("malformed message" if npos < 0 else "no position[0]", at_ns)
+        if age_ns > self.timeout_ns:
+            return self.reject(
+                f"computed from a sample {age_ns * 1e-6:.1f} ms old (> "
+                f"simulator.command_timeout_s = {self.timeout_ns * 1e-9:g} s)",
+                at_ns,
+            )
         if self.u_min <= u <= self.u_max:  # False for nan
             self.pend.append((at_ns, u, stamp))
             self.u_last = u

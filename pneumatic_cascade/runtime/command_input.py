@@ -77,7 +77,7 @@ class CommandInput:
             stamp, npos, u, _nv, _v = read_joint_state(data)
         except struct.error:
             stamp, npos, u = -1, -1, float("nan")
-        r = intake.command(stamp, npos, u, at_ns, now_ns, seq)
+        r = intake.command(stamp, npos, u, at_ns, now_ns, seq, received_ns - stamp)
         if r == REJECTED:
             self._log.warn(
                 "reject",
