@@ -27,7 +27,11 @@ until the emulator's output register (holding 60002, the valve voltage applied n
 than 50 mV off null, call ``/valve_driver/estop`` (std_srvs/Trigger) from this process' own node,
 poll the register until it reads null and stays there (``--null-hold-ms``, so a command crossing
 null is not taken for it): latency at the device; also the service round trip (replies are
-opaque: only timed). Then ``~/reset`` and ``~/enable`` (true), 0.5 s of motion, the next call.
+opaque: only timed). The path in three shares, from the driver's ``/diagnostics``
+(``estop_request_monotonic_ns``, ``estop_latency_ms``; one monotonic clock for all processes):
+call -> the driver's service callback (this process's send, DDS, the driver's executor), callback
+-> null written (the hand-off to the I/O cycle), written -> seen by this process's poll. Then
+``~/reset`` and ``~/enable`` (true), 0.5 s of motion, the next call.
 
 ``--busy K``: K background ``python -c "while True: pass"`` processes during all of it.
 
@@ -535,8 +539,12 @@ class Client:
 
     def __init__(self, domain: int):
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import SetBool, Trigger
+
+        from pneumatic_cascade.core import topics as T
+        from pneumatic_cascade.core.topics import qos_profile
 
         self._SetBool, self._Trigger = SetBool, Trigger
         self.ctx = rclpy.Context()
@@ -549,6 +557,37 @@ class Client:
         self.estop = self.node.create_client(Trigger, "/valve_driver/estop")
         self.reset = self.node.create_client(Trigger, "/valve_driver/reset")
         self.enable = self.node.create_client(SetBool, "/valve_driver/enable")
+        self._driver_lock = threading.Lock()
+        # (estops, estop_latency_ms, estop_request_monotonic_ns) of the newest status
+        self._driver = (0, float("nan"), 0)
+        self.node.create_subscription(
+            DiagnosticArray, T.DIAGNOSTICS.name, self._on_diag, qos_profile(T.DIAGNOSTICS)
+        )
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            if st.name == "valve_driver":
+                v = {kv.key: kv.value for kv in st.values}
+                if "estops" in v:
+                    with self._driver_lock:
+                        self._driver = (
+                            int(v["estops"]),
+                            float(v["estop_latency_ms"]),
+                            int(v["estop_request_monotonic_ns"]),
+                        )
+
+    def driver_estop(self, count: int, timeout: float = 3.0):
+        """``(callback time [monotonic ns], callback -> null written [ms])`` of the driver's
+        ``count``-th e-stop (its /diagnostics; CLOCK_MONOTONIC is one clock for every process of
+        the machine), or None if no status says so within ``timeout``."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self._driver_lock:
+                n, ms, t_cb = self._driver
+            if n >= count:
+                return (t_cb, ms) if n == count else None
+            time.sleep(0.02)
+        return None
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException
@@ -701,6 +740,13 @@ def estop_session(args, tmp: Path, domains: Domains, null_mv: int) -> dict:
             else:
                 fut.cancel()
                 call["service_rtt_ms"] = None
+            # the driver's share: its service callback -> null written (the rest is this process
+            # sending the call and seeing the null at the device)
+            drv = client.driver_estop(i + 1)
+            if drv is not None and t_null is not None:
+                t_cb, call["driver_ms"] = drv
+                call["to_callback_ms"] = (t_cb - t0) * 1e-6
+                call["readback_ms"] = (t_null - t_cb) * 1e-6 - call["driver_ms"]
             res, _, _ = client.trigger(client.reset)
             call["reset_reply"] = None if res is None else [res.success, res.message]
             for _ in range(20):  # the driver may refuse until its next cycle with a sample
@@ -730,17 +776,31 @@ def estop_session(args, tmp: Path, domains: Domains, null_mv: int) -> dict:
     return out
 
 
+P_KEYS = ("p50", "p99", "max")
+
+
 def estop_stats(out: dict) -> dict:
     calls = out["calls"]
     lat = [c["null_latency_ms"] for c in calls if c.get("null_latency_ms") is not None]
     rtt = [c["service_rtt_ms"] for c in calls if c.get("service_rtt_ms") is not None]
+
+    def share(key):
+        return [c[key] for c in calls if c.get(key) is not None]
+
     return {
         "calls": len(calls),
         "not_nulled": sum(c.get("null_latency_ms") is None for c in calls),
         "no_reply": sum(c.get("service_rtt_ms") is None for c in calls),
         "null_latency_ms": {k: percentiles(lat)[k] for k in ("p50", "p99", "max")},
         "service_rtt_ms": {k: percentiles(rtt)[k] for k in ("p50", "p99", "max")},
+        "to_callback_ms": {k: percentiles(share("to_callback_ms"))[k] for k in P_KEYS},
+        "driver_ms": {k: percentiles(share("driver_ms"))[k] for k in P_KEYS},
+        "readback_ms": {k: percentiles(share("readback_ms"))[k] for k in P_KEYS},
     }
+
+
+def _pct(p: dict) -> str:
+    return f"p50 {_f(p['p50'], '.3f')}  p99 {_f(p['p99'], '.3f')}  max {_f(p['max'], '.3f')} ms"
 
 
 def print_estop(out: dict) -> None:
@@ -751,6 +811,9 @@ def print_estop(out: dict) -> None:
         f"no reply {s['no_reply']}\n"
         f"  null at device  p50 {lat['p50']:.3f}  p99 {lat['p99']:.3f}  max {lat['max']:.3f} ms\n"
         f"  service RTT     p50 {rtt['p50']:.3f}  p99 {rtt['p99']:.3f}  max {rtt['max']:.3f} ms\n"
+        f"  the null's path: call -> driver's callback {_pct(s['to_callback_ms'])}\n"
+        f"                   callback -> written     {_pct(s['driver_ms'])}\n"
+        f"                   written -> seen here    {_pct(s['readback_ms'])}\n"
         f"  floor during the calls: max {_f(out.get('floor', {}).get('max_ms'))} ms; "
         f"up exit code {out.get('up_rc')}",
         flush=True,

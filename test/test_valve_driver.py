@@ -85,20 +85,35 @@ def test_driver_publishes_the_contract_and_holds_null_until_enabled(rig):
 
 
 def test_estop_latches_null_until_reset_and_a_new_enable(rig):
+    from rclpy.parameter import Parameter
+
     lis = rig.listener
     start_driven_axis(rig)
+    # a periodic status far beyond the waits below: each status after a request is its own
+    client = lis.param_client(DRIVER)
+    assert client.wait_for_services(timeout_sec=20.0)
+    res = lis.call(client.set_parameters([Parameter("driver.diagnostics_period_s", value=600.0)]))
+    assert res.results[0].successful, res.results[0].reason
+    lis.wait_diag(DRIVER, timeout=5, since=time.monotonic())  # the next periodic one: now 600 s
     res = _trigger(lis, "estop")
     t_stop = time.monotonic()
     assert res.success and "latched" in res.message
-    vals, st = lis.wait_diag(DRIVER, timeout=5, since=t_stop)
+    vals, st = lis.wait_diag(DRIVER, timeout=10, since=t_stop)
     assert st.level == b"\x02" and "e-stop" in st.message
     assert float(vals["valve_written_v"]) == NULL_V
-    assert float(vals["estop_latency_ms"]) < 50.0
+    assert float(vals["estop_latency_ms"]) < 50.0 and vals["estops"] == "1"
     assert not _enable(lis).success  # latched
+    t_reset = time.monotonic()
     assert _trigger(lis, "reset").success
-    vals, st = lis.wait_diag(DRIVER, timeout=5, since=time.monotonic() + 0.1)
+    vals, st = lis.wait_diag(DRIVER, lambda v, s: v["fault"] == "-", timeout=10, since=t_reset)
     assert vals["output"] == "disabled" and float(vals["valve_written_v"]) == NULL_V
+    t_enable = time.monotonic()
     assert _enable(lis).success
+    # the bag's last status shows the enable at once (`up` judges the end state by it)
+    vals, st = lis.wait_diag(
+        DRIVER, lambda v, s: v["output"] == "enabled", timeout=10, since=t_enable
+    )
+    assert st.level == b"\x00", st.message
 
 
 def test_a_second_valve_command_publisher_is_a_latched_fault(rig):

@@ -1012,6 +1012,14 @@ class DriverParams:
         "energise without an enable call once active (emulated I/O only; a real axis is "
         "enabled by the ~/enable service)",
     )
+    diagnostics_period_s: float = _param(
+        1.0,
+        "s",
+        "period of the /diagnostics status; a fault and every granted e-stop, reset or enable "
+        "publish at once besides",
+        "[0.05, 3600]",
+        "from 20 Hz (a status per I/O cycle would flood the bag) to an hour",
+    )
 
 
 def _signal_map(name: str, unit: str, doc: str, table, address, dtype, points, limits):

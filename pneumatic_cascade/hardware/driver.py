@@ -401,6 +401,8 @@ class OperatorRequests:
         self._applied = 0  # seq of the last request applied (cycle side)
         self._view: Tuple[int, Optional[OperatorView]] = (0, None)  # published by the cycle
         self.estop_latency_ms = float("nan")  # request -> null written, at the driver
+        self.estops = 0  # e-stops applied (the count the latency belongs to)
+        self.estop_request_ns = 0  # when the newest one was asked for (the clock given) [ns]
 
     def request(self, core: "DriverCore", kind: str, active: bool) -> Tuple[bool, str]:
         """Executor side: the answer to ``kind``; applied now while no cycle runs."""
@@ -409,6 +411,7 @@ class OperatorRequests:
             ok, msg = core.request(kind, active)
             if kind == ESTOP:
                 self.estop_latency_ms = (self._now_ns() - t0) * 1e-6
+                self.estops, self.estop_request_ns = self.estops + 1, t0
             return ok, msg
         applied, view = self._view
         if view is None:
@@ -431,6 +434,7 @@ class OperatorRequests:
         self._applied = seq
         if kind == ESTOP:
             self.estop_latency_ms = (self._now_ns() - t0_ns) * 1e-6
+            self.estops, self.estop_request_ns = self.estops + 1, t0_ns
         if not ok:
             self._log.warning(f"{kind} refused at the I/O cycle: {msg}")
 

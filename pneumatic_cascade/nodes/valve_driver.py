@@ -102,6 +102,7 @@ _LIVE_DRIVER_KEYS = frozenset(
         "max_failed_cycles",
         "reconnect_period_s",
         "enable_on_start",
+        "diagnostics_period_s",
     )
 )
 _LIVE_SIMULATOR_KEYS = frozenset({"simulator.command_timeout_s", "simulator.commander_node"})
@@ -138,7 +139,12 @@ class ValveDriverNode(LifecycleNode):
         self.create_service(Trigger, "~/estop", self._srv_estop)
         self.create_service(Trigger, "~/reset", self._srv_reset)
         self._diag = CycleDiagnostics(
-            self, self._link, self._diagnostics_snapshot, self._input.check, clock=self._steady
+            self,
+            self._link,
+            self._diagnostics_snapshot,
+            self._input.check,
+            clock=self._steady,
+            period_s=cfg.driver.diagnostics_period_s,
         )
 
     def start(self) -> None:
@@ -277,6 +283,7 @@ class ValveDriverNode(LifecycleNode):
             self._out.area_m2 = new.cylinder.area_m2
 
         self._link.post(load)
+        self._diag.period_s = new.driver.diagnostics_period_s
         if commander is not None:
             self._input.check()
         self.get_logger().info(
@@ -293,12 +300,15 @@ class ValveDriverNode(LifecycleNode):
         out = self._requests.request(core, kind, self._active)
         if not self._link.running:
             self._log_new_fault(core)
+        if out[0]:  # the operator state changed: in /diagnostics (and the bag) at once
+            self._diag.now()
         return out
 
     def _log_new_fault(self, core) -> None:
         if core.new_fault:
             core.new_fault = False
             self._log.latched(f"fault latched: {core.fault_message}: valve at null")
+            self._link.want_snapshot()  # in /diagnostics at once (built at this cycle's end)
 
     def _srv_enable(self, request, response):
         kind = ENABLE if request.data else DISABLE
@@ -397,6 +407,8 @@ class ValveDriverNode(LifecycleNode):
                 ("soft_limited_cycles", core.soft_limited),
                 ("slew_limited_cycles", core.slew_limited),
                 ("estop_latency_ms", self._requests.estop_latency_ms),
+                ("estops", self._requests.estops),
+                ("estop_request_monotonic_ns", self._requests.estop_request_ns),
             ]
             items += [(f"io_{k}", v) for k, v in core.hw.health().items()]
         items += self._input.items()

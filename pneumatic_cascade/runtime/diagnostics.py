@@ -119,7 +119,7 @@ class CycleDiagnostics:
     ):
         self._node, self._link, self._build, self._before = node, link, build, before
         self.diag = Diagnostics(node)
-        self._period_s, self._stall_ns = period_s, int(stall_s * 1e9)
+        self.period_s, self._stall_ns = period_s, int(stall_s * 1e9)
         self._next = 0.0
         self._asked_ns = 0  # when a snapshot was asked of the cycle (0: none outstanding)
         node.create_timer(service_period_s, self._service, clock=clock)
@@ -146,7 +146,7 @@ class CycleDiagnostics:
         now = time.monotonic()
         if now < self._next:
             return
-        self._next = now + self._period_s
+        self._next = now + self.period_s
         if self._before is not None:
             self._before()
         if not link.running:
