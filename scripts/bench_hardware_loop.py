@@ -26,8 +26,9 @@ controller.max_following_error_m=0.5`` in the background; once the controller ru
 until the emulator's output register (holding 60002, the valve voltage applied now [mV]) is more
 than 50 mV off null, call ``/valve_driver/estop`` (std_srvs/Trigger) from this process' own node,
 poll the register until it reads null and stays there (``--null-hold-ms``, so a command crossing
-null is not taken for it): latency at the device; also the service round trip (replies are
-opaque: only timed). The path in three shares, from the driver's ``/diagnostics``
+null is not taken for it): latency at the device as this poll sees it, and by the device's own
+clock (its ``output_us`` registers: when the output changed to null); also the service round trip
+(replies are opaque: only timed). The path in three shares, from the driver's ``/diagnostics``
 (``estop_request_monotonic_ns``, ``estop_latency_ms``; one monotonic clock for all processes):
 call -> the driver's service callback (this process's send, DDS, the driver's executor), callback
 -> null written (the hand-off to the I/O cycle), written -> seen by this process's poll. Then
@@ -517,12 +518,27 @@ class Registers:
 
         quiet_pymodbus()
         self.address = CONTROL_ADDRESS + CONTROL_OUTPUT
+        self._output = CONTROL_OUTPUT
         params = inspect.signature(ModbusTcpClient.read_holding_registers).parameters
         kw = next((k for k in ("device_id", "slave", "unit") if k in params), None)
         self._unit = {kw: 1} if kw else {}
         self.client = ModbusTcpClient(host, port=port, timeout=1.0)
         if not self.client.connect():
             raise RuntimeError(f"cannot connect to the emulator at {host}:{port}")
+
+    def output_since_ns(self) -> int:
+        """Since when the output holds its value: the device's own time of the write that changed
+        it (output_us, CLOCK_MONOTONIC µs mod 2^32) as monotonic ns of this machine."""
+        from pneumatic_cascade.hardware.emulator import CONTROL_OUTPUT_US
+
+        rr = self.client.read_holding_registers(
+            self.address - self._output + CONTROL_OUTPUT_US, count=2, **self._unit
+        )
+        if rr.isError():
+            raise RuntimeError(f"reading the output time: {rr}")
+        us = (rr.registers[0] << 16) | rr.registers[1]
+        now_us = time.monotonic_ns() // 1000
+        return (now_us - ((now_us - us) & 0xFFFFFFFF)) * 1000
 
     def output_mv(self) -> int:
         rr = self.client.read_holding_registers(self.address, count=1, **self._unit)
@@ -732,6 +748,9 @@ def estop_session(args, tmp: Path, domains: Domains, null_mv: int) -> dict:
                 regs, null_mv, args.null_tol_mv, hold_ns, timeout_ns
             )
             call["null_latency_ms"] = None if t_null is None else (t_null - t0) * 1e-6
+            if t_null is not None:  # the device's own time of the change to null
+                t_dev = regs.output_since_ns()
+                call["device_ms"] = (t_dev - t0) * 1e-6 if t_dev >= t0 else None
             call["reads"], call["poll_period_ms"] = reads, poll_ms
             if done.wait(5.0):
                 call["service_rtt_ms"] = (t_reply[0] - t0) * 1e-6
@@ -793,6 +812,7 @@ def estop_stats(out: dict) -> dict:
         "no_reply": sum(c.get("service_rtt_ms") is None for c in calls),
         "null_latency_ms": {k: percentiles(lat)[k] for k in ("p50", "p99", "max")},
         "service_rtt_ms": {k: percentiles(rtt)[k] for k in ("p50", "p99", "max")},
+        "device_ms": {k: percentiles(share("device_ms"))[k] for k in P_KEYS},
         "to_callback_ms": {k: percentiles(share("to_callback_ms"))[k] for k in P_KEYS},
         "driver_ms": {k: percentiles(share("driver_ms"))[k] for k in P_KEYS},
         "readback_ms": {k: percentiles(share("readback_ms"))[k] for k in P_KEYS},
@@ -811,6 +831,7 @@ def print_estop(out: dict) -> None:
         f"no reply {s['no_reply']}\n"
         f"  null at device  p50 {lat['p50']:.3f}  p99 {lat['p99']:.3f}  max {lat['max']:.3f} ms\n"
         f"  service RTT     p50 {rtt['p50']:.3f}  p99 {rtt['p99']:.3f}  max {rtt['max']:.3f} ms\n"
+        f"  null at device by its own clock (output_us) {_pct(s['device_ms'])}\n"
         f"  the null's path: call -> driver's callback {_pct(s['to_callback_ms'])}\n"
         f"                   callback -> written     {_pct(s['driver_ms'])}\n"
         f"                   written -> seen here    {_pct(s['readback_ms'])}\n"

@@ -11,7 +11,13 @@ from pymodbus.client import ModbusTcpClient
 
 from pneumatic_cascade.core import sampling
 from pneumatic_cascade.core.config import config_dir, default_paths, load_config
-from pneumatic_cascade.hardware.emulator import CONTROL_ADDRESS, CONTROL_OUTPUT, Emulator
+from pneumatic_cascade.hardware.emulator import (
+    CONTROL_ADDRESS,
+    CONTROL_OUTPUT,
+    CONTROL_OUTPUT_US,
+    CONTROL_REGISTERS,
+    Emulator,
+)
 
 #: A reply must come well within this while the scan thread stalls for STALL_S.
 REPLY_BOUND_S = 0.05
@@ -223,6 +229,22 @@ def test_a_read_converts_at_its_arrival_or_returns_the_newest_scan():
         c.close()
 
 
+def test_the_output_registers_say_when_the_write_was_applied(emu, client):
+    """output_us: the receive time at the device of the write that changed the output
+    (CLOCK_MONOTONIC µs mod 2^32), between the client's send and its reply; kept while the same
+    value is written again."""
+    t0, t1 = write_valve(emu, client, 6.5)
+    assert output_mv(client) == 6500
+    r = client.read_holding_registers(CONTROL_ADDRESS + CONTROL_OUTPUT_US, count=2)
+    assert not r.isError(), r
+    us = (r.registers[0] << 16) | r.registers[1]
+    assert (t0 // 1000) & 0xFFFFFFFF <= us <= (t1 // 1000) & 0xFFFFFFFF  # no wrap in 71 min
+    assert us == (emu.valve_log[-1][0] // 1000) & 0xFFFFFFFF
+    write_valve(emu, client, 6.5)  # the same value again (a driver writes every cycle)
+    r = client.read_holding_registers(CONTROL_ADDRESS + CONTROL_OUTPUT_US, count=2)
+    assert (r.registers[0] << 16) | r.registers[1] == us
+
+
 def test_the_tcp_server_speaks_modbus_to_an_independent_client(emu, client):
     """Functions 3, 4, 6, 16, 23 and the exception replies, as pymodbus' client reads them."""
     from pymodbus.pdu import ExceptionResponse
@@ -242,7 +264,7 @@ def test_the_tcp_server_speaks_modbus_to_an_independent_client(emu, client):
     assert len(read_inputs(emu, client)) == b.count  # function 4
     for resp, code in (
         (client.read_input_registers(b.address + b.count, count=1), 2),  # beyond the map
-        (client.read_holding_registers(CONTROL_ADDRESS, count=CONTROL_OUTPUT + 2), 2),
+        (client.read_holding_registers(CONTROL_ADDRESS, count=CONTROL_REGISTERS + 1), 2),
         (client.write_register(CONTROL_ADDRESS + 50, 1), 2),
         (client.read_coils(0, count=1), 2),  # no coils
     ):

@@ -38,6 +38,9 @@ register  name        values
                       atmosphere, so both chambers vent through the valve when it opens
 +2        output      read only: the valve voltage applied now [mV] (the last write, or the
                       output watchdog's null)
++3, +4    output_us   read only: since when the output holds that value, CLOCK_MONOTONIC
+                      [µs] modulo 2^32 (+3 the high word): the receive time of the write that
+                      changed it, so a latency is measured at the device, not by its poller
 ========  ==========  =============================================================
 
 A request that touches the control block is always served and answered, whatever the fault, so
@@ -109,8 +112,8 @@ WATCHDOG_S = 0.04
 #: First register of the control block (holding registers).
 CONTROL_ADDRESS = 60000
 #: Offsets in the control block.
-CONTROL_FAULT, CONTROL_SUPPLY, CONTROL_OUTPUT = 0, 1, 2
-CONTROL_REGISTERS = 3
+CONTROL_FAULT, CONTROL_SUPPLY, CONTROL_OUTPUT, CONTROL_OUTPUT_US = 0, 1, 2, 3
+CONTROL_REGISTERS = 5
 #: Most valve writes queued for the scan thread: far more than one catch-up of the plant needs
 #: (the oldest go first when a stalled scan thread lets the queue fill).
 INBOX_WRITES = 4096
@@ -215,7 +218,7 @@ class Emulator:
         hr = self._regs["holding"]
         v.encode(self.u_v, hr, v.address)
         hr[control_address + CONTROL_SUPPLY] = 1
-        hr[control_address + CONTROL_OUTPUT] = _millivolts(self.u_v)
+        self._output(self.u_v, time.monotonic_ns(), first=True)
         self._publish()
         self._frozen = self._snap  # the snapshot a freeze serves
 
@@ -396,7 +399,7 @@ class Emulator:
         log, u = self.valve_log, self._null
         if self._t_write == t_last:
             log.append((t_ns, u))
-            self._regs["holding"][self.control_address + CONTROL_OUTPUT] = _millivolts(u)
+            self._output(u, t_ns)
             self.u_v = u
             return
         newer = []
@@ -589,10 +592,22 @@ class Emulator:
                 self._writing = False
             self._t_write = t
             self.valve_log.append((t, u))
-            hr[ca + CONTROL_OUTPUT] = _millivolts(u)
+            self._output(u, t)
             self.u_v = u
             self.valve_writes += 1
         return None
+
+    def _output(self, u_v: float, t_ns: int, first: bool = False) -> None:
+        """The output registers: ``u_v`` applied at steady time ``t_ns`` (the time kept while
+        the value stays: the driver writes every cycle)."""
+        hr, ca = self._regs["holding"], self.control_address
+        mv = _millivolts(u_v)
+        if hr[ca + CONTROL_OUTPUT] == mv and not first:
+            return
+        us = (t_ns // 1000) & 0xFFFFFFFF
+        hr[ca + CONTROL_OUTPUT] = mv
+        hr[ca + CONTROL_OUTPUT_US] = us >> 16
+        hr[ca + CONTROL_OUTPUT_US + 1] = us & 0xFFFF
 
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
         """pymodbus' packet hook: the mute and garbage faults act on the outgoing bytes."""
