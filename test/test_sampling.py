@@ -66,6 +66,8 @@ def test_a_command_older_than_the_watchdog_timeout_is_rejected():
         "computed from a sample 508.0 ms old (> simulator.command_timeout_s = 0.05 s)"
     )
     assert list(c.pend)[-1] == (11 * MS, c.u_null, -1) and c.u_last == 6.0
+    # unstamped (header.stamp 0: a command written by hand, not computed from a sample): taken
+    assert c.command(0, 1, 5.5, 12 * MS, 12 * MS, 3, age_ns=10**18) == NOTHING and c.u_last == 5.5
 
 
 def test_a_refused_or_closed_gate_holds_null_once():

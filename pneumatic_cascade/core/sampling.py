@@ -77,8 +77,9 @@ class CommandIntake:
         did not decode) received at steady time ``at_ns``, taken at the tick of ``now_ns``,
         publication sequence number ``seq``, ``age_ns`` after its stamp (the sample it was
         computed from); the gate sees every message, decoded or not. FOLLOWS: the first valid one
-        after the watchdog or the start; REJECTED (:attr:`last_rejected`; also a command older
-        than the watchdog's timeout: a controller stopped between its sample and its publish);
+        after the watchdog or the start; REJECTED (:attr:`last_rejected`; also a stamped command
+        older than the watchdog's timeout: a controller stopped between its sample and its
+        publish);
         REFUSED by the gate; else NOTHING."""
         if not self.gate.admit(seq):
             if not self.refusing:
@@ -88,7 +89,7 @@ class CommandIntake:
         self.refusing = False
         if npos < 1:
             return self.reject("malformed message" if npos < 0 else "no position[0]", at_ns)
-        if age_ns > self.timeout_ns:
+        if stamp > 0 and age_ns > self.timeout_ns:  # stamp 0: unstamped (a hand-made command)
             return self.reject(
                 f"computed from a sample {age_ns * 1e-6:.1f} ms old (> "
                 f"simulator.command_timeout_s = {self.timeout_ns * 1e-9:g} s)",
