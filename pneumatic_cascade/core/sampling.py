@@ -79,8 +79,7 @@ class CommandIntake:
         computed from); the gate sees every message, decoded or not. FOLLOWS: the first valid one
         after the watchdog or the start; REJECTED (:attr:`last_rejected`; also a stamped command
         older than the watchdog's timeout: a controller stopped between its sample and its
-        publish);
-        REFUSED by the gate; else NOTHING."""
+        publish); REFUSED by the gate; else NOTHING."""
         if not self.gate.admit(seq):
             if not self.refusing:
                 self.refusing = True
