@@ -119,16 +119,17 @@ def test_stopped_controller_is_caught_by_the_watchdog_and_latches_the_trip(axis)
     tfs = first.points[0].time_from_start
     t_start_ns = _stamp_ns(first) - (tfs.sec * 10**9 + tfs.nanosec)
     t_stop_traj = STOP_MID_TRAJECTORY_S - STOP_S / 2.0
-    lead_s = (t_start_ns + int(t_stop_traj * 1e9) - time.time_ns()) * 1e-9
-    assert lead_s > 0.0, f"the first reference came {-lead_s:.2f} s after the stop time"
-    time.sleep(lead_s)
+    at_ns = t_start_ns + int(t_stop_traj * 1e9)
+    lead_s = (at_ns - time.time_ns()) * 1e-9
+    assert lead_s > 1.0, f"the first reference came {1.0 - lead_s:.2f} s too late"
+    time.sleep(lead_s - 1.0)
     newest = {kv.key: kv.value for kv in lis.diag("cascade_controller").values}
     assert newest["following_error_trip"] == "-", "tripped before the stop: " + str(newest)
-    os.kill(ctrl.pid, signal.SIGSTOP)
-    t_stop_ns = time.time_ns()
-    time.sleep(STOP_S)  # the stimulus
-    t_cont_ns = time.time_ns()
-    os.kill(ctrl.pid, signal.SIGCONT)
+    t_stop_ns, t_cont_ns = stop_controller(ctrl.pid, at_ns)
+    print(
+        f"SIGSTOP {1e3 * (t_stop_ns - at_ns) * 1e-9:.1f} ms after its time, SIGCONT "
+        f"{1e3 * (t_cont_ns - t_stop_ns) * 1e-9:.1f} ms after it"
+    )
     t_cont = time.monotonic()
     # the stimulus as meant: the reference ran on far while the axis was held (near a turning
     # point it would come back to the held axis, and no trip would be due)
@@ -156,6 +157,47 @@ def test_stopped_controller_is_caught_by_the_watchdog_and_latches_the_trip(axis)
     assert all(rc == 0 for rc in codes.values()), codes
 
     _check_bag(runner.bag_path, cfg, t_stop_ns, t_cont_ns, t_stop_traj)
+
+
+#: The stimulus as its own process: one thread, no interpreter shared with this test's listener.
+_STIMULUS = """
+import os, signal, sys, time
+pid, at_ns, stop_s = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+time.sleep(max(0.0, (at_ns - time.time_ns()) * 1e-9))
+os.kill(pid, signal.SIGSTOP)
+t_stop = time.time_ns()
+time.sleep(stop_s)
+t_cont = time.time_ns()
+os.kill(pid, signal.SIGCONT)
+print(t_stop, t_cont)
+"""
+
+
+def stop_controller(pid, at_ns):
+    """The stimulus: SIGSTOP at system time ``at_ns``, SIGCONT ``STOP_S`` later, from a process
+    of its own above every node's priority (where permitted); (stop, continue) system times [ns].
+    Done from this test's thread beside busy processes, the stop came 0.3-1 s late (the thread
+    waits on the interpreter its listener holds), at a turning point of the reference."""
+    import subprocess
+    import sys
+
+    prio = max(REALTIME_PRIORITIES.values()) + 1
+
+    def realtime():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except OSError:
+            pass
+
+    out = subprocess.run(
+        [sys.executable, "-c", _STIMULUS, str(pid), str(at_ns), str(STOP_S)],
+        preexec_fn=realtime,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout.split()
+    return int(out[0]), int(out[1])
 
 
 def _stamp_ns(msg):
@@ -210,10 +252,12 @@ def reachable_interval(cfg, y_m, v_m_s, p1_pa, p2_pa, step_m=1e-5):
 
 
 def _statuses(run, node):
-    """``(log_ns, {key: value})`` of every /diagnostics status of ``node`` in the bag."""
+    """``(stamp_ns, {key: value})`` of every /diagnostics status of ``node`` in the bag: by the
+    publisher's stamp (the recorder, nice 10, logged them up to seconds late beside busy
+    processes)."""
     return [
-        (lt, {kv.key: kv.value for kv in s.values})
-        for lt, d in run.diagnostics
+        (d.stamp, {kv.key: kv.value for kv in s.values})
+        for _lt, d in run.diagnostics
         for s in d.status
         if s.name == node
     ]
@@ -270,8 +314,8 @@ def _check_bag(bag_path, cfg, t_stop_ns, t_cont_ns, t_stop_traj):
     # valve at null (the watchdog's own measure) within the timeout + margin of the last command
     timeout_s = cfg.simulator.command_timeout_s
     sim = _statuses(run, "plant_simulator")
-    pre = [v for lt, v in sim if lt <= t_stop_ns]
-    post = [v for lt, v in sim if lt >= t_cont_ns + int(1e9 * SCHEDULING_MARGIN_S)]
+    pre = [v for st, v in sim if st <= t_stop_ns]
+    post = [v for st, v in sim if st >= t_cont_ns + int(1e9 * SCHEDULING_MARGIN_S)]
     assert pre and post, "simulator diagnostics before and after the stop"
     trips = int(post[0]["watchdog_trips"]) - int(pre[-1]["watchdog_trips"])
     trip_after_s = 1e-3 * float(post[0]["watchdog_trip_after_ms"])
