@@ -518,7 +518,6 @@ class Registers:
 
         quiet_pymodbus()
         self.address = CONTROL_ADDRESS + CONTROL_OUTPUT
-        self._output = CONTROL_OUTPUT
         params = inspect.signature(ModbusTcpClient.read_holding_registers).parameters
         kw = next((k for k in ("device_id", "slave", "unit") if k in params), None)
         self._unit = {kw: 1} if kw else {}
@@ -529,10 +528,10 @@ class Registers:
     def output_since_ns(self) -> int:
         """Since when the output holds its value: the device's own time of the write that changed
         it (output_us, CLOCK_MONOTONIC µs mod 2^32) as monotonic ns of this machine."""
-        from pneumatic_cascade.hardware.emulator import CONTROL_OUTPUT_US
+        from pneumatic_cascade.hardware.emulator import CONTROL_ADDRESS, CONTROL_OUTPUT_US
 
         rr = self.client.read_holding_registers(
-            self.address - self._output + CONTROL_OUTPUT_US, count=2, **self._unit
+            CONTROL_ADDRESS + CONTROL_OUTPUT_US, count=2, **self._unit
         )
         if rr.isError():
             raise RuntimeError(f"reading the output time: {rr}")
