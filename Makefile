@@ -5,6 +5,7 @@
 #  make bench: benchmarks; make bench-compensation: tracking through ROS with and without the
 #  identified model (about 20 min); make soak: 30 min of the ROS system, SOAK_ARGS="--minutes N --no-composed";
 #  make bench-hardware: modbus loop stalls, trips, e-stop latency, BENCH_ARGS="--runs N --estop-calls 50";
+#  make bench-ident: identification on 20 seeded random plants offline, IDENT_ARGS="--plants N --seed S";
 #  make venv: only the set-up)
 SHELL := /bin/bash
 VENV ?= .venv
@@ -15,7 +16,7 @@ STAMP := $(VENV)/.installed-$(shell cat requirements.txt setup.py | md5sum | cut
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test test-fast bench bench-compensation bench-hardware soak clean lint
+.PHONY: venv demo test test-fast bench bench-compensation bench-hardware bench-ident soak clean lint
 
 $(STAMP): requirements.txt setup.py
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else "ROS 2 Jazzy wheels need CPython 3.11, found " + sys.version)'
@@ -50,6 +51,9 @@ bench-compensation: venv
 
 bench-hardware: venv
 	$(PY) scripts/bench_hardware_loop.py $(BENCH_ARGS)
+
+bench-ident: venv
+	$(PY) scripts/bench_ident_family.py $(IDENT_ARGS)
 
 soak: venv
 	$(PY) scripts/soak.py $(SOAK_ARGS)

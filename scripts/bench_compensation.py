@@ -38,30 +38,9 @@ sys.path.insert(0, str(ROOT))
 
 from pneumatic_cascade.analysis.figures import compute_metrics  # noqa: E402
 from pneumatic_cascade.analysis.reading import load_run  # noqa: E402
+from pneumatic_cascade.bench.ident_family import true_model  # noqa: E402
 from pneumatic_cascade.core.config import load_config, ros_default_paths  # noqa: E402
 from pneumatic_cascade.core.simulation import simulate  # noqa: E402
-
-
-def true_model(cfg, kind: str = "stribeck") -> list:
-    """Overrides giving the controller the plant's own friction, valve and mass (the reference
-    case the identified model is compared with), compensating as ``kind``."""
-    f, p, v = cfg.friction, cfg.plant, cfg.valve
-    return [
-        f"model.friction_compensation={kind}",
-        f"model.coulomb_n={f.coulomb_n}",
-        f"model.static_n={f.static_n}",
-        f"model.stribeck_velocity_m_s={f.stribeck_velocity_m_s}",
-        f"model.viscous_n_s_per_m={f.sigma2_n_s_per_m}",
-        f"model.sigma0_n_per_m={f.sigma0_n_per_m}",
-        f"model.sigma1_n_s_per_m={f.sigma1_n_s_per_m}",
-        "model.valve_map=identified",
-        f"model.valve_sonic_conductance_m3_per_s_pa={v.sonic_conductance_m3_per_s_pa}",
-        f"model.valve_critical_ratio={v.critical_ratio}",
-        f"model.valve_null_voltage_v={v.null_voltage_v}",
-        f"model.valve_dead_zone_v={v.dead_zone_v}",
-        f"model.mass_kg={p.mass_kg}",
-        "model.mass_feedforward=true",
-    ]
 
 
 def identify_axis(tmp: Path, domain: int) -> Path:

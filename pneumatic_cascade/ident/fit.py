@@ -737,6 +737,7 @@ class _MechanicsProblem:
         A = data.area_m2
         self.T = T
         acc, force_f, keep, vel_all, ks, kern = [], [], [], [], [], []
+        var_a, var_f = [], []
         sig_y = []
         self.windows = []
         self.v_min = 0.0
@@ -775,6 +776,10 @@ class _MechanicsProblem:
                 continue
             acc.append(a[k])
             force_f.append(_valid(A * (data.p1_pa[sl] - data.p2_pa[sl])[1:-1], f)[k] * T * T)
+            # noise variances of both sides of (6) after their filters (errors in variables)
+            sp2 = noise_std(data.p1_pa[sl]) ** 2 + noise_std(data.p2_pa[sl]) ** 2
+            var_a.append(np.full(k.size, sy**2 * float(d2 @ d2)))
+            var_f.append(np.full(k.size, A**2 * sp2 * float(f @ f) * T**4))
             vel_all.append(v)
             ks.append(k)
             kern.append(f)
@@ -785,6 +790,9 @@ class _MechanicsProblem:
         self.v = np.concatenate(keep) if keep else np.zeros(0)
         self.parts = list(zip(vel_all, ks, kern))
         self.n = int(self.acc.size)
+        self.var_a = np.concatenate(var_a) if var_a else np.zeros(0)
+        self.var_f = np.concatenate(var_f) if var_f else np.zeros(0)
+        self.mass_ref_kg = 1.0
         vmax = max((float(np.abs(v).max()) for v in vel_all), default=1.0)
         self.v_grid = _steady_force_table(vmax, 1e-4)
         # E2 of sgn(v) and v (linear pieces), for start values
@@ -796,13 +804,19 @@ class _MechanicsProblem:
         return np.concatenate(out) if out else np.zeros(0)
 
     def residual(self, th: Dict[str, float]) -> np.ndarray:
-        """Measured minus modelled acceleration (6) [m/s²]. The noisy acceleration is the
-        response, not a regressor scaled by M: its noise then does not bias M towards zero
-        (the forces, the regressors, are far less noisy relative to their range)."""
+        """Measured minus modelled acceleration (6) [m/s²], weighted as an errors-in-variables
+        (Deming) fit: both the acceleration and the pressure force are noisy, so each residual
+        is divided by its standard deviation ``√(σ_a² + σ_F²/M²)`` (scaled to its value at
+        ``mass_ref_kg``). Plain least squares would attenuate 1/M by the force noise, and
+        bias M upwards; with known noise variances this is consistent."""
         fr = steady_friction(th["F_C"], th["F_C"] + th["dF"], th["v_s"], th["sigma2"])
         table = _tabulate(fr.steady_state_force, self.v_grid)
         e_f = self._filtered(lambda v: np.interp(v, self.v_grid, table))
-        return self.acc - (self.force - e_f + th["F0"]) / th["M"]
+        r = self.acc - (self.force - e_f + th["F0"]) / th["M"]
+        ref = self.var_a + self.var_f / self.mass_ref_kg**2
+        now = self.var_a + self.var_f / th["M"] ** 2
+        ok = now > 0.0
+        return np.where(ok, r * np.sqrt(np.where(ok, ref, 1.0) / np.where(ok, now, 1.0)), r)
 
 
 def fit_mechanics(data: IdentData, windows: Optional[Dict[str, int]] = None) -> FitResult:
@@ -829,6 +843,7 @@ def fit_mechanics(data: IdentData, windows: Optional[Dict[str, int]] = None) -> 
                         jac=lambda c: X, method="lm")  # fmt: skip
     m0, fc0, s20, f00 = lin.x
     m0 = m0 if m0 > 0 else data.config.estimator.mass_kg
+    prob.mass_ref_kg = m0
     fc0 = max(fc0, 0.1)
     params = [
         _Param("M", "kg", m0, 1e-3, 1e4, max(m0, 0.1), 0.0, "model.mass_kg", limit_rel=0.25),
