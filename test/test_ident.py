@@ -28,7 +28,11 @@ from pneumatic_cascade.ident import (
     load_ident_data,
     to_params,
 )
-from pneumatic_cascade.ident.fit import curvature_kernel, increment_kernel
+from pneumatic_cascade.ident.fit import (
+    COMPENSATED_KD_N_S_PER_M,
+    curvature_kernel,
+    increment_kernel,
+)
 
 SENSORS = config_dir() / "sensors_realistic.yaml"
 START_NS = 1_700_000_000_000_000_000
@@ -286,8 +290,11 @@ def test_fast_motion_only(fast_light):
         "stiffness sigma0 and damping sigma1 not identifiable"
     ]
     params = to_params(identify(d))
-    assert "model.friction_compensation" not in params and "model.static_n" not in params
+    # Coulomb + viscous compensation without the hump, with the compensated loop's K_D
+    assert params["model.friction_compensation"] == "stribeck"
+    assert params["model.static_n"] == params["model.coulomb_n"]
     assert params["model.coulomb_n"] == pytest.approx(m.value("F_C"))
+    assert params["controller.kd_n_s_per_m"] == COMPENSATED_KD_N_S_PER_M
 
 
 def test_wrong_command_delay_shows_in_the_valve_residual(fast_light):

@@ -54,18 +54,22 @@ def test_identify_writes_a_params_file_that_loads(fast_bag, tmp_path, capsys):
                  "identifiable", "conductance per metering edge", "params:"):  # fmt: skip
         assert word in text, word
     flat = read_params_file(out)
-    # identified keys only: valve, mass, Coulomb and viscous; no Stribeck hump from fast runs
+    # identified keys only: valve, mass, Coulomb and viscous (no Stribeck hump from fast runs:
+    # F_S = F_C), and the compensated loop's K_D
     assert flat["model.valve_map"] == "identified"
     assert flat["estimator.mass_kg"] == flat["model.mass_kg"]
     assert abs(flat["model.mass_kg"] - 1.0) < 0.1
     assert abs(flat["model.valve_null_voltage_v"] - 5.08) < 0.05
-    assert "model.static_n" not in flat and "model.friction_compensation" not in flat
+    assert flat["model.static_n"] == flat["model.coulomb_n"]
+    assert flat["model.friction_compensation"] == "stribeck"
+    assert flat["controller.kd_n_s_per_m"] == 100.0
     assert not any(k.startswith(("plant.", "valve.", "friction.")) for k in flat)
     cfg = load_config([out])
     assert cfg.model.coulomb_n == pytest.approx(flat["model.coulomb_n"])
     head = out.read_text().split("/**:")[0]
     assert str(fast_bag) in head and "recorded from 2023-11-14" in head
     assert "Fit residuals (RMS):" in head and "Not identified" in head
+    assert "controller.kd_n_s_per_m" in head
     assert all(line.startswith("#") for line in head.splitlines())
 
 

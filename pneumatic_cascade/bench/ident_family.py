@@ -53,7 +53,10 @@ WITHOUT_MODEL = {"model.valve_map": "identified"}
 
 def true_model(cfg, kind: str = "stribeck") -> List[str]:
     """Overrides giving the controller the plant's own friction, valve and mass (the reference
-    case the identified model is compared with), compensating as ``kind``."""
+    case the identified model is compared with), compensating as ``kind`` with the K_D that
+    ``identify`` writes with a compensation."""
+    from ..ident.fit import COMPENSATED_KD_N_S_PER_M
+
     f, p, v = cfg.friction, cfg.plant, cfg.valve
     return [
         f"model.friction_compensation={kind}",
@@ -71,6 +74,7 @@ def true_model(cfg, kind: str = "stribeck") -> List[str]:
         f"model.mass_kg={p.mass_kg}",
         "model.mass_feedforward=true",
         f"estimator.mass_kg={p.mass_kg}",
+        f"controller.kd_n_s_per_m={COMPENSATED_KD_N_S_PER_M}",
     ]
 
 

@@ -30,6 +30,7 @@ ONLY = {
         "model.viscous_n_s_per_m",
         "model.sigma0_n_per_m",
         "model.sigma1_n_s_per_m",
+        "controller.kd_n_s_per_m",
     ),
     "valve": (
         "model.valve_map",
@@ -98,6 +99,11 @@ def params_file_text(ident, data, params: Dict[str, Any]) -> str:
     if ident.not_identified:
         head.append("Not identified (the keys are not written):")
         head += ["  " + m for m in ident.not_identified]
+    if "controller.kd_n_s_per_m" in params:
+        head.append(
+            "controller.kd_n_s_per_m is not identified: the damping gain of the loop with "
+            "friction compensation (docs/decisions/compensated-gain.md)"
+        )
     return "".join("# %s\n" % h for h in head) + params_yaml(params)
 
 

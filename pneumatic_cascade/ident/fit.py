@@ -64,6 +64,10 @@ _Z95 = 1.959964
 OPEN_V = 1.0
 #: velocity below which the Stribeck curve is in its low-speed part [m/s]
 STRIBECK_BAND_M_S = 0.02
+#: Slowest sliding [m/s] a fit without the Stribeck hump uses: the hump of v_s = 0.05 m/s (the
+#: slow end of pneumatic cylinders' 0.005-0.05 m/s) is down to e^-4 = 2 % there. Slower samples
+#: carry the unmodelled hump, which a larger M would "explain" by predicting less acceleration.
+HUMP_FREE_M_S = 0.1
 #: minimum number of samples behind a named effect (0.2 s at 1 kHz)
 MIN_SAMPLES = 200
 #: largest presliding distance F_S/σ0 expected [m]: sets the quasi-steady test of sliding
@@ -681,6 +685,27 @@ def fit_valve(data: IdentData, windows: Optional[Dict[str, int]] = None) -> FitR
     sol, fixed, msgs = _fit_dropping(
         prob.residual, params, fixed, 4 * max(prob.windows), unresolved
     )
+    if "dF" in fixed:  # Coulomb + viscous: refit where the hump has decayed
+        fast = _MechanicsProblem(data, windows, v_floor=HUMP_FREE_M_S)
+        if fast.n >= MIN_SAMPLES:
+            out.notes.append(
+                "without the Stribeck hump the fit uses sliding at >= %g m/s only (%d of %d "
+                "samples)" % (HUMP_FREE_M_S, fast.n, prob.n)
+            )
+            fast.mass_ref_kg = prob.mass_ref_kg
+            hold = {k: fixed[k] for k in ("dF", "v_s")}
+            msgs = [m for m in msgs if m.startswith("friction: the Stribeck hump")]
+            prob = fast
+            sol, fixed, more = _fit_dropping(
+                prob.residual, params, hold, 4 * max(prob.windows), unresolved
+            )
+            msgs += more
+            out.samples = prob.n
+        else:
+            out.notes.append(
+                "only %d samples of sliding at >= %g m/s: the fit without the Stribeck hump "
+                "uses the slower sliding too, where the hump biases it" % (fast.n, HUMP_FREE_M_S)
+            )
     out.not_identified += msgs
     out.estimates = _estimates(params, sol, fixed)
     out.assumed = {k: v for k, v in fixed.items()}
@@ -732,7 +757,9 @@ class _MechanicsProblem:
     ``M·D2(y) = E2[A·(p1 - p2) - F_ss(ẏ) + F_0]``, D2 the Savitzky-Golay second derivative, E2
     the same filter as a weighted sum of the accelerations it measures."""
 
-    def __init__(self, data: IdentData, windows: Optional[Dict[str, int]] = None):
+    def __init__(
+        self, data: IdentData, windows: Optional[Dict[str, int]] = None, v_floor: float = 0.0
+    ):
         T = data.sample_period_s
         A = data.area_m2
         self.T = T
@@ -753,7 +780,7 @@ class _MechanicsProblem:
                 continue
             self.windows.append(wa)
             sv = sy * math.sqrt(12.0 / wv**3) / T
-            v_min = max(2.0e-3, 3.0 * sv)
+            v_min = max(2.0e-3, 3.0 * sv, v_floor)
             self.v_min = max(self.v_min, v_min)
             v = savgol_filter(y, wv, 2, deriv=1, delta=T, mode="interp")
             d2, f = curvature_kernel(wa, T)
@@ -893,6 +920,27 @@ def fit_mechanics(data: IdentData, windows: Optional[Dict[str, int]] = None) -> 
     sol, fixed, msgs = _fit_dropping(
         prob.residual, params, fixed, 4 * max(prob.windows), unresolved
     )
+    if "dF" in fixed:  # Coulomb + viscous: refit where the hump has decayed
+        fast = _MechanicsProblem(data, windows, v_floor=HUMP_FREE_M_S)
+        if fast.n >= MIN_SAMPLES:
+            out.notes.append(
+                "without the Stribeck hump the fit uses sliding at >= %g m/s only (%d of %d "
+                "samples)" % (HUMP_FREE_M_S, fast.n, prob.n)
+            )
+            fast.mass_ref_kg = prob.mass_ref_kg
+            hold = {k: fixed[k] for k in ("dF", "v_s")}
+            msgs = [m for m in msgs if m.startswith("friction: the Stribeck hump")]
+            prob = fast
+            sol, fixed, more = _fit_dropping(
+                prob.residual, params, hold, 4 * max(prob.windows), unresolved
+            )
+            msgs += more
+            out.samples = prob.n
+        else:
+            out.notes.append(
+                "only %d samples of sliding at >= %g m/s: the fit without the Stribeck hump "
+                "uses the slower sliding too, where the hump biases it" % (fast.n, HUMP_FREE_M_S)
+            )
     out.not_identified += msgs
     out.rms_residual = sol.rms * sol.values["M"]  # as a force: M·(ÿ measured - ÿ modelled)
     out.assumed = {k: v for k, v in fixed.items() if k in ("M",)}
@@ -1201,20 +1249,31 @@ def identify(data: IdentData, windows: Optional[Dict[str, int]] = None) -> Ident
     return Identification(valve, mech, pre, notes=list(data.notes))
 
 
+#: K_D of the loop with friction compensation [N s/m], half the robust preset's: the residual
+#: force is small, and the softer loop keeps its margin against the valve's spool lag
+#: (docs/decisions/compensated-gain.md).
+COMPENSATED_KD_N_S_PER_M = 100.0
+
+
 def to_params(ident: Identification) -> Dict[str, Any]:
     """The identified ``model.*`` keys (and ``estimator.mass_kg``) as a flat config dict: only
-    identified values; ``model.friction_compensation`` is ``stribeck`` when F_C, F_S, v_s and σ2
-    were identified, ``lugre`` when σ0 was too; ``model.valve_map`` is ``identified`` when the
+    identified values; ``model.friction_compensation`` is ``stribeck`` when F_C and σ2 were
+    identified (without F_S and v_s as Coulomb + viscous friction, ``model.static_n`` =
+    F_C), ``lugre`` when σ0 was too, and then ``controller.kd_n_s_per_m`` is
+    :data:`COMPENSATED_KD_N_S_PER_M`; ``model.valve_map`` is ``identified`` when the
     conductance was; ``model.mass_feedforward`` is on when the mass was identified."""
     out: Dict[str, Any] = {}
     for e in ident.estimates():
         if e.key is not None:
             out[e.key] = float(e.value)
     m = ident.mechanics
-    if all(m.get(n) is not None for n in ("F_C", "F_S", "v_s", "sigma2")):
-        out["model.friction_compensation"] = (
-            "lugre" if ident.presliding.get("sigma0") is not None else "stribeck"
-        )
+    if all(m.get(n) is not None for n in ("F_C", "sigma2")):
+        hump = all(m.get(n) is not None for n in ("F_S", "v_s"))
+        if not hump:
+            out["model.static_n"] = float(m.value("F_C"))
+        lugre = hump and ident.presliding.get("sigma0") is not None
+        out["model.friction_compensation"] = "lugre" if lugre else "stribeck"
+        out["controller.kd_n_s_per_m"] = COMPENSATED_KD_N_S_PER_M
     if ident.valve.get("C") is not None:
         out["model.valve_map"] = "identified"
     if m.get("M") is not None:
