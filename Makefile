@@ -5,7 +5,7 @@
 #  make bench: benchmarks; make bench-compensation: tracking through ROS with and without the
 #  identified model (about 20 min); make soak: 30 min of the ROS system, SOAK_ARGS="--minutes N --no-composed";
 #  make bench-hardware: modbus loop stalls, trips, e-stop latency, BENCH_ARGS="--runs N --estop-calls 50";
-#  make bench-ident: identification on 20 seeded random plants offline, IDENT_ARGS="--plants N --seed S";
+#  make bench-ident: identification on 5 x 20 seeded random plants offline (about 25 min), IDENT_ARGS="--seeds 1,2 --plants N";
 #  make venv: only the set-up)
 SHELL := /bin/bash
 VENV ?= .venv

@@ -176,7 +176,7 @@ class PlantResult:
     """Identification and tracking of one plant."""
 
     plant: Plant
-    #: estimate name -> (value, ci95, truth)
+    #: estimate name -> (value, ci95, truth, the fit's own ci95: NaN if ci95 is the fit's own)
     estimates: Dict[str, Tuple[float, float, float]] = field(default_factory=dict)
     not_identified: List[str] = field(default_factory=list)
     written: Dict[str, Any] = field(default_factory=dict)
@@ -246,6 +246,7 @@ def run_plant(plant: Plant, workdir: Path, root: Optional[Path] = None) -> Plant
                     float(e.value),
                     float(e.ci95),
                     float(plant_keys[TRUTH_KEYS[e.name]]),
+                    float(e.ci95_fit),
                 )
         written = to_params(ident).items()
         res.written = {k: (v.item() if hasattr(v, "item") else v) for k, v in written}
@@ -271,9 +272,9 @@ def summarise(results: Sequence[PlantResult]) -> Dict[str, Any]:
         if not rows:
             params[name] = {"identified": 0}
             continue
-        inside = [abs(v - t) <= c for v, c, t in rows]
-        rel = [abs(v - t) / abs(t) if t else abs(v - t) for v, c, t in rows]
-        ratio = [abs(v - t) / c if c > 0 else math.inf for v, c, t in rows]
+        inside = [abs(v - t) <= c for v, c, t, _ in rows]
+        rel = [abs(v - t) / abs(t) if t else abs(v - t) for v, c, t, _ in rows]
+        ratio = [abs(v - t) / c if c > 0 else math.inf for v, c, t, _ in rows]
         params[name] = {
             "identified": len(rows),
             "coverage": sum(inside) / len(rows),
@@ -294,6 +295,63 @@ def summarise(results: Sequence[PlantResult]) -> Dict[str, Any]:
             "worst_ratio_with_over_without": max(ratios) if ratios else math.nan,
         },
     }
+
+
+#: Quantile of :func:`structure_needed` that ``STRUCTURE_CI95`` is set to: with it, over seeds
+#: 1-5 left out one at a time, every parameter's held-out coverage was at least 93 %.
+STRUCTURE_QUANTILE = 0.97
+
+
+def structure_needed(
+    results: Sequence[PlantResult], q: float = STRUCTURE_QUANTILE
+) -> Dict[str, float]:
+    """Per parameter, the ``q`` quantile of the half-width its fit's own interval lacked to
+    contain the truth (in quadrature; relative to the value or absolute, as
+    :data:`~pneumatic_cascade.ident.fit.STRUCTURE_CI95` states it): what recalibrates it."""
+    from ..ident.fit import STRUCTURE_CI95
+
+    out = {}
+    for name, (kind, _size) in STRUCTURE_CI95.items():
+        need = []
+        for r in results:
+            if name not in r.estimates:
+                continue
+            v, c, t, own = r.estimates[name]
+            own = c if math.isnan(own) else own
+            e = abs(v - t)
+            x = math.sqrt(e * e - own * own) if e > own else 0.0
+            need.append(x if kind == "abs" else x / abs(v))
+        if need:
+            out[name] = float(np.quantile(need, q))
+    return out
+
+
+def held_out_coverage(
+    by_seed: Dict[int, Sequence[PlantResult]], q: float = STRUCTURE_QUANTILE
+) -> Dict[str, Dict[str, Any]]:
+    """Leave one seed out: per parameter, the coverage on each seed's plants of the fits' own
+    intervals widened by the structure term :func:`structure_needed` gives from the other
+    seeds, and pooled over all seeds (``{"per_seed": {seed: (share, n)}, "pooled": (share,
+    n)}``)."""
+    from ..ident.fit import STRUCTURE_CI95
+
+    out: Dict[str, Dict[str, Any]] = {}
+    for name, (kind, _size) in STRUCTURE_CI95.items():
+        per, hits, total = {}, 0, 0
+        for seed, results in by_seed.items():
+            train = [r for k, rs in by_seed.items() if k != seed for r in rs]
+            extra = structure_needed(train, q).get(name)
+            rows = [r.estimates[name] for r in results if name in r.estimates]
+            if extra is None or not rows:
+                continue
+            ok = 0
+            for v, c, t, own in rows:
+                own = c if math.isnan(own) else own
+                ok += abs(v - t) <= math.hypot(own, extra if kind == "abs" else extra * abs(v))
+            per[seed] = (ok / len(rows), len(rows))
+            hits, total = hits + ok, total + len(rows)
+        out[name] = {"per_seed": per, "pooled": (hits / total if total else math.nan, total)}
+    return out
 
 
 def format_summary(summary: Dict[str, Any]) -> str:

@@ -69,11 +69,17 @@ def format_table(ident) -> str:
     for f in ident.fits:
         for e in f.estimates:
             ci = "±" + _fmt(e.ci95) if e.ci95 == e.ci95 else "-"
+            if e.ci95_fit == e.ci95_fit:  # the fit's own part of the interval
+                ci += " (fit ±%s)" % _fmt(e.ci95_fit)
             rows.append((f.fit, e.name, _fmt(e.value), e.unit, ci, e.key or "(not written)"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     lines.append("")
+    lines.append(
+        "95 % CI: the fit's own interval and the model-structure error in quadrature "
+        "(docs/identification.md)"
+    )
     for f in ident.fits:
         r = _residual(f)
         lines.append("%-10s residual RMS %s" % (f.fit, r) if r else "%-10s no fit" % f.fit)

@@ -105,6 +105,9 @@ class Estimate:
     ci95: float
     #: config key this value is written to (None: reported only)
     key: Optional[str] = None
+    #: the fit's own (statistical) half-width, where ``ci95`` adds the model-structure term
+    #: (:data:`STRUCTURE_CI95`); NaN: ``ci95`` is the fit's own
+    ci95_fit: float = float("nan")
 
     @property
     def interval(self) -> Tuple[float, float]:
@@ -359,17 +362,20 @@ def _fit_dropping(
     fixed: Dict[str, float],
     corr_lag: int,
     unresolved: Callable[[str, _Solution], Tuple[str, Dict[str, float]]],
+    nuisance: Optional[set] = None,
 ) -> Tuple[_Solution, Dict[str, float], List[str]]:
     """Fit; while a free parameter's interval exceeds its limit, hold the worst one (and what
     goes with it) at the values ``unresolved(name, solution)`` gives with its message, and fit
-    again. Returns (solution, held values, messages)."""
+    again. An empty hold keeps the parameter free as a nuisance (added to ``nuisance``): not
+    identified, but its uncertainty stays in the other intervals. Returns (solution, held
+    values, messages)."""
     fixed = dict(fixed)
     msgs: List[str] = []
     while True:
         sol = _solve(fun, params, fixed, corr_lag)
         worst, ratio = None, 1.0
         for p in params:
-            if p.name in fixed:
+            if p.name in fixed or (nuisance is not None and p.name in nuisance):
                 continue
             v, c = sol.values[p.name], sol.ci95[p.name]
             q = c / max(p.limit, p.limit_rel * abs(v)) if math.isfinite(c) else math.inf
@@ -379,6 +385,10 @@ def _fit_dropping(
             return sol, fixed, msgs
         msg, hold = unresolved(worst.name, sol)
         msgs.append(msg)
+        if not hold:
+            if nuisance is None:
+                raise ValueError("unresolved %s: nothing to hold and no nuisance set" % worst)
+            nuisance.add(worst.name)
         fixed.update(hold)
 
 
@@ -685,27 +695,6 @@ def fit_valve(data: IdentData, windows: Optional[Dict[str, int]] = None) -> FitR
     sol, fixed, msgs = _fit_dropping(
         prob.residual, params, fixed, 4 * max(prob.windows), unresolved
     )
-    if "dF" in fixed:  # Coulomb + viscous: refit where the hump has decayed
-        fast = _MechanicsProblem(data, windows, v_floor=HUMP_FREE_M_S)
-        if fast.n >= MIN_SAMPLES:
-            out.notes.append(
-                "without the Stribeck hump the fit uses sliding at >= %g m/s only (%d of %d "
-                "samples)" % (HUMP_FREE_M_S, fast.n, prob.n)
-            )
-            fast.mass_ref_kg = prob.mass_ref_kg
-            hold = {k: fixed[k] for k in ("dF", "v_s")}
-            msgs = [m for m in msgs if m.startswith("friction: the Stribeck hump")]
-            prob = fast
-            sol, fixed, more = _fit_dropping(
-                prob.residual, params, hold, 4 * max(prob.windows), unresolved
-            )
-            msgs += more
-            out.samples = prob.n
-        else:
-            out.notes.append(
-                "only %d samples of sliding at >= %g m/s: the fit without the Stribeck hump "
-                "uses the slower sliding too, where the hump biases it" % (fast.n, HUMP_FREE_M_S)
-            )
     out.not_identified += msgs
     out.estimates = _estimates(params, sol, fixed)
     out.assumed = {k: v for k, v in fixed.items()}
@@ -904,12 +893,15 @@ def fit_mechanics(data: IdentData, windows: Optional[Dict[str, int]] = None) -> 
             )  # fmt: skip
         if name == "M":
             rms_a = float(np.sqrt(np.mean(prob.acc**2)))
-            return (
+            what = (
                 "friction: accelerations in steady sliding too small (RMS %.3g m/s², mass "
-                "%.3g ± %.3g kg): mass not identifiable; the fit assumes estimator.mass_kg = "
-                "%g kg" % (rms_a, sol.values["M"], sol.ci95["M"], m_fallback),
-                {"M": m_fallback},
+                "%.3g ± %.3g kg): mass not identifiable" % (rms_a, sol.values["M"], sol.ci95["M"])
             )
+            if math.isfinite(sol.ci95["M"]):  # a nuisance: its uncertainty stays in the others
+                return what + "; the friction intervals include its uncertainty", {}
+            return what + "; the fit assumes estimator.mass_kg = %g kg" % m_fallback, {
+                "M": m_fallback
+            }
         label = {"F_C": "Coulomb force", "sigma2": "viscous coefficient"}[name]
         return (
             "friction: %s not identifiable from these data (%.3g ± %.3g; held there for the "
@@ -917,8 +909,9 @@ def fit_mechanics(data: IdentData, windows: Optional[Dict[str, int]] = None) -> 
             {name: sol.values[name]},
         )
 
+    nuisance: set = set()
     sol, fixed, msgs = _fit_dropping(
-        prob.residual, params, fixed, 4 * max(prob.windows), unresolved
+        prob.residual, params, fixed, 4 * max(prob.windows), unresolved, nuisance
     )
     if "dF" in fixed:  # Coulomb + viscous: refit where the hump has decayed
         fast = _MechanicsProblem(data, windows, v_floor=HUMP_FREE_M_S)
@@ -931,8 +924,9 @@ def fit_mechanics(data: IdentData, windows: Optional[Dict[str, int]] = None) -> 
             hold = {k: fixed[k] for k in ("dF", "v_s")}
             msgs = [m for m in msgs if m.startswith("friction: the Stribeck hump")]
             prob = fast
+            nuisance = set()
             sol, fixed, more = _fit_dropping(
-                prob.residual, params, hold, 4 * max(prob.windows), unresolved
+                prob.residual, params, hold, 4 * max(prob.windows), unresolved, nuisance
             )
             msgs += more
             out.samples = prob.n
@@ -949,6 +943,13 @@ def fit_mechanics(data: IdentData, windows: Optional[Dict[str, int]] = None) -> 
             "mass held at estimator.mass_kg = %g kg: the friction values are conditional on it"
             % fixed["M"]
         )
+    if "M" in nuisance:
+        out.assumed["M"] = sol.values["M"]
+        out.notes.append(
+            "mass not identified (%.3g ± %.3g kg, not written): the friction values are those "
+            "of this mass, their intervals include its uncertainty"
+            % (sol.values["M"], sol.ci95["M"])
+        )
     if "dF" in fixed:
         out.notes.append(
             "no Stribeck hump in the model (F_S = F_C): F_C and sigma2 are those of Coulomb + "
@@ -956,7 +957,7 @@ def fit_mechanics(data: IdentData, windows: Optional[Dict[str, int]] = None) -> 
         )
     v = sol.values
     for p in params:
-        if p.name in fixed or p.name == "dF":
+        if p.name in fixed or p.name in nuisance or p.name == "dF":
             continue
         if p.name == "F0":
             out.estimates.append(Estimate("F_0", v["F0"], "N", sol.ci95["F0"], None))
@@ -1239,14 +1240,49 @@ def check_motion(data: IdentData) -> None:
         )
 
 
+#: 95 % half-width of the model-structure error per parameter, ("rel", share of the value) or
+#: ("abs", in its unit), added in quadrature to each fit's own interval by :func:`identify`.
+#: The fits assume their model's structure; a real axis departs from it (spool dynamics,
+#: quantised sensors). Set to the 97th percentile, over 100 plants of ``make bench-ident``
+#: (seeds 1-5), of what each parameter's own interval lacked to contain the truth; with each seed
+#: left out and the term taken from the other four, the held-out coverage was >= 93 % pooled
+#: and >= 88 % per seed (docs/identification.md).
+STRUCTURE_CI95 = {
+    "C": ("rel", 0.14),
+    "b": ("rel", 0.35),
+    "U0": ("abs", 0.035),
+    "u_dz": ("abs", 0.12),
+    "M": ("rel", 0.02),
+    "F_C": ("rel", 0.15),
+    "F_S": ("rel", 0.62),
+    "v_s": ("rel", 0.43),
+    "sigma2": ("rel", 0.09),
+}
+
+
+def with_structure_error(fit: FitResult) -> FitResult:
+    """``fit`` with each interval widened by its :data:`STRUCTURE_CI95` term (in quadrature);
+    the fit's own half-width is kept as ``ci95_fit``."""
+    out = []
+    for e in fit.estimates:
+        kind, size = STRUCTURE_CI95.get(e.name, ("abs", 0.0))
+        extra = size * abs(e.value) if kind == "rel" else size
+        if extra > 0.0 and math.isfinite(e.ci95):
+            e = dataclasses.replace(e, ci95=math.hypot(e.ci95, extra), ci95_fit=e.ci95)
+        out.append(e)
+    return dataclasses.replace(fit, estimates=out)
+
+
 def identify(data: IdentData, windows: Optional[Dict[str, int]] = None) -> Identification:
     """The valve, friction and presliding fits of ``data`` (:func:`fit_valve`,
-    :func:`fit_mechanics`, :func:`fit_presliding`); :func:`check_motion` first."""
+    :func:`fit_mechanics`, :func:`fit_presliding`), their intervals widened by the
+    model-structure error (:func:`with_structure_error`); :func:`check_motion` first."""
     check_motion(data)
     valve = fit_valve(data, windows)
     mech = fit_mechanics(data, windows)
     pre = fit_presliding(data, mech, (windows or {}).get("presliding"))
-    return Identification(valve, mech, pre, notes=list(data.notes))
+    fits = [with_structure_error(f) for f in (valve, mech, pre)]
+    return Identification(*fits, notes=list(data.notes))
 
 
 #: K_D of the loop with friction compensation [N s/m], half the robust preset's: the residual
