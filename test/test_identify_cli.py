@@ -123,7 +123,10 @@ def test_cut_bag(fast_bag, tmp_path, capsys):
     assert "--allow-truncated" in err and len(err.strip().splitlines()) == 1
     assert main(["identify", str(cut), "--allow-truncated", "--out", str(tmp_path / "y.yaml")]) == 0
     assert "model.valve_map" in read_params_file(tmp_path / "y.yaml")
-    capsys.readouterr()
+    # the file says where it came from: a cut bag, identified from the part read
+    head = (tmp_path / "y.yaml").read_text().split("/**:")[0]
+    assert "the bag is cut" in head and "identified from the part that was read" in head
+    assert "the bag is cut" in capsys.readouterr().out
 
 
 def test_no_motion(tmp_path):

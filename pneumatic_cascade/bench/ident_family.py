@@ -5,8 +5,10 @@ Each plant differs from the controller's model as a user's axis does: mass, fric
 the stroke, pressure noise). Per plant: the three experiments (``ident.experiments``) offline,
 ``identify`` on their bags, then the paper trajectory without the model (the controller knows
 only the data sheet: ``model.valve_map = identified`` at its default values, the configured
-mass) and with the identified keys. :func:`summarise` gives, per parameter, how often the truth
-lies inside the 95 % interval and the median relative error.
+mass), with the identified keys, and with the plant's true values (:func:`true_model`).
+:func:`summarise` gives, per parameter, how often the truth lies inside the 95 % interval and
+the median relative error; :func:`structure_needed` what the fits' own intervals lacked, and
+:func:`held_out_coverage` the coverage of each seed left out.
 
 >>> plants = random_plants(2, seed=7)
 >>> plants[0].index, plants[1].index
@@ -222,7 +224,7 @@ def run_plant(plant: Plant, workdir: Path, root: Optional[Path] = None) -> Plant
     (removed afterwards). Errors of the flow (a refused experiment, an IdentError) are kept in
     ``error``, not raised."""
     from ..core.config import ConfigError, parse_override
-    from ..ident import experiments, identify, load_ident_data, to_params
+    from ..ident import IdentError, experiments, identify, load_ident_data, to_params
 
     root = root or Path(__file__).resolve().parents[2]
     files = [str(root / p) for p in SENSOR_FILES]
@@ -256,7 +258,7 @@ def run_plant(plant: Plant, workdir: Path, root: Optional[Path] = None) -> Plant
         res.peak_true_m = _peak_m(files, {**ctrl, **truth})
         truth.pop("estimator.mass_kg")
         res.peak_true_est_default_m = _peak_m(files, {**ctrl, **truth})
-    except (ConfigError, ValueError) as exc:
+    except (ConfigError, IdentError, ValueError) as exc:
         res.error = "%s: %s" % (type(exc).__name__, exc)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)

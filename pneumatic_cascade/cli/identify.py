@@ -99,6 +99,9 @@ def params_file_text(ident, data, params: Dict[str, Any]) -> str:
     head: List[str] = ["Identified by pneumatic-cascade identify from:"]
     for src, t0, d in zip(data.sources, data.start_ns, data.delay_samples):
         head.append("  %s (recorded from %s, command delay %d sample(s))" % (src, _when(t0), d))
+    if data.notes:
+        head.append("Notes on the data:")
+        head += ["  " + n for n in data.notes]
     head.append("Fit residuals (RMS):")
     for f in ident.fits:
         head.append("  %s: %s" % (f.fit, _residual(f) or "no fit"))

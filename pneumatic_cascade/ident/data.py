@@ -419,5 +419,13 @@ def load_ident_data(
                 "identify from the part that was read (--allow-truncated)"
                 % (p, "cut" if rep.truncated else "damaged", rep.error or "ends early")
             )
-        parts.append(ident_data_from_run(run, delay_samples, config))
+        part = ident_data_from_run(run, delay_samples, config)
+        if rep is not None and (rep.truncated or rep.error):
+            said = "%s: the bag is %s (%s): identified from the part that was read" % (
+                p,
+                "cut" if rep.truncated else "damaged",
+                rep.error or "ends early",
+            )
+            part = dataclasses.replace(part, notes=(said, *part.notes))
+        parts.append(part)
     return concatenate(parts)
