@@ -7,11 +7,18 @@ from __future__ import annotations
 import doctest
 import math
 
+import numpy as np
 import pytest
 
 from pneumatic_cascade.bench import ident_family as fam
 from pneumatic_cascade.core.config import config_dir
-from pneumatic_cascade.ident import FitResult, experiments, fit_mechanics, load_ident_data
+from pneumatic_cascade.ident import (
+    FitResult,
+    experiments,
+    fit_mechanics,
+    identify,
+    load_ident_data,
+)
 from pneumatic_cascade.ident.fit import STRUCTURE_CI95, Estimate, with_structure_error
 
 
@@ -113,3 +120,27 @@ def test_without_the_hump_slow_sliding_does_not_bias_the_mass(tmp_path):
     assert fit.get("F_S") is None  # the hump is not resolved
     m = fit.get("M")
     assert m is not None and abs(m.value / plant.get("plant.mass_kg") - 1.0) < 0.03, m
+
+
+def test_bags_of_two_axes_are_flagged_and_each_bag_splits_back_out(tmp_path):
+    """Stribeck bags of two plants (seed 1, plants 2 and 4: F_C 28 and 51 N, 2.6 and 8.4 kg)
+    identified together: a warning naming the parameter and both bags. Before, such a pair gave
+    friction and a valve map of neither axis without a word."""
+    plants = fam.random_plants(5, seed=1)
+    bags = []
+    for i in (2, 4):
+        bags.append(tmp_path / ("stribeck_%d" % i))
+        over = {**plants[i].config_overrides(), **fam.WITHOUT_MODEL}
+        experiments.offline_bag(
+            "stribeck", bags[-1], [config_dir() / "sensors_realistic.yaml"], over
+        )
+    both = load_ident_data(bags)
+    second = both.of_source(1)
+    alone = load_ident_data(bags[1:])
+    assert second.sources == alone.sources and len(second) == len(alone)
+    assert second.segment_labels == alone.segment_labels
+    assert np.array_equal(second.y_m, alone.y_m) and set(second.segment) == set(alone.segment)
+    warnings = identify(both).warnings
+    assert any("disagree as two axes would: F_C" in w for w in warnings), warnings
+    assert all(str(bags[0]) in w and str(bags[1]) in w for w in warnings)
+    assert identify(alone).warnings == []

@@ -181,6 +181,7 @@ class PlantResult:
     #: estimate name -> (value, ci95, truth, the fit's own ci95: NaN if ci95 is the fit's own)
     estimates: Dict[str, Tuple[float, float, float]] = field(default_factory=dict)
     not_identified: List[str] = field(default_factory=list)
+    warnings: List[str] = field(default_factory=list)
     written: Dict[str, Any] = field(default_factory=dict)
     peak_without_m: float = math.nan
     peak_with_m: float = math.nan
@@ -198,6 +199,7 @@ class PlantResult:
             "overrides": dict(self.plant.overrides),
             "estimates": {k: list(v) for k, v in self.estimates.items()},
             "not_identified": self.not_identified,
+            "warnings": self.warnings,
             "written": self.written,
             "peak_without_mm": self.peak_without_m * 1e3,
             "peak_with_mm": self.peak_with_m * 1e3,
@@ -242,6 +244,7 @@ def run_plant(plant: Plant, workdir: Path, root: Optional[Path] = None) -> Plant
             bags.append(bag)
         ident = identify(load_ident_data(bags))
         res.not_identified = list(ident.not_identified)
+        res.warnings = list(ident.warnings)
         for e in ident.estimates():
             if e.name in TRUTH_KEYS:
                 res.estimates[e.name] = (
@@ -288,6 +291,7 @@ def summarise(results: Sequence[PlantResult]) -> Dict[str, Any]:
     return {
         "plants": len(results),
         "failed": [(r.plant.index, r.error) for r in results if r.error],
+        "warned": [(r.plant.index, w) for r in results for w in r.warnings],
         "parameters": params,
         "tracking": {
             "worse_by_more_than_5_pct": [
@@ -386,4 +390,6 @@ def format_summary(summary: Dict[str, Any]) -> str:
     )
     for i, err in summary["failed"]:
         lines.append("plant %d failed: %s" % (i, err))
+    for i, w in summary.get("warned", ()):
+        lines.append("plant %d warning: %s" % (i, w))
     return "\n".join(lines)

@@ -108,6 +108,9 @@ def params_file_text(ident, data, params: Dict[str, Any]) -> str:
     if ident.not_identified:
         head.append("Not identified (the keys are not written):")
         head += ["  " + m for m in ident.not_identified]
+    if ident.warnings:
+        head.append("WARNING:")
+        head += ["  " + w for w in ident.warnings]
     if "controller.kd_n_s_per_m" in params:
         head.append(
             "controller.kd_n_s_per_m is not identified: the damping gain of the loop with "
@@ -140,6 +143,9 @@ def cmd_identify(args) -> int:
     for f in ident.fits:
         for n in f.notes:
             print("note (%s): %s" % (f.fit, n))
+    for w in ident.warnings:
+        print()
+        print("WARNING: " + w)
     if ident.not_identified:
         print()
         print("not identified:")

@@ -101,6 +101,26 @@ class IdentData:
     #: per bag: the command delay used [samples]
     delay_samples: Tuple[int, ...] = ()
     notes: Tuple[str, ...] = field(default=())
+    #: per segment: the index in :attr:`sources` of the bag it comes from (empty: all from one)
+    segment_source: Tuple[int, ...] = ()
+
+    def of_source(self, index: int) -> "IdentData":
+        """The samples of bag ``sources[index]`` alone, its segments renumbered from 0."""
+        owner = self.segment_source or (0,) * len(self.segment_labels)
+        mine = [k for k, o in enumerate(owner) if o == index]
+        keep = np.isin(self.segment, mine)
+        renumber = np.full(len(owner), -1)
+        renumber[mine] = np.arange(len(mine))
+        return dataclasses.replace(
+            self,
+            **{n: getattr(self, n)[keep] for n in ("t_s", "y_m", "v_m_s", "p1_pa", "p2_pa", "u_v")},
+            segment=renumber[self.segment[keep]],
+            segment_labels=tuple(self.segment_labels[k] for k in mine),
+            sources=(self.sources[index],),
+            start_ns=(self.start_ns[index],) if self.start_ns else (),
+            delay_samples=(self.delay_samples[index],) if self.delay_samples else (),
+            segment_source=(0,) * len(mine),
+        )
 
     # geometry and gas constants of the run configuration
     @property
@@ -355,11 +375,14 @@ def concatenate(parts: Sequence[IdentData]) -> IdentData:
                 % (d.sources[0], d.sample_period_s * 1e3, first.sample_period_s * 1e3,
                    first.sources[0])
             )  # fmt: skip
-    offset = 0
-    segs = []
+    offset = src = 0
+    segs: List[np.ndarray] = []
+    owner: List[int] = []
     for d in parts:
         segs.append(d.segment + offset)
         offset += len(d.segment_labels)
+        owner += [src + o for o in (d.segment_source or (0,) * len(d.segment_labels))]
+        src += len(d.sources)
 
     def cat(name):
         return np.concatenate([getattr(d, name) for d in parts])
@@ -378,6 +401,7 @@ def concatenate(parts: Sequence[IdentData]) -> IdentData:
         start_ns=tuple(s for d in parts for s in d.start_ns),
         delay_samples=tuple(s for d in parts for s in d.delay_samples),
         notes=tuple(n for d in parts for n in d.notes),
+        segment_source=tuple(owner),
     )
 
 

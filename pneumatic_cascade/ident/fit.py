@@ -179,6 +179,8 @@ class Identification:
     mechanics: FitResult
     presliding: FitResult
     notes: List[str] = field(default_factory=list)
+    #: what makes the result doubtful as a whole (:func:`one_axis_disagreements`)
+    warnings: List[str] = field(default_factory=list)
 
     @property
     def fits(self) -> Tuple[FitResult, ...]:
@@ -1273,16 +1275,55 @@ def with_structure_error(fit: FitResult) -> FitResult:
     return dataclasses.replace(fit, estimates=out)
 
 
+#: Parameters :func:`one_axis_disagreements` compares bag by bag: the sliding friction, which every
+#: experiment with motion identifies alone. Not M, C or U0: from one closed-loop bag alone they
+#: are biased by tens of per cent (little acceleration, small openings), and so differ between
+#: the bags of one axis.
+ONE_AXIS_PARAMETERS = ("F_C", "sigma2")
+
+
+def one_axis_disagreements(data: IdentData, windows: Optional[Dict[str, int]] = None) -> List[str]:
+    """Where the bags of ``data`` disagree as bags of two axes would: each bag's friction
+    fitted alone, a parameter of :data:`ONE_AXIS_PARAMETERS` that two bags identify outside
+    their intervals (model-structure term included) in quadrature. A warning, not a refusal:
+    an experiment that did not run as planned on one axis (a limit cycle) disagrees too."""
+    if len(data.sources) < 2:
+        return []
+    seen: Dict[str, List[Tuple[float, float, str]]] = {}
+    for i, src in enumerate(data.sources):
+        try:
+            result = with_structure_error(fit_mechanics(data.of_source(i), windows))
+        except (IdentError, ValueError, np.linalg.LinAlgError):
+            continue  # this bag alone identifies nothing
+        for e in result.estimates:
+            if e.name in ONE_AXIS_PARAMETERS and math.isfinite(e.ci95):
+                seen.setdefault(e.name, []).append((e.value, e.ci95, src))
+    out = []
+    for name, rows in seen.items():
+        for a, (va, ca, sa) in enumerate(rows):
+            for vb, cb, sb in rows[a + 1:]:  # fmt: skip
+                if abs(va - vb) > math.hypot(ca, cb):
+                    out.append(
+                        "%s and %s disagree as two axes would: %s = %.4g ± %.3g against %.4g ± "
+                        "%.3g (95 %% intervals, model-structure error included); identify each "
+                        "axis from its own bags, and check that both experiments ran as planned"
+                        % (sa, sb, name, va, ca, vb, cb)
+                    )
+    return out
+
+
 def identify(data: IdentData, windows: Optional[Dict[str, int]] = None) -> Identification:
     """The valve, friction and presliding fits of ``data`` (:func:`fit_valve`,
     :func:`fit_mechanics`, :func:`fit_presliding`), their intervals widened by the
-    model-structure error (:func:`with_structure_error`); :func:`check_motion` first."""
+    model-structure error (:func:`with_structure_error`); :func:`check_motion` first, and
+    :func:`one_axis_disagreements` as the identification's ``warnings``."""
     check_motion(data)
+    warnings = one_axis_disagreements(data, windows)
     valve = fit_valve(data, windows)
     mech = fit_mechanics(data, windows)
     pre = fit_presliding(data, mech, (windows or {}).get("presliding"))
     fits = [with_structure_error(f) for f in (valve, mech, pre)]
-    return Identification(*fits, notes=list(data.notes))
+    return Identification(*fits, notes=list(data.notes), warnings=warnings)
 
 
 #: K_D of the loop with friction compensation [N s/m], half the robust preset's: the residual
