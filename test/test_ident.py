@@ -265,6 +265,14 @@ def test_valve_and_friction_of_a_heavy_axis(heavy_runs):
     model = np.repeat(c.model[:, None], 4, axis=1)
     near = np.abs(c.conductance - model) <= 3 * c.ci95 + 0.1 * model
     assert near[ok].mean() > 0.8
+    # each bin at its samples' mean voltage, the model averaged over them: next to the dead
+    # zone (the bin just below the null) the model at the bin centre misstated it by 67 %
+    off_centre = np.abs((c.u_v - 0.125) / 0.25 - np.round((c.u_v - 0.125) / 0.25))
+    assert off_centre.max() > 0.05
+    below = np.flatnonzero((c.u_v > 4.7) & (c.u_v < 5.0) & ok.any(axis=1))
+    assert below.size == 1
+    worst = np.nanmax(np.abs(c.conductance[below[0]] - c.model[below[0]])) / c.model[below[0]]
+    assert worst < 0.3, worst
 
 
 def test_fast_motion_only(fast_light):

@@ -116,9 +116,10 @@ class Estimate:
 
 @dataclass
 class ValveCurve:
-    """Conductance of each metering edge against the voltage: per bin of U (centre ``u_v`` [V])
-    the fitted conductance C·|o| [m³/(s·Pa)] of ``edges`` (NaN where the bin has too few
-    samples) and its 95 % half-width; ``model`` the global fit's C·|o(U)| at the centres."""
+    """Conductance of each metering edge against the voltage: per bin of U (``u_v``: the mean
+    voltage of its samples [V]) the fitted conductance C·|o| [m³/(s·Pa)] of ``edges`` (NaN
+    where the bin has too few samples) and its 95 % half-width; ``model`` the global fit's
+    C·|o(U)| averaged over the same samples."""
 
     u_v: np.ndarray
     edges: Tuple[str, ...]
@@ -613,9 +614,18 @@ class _ValveProblem:
                 cond[ib_, edge] = res.x[j]
                 half[ib_, edge] = _Z95 * math.sqrt(max(cov[j, j], 0.0)) / sc[j]
                 count[ib_, edge] = n_int
+        # each bin at its samples' mean voltage, the model averaged over the same samples (the
+        # opening is not linear across a bin: at its centre it misstates the bin's mean)
         opening = self.opening_of(th["U0"], th["u_dz"])
-        model = th["C"] * np.abs(opening(centres))
-        return ValveCurve(centres, names, cond, half, count, model)
+        u_all = np.concatenate([x[3] for x in self.seg]) if self.seg else np.zeros(0)
+        u_all = u_all[np.isfinite(u_all)]
+        ib_all = np.clip(np.searchsorted(edges_bins, u_all, side="right") - 1, 0, nb - 1)
+        o_all = np.abs(opening(u_all))
+        u_mean, model = centres.copy(), th["C"] * np.abs(opening(centres))
+        for ib_ in np.unique(ib_all):
+            sel = ib_all == ib_
+            u_mean[ib_], model[ib_] = u_all[sel].mean(), th["C"] * o_all[sel].mean()
+        return ValveCurve(u_mean, names, cond, half, count, model)
 
 
 _VALVE_LABEL = {"C": "conductance", "b": "critical ratio", "U0": "null voltage",
