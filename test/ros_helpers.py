@@ -351,7 +351,9 @@ class Listener:
         since: Optional[float] = None,
     ):
         """Wait for a diagnostics status of ``node_name`` (after ``since``) satisfying ``predicate``
-        (called with the key/value dict and the status); returns (values, status)."""
+        (called with the key/value dict and the status); returns (values, status). A STALE status
+        without values ("real-time cycle stalled": the executor found no snapshot of the cycle)
+        is passed over: it says only that the cycle is late, and has no keys to judge."""
         since = time.monotonic() if since is None else since
         found = {}
 
@@ -361,6 +363,8 @@ class Listener:
             for _tr, arr in items:
                 for st in arr.status:
                     if st.name == node_name:
+                        if not st.values and st.level == b"\x03":
+                            continue
                         vals = {kv.key: kv.value for kv in st.values}
                         if predicate(vals, st):
                             found["r"] = (vals, st)
