@@ -797,24 +797,25 @@ def estop_session(args, tmp: Path, domains: Domains, null_mv: int) -> dict:
 P_KEYS = ("p50", "p99", "max")
 
 
+#: Per-call figures of an e-stop session summarised as p50 / p99 / max.
+ESTOP_FIGURES = (
+    "null_latency_ms", "service_rtt_ms", "device_ms", "to_callback_ms", "driver_ms",
+    "readback_ms",
+)  # fmt: skip
+
+
 def estop_stats(out: dict) -> dict:
     calls = out["calls"]
-    lat = [c["null_latency_ms"] for c in calls if c.get("null_latency_ms") is not None]
-    rtt = [c["service_rtt_ms"] for c in calls if c.get("service_rtt_ms") is not None]
 
-    def share(key):
-        return [c[key] for c in calls if c.get(key) is not None]
+    def summary(key):
+        p = percentiles([c[key] for c in calls if c.get(key) is not None])
+        return {k: p[k] for k in P_KEYS}
 
     return {
         "calls": len(calls),
         "not_nulled": sum(c.get("null_latency_ms") is None for c in calls),
         "no_reply": sum(c.get("service_rtt_ms") is None for c in calls),
-        "null_latency_ms": {k: percentiles(lat)[k] for k in ("p50", "p99", "max")},
-        "service_rtt_ms": {k: percentiles(rtt)[k] for k in ("p50", "p99", "max")},
-        "device_ms": {k: percentiles(share("device_ms"))[k] for k in P_KEYS},
-        "to_callback_ms": {k: percentiles(share("to_callback_ms"))[k] for k in P_KEYS},
-        "driver_ms": {k: percentiles(share("driver_ms"))[k] for k in P_KEYS},
-        "readback_ms": {k: percentiles(share("readback_ms"))[k] for k in P_KEYS},
+        **{key: summary(key) for key in ESTOP_FIGURES},
     }
 
 

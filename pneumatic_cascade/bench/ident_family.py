@@ -314,7 +314,7 @@ def structure_needed(
     """Per parameter, the ``q`` quantile of the half-width its fit's own interval lacked to
     contain the truth (in quadrature; relative to the value or absolute, as
     :data:`~pneumatic_cascade.ident.fit.STRUCTURE_CI95` states it): what recalibrates it."""
-    from ..ident.fit import STRUCTURE_CI95
+    from ..ident.fit import STRUCTURE_CI95, structure_half_width
 
     out = {}
     for name, (kind, _size) in STRUCTURE_CI95.items():
@@ -326,7 +326,7 @@ def structure_needed(
             own = c if math.isnan(own) else own
             e = abs(v - t)
             x = math.sqrt(e * e - own * own) if e > own else 0.0
-            need.append(x if kind == "abs" else x / abs(v))
+            need.append(x / structure_half_width(kind, 1.0, v))  # in the term's own measure
         if need:
             out[name] = float(np.quantile(need, q))
     return out
@@ -339,7 +339,7 @@ def held_out_coverage(
     intervals widened by the structure term :func:`structure_needed` gives from the other
     seeds, and pooled over all seeds (``{"per_seed": {seed: (share, n)}, "pooled": (share,
     n)}``)."""
-    from ..ident.fit import STRUCTURE_CI95
+    from ..ident.fit import STRUCTURE_CI95, structure_half_width
 
     out: Dict[str, Dict[str, Any]] = {}
     for name, (kind, _size) in STRUCTURE_CI95.items():
@@ -353,7 +353,7 @@ def held_out_coverage(
             ok = 0
             for v, c, t, own in rows:
                 own = c if math.isnan(own) else own
-                ok += abs(v - t) <= math.hypot(own, extra if kind == "abs" else extra * abs(v))
+                ok += abs(v - t) <= math.hypot(own, structure_half_width(kind, extra, v))
             per[seed] = (ok / len(rows), len(rows))
             hits, total = hits + ok, total + len(rows)
         out[name] = {"per_seed": per, "pooled": (hits / total if total else math.nan, total)}

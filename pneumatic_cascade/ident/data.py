@@ -437,19 +437,19 @@ def load_ident_data(
             progress=False,
         )
         rep = run.report
-        if rep is not None and not allow_truncated and (rep.truncated or rep.error):
-            raise IdentError(
-                "%s: the bag is %s (%s); repair it first (pneumatic-cascade bag repair) or "
-                "identify from the part that was read (--allow-truncated)"
-                % (p, "cut" if rep.truncated else "damaged", rep.error or "ends early")
-            )
-        part = ident_data_from_run(run, delay_samples, config)
+        what = None  # how the bag is broken, if it is
         if rep is not None and (rep.truncated or rep.error):
-            said = "%s: the bag is %s (%s): identified from the part that was read" % (
-                p,
-                "cut" if rep.truncated else "damaged",
-                rep.error or "ends early",
+            kind = "cut" if rep.truncated else "damaged"
+            what = "%s: the bag is %s (%s)" % (p, kind, rep.error or "ends early")
+            if not allow_truncated:
+                raise IdentError(
+                    what + "; repair it first (pneumatic-cascade bag repair) or identify from "
+                    "the part that was read (--allow-truncated)"
+                )
+        part = ident_data_from_run(run, delay_samples, config)
+        if what:
+            part = dataclasses.replace(
+                part, notes=(what + ": identified from the part that was read", *part.notes)
             )
-            part = dataclasses.replace(part, notes=(said, *part.notes))
         parts.append(part)
     return concatenate(parts)

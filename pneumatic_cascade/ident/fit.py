@@ -1272,13 +1272,18 @@ STRUCTURE_CI95 = {
 }
 
 
+def structure_half_width(kind: str, size: float, value: float) -> float:
+    """The model-structure half-width of an estimate ``value`` for a term ``(kind, size)`` of
+    :data:`STRUCTURE_CI95` (``rel``: a share of the value; ``abs``: in its unit)."""
+    return size * abs(value) if kind == "rel" else size
+
+
 def with_structure_error(fit: FitResult) -> FitResult:
     """``fit`` with each interval widened by its :data:`STRUCTURE_CI95` term (in quadrature);
     the fit's own half-width is kept as ``ci95_fit``."""
     out = []
     for e in fit.estimates:
-        kind, size = STRUCTURE_CI95.get(e.name, ("abs", 0.0))
-        extra = size * abs(e.value) if kind == "rel" else size
+        extra = structure_half_width(*STRUCTURE_CI95.get(e.name, ("abs", 0.0)), e.value)
         if extra > 0.0 and math.isfinite(e.ci95):
             e = dataclasses.replace(e, ci95=math.hypot(e.ci95, extra), ci95_fit=e.ci95)
         out.append(e)
